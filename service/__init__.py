@@ -1,0 +1,1 @@
+"""The composition root: settings, FastAPI app, zenoh ingestion, CLI and web viewer."""
