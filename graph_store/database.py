@@ -1,0 +1,56 @@
+"""Engine, sessions and migrations: how the rest of the code gets a database to talk to."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import Engine, create_engine, text
+from sqlalchemy.orm import Session, sessionmaker
+
+logger = logging.getLogger(__name__)
+
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+
+
+def driver_url(url: str) -> str:
+    """``url`` with the psycopg 3 driver named, so plain ``postgresql://`` URLs work as users write them."""
+    if url.startswith("postgresql://") or url.startswith("postgres://"):
+        return "postgresql+psycopg://" + url.split("://", 1)[1]
+    return url
+
+
+def make_engine(url: str, *, pool_size: int = 10) -> Engine:
+    """A pooled engine for ``url``."""
+    return create_engine(driver_url(url), pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=True)
+
+
+def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    """Sessions that keep loaded values after commit (repository functions return plain values anyway)."""
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def alembic_config(url: str) -> Config:
+    """An Alembic config pointing at our migrations and at ``url``."""
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    # ConfigParser interpolation would eat '%' in passwords.
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+def upgrade(url: str, revision: str = "head") -> None:
+    """Bring the schema at ``url`` to ``revision`` (idempotent; safe for several replicas at once)."""
+    command.upgrade(alembic_config(url), revision)
+
+
+def server_versions(engine: Engine) -> dict[str, str]:
+    """PostgreSQL and pgvector versions of the server (raises when the database is unreachable)."""
+    with engine.connect() as connection:
+        postgres = connection.execute(text("SHOW server_version")).scalar_one()
+        vector = connection.execute(
+            text("SELECT extversion FROM pg_extension WHERE extname = 'vector'")
+        ).scalar_one_or_none()
+    return {"postgres": str(postgres), "pgvector": str(vector) if vector is not None else "missing"}

@@ -1,0 +1,127 @@
+"""Repository functions for maps, robots and embedding models. They may flush; the caller commits."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Mapping
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.dialects.postgresql import insert
+from sqlalchemy.orm import Session
+
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
+from graph_store.models import EmbeddingModel, Map, Robot
+from graph_store.records import MapInfo, ModelInfo
+from graph_store.vectors import ensure_hnsw_indexes
+
+
+def _model_info(row: EmbeddingModel) -> ModelInfo:
+    return ModelInfo(id=row.id, name=row.name, version=row.version, dim=row.dim, card=dict(row.card))
+
+
+def _map_info(session: Session, row: Map) -> MapInfo:
+    model = session.get(EmbeddingModel, row.embedding_model_id) if row.embedding_model_id else None
+    return MapInfo(
+        id=row.id,
+        name=row.name,
+        description=row.description,
+        visual_threshold=row.visual_threshold,
+        embedding_model=_model_info(model) if model else None,
+        applied_sessions=row.applied_sessions,
+        created_at=row.created_at,
+    )
+
+
+def ensure_embedding_model(
+    session: Session, *, name: str, version: str, dim: int, card: Mapping[str, Any] | None = None
+) -> ModelInfo:
+    """The stored model ``name``/``version``, added if new; its indexes exist afterwards."""
+    if dim <= 0:
+        raise InvalidDataError(f"embedding model dim must be positive, got {dim}")
+    row = session.scalars(
+        select(EmbeddingModel).where(EmbeddingModel.name == name, EmbeddingModel.version == version)
+    ).one_or_none()
+    if row is None:
+        row = EmbeddingModel(name=name, version=version, dim=dim, card=dict(card or {}))
+        session.add(row)
+        session.flush()
+        ensure_hnsw_indexes(session, dim=dim)
+    elif row.dim != dim:
+        raise ConflictError(f"embedding model {name} {version} has dim {row.dim}, not {dim}")
+    return _model_info(row)
+
+
+def add_map(
+    session: Session,
+    *,
+    name: str,
+    visual_threshold: float,
+    description: str = "",
+    embedding_model_id: int | None = None,
+) -> MapInfo:
+    """Create a map; its name must be new."""
+    if session.scalars(select(Map.id).where(Map.name == name)).first() is not None:
+        raise ConflictError(f"a map named {name!r} already exists")
+    if embedding_model_id is not None and session.get(EmbeddingModel, embedding_model_id) is None:
+        raise NotFoundError(f"embedding model {embedding_model_id} does not exist")
+    row = Map(
+        name=name,
+        description=description,
+        visual_threshold=visual_threshold,
+        embedding_model_id=embedding_model_id,
+        applied_sessions=0,
+    )
+    session.add(row)
+    session.flush()
+    session.refresh(row)
+    return _map_info(session, row)
+
+
+def get_map(session: Session, *, map_id: uuid.UUID) -> MapInfo:
+    """The map with this id (raises NotFoundError)."""
+    row = session.get(Map, map_id)
+    if row is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+    return _map_info(session, row)
+
+
+def find_map_by_name(session: Session, *, name: str) -> MapInfo | None:
+    """The map with this name, or None."""
+    row = session.scalars(select(Map).where(Map.name == name)).one_or_none()
+    return _map_info(session, row) if row else None
+
+
+def list_maps(session: Session) -> list[MapInfo]:
+    """Every map, by name."""
+    return [_map_info(session, row) for row in session.scalars(select(Map).order_by(Map.name))]
+
+
+def set_map_model(session: Session, *, map_id: uuid.UUID, embedding_model_id: int) -> MapInfo:
+    """Switch the map to another embedding model (the caller re-embeds its views in the same transaction)."""
+    row = session.get(Map, map_id)
+    if row is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+    if session.get(EmbeddingModel, embedding_model_id) is None:
+        raise NotFoundError(f"embedding model {embedding_model_id} does not exist")
+    row.embedding_model_id = embedding_model_id
+    session.flush()
+    return _map_info(session, row)
+
+
+def lock_map(session: Session, *, map_id: uuid.UUID) -> None:
+    """Hold the map's row lock until the transaction ends: matching and applying of one map are serialised.
+
+    Every service replica takes this lock before reading the map state it matches against, so two sessions of
+    one map are applied one after the other with no lost update.
+    """
+    locked = session.scalars(select(Map.id).where(Map.id == map_id).with_for_update()).first()
+    if locked is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+
+
+def ensure_robot(session: Session, *, name: str) -> uuid.UUID:
+    """The id of the robot called ``name``, added if new."""
+    # ON CONFLICT keeps two replicas that see a new robot at the same moment from failing each other.
+    session.execute(insert(Robot).values(id=uuid.uuid4(), name=name).on_conflict_do_nothing(index_elements=["name"]))
+    return session.scalars(select(Robot.id).where(Robot.name == name)).one()

@@ -1,0 +1,343 @@
+"""Read-side repository functions: a map's objects now or as of a past moment, histories, nearest neighbours."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Select, select, text
+from sqlalchemy.orm import Session
+
+from graph_store.errors import InvalidDataError, NotFoundError
+from graph_store.models import (
+    Attribute,
+    ChangeSetRow,
+    MapObjectRow,
+    MappingSession,
+    ObjectStateDb,
+    Observation,
+    PositionHistory,
+    SceneEdge,
+    SceneNode,
+    SessionStatus,
+    View,
+)
+from graph_store.records import (
+    AttributeInfo,
+    ChangeSetInfo,
+    HistoryEntry,
+    Neighbour,
+    ObjectInfo,
+    SceneNodeRecord,
+)
+from graph_store.vectors import as_vector, l2_distance_to
+
+PLACE_LAYER = 3
+ROOM_LAYER = 4
+
+
+def _object_info(row: MapObjectRow) -> ObjectInfo:
+    return ObjectInfo(
+        id=row.id,
+        map_id=row.map_id,
+        cluster_id=row.cluster_id,
+        semantic_label=row.semantic_label,
+        state=row.state,
+        position=(row.x, row.y, row.z),
+        view_count=row.view_count,
+        first_session_id=row.first_session_id,
+        last_seen_session_id=row.last_seen_session_id,
+    )
+
+
+def get_object(session: Session, *, object_id: uuid.UUID) -> ObjectInfo:
+    """One object as it stands now (raises NotFoundError)."""
+    row = session.get(MapObjectRow, object_id)
+    if row is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    return _object_info(row)
+
+
+def _sequence_as_of(
+    session: Session, map_id: uuid.UUID, as_of: datetime | None, as_of_session: uuid.UUID | None
+) -> int:
+    """The last applied sequence number of the map at a time, or at (and including) a session."""
+    if as_of_session is not None:
+        found = session.execute(
+            select(MappingSession.map_id, MappingSession.sequence, MappingSession.status).where(
+                MappingSession.id == as_of_session
+            )
+        ).one_or_none()
+        if found is None or found.map_id != map_id:
+            raise NotFoundError(f"session {as_of_session} is not a session of map {map_id}")
+        if found.status is not SessionStatus.APPLIED or found.sequence is None:
+            raise InvalidDataError(f"session {as_of_session} has not been applied; no state as of it exists")
+        return int(found.sequence)
+    sequence = session.scalars(
+        select(MappingSession.sequence)
+        .where(MappingSession.map_id == map_id, MappingSession.applied_at <= as_of)
+        .order_by(MappingSession.sequence.desc())
+        .limit(1)
+    ).first()
+    return int(sequence or 0)
+
+
+def list_objects(
+    session: Session,
+    *,
+    map_id: uuid.UUID,
+    semantic_label: str | None = None,
+    states: tuple[ObjectStateDb, ...] | None = None,
+    as_of: datetime | None = None,
+    as_of_session: uuid.UUID | None = None,
+    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+    limit: int | None = None,
+    offset: int = 0,
+) -> list[ObjectInfo]:
+    """Objects of a map, now or as of a time / an applied session, filtered by class, state and box region.
+
+    As of a past moment, each object is where its latest history entry at or before that moment put it, and
+    objects first seen later do not exist yet.
+    """
+    if as_of is None and as_of_session is None:
+        query: Select[Any] = select(MapObjectRow).where(MapObjectRow.map_id == map_id)
+        x, y, z, state = MapObjectRow.x, MapObjectRow.y, MapObjectRow.z, MapObjectRow.state
+        if semantic_label is not None:
+            query = query.where(MapObjectRow.semantic_label == semantic_label)
+        query = query.order_by(MapObjectRow.id)
+        if states:
+            query = query.where(state.in_(states))
+        if region is not None:
+            (x0, y0, z0), (x1, y1, z1) = region
+            query = query.where(x.between(x0, x1), y.between(y0, y1), z.between(z0, z1))
+        query = query.offset(offset).limit(limit)
+        return [_object_info(row) for row in session.scalars(query)]
+    sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
+    latest = (
+        select(PositionHistory)
+        .join(MapObjectRow, MapObjectRow.id == PositionHistory.object_id)
+        .where(MapObjectRow.map_id == map_id, PositionHistory.sequence <= sequence)
+        .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
+        .distinct(PositionHistory.object_id)
+        .subquery()
+    )
+    past = (
+        select(MapObjectRow, latest.c.state, latest.c.x, latest.c.y, latest.c.z, latest.c.session_id)
+        .join(latest, latest.c.object_id == MapObjectRow.id)
+        .order_by(MapObjectRow.id)
+    )
+    if semantic_label is not None:
+        past = past.where(MapObjectRow.semantic_label == semantic_label)
+    if states:
+        past = past.where(latest.c.state.in_(states))
+    if region is not None:
+        (x0, y0, z0), (x1, y1, z1) = region
+        past = past.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
+    past = past.offset(offset).limit(limit)
+    last_seen = _last_seen_as_of(session, map_id, sequence)
+    return [
+        ObjectInfo(
+            id=row.id,
+            map_id=row.map_id,
+            cluster_id=row.cluster_id,
+            semantic_label=row.semantic_label,
+            state=ObjectStateDb(state),
+            position=(px, py, pz),
+            view_count=row.view_count,
+            first_session_id=row.first_session_id,
+            last_seen_session_id=last_seen.get(row.id, row.first_session_id),
+        )
+        for row, state, px, py, pz, _ in session.execute(past).tuples()
+    ]
+
+
+def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict[uuid.UUID, uuid.UUID]:
+    rows = session.execute(
+        select(PositionHistory.object_id, PositionHistory.session_id)
+        .join(MapObjectRow, MapObjectRow.id == PositionHistory.object_id)
+        .where(
+            MapObjectRow.map_id == map_id,
+            PositionHistory.sequence <= sequence,
+            PositionHistory.state == ObjectStateDb.PRESENT,
+        )
+        .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
+        .distinct(PositionHistory.object_id)
+    ).tuples()
+    return dict(rows)
+
+
+def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
+    """Every applied session's verdict on one object, oldest first."""
+    if session.get(MapObjectRow, object_id) is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    rows = session.execute(
+        select(PositionHistory, Observation.symbol)
+        .outerjoin(Observation, Observation.id == PositionHistory.observation_id)
+        .where(PositionHistory.object_id == object_id)
+        .order_by(PositionHistory.sequence)
+    ).tuples()
+    return [
+        HistoryEntry(
+            session_id=h.session_id,
+            sequence=h.sequence,
+            state=h.state,
+            position=(h.x, h.y, h.z),
+            observation_symbol=symbol,
+            recorded_at=h.recorded_at,
+        )
+        for h, symbol in rows
+    ]
+
+
+def list_attributes(
+    session: Session, *, object_id: uuid.UUID | None = None, cluster_id: uuid.UUID | None = None
+) -> list[AttributeInfo]:
+    """Attributes of an object (its own) or of a cluster (shared by its members), oldest first."""
+    if (object_id is None) == (cluster_id is None):
+        raise InvalidDataError("list_attributes needs exactly one of object_id and cluster_id")
+    owner = Attribute.object_id == object_id if object_id is not None else Attribute.cluster_id == cluster_id
+    rows = session.scalars(select(Attribute).where(owner).order_by(Attribute.created_at, Attribute.id))
+    return [
+        AttributeInfo(
+            id=a.id,
+            key=a.key,
+            value=a.value,
+            vector=None if a.vector is None else as_vector(a.vector),
+            provenance=a.provenance,
+            source_session_id=a.source_session_id,
+            object_id=a.object_id,
+            cluster_id=a.cluster_id,
+            created_at=a.created_at,
+        )
+        for a in rows
+    ]
+
+
+def _use_filtered_hnsw(session: Session) -> None:
+    # Map and dimension filters would otherwise starve the HNSW scan of candidates (pgvector >= 0.8).
+    session.execute(text("SET LOCAL hnsw.iterative_scan = relaxed_order"))
+
+
+def _query_vector(vector: Any) -> np.ndarray[Any, np.dtype[np.float32]]:
+    query = as_vector(vector)
+    if query.size == 0 or not np.all(np.isfinite(query)):
+        raise InvalidDataError("query vector must be non-empty and finite")
+    return query
+
+
+def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
+    """The ``k`` objects of a map whose embedding is nearest (L2) to ``vector``, nearest first."""
+    query = _query_vector(vector)
+    distance, same_dim = l2_distance_to(MapObjectRow.embedding, MapObjectRow.embedding_dim, query)
+    _use_filtered_hnsw(session)
+    rows = session.execute(
+        select(MapObjectRow.id, distance.label("distance"))
+        .where(same_dim, MapObjectRow.map_id == map_id)
+        .order_by(distance)
+        .limit(k)
+    ).tuples()
+    return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows]
+
+
+def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
+    """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first."""
+    query = _query_vector(vector)
+    distance, same_dim = l2_distance_to(View.embedding, View.embedding_dim, query)
+    _use_filtered_hnsw(session)
+    rows = session.execute(
+        select(View.id, distance.label("distance"))
+        .join(Observation, Observation.id == View.observation_id)
+        .join(MappingSession, MappingSession.id == Observation.session_id)
+        .where(same_dim, MappingSession.map_id == map_id)
+        .order_by(distance)
+        .limit(k)
+    ).tuples()
+    return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
+
+
+def nearest_by_attribute(session: Session, *, map_id: uuid.UUID, key: str, vector: Any, k: int = 10) -> list[Neighbour]:
+    """Objects whose attribute ``key`` (e.g. a CLIP embedding) is nearest to ``vector``, nearest first."""
+    query = _query_vector(vector)
+    distance, same_dim = l2_distance_to(Attribute.vector, Attribute.vector_dim, query)
+    _use_filtered_hnsw(session)
+    rows = session.execute(
+        select(Attribute.object_id, distance.label("distance"))
+        .where(same_dim, Attribute.map_id == map_id, Attribute.key == key, Attribute.object_id.is_not(None))
+        .order_by(distance)
+        .limit(k)
+    ).tuples()
+    return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows if object_id is not None]
+
+
+def _change_set_info(row: ChangeSetRow) -> ChangeSetInfo:
+    return ChangeSetInfo(
+        id=row.id,
+        session_id=row.session_id,
+        map_id=row.map_id,
+        sequence=row.sequence,
+        visual_threshold=row.visual_threshold,
+        embedding_model_id=row.embedding_model_id,
+        matched_count=row.matched_count,
+        absent_count=row.absent_count,
+        new_count=row.new_count,
+        unobserved_count=row.unobserved_count,
+        total_travel_distance=row.total_travel_distance,
+        applied_at=row.applied_at,
+    )
+
+
+def get_change_set(session: Session, *, session_id: uuid.UUID) -> ChangeSetInfo:
+    """The applied change set of a session (raises NotFoundError when it has none)."""
+    row = session.scalars(select(ChangeSetRow).where(ChangeSetRow.session_id == session_id)).one_or_none()
+    if row is None:
+        raise NotFoundError(f"session {session_id} has no applied change set")
+    return _change_set_info(row)
+
+
+def list_change_sets(session: Session, *, map_id: uuid.UUID) -> list[ChangeSetInfo]:
+    """A map's applied change sets in their applied order."""
+    rows = session.scalars(select(ChangeSetRow).where(ChangeSetRow.map_id == map_id).order_by(ChangeSetRow.sequence))
+    return [_change_set_info(row) for row in rows]
+
+
+def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | None:
+    """The room (layer 4) the object was in when last seen, from that session's graph; None if it has none.
+
+    Hydra links an object to a room directly or through the place (layer 3) it sits on.
+    """
+    observation = session.execute(
+        select(Observation.session_id, Observation.symbol)
+        .join(PositionHistory, PositionHistory.observation_id == Observation.id)
+        .where(PositionHistory.object_id == object_id)
+        .order_by(PositionHistory.sequence.desc())
+        .limit(1)
+    ).one_or_none()
+    if observation is None:
+        if session.get(MapObjectRow, object_id) is None:
+            raise NotFoundError(f"object {object_id} does not exist")
+        return None
+    session_id, symbol = observation
+    nodes = {n.symbol: n for n in session.scalars(select(SceneNode).where(SceneNode.session_id == session_id))}
+    neighbours: dict[str, list[str]] = {}
+    for source, target in session.execute(
+        select(SceneEdge.source, SceneEdge.target).where(SceneEdge.session_id == session_id)
+    ).tuples():
+        neighbours.setdefault(source, []).append(target)
+        neighbours.setdefault(target, []).append(source)
+    frontier = [symbol]
+    for _ in range(2):  # object -> room, or object -> place -> room
+        candidates = sorted({n for s in frontier for n in neighbours.get(s, ()) if n in nodes})
+        rooms = [n for n in candidates if nodes[n].layer == ROOM_LAYER]
+        if rooms:
+            room = nodes[rooms[0]]
+            return SceneNodeRecord(
+                layer=room.layer,
+                symbol=room.symbol,
+                position=(room.x, room.y, room.z),
+                semantic_label=room.semantic_label,
+                attributes=dict(room.attributes),
+            )
+        frontier = [n for n in candidates if nodes[n].layer == PLACE_LAYER]
+    return None

@@ -1,0 +1,395 @@
+"""Repository functions for sessions and what they carry: frames, observations, views and the rest of the graph.
+
+Everything a robot sends is stored as it arrives, so a restart loses nothing of an open session.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterable, Mapping, Sequence
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy import delete, func, select
+from sqlalchemy.dialects.postgresql import insert
+from sqlalchemy.orm import Session
+
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
+from graph_store.maps import ensure_robot
+from graph_store.models import (
+    EmbeddingModel,
+    Frame,
+    Map,
+    MappingSession,
+    Observation,
+    Robot,
+    SceneEdge,
+    SceneNode,
+    SessionStatus,
+    View,
+)
+from graph_store.records import (
+    EdgeRecord,
+    FrameRecord,
+    ObservationRecord,
+    SceneNodeRecord,
+    SessionGraph,
+    SessionInfo,
+    ViewRecord,
+)
+from graph_store.vectors import as_vector
+
+
+def _session_info(row: MappingSession, robot: str) -> SessionInfo:
+    return SessionInfo(
+        id=row.id,
+        map_id=row.map_id,
+        robot=robot,
+        external_id=row.external_id,
+        status=row.status,
+        started_at=row.started_at,
+        ended_at=row.ended_at,
+        applied_at=row.applied_at,
+        sequence=row.sequence,
+        parameters=dict(row.parameters),
+        covered_region=row.covered_region,
+        error=row.error,
+    )
+
+
+def _get_row(session: Session, session_id: uuid.UUID) -> MappingSession:
+    row = session.get(MappingSession, session_id)
+    if row is None:
+        raise NotFoundError(f"session {session_id} does not exist")
+    return row
+
+
+def _require_open(row: MappingSession) -> None:
+    if row.status is not SessionStatus.OPEN:
+        raise ConflictError(f"session {row.id} is {row.status.value}, not open")
+
+
+def add_session(
+    session: Session,
+    *,
+    map_id: uuid.UUID,
+    robot: str,
+    external_id: str,
+    started_at: datetime | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    covered_region: list[Any] | None = None,
+) -> SessionInfo:
+    """Open a session of ``robot`` on a map; ``external_id`` is the robot's own name for it."""
+    if session.get(Map, map_id) is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+    robot_id = ensure_robot(session, name=robot)
+    duplicate = session.scalars(
+        select(MappingSession.id).where(
+            MappingSession.map_id == map_id,
+            MappingSession.robot_id == robot_id,
+            MappingSession.external_id == external_id,
+        )
+    ).first()
+    if duplicate is not None:
+        raise ConflictError(f"robot {robot!r} already has a session {external_id!r} on map {map_id}")
+    row = MappingSession(
+        map_id=map_id,
+        robot_id=robot_id,
+        external_id=external_id,
+        status=SessionStatus.OPEN,
+        parameters=dict(parameters or {}),
+        covered_region=covered_region,
+    )
+    if started_at is not None:
+        row.started_at = started_at
+    session.add(row)
+    session.flush()
+    session.refresh(row)
+    return _session_info(row, robot)
+
+
+def get_session(session: Session, *, session_id: uuid.UUID) -> SessionInfo:
+    """The session with this id (raises NotFoundError)."""
+    row = _get_row(session, session_id)
+    robot = session.scalars(select(Robot.name).where(Robot.id == row.robot_id)).one()
+    return _session_info(row, robot)
+
+
+def find_session(session: Session, *, map_id: uuid.UUID, robot: str, external_id: str) -> SessionInfo | None:
+    """The session a robot calls ``external_id`` on a map, or None."""
+    found = session.execute(
+        select(MappingSession, Robot.name)
+        .join(Robot, Robot.id == MappingSession.robot_id)
+        .where(
+            MappingSession.map_id == map_id,
+            Robot.name == robot,
+            MappingSession.external_id == external_id,
+        )
+    ).one_or_none()
+    return _session_info(found[0], found[1]) if found else None
+
+
+def list_sessions(session: Session, *, map_id: uuid.UUID, status: SessionStatus | None = None) -> list[SessionInfo]:
+    """Sessions of a map: applied ones in their applied order, then the others by start time."""
+    query = (
+        select(MappingSession, Robot.name)
+        .join(Robot, Robot.id == MappingSession.robot_id)
+        .where(MappingSession.map_id == map_id)
+        .order_by(MappingSession.sequence.asc().nulls_last(), MappingSession.started_at, MappingSession.id)
+    )
+    if status is not None:
+        query = query.where(MappingSession.status == status)
+    return [_session_info(row, robot) for row, robot in session.execute(query)]
+
+
+def mark_session_failed(session: Session, *, session_id: uuid.UUID, error: str) -> None:
+    """Record that a session could not be applied, and why."""
+    row = _get_row(session, session_id)
+    _require_open(row)
+    row.status = SessionStatus.FAILED
+    row.error = error
+    row.ended_at = func.now()
+    session.flush()
+
+
+def add_frames(session: Session, *, session_id: uuid.UUID, frames: Iterable[FrameRecord]) -> int:
+    """Store frames of an open session; a frame id already stored is skipped. Returns how many were new."""
+    row = _get_row(session, session_id)
+    _require_open(row)
+    values = [
+        {
+            "session_id": session_id,
+            "external_id": f.external_id,
+            "captured_at": f.captured_at,
+            "width": f.width,
+            "height": f.height,
+            "media_type": f.media_type,
+            "image": f.image,
+            "camera_pose": list(f.camera_pose) if f.camera_pose is not None else None,
+        }
+        for f in frames
+    ]
+    if not values:
+        return 0
+    # Robots resend after a lost acknowledgement: the same frame twice must be harmless.
+    result = session.execute(
+        insert(Frame).values(values).on_conflict_do_nothing(index_elements=["session_id", "external_id"])
+    )
+    return int(getattr(result, "rowcount", 0) or 0)
+
+
+def _map_dim(session: Session, map_id: uuid.UUID) -> int | None:
+    model_id = session.scalars(select(Map.embedding_model_id).where(Map.id == map_id)).one()
+    if model_id is None:
+        return None
+    return session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one()
+
+
+def _checked_vector(vector: Any, dim: int | None, what: str) -> np.ndarray[Any, np.dtype[np.float32]] | None:
+    if vector is None:
+        return None
+    array = as_vector(vector)
+    if dim is not None and array.shape[0] != dim:
+        raise InvalidDataError(f"{what} has dimension {array.shape[0]}, but the map's model has {dim}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidDataError(f"{what} contains NaN or infinite values")
+    return array
+
+
+def _checked_position(position: Sequence[float], what: str) -> tuple[float, float, float]:
+    if len(position) != 3 or not all(np.isfinite(position)):
+        raise InvalidDataError(f"{what} must be 3 finite numbers, got {list(position)}")
+    return (float(position[0]), float(position[1]), float(position[2]))
+
+
+def replace_observations(
+    session: Session, *, session_id: uuid.UUID, observations: Sequence[ObservationRecord]
+) -> dict[str, int]:
+    """Make ``observations`` the object layer of an open session (online robots resend it as it grows).
+
+    Observations no longer in the layer are deleted; the others are updated in place, keeping their ids, and
+    their views are replaced. Returns observation ids by symbol.
+    """
+    row = _get_row(session, session_id)
+    _require_open(row)
+    dim = _map_dim(session, row.map_id)
+    symbols = [o.symbol for o in observations]
+    if len(set(symbols)) != len(symbols):
+        raise InvalidDataError("observation symbols must be unique within a session")
+    frame_ids = dict(
+        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).tuples()
+    )
+    existing = {o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))}
+    for symbol, stale in existing.items():
+        if symbol not in set(symbols):
+            session.delete(stale)
+    ids: dict[str, int] = {}
+    for record in observations:
+        what = f"observation {record.symbol}"
+        embedding = _checked_vector(record.embedding, dim, f"{what} embedding")
+        obs = existing.get(record.symbol) or Observation(session_id=session_id, symbol=record.symbol)
+        obs.semantic_label = record.semantic_label
+        obs.x, obs.y, obs.z = _checked_position(record.position, f"{what} position")
+        obs.bbox_min = list(_checked_position(record.bbox_min, f"{what} bbox_min")) if record.bbox_min else None
+        obs.bbox_max = list(_checked_position(record.bbox_max, f"{what} bbox_max")) if record.bbox_max else None
+        obs.embedding = embedding
+        obs.embedding_dim = None if embedding is None else int(embedding.shape[0])
+        obs.view_count = record.view_count or len(record.views)
+        obs.attributes = dict(record.attributes)
+        session.add(obs)
+        session.flush()
+        session.execute(delete(View).where(View.observation_id == obs.id))
+        for view in record.views:
+            session.add(_view_row(obs.id, view, frame_ids, dim, what))
+        ids[record.symbol] = obs.id
+    session.flush()
+    return ids
+
+
+def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int], dim: int | None, what: str) -> View:
+    frame_id = frame_ids.get(view.frame_external_id)
+    if frame_id is None:
+        raise InvalidDataError(f"{what} has a view on frame {view.frame_external_id!r}, which was never sent")
+    embedding = _checked_vector(view.embedding, dim, f"{what} view embedding")
+    return View(
+        observation_id=observation_id,
+        frame_id=frame_id,
+        mask_box=list(view.mask_box),
+        mask=view.mask,
+        embedding=embedding,
+        embedding_dim=None if embedding is None else int(embedding.shape[0]),
+    )
+
+
+def replace_graph(
+    session: Session,
+    *,
+    session_id: uuid.UUID,
+    nodes: Sequence[SceneNodeRecord],
+    edges: Sequence[EdgeRecord],
+) -> None:
+    """Make ``nodes`` and ``edges`` the non-object layers and the edges of an open session's graph."""
+    row = _get_row(session, session_id)
+    _require_open(row)
+    session.execute(delete(SceneNode).where(SceneNode.session_id == session_id))
+    session.execute(delete(SceneEdge).where(SceneEdge.session_id == session_id))
+    for node in nodes:
+        x, y, z = _checked_position(node.position, f"node {node.symbol} position")
+        session.add(
+            SceneNode(
+                session_id=session_id,
+                layer=node.layer,
+                symbol=node.symbol,
+                semantic_label=node.semantic_label,
+                x=x,
+                y=y,
+                z=z,
+                attributes=dict(node.attributes),
+            )
+        )
+    seen: set[tuple[str, str]] = set()
+    for edge in edges:
+        # The graph is undirected: (a, b) and (b, a) are one edge.
+        key = (min(edge.source, edge.target), max(edge.source, edge.target))
+        if key in seen:
+            continue
+        seen.add(key)
+        session.add(
+            SceneEdge(
+                session_id=session_id,
+                source=edge.source,
+                target=edge.target,
+                weight=edge.weight,
+                attributes=dict(edge.attributes),
+            )
+        )
+    session.flush()
+
+
+def list_observations(session: Session, *, session_id: uuid.UUID, with_views: bool = False) -> list[ObservationRecord]:
+    """The object layer of a session, by symbol."""
+    _get_row(session, session_id)
+    rows = session.scalars(
+        select(Observation).where(Observation.session_id == session_id).order_by(Observation.symbol)
+    ).all()
+    views: dict[int, list[ViewRecord]] = {}
+    if with_views and rows:
+        query = (
+            select(View, Frame.external_id)
+            .join(Frame, Frame.id == View.frame_id)
+            .where(View.observation_id.in_([r.id for r in rows]))
+            .order_by(View.id)
+        )
+        for view, frame in session.execute(query).tuples():
+            x0, y0, x1, y1 = view.mask_box
+            views.setdefault(view.observation_id, []).append(
+                ViewRecord(
+                    frame_external_id=frame,
+                    mask_box=(x0, y0, x1, y1),
+                    mask=view.mask,
+                    embedding=None if view.embedding is None else as_vector(view.embedding),
+                )
+            )
+    return [
+        ObservationRecord(
+            symbol=r.symbol,
+            semantic_label=r.semantic_label,
+            position=(r.x, r.y, r.z),
+            bbox_min=_position_or_none(r.bbox_min),
+            bbox_max=_position_or_none(r.bbox_max),
+            embedding=None if r.embedding is None else as_vector(r.embedding),
+            view_count=r.view_count,
+            attributes=dict(r.attributes),
+            views=tuple(views.get(r.id, ())),
+            object_id=r.object_id,
+        )
+        for r in rows
+    ]
+
+
+def _position_or_none(values: list[float] | None) -> tuple[float, float, float] | None:
+    return None if values is None else (values[0], values[1], values[2])
+
+
+def get_session_graph(session: Session, *, session_id: uuid.UUID) -> SessionGraph:
+    """A session's whole scene graph as stored: objects, the other layers and the edges."""
+    observations = list_observations(session, session_id=session_id, with_views=True)
+    nodes = session.scalars(
+        select(SceneNode).where(SceneNode.session_id == session_id).order_by(SceneNode.layer, SceneNode.symbol)
+    ).all()
+    edges = session.scalars(select(SceneEdge).where(SceneEdge.session_id == session_id).order_by(SceneEdge.id)).all()
+    return SessionGraph(
+        observations=tuple(observations),
+        nodes=tuple(
+            SceneNodeRecord(
+                layer=n.layer,
+                symbol=n.symbol,
+                position=(n.x, n.y, n.z),
+                semantic_label=n.semantic_label,
+                attributes=dict(n.attributes),
+            )
+            for n in nodes
+        ),
+        edges=tuple(
+            EdgeRecord(source=e.source, target=e.target, weight=e.weight, attributes=dict(e.attributes)) for e in edges
+        ),
+    )
+
+
+def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
+    """One stored frame of a session (raises NotFoundError)."""
+    row = session.scalars(
+        select(Frame).where(Frame.session_id == session_id, Frame.external_id == external_id)
+    ).one_or_none()
+    if row is None:
+        raise NotFoundError(f"session {session_id} has no frame {external_id!r}")
+    return FrameRecord(
+        external_id=row.external_id,
+        width=row.width,
+        height=row.height,
+        media_type=row.media_type,
+        image=row.image,
+        captured_at=row.captured_at,
+        camera_pose=tuple(row.camera_pose) if row.camera_pose is not None else None,
+    )
