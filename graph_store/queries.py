@@ -165,7 +165,7 @@ def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict
         .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
         .distinct(PositionHistory.object_id)
     ).tuples()
-    return dict(rows)
+    return dict(rows.all())
 
 
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:

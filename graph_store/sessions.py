@@ -173,10 +173,13 @@ def add_frames(session: Session, *, session_id: uuid.UUID, frames: Iterable[Fram
     if not values:
         return 0
     # Robots resend after a lost acknowledgement: the same frame twice must be harmless.
-    result = session.execute(
-        insert(Frame).values(values).on_conflict_do_nothing(index_elements=["session_id", "external_id"])
-    )
-    return int(getattr(result, "rowcount", 0) or 0)
+    inserted = session.scalars(
+        insert(Frame)
+        .values(values)
+        .on_conflict_do_nothing(index_elements=["session_id", "external_id"])
+        .returning(Frame.id)
+    ).all()
+    return len(inserted)
 
 
 def _map_dim(session: Session, map_id: uuid.UUID) -> int | None:
@@ -218,7 +221,7 @@ def replace_observations(
     if len(set(symbols)) != len(symbols):
         raise InvalidDataError("observation symbols must be unique within a session")
     frame_ids = dict(
-        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).tuples()
+        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).tuples().all()
     )
     existing = {o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))}
     for symbol, stale in existing.items():

@@ -1,0 +1,36 @@
+"""``create_app(settings)``: the FastAPI application, with everything it needs built in its lifespan."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service import __version__, problems
+from service.api import health
+from service.resources import Resources
+from service.settings import Settings
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The API application; the database opens when the app starts and closes when it stops."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.resources = Resources.open(settings)
+        try:
+            yield
+        finally:
+            app.state.resources.close()
+
+    app = FastAPI(
+        title="REACT scene-graph service",
+        version=__version__,
+        summary="Persistent 3D scene graphs that stay true as objects move.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    problems.install(app)
+    app.include_router(health.router)
+    return app

@@ -1,0 +1,84 @@
+"""RFC 9457 problem details for every error the API returns.
+
+Store and matcher errors map to 404 / 409 / 422; anything unexpected is logged with its traceback and answered
+with a generic 500 that leaks nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException
+
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
+from matcher.errors import MatcherError
+
+logger = logging.getLogger(__name__)
+
+PROBLEM_JSON = "application/problem+json"
+
+
+def problem(status: int, detail: str, *, title: str | None = None, **extra: Any) -> JSONResponse:
+    """A problem-details response."""
+    body = {
+        "type": "about:blank",
+        "title": title or HTTPStatus(status).phrase,
+        "status": status,
+        "detail": detail,
+        **extra,
+    }
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_JSON)
+
+
+_STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
+    (NotFoundError, 404),
+    (ConflictError, 409),
+    (InvalidDataError, 422),
+    (MatcherError, 422),
+)
+
+
+async def _known_error(request: Request, exc: Exception) -> JSONResponse:
+    for kind, status in _STATUS_OF:
+        if isinstance(exc, kind):
+            return problem(status, str(exc))
+    return await _unexpected_error(request, exc)
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = [
+        {"field": ".".join(str(p) for p in e.get("loc", ())), "message": e.get("msg", ""), "input": _safe(e)}
+        for e in exc.errors()
+    ]
+    first = errors[0] if errors else {"field": "?", "message": "invalid"}
+    return problem(422, f"{first['field']}: {first['message']}", errors=errors)
+
+
+def _safe(error: Any) -> Any:
+    value = error.get("input")
+    return value if isinstance(value, str | int | float | bool) or value is None else repr(value)[:200]
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, HTTPException)
+    return problem(exc.status_code, str(exc.detail))
+
+
+async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
+    logger.exception("unexpected error on %s %s", request.method, request.url.path, exc_info=exc)
+    return problem(500, "the service hit an unexpected error; it has been logged")
+
+
+def install(app: FastAPI) -> None:
+    """Route every error through problem details."""
+    app.add_exception_handler(StoreError, _known_error)
+    app.add_exception_handler(MatcherError, _known_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(HTTPException, _http_error)
+    app.add_exception_handler(Exception, _unexpected_error)

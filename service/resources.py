@@ -1,0 +1,47 @@
+"""The service's long-lived resources, built once in the app's lifespan and kept on ``app.state``."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store import database
+from graph_store.embedded import EmbeddedPostgres
+from service.settings import Settings
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class Resources:
+    """Database engine and session factory, plus the embedded server when the service runs one."""
+
+    engine: Engine
+    sessions: sessionmaker[Session]
+    embedded: EmbeddedPostgres | None
+
+    @classmethod
+    def open(cls, settings: Settings) -> Resources:
+        """Connect to the configured database (starting the embedded one if none is) and migrate it."""
+        embedded = None
+        url = settings.database.url
+        if url is None:
+            embedded = EmbeddedPostgres(settings.state_dir.resolve()).start()
+            url = embedded.url
+        try:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=settings.database.pool_size)
+        except Exception:
+            if embedded is not None:
+                embedded.stop()
+            raise
+        return cls(engine=engine, sessions=database.make_sessionmaker(engine), embedded=embedded)
+
+    def close(self) -> None:
+        """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""
+        self.engine.dispose()
+        if self.embedded is not None:
+            self.embedded.stop()
