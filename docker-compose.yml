@@ -1,0 +1,43 @@
+# Multi-machine deployment sketch (DESIGN.md §10): a pgvector-enabled Postgres, a zenoh router, the service.
+# Several service replicas may point at the same database: matching of one map is serialised by a row lock.
+# Not runnable on the development machines (no Docker engine there); `docker compose config` validates it.
+services:
+  db:
+    image: pgvector/pgvector:pg17
+    environment:
+      POSTGRES_USER: react
+      POSTGRES_PASSWORD: ${REACT_DB_PASSWORD:-change-me}
+      POSTGRES_DB: react_sg
+    volumes:
+      - pgdata:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U react -d react_sg"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+
+  zenoh:
+    image: eclipse/zenoh:1.0.0
+    command: ["--listen", "tcp/0.0.0.0:7447"]
+    ports:
+      - "7447:7447"
+
+  service:
+    build: .
+    depends_on:
+      db:
+        condition: service_healthy
+      zenoh:
+        condition: service_started
+    environment:
+      REACT_DATABASE__URL: postgresql://react:${REACT_DB_PASSWORD:-change-me}@db:5432/react_sg
+    ports:
+      - "8000:8000"
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health')"]
+      interval: 10s
+      timeout: 5s
+      retries: 10
+
+volumes:
+  pgdata:
