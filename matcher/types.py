@@ -7,11 +7,15 @@ its stable identity across sessions (a UUID string chosen by whoever stores it),
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
+from numbers import Real
 
 import numpy as np
 from numpy.typing import NDArray
+
+from matcher.errors import InvalidInputError
 
 FloatArray = NDArray[np.float64]
 
@@ -96,6 +100,64 @@ class MapState:
 
 
 @dataclass(frozen=True)
+class CoveredRegion:
+    """The part of the map a session could have seen; objects outside it become *unobserved*, not absent.
+
+    A point is covered when it lies inside any of ``boxes`` (closed, axis-aligned) or within ``radius`` of any
+    point of ``trajectory`` (shape (k, 3), the robot's path). ``planar`` makes both tests ignore z, which is
+    what a floor-plan region usually means.
+    """
+
+    boxes: tuple[BoundingBox, ...] = ()
+    trajectory: FloatArray | None = None
+    radius: float = 0.0
+    planar: bool = False
+
+    def contains(self, points: FloatArray) -> NDArray[np.bool_]:
+        """Which of ``points`` (shape (n, 3)) are covered; returns shape (n,)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        axes = 2 if self.planar else 3
+        inside = np.zeros(pts.shape[0], dtype=bool)
+        for box in self.boxes:
+            lo = np.asarray(box.min, dtype=np.float64)[:axes]
+            hi = np.asarray(box.max, dtype=np.float64)[:axes]
+            inside |= np.all((pts[:, :axes] >= lo) & (pts[:, :axes] <= hi), axis=1)
+        if self.trajectory is not None and len(self.trajectory) > 0 and self.radius > 0:
+            # Imported here so that building a region stays cheap; cdist is only needed for the test.
+            from scipy.spatial.distance import cdist
+
+            path = np.asarray(self.trajectory, dtype=np.float64).reshape(-1, 3)
+            near = cdist(pts[:, :axes], path[:, :axes]).min(axis=1) <= self.radius
+            inside |= near
+        return inside
+
+
+@dataclass(frozen=True)
+class MatchParameters:
+    """Tunable parameters of one matching run; recorded with the change set so a decision can be audited.
+
+    ``visual_threshold`` is γ, the largest visual difference ``V = ||f_k - f_l||`` for two clusters (or, in the
+    greedy baseline, two nodes) to count as the same kind of object. It depends on the embedding model: the
+    paper used 1.0-2.5. ``max_travel_distance`` (metres) forbids any match that would have the object travel
+    farther. ``planar`` measures Euclidean travel in the xy plane only (useful when z is noisy).
+    """
+
+    visual_threshold: float = 1.0
+    max_travel_distance: float | None = None
+    planar: bool = False
+
+    def __post_init__(self) -> None:
+        # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
+        # can trust them.
+        gamma = self.visual_threshold
+        if not isinstance(gamma, Real) or not math.isfinite(gamma) or gamma < 0:
+            raise InvalidInputError(f"visual_threshold must be a finite number >= 0, got {gamma!r}")
+        gate = self.max_travel_distance
+        if gate is not None and (not isinstance(gate, Real) or math.isnan(gate) or gate <= 0):
+            raise InvalidInputError(f"max_travel_distance must be a number > 0 or None, got {gate!r}")
+
+
+@dataclass(frozen=True)
 class Match:
     """An observation recognised as an existing object (it may have moved)."""
 
@@ -150,6 +212,11 @@ class ChangeSet:
 
     ``cluster_merges`` lists ``(absorbed_cluster_id, into_cluster_id)`` pairs of map clusters that the session
     showed to be the same kind of object.
+
+    ``absent`` and ``unobserved`` list state *changes* only: an object already absent that is still not seen
+    is not listed again, and an object outside the covered region goes from present to unobserved (an absent
+    or unobserved object outside it keeps its state). ``matched`` and ``new`` together hold every observation
+    of the session exactly once. ``max_travel_distance`` is the gate the run used (None: no gate).
     """
 
     matched: tuple[Match, ...]
@@ -160,6 +227,7 @@ class ChangeSet:
     visual_threshold: float
     cluster_merges: tuple[tuple[str, str], ...] = ()
     decisions: tuple[Decision, ...] = field(default=())
+    max_travel_distance: float | None = None
 
     @property
     def total_travel_distance(self) -> float:

@@ -1,0 +1,359 @@
+"""Match one session against the current map: REACT's cluster matching and travel-distance assignment.
+
+The steps, for each semantic class:
+
+1. Cluster the session's observations (``matcher.clustering``).
+2. Match session clusters to map clusters one-to-one by visual difference ``V = ||f_k - f_l||``: only pairs
+   with ``V <= γ`` qualify; among them as many pairs as possible, then the least total V (linear sum
+   assignment). A map cluster left over that is within γ of both a matched session cluster and that
+   cluster's map partner is merged into the partner (``cluster_merges``): the session showed that the map
+   had split one kind of object in two, and its objects become candidates too.
+3. Inside each matched pair, assign observations to the pair's objects (present, absent and unobserved alike,
+   so a returning object gets its identity back) by minimum total travel distance, as many as the
+   ``max_travel_distance`` gate allows.
+4. Class only: observations without an embedding, and objects whose cluster has none, cannot be compared by
+   looks; they are assigned among the remaining observations and objects of their class by travel distance.
+5. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
+   its shared attributes), else a new cluster. Objects left over are absent, or unobserved when a covered
+   region is given and they lie outside it.
+
+Inputs are sorted by id before anything else, and every tie is broken by that order, so shuffling the input
+never changes the change set.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+from matcher.assignment import assign_pairs
+from matcher.clustering import IndexCluster, cluster_prepared
+from matcher.travel import EuclideanTravel, TravelMetric
+from matcher.types import (
+    ChangeSet,
+    ClusterUpdate,
+    CoveredRegion,
+    Decision,
+    DecisionKind,
+    FloatArray,
+    MapState,
+    Match,
+    MatchParameters,
+    NewObject,
+    ObjectState,
+    Observation,
+)
+from matcher.validation import IntArray, PreparedMap, PreparedObservations, prepare_map, prepare_observations
+
+
+def match_session(
+    observations: Sequence[Observation],
+    map_state: MapState,
+    params: MatchParameters | None = None,
+    *,
+    covered_region: CoveredRegion | None = None,
+    travel: TravelMetric | None = None,
+) -> ChangeSet:
+    """Match one session's observations against the current map with REACT; returns the change set.
+
+    ``params`` defaults to ``MatchParameters()``. ``covered_region`` marks objects outside it unobserved
+    instead of absent. ``travel`` measures D (default: Euclidean, xy only when ``params.planar``); pass a
+    ``PlacesGraph`` for shortest paths through the session's places layer. An empty map makes every
+    observation new; an empty session changes every present object in the covered region to absent.
+    """
+    params = params or MatchParameters()
+    prepared = prepare_observations(observations)
+    prepared_map = prepare_map(map_state, dim=prepared.dim, dim_source=prepared.dim_source)
+    metric = travel if travel is not None else EuclideanTravel(planar=params.planar)
+    run = _Run(prepared, prepared_map, params, metric)
+    groups = cluster_prepared(prepared, params.visual_threshold)
+    run.match_clusters(groups)
+    run.assign_within_clusters(groups)
+    run.assign_by_class()
+    return run.change_set(groups, covered_region)
+
+
+@dataclass
+class _Run:
+    """Working state of one ``match_session`` call; indices refer to the prepared (sorted) inputs."""
+
+    obs: PreparedObservations
+    map: PreparedMap
+    params: MatchParameters
+    travel: TravelMetric
+    # Per observation: the object it matched (-1: none), the travel distance, how it was decided.
+    matched_object: IntArray = field(init=False)
+    travel_distance: FloatArray = field(init=False)
+    by_class_only: np.ndarray = field(init=False)
+    # Per object: taken by some observation.
+    taken: np.ndarray = field(init=False)
+    # Session cluster index -> (map cluster index, V).
+    partner: dict[int, tuple[int, float]] = field(default_factory=dict)
+    # Map cluster index -> the map cluster it is merged into.
+    merged_into: dict[int, int] = field(default_factory=dict)
+    objects_of_cluster: list[list[int]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.obs.observations)
+        self.matched_object = np.full(n, -1, dtype=np.intp)
+        self.travel_distance = np.full(n, np.nan)
+        self.by_class_only = np.zeros(n, dtype=bool)
+        self.taken = np.zeros(len(self.map.objects), dtype=bool)
+        self.objects_of_cluster = [[] for _ in self.map.clusters]
+        for i, c in enumerate(self.map.object_cluster.tolist()):
+            self.objects_of_cluster[c].append(i)
+
+    def _gate(self, distances: FloatArray) -> np.ndarray:
+        """Which pairs the maximum travel distance allows (all finite ones without a gate)."""
+        gate = self.params.max_travel_distance
+        allowed: np.ndarray = np.isfinite(distances)
+        if gate is not None:
+            allowed &= distances <= gate
+        return allowed
+
+    def match_clusters(self, groups: Sequence[IndexCluster]) -> None:
+        """Step 2: session clusters to map clusters of the same class by V <= γ, one-to-one; then merges."""
+        gamma = self.params.visual_threshold
+        by_class: dict[str, list[int]] = {}
+        for g, group in enumerate(groups):
+            by_class.setdefault(group.semantic_label, []).append(g)
+        for label, members in by_class.items():
+            map_clusters = self.map.clusters_by_class.get(label, [])
+            visual = [c for c in map_clusters if self.map.cluster_row[c] >= 0]
+            plain = [c for c in map_clusters if self.map.cluster_row[c] < 0]
+            looked = [g for g in members if groups[g].embedding is not None]
+            for g in members:
+                # A class-only session cluster shares nothing visual; its new members join the class's
+                # image-less map cluster, if there is one, so plain sessions do not multiply clusters.
+                if groups[g].embedding is None and plain:
+                    self.partner[g] = (plain[0], float("nan"))
+            if not looked or not visual:
+                continue
+            session_emb = np.stack([groups[g].embedding for g in looked])  # type: ignore[misc]
+            map_emb = self.map.cluster_embeddings[self.map.cluster_row[visual]]
+            v = cdist(session_emb, map_emb)
+            rows, cols = assign_pairs(v, v <= gamma)
+            for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+                self.partner[looked[r]] = (visual[c], float(v[r, c]))
+            matched_cols = set(cols.tolist())
+            col_of_row = dict(zip(rows.tolist(), cols.tolist(), strict=True))
+            if len(matched_cols) == len(visual) or not col_of_row:
+                continue
+            between = cdist(map_emb, map_emb)
+            for c in range(len(visual)):
+                if c in matched_cols:
+                    continue
+                best: tuple[float, int] | None = None
+                for r, partner_col in col_of_row.items():
+                    if v[r, c] <= gamma and between[partner_col, c] <= gamma:
+                        best = min(best, (float(v[r, c]), r)) if best else (float(v[r, c]), r)
+                if best is not None:
+                    self.merged_into[visual[c]] = visual[col_of_row[best[1]]]
+
+    def assign_within_clusters(self, groups: Sequence[IndexCluster]) -> None:
+        """Step 3: inside each matched cluster pair, minimum total travel distance."""
+        absorbed: dict[int, list[int]] = {}
+        for source, target in self.merged_into.items():
+            absorbed.setdefault(target, []).append(source)
+        for g, (c, _) in self.partner.items():
+            if groups[g].embedding is None:
+                continue
+            rows = np.asarray(groups[g].members, dtype=np.intp)
+            cols_list = list(self.objects_of_cluster[c])
+            for extra in sorted(absorbed.get(c, [])):
+                cols_list.extend(self.objects_of_cluster[extra])
+            if not cols_list:
+                continue
+            cols = np.asarray(sorted(cols_list), dtype=np.intp)
+            self._assign(rows, cols, class_only=False)
+
+    def assign_by_class(self) -> None:
+        """Step 4: what cannot be compared by looks is assigned by class and travel distance alone."""
+        for label, indices in self.obs.by_class.items():
+            objects = self.map.objects_by_class.get(label, [])
+            if not objects:
+                continue
+            rows = np.asarray([k for k in indices if self.matched_object[k] < 0], dtype=np.intp)
+            cols = np.asarray([i for i in objects if not self.taken[i]], dtype=np.intp)
+            if rows.size == 0 or cols.size == 0:
+                continue
+            row_plain = self.obs.embedding_row[rows] < 0
+            col_plain = self.map.cluster_row[self.map.object_cluster[cols]] < 0
+            if not row_plain.any() and not col_plain.any():
+                continue
+            self._assign(rows, cols, class_only=True, allowed=row_plain[:, None] | col_plain[None, :])
+
+    def _assign(
+        self, rows: IntArray, cols: IntArray, *, class_only: bool, allowed: np.ndarray | None = None
+    ) -> None:
+        distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
+        ok = self._gate(distances)
+        if allowed is not None:
+            ok &= allowed
+        r, c = assign_pairs(distances, ok)
+        k, i = rows[r], cols[c]
+        self.matched_object[k] = i
+        self.travel_distance[k] = distances[r, c]
+        self.by_class_only[k] = class_only
+        self.taken[i] = True
+
+    def _final_cluster(self, c: int) -> int:
+        return self.merged_into.get(c, c)
+
+    def change_set(self, groups: Sequence[IndexCluster], covered_region: CoveredRegion | None) -> ChangeSet:
+        """Step 5: leftovers, cluster updates and the audited decisions."""
+        gamma = self.params.visual_threshold
+        observations = self.obs.observations
+        objects = self.map.objects
+        clusters = self.map.clusters
+        group_of = np.empty(len(observations), dtype=np.intp)
+        for g, group in enumerate(groups):
+            group_of[list(group.members)] = g
+
+        new_keys: dict[int, str] = {}
+        for g in range(len(groups)):
+            if g not in self.partner:
+                new_keys[g] = f"new:{len(new_keys)}"
+
+        # Final cluster key of every observation, and the V that put it there.
+        members_of: dict[str, list[int]] = {}
+        visual_of_key: dict[str, float | None] = {}
+        matched: list[Match] = []
+        new: list[NewObject] = []
+        decisions: list[Decision] = []
+        for k, observation in enumerate(observations):
+            g = int(group_of[k])
+            partner = self.partner.get(g)
+            v = partner[1] if partner is not None and groups[g].embedding is not None else None
+            i = int(self.matched_object[k])
+            if i >= 0:
+                key = clusters[self._final_cluster(int(self.map.object_cluster[i]))].id
+                distance = float(self.travel_distance[k])
+                visual = None if self.by_class_only[k] else v
+                matched.append(Match(observation.id, objects[i].id, distance, visual))
+                reason = (
+                    "class and travel distance only (no embedding to compare)"
+                    if self.by_class_only[k]
+                    else f"minimum total travel distance inside map cluster {key} (V <= γ={gamma:g})"
+                )
+                decisions.append(
+                    Decision(DecisionKind.MATCHED, observation.id, objects[i].id, visual, distance, distance, reason)
+                )
+            else:
+                if partner is not None:
+                    key = clusters[self._final_cluster(partner[0])].id
+                    reason = f"no free object of map cluster {key} within reach; joins it"
+                else:
+                    key = new_keys[g]
+                    reason = f"no map cluster of class {observation.semantic_label!r} within γ={gamma:g}"
+                    v = None
+                new.append(NewObject(observation.id, key))
+                decisions.append(Decision(DecisionKind.NEW, observation.id, None, v, None, None, reason))
+            members_of.setdefault(key, []).append(k)
+            if partner is not None and groups[g].embedding is not None and not self.by_class_only[k]:
+                visual_of_key.setdefault(key, partner[1])
+
+        # Merge targets get an update even without members: the absorbed cluster's embedding folds into them.
+        for target in set(self.merged_into.values()):
+            members_of.setdefault(clusters[target].id, [])
+        updates = self._cluster_updates(groups, members_of, visual_of_key, new_keys)
+
+        absent, unobserved = self._leftover_objects(covered_region, decisions)
+        merges = tuple(sorted((clusters[a].id, clusters[b].id) for a, b in self.merged_into.items()))
+        return ChangeSet(
+            matched=tuple(matched),
+            absent=absent,
+            new=tuple(new),
+            unobserved=unobserved,
+            clusters=updates,
+            visual_threshold=float(gamma),
+            cluster_merges=merges,
+            decisions=tuple(decisions),
+            max_travel_distance=self.params.max_travel_distance,
+        )
+
+    def _cluster_updates(
+        self,
+        groups: Sequence[IndexCluster],
+        members_of: dict[str, list[int]],
+        visual_of_key: dict[str, float | None],
+        new_keys: dict[int, str],
+    ) -> tuple[ClusterUpdate, ...]:
+        """One update per cluster that received observations (or absorbed another cluster)."""
+        cluster_index = {c.id: k for k, c in enumerate(self.map.clusters)}
+        absorbed: dict[int, list[int]] = {}
+        for source, target in self.merged_into.items():
+            absorbed.setdefault(target, []).append(source)
+        label_of_new = {key: groups[g].semantic_label for g, key in new_keys.items()}
+        updates: list[ClusterUpdate] = []
+        for key in sorted(members_of):
+            members = members_of[key]
+            vectors: list[FloatArray] = []
+            weights: list[float] = []
+            view_count = 0
+            if key in cluster_index:
+                c = cluster_index[key]
+                label = self.map.clusters[c].semantic_label
+                for part in [c, *sorted(absorbed.get(c, []))]:
+                    cluster = self.map.clusters[part]
+                    view_count += cluster.view_count
+                    if self.map.cluster_row[part] >= 0:
+                        vectors.append(self.map.cluster_embeddings[self.map.cluster_row[part]])
+                        weights.append(float(cluster.view_count))
+                map_cluster_id: str | None = key
+            else:
+                label = label_of_new[key]
+                map_cluster_id = None
+            for k in members:
+                count = int(self.obs.view_counts[k])
+                view_count += count
+                row = self.obs.embedding_row[k]
+                if row >= 0:
+                    vectors.append(self.obs.embeddings[row])
+                    weights.append(float(count))
+            embedding = None
+            if vectors:
+                w = np.asarray(weights)
+                embedding = (w @ np.stack(vectors)) / w.sum()
+            updates.append(
+                ClusterUpdate(
+                    key=key,
+                    map_cluster_id=map_cluster_id,
+                    semantic_label=label,
+                    observation_ids=tuple(self.obs.observations[k].id for k in members),
+                    embedding=embedding,
+                    view_count=view_count,
+                    visual_distance=visual_of_key.get(key),
+                )
+            )
+        return tuple(updates)
+
+    def _leftover_objects(
+        self, covered_region: CoveredRegion | None, decisions: list[Decision]
+    ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Objects no observation took: absent inside the covered region, unobserved outside it."""
+        free = np.flatnonzero(~self.taken)
+        if covered_region is None:
+            inside = np.ones(free.size, dtype=bool)
+        else:
+            inside = covered_region.contains(self.map.positions[free])
+        absent: list[str] = []
+        unobserved: list[str] = []
+        for i, seen_possible in zip(free.tolist(), inside.tolist(), strict=True):
+            obj = self.map.objects[i]
+            # Only changes are reported: an absent object stays absent, an unseen one outside the region
+            # keeps whatever state it had.
+            if seen_possible and obj.state != ObjectState.ABSENT:
+                absent.append(obj.id)
+                decisions.append(
+                    Decision(DecisionKind.ABSENT, None, obj.id, reason="no observation matched it")
+                )
+            elif not seen_possible and obj.state == ObjectState.PRESENT:
+                unobserved.append(obj.id)
+                decisions.append(
+                    Decision(DecisionKind.UNOBSERVED, None, obj.id, reason="outside the session's covered region")
+                )
+        return tuple(absent), tuple(unobserved)

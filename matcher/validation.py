@@ -1,0 +1,216 @@
+"""Input checks and canonical ordering shared by clustering, matching and the greedy baseline.
+
+Everything the matcher is given passes through here once: shapes, finiteness, one embedding dimension, unique
+ids. Errors name the offending field the way a caller wrote it (``observations[3].embedding``), with the id.
+The prepared forms sort observations, objects and clusters by id, which is what makes every later step
+independent of input order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from matcher.errors import InvalidInputError
+from matcher.types import FloatArray, MapCluster, MapObject, MapState, Observation
+
+IntArray = NDArray[np.intp]
+
+
+@dataclass(frozen=True)
+class PreparedObservations:
+    """One session's observations, validated and sorted by id.
+
+    ``positions`` (n, 3); ``embeddings`` (e, d) stacks the e observations that have one, and
+    ``embedding_row`` (n,) points into it (-1: no embedding). ``by_class`` maps each class (sorted) to its
+    observation indices (ascending). ``dim`` is d, or None when no observation has an embedding.
+    """
+
+    observations: tuple[Observation, ...]
+    positions: FloatArray
+    embeddings: FloatArray
+    embedding_row: IntArray
+    view_counts: NDArray[np.int64]
+    by_class: dict[str, list[int]]
+    dim: int | None
+    dim_source: str = ""
+
+
+@dataclass(frozen=True)
+class PreparedMap:
+    """The map state, validated and sorted by id.
+
+    ``positions`` (m, 3) of the objects; ``object_cluster`` (m,) indexes ``clusters``; ``cluster_embeddings``
+    (c, d) stacks the clusters that have one and ``cluster_row`` (len(clusters),) points into it (-1: none).
+    ``objects_by_class`` maps each class to its object indices (ascending).
+    """
+
+    objects: tuple[MapObject, ...]
+    clusters: tuple[MapCluster, ...]
+    positions: FloatArray
+    object_cluster: IntArray
+    cluster_embeddings: FloatArray
+    cluster_row: IntArray
+    objects_by_class: dict[str, list[int]]
+    clusters_by_class: dict[str, list[int]]
+    dim: int | None
+
+
+def _vector(value: object, field: str, ident: str, length: int | None) -> FloatArray:
+    """``value`` as a finite float vector of the given length (any length when None)."""
+    try:
+        vec = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{field} (id {ident!r}) is not numeric: {exc}") from None
+    if vec.ndim != 1 or (length is not None and vec.shape[0] != length) or vec.shape[0] == 0:
+        want = f"({length},)" if length is not None else "(d,) with d >= 1"
+        raise InvalidInputError(f"{field} (id {ident!r}) must have shape {want}, got {vec.shape}")
+    if not np.all(np.isfinite(vec)):
+        raise InvalidInputError(f"{field} (id {ident!r}) contains NaN or inf: {vec.tolist()[:6]}")
+    return vec
+
+
+def _view_count(value: object, field: str, ident: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise InvalidInputError(f"{field} (id {ident!r}) must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _check_dim(vec: FloatArray, field: str, ident: str, dim: int | None, source: str) -> int:
+    if dim is not None and vec.shape[0] != dim:
+        raise InvalidInputError(
+            f"{field} (id {ident!r}) has dimension {vec.shape[0]}, expected {dim} like {source}"
+        )
+    return int(vec.shape[0])
+
+
+def prepare_observations(observations: Sequence[Observation]) -> PreparedObservations:
+    """Validate one session's observations and sort them by id."""
+    seen: dict[str, int] = {}
+    positions: list[FloatArray] = []
+    vectors: list[FloatArray | None] = []
+    dim: int | None = None
+    dim_source = ""
+    for k, obs in enumerate(observations):
+        if not isinstance(obs, Observation):
+            raise InvalidInputError(f"observations[{k}] must be an Observation, got {type(obs).__name__}")
+        if not isinstance(obs.id, str) or not obs.id:
+            raise InvalidInputError(f"observations[{k}].id must be a non-empty string, got {obs.id!r}")
+        if obs.id in seen:
+            raise InvalidInputError(f"observations[{k}].id {obs.id!r} repeats observations[{seen[obs.id]}]")
+        seen[obs.id] = k
+        if not isinstance(obs.semantic_label, str) or not obs.semantic_label:
+            raise InvalidInputError(
+                f"observations[{k}].semantic_label (id {obs.id!r}) must be a non-empty string, "
+                f"got {obs.semantic_label!r}"
+            )
+        positions.append(_vector(obs.position, f"observations[{k}].position", obs.id, 3))
+        _view_count(obs.view_count, f"observations[{k}].view_count", obs.id)
+        if obs.embedding is None:
+            vectors.append(None)
+            continue
+        field = f"observations[{k}].embedding"
+        vec = _vector(obs.embedding, field, obs.id, None)
+        dim = _check_dim(vec, field, obs.id, dim, dim_source)
+        dim_source = dim_source or field
+        vectors.append(vec)
+
+    order = sorted(range(len(observations)), key=lambda k: observations[k].id)
+    ordered = tuple(observations[k] for k in order)
+    embedding_row = np.full(len(order), -1, dtype=np.intp)
+    stacked: list[FloatArray] = []
+    by_class: dict[str, list[int]] = {}
+    for new_index, k in enumerate(order):
+        maybe = vectors[k]
+        if maybe is not None:
+            embedding_row[new_index] = len(stacked)
+            stacked.append(maybe)
+        by_class.setdefault(ordered[new_index].semantic_label, []).append(new_index)
+    return PreparedObservations(
+        observations=ordered,
+        positions=np.array([positions[k] for k in order], dtype=np.float64).reshape(-1, 3),
+        embeddings=np.array(stacked, dtype=np.float64).reshape(len(stacked), dim or 0),
+        embedding_row=embedding_row,
+        view_counts=np.array([ordered[i].view_count for i in range(len(order))], dtype=np.int64),
+        by_class=dict(sorted(by_class.items())),
+        dim=dim,
+        dim_source=dim_source,
+    )
+
+
+def prepare_map(map_state: MapState, *, dim: int | None = None, dim_source: str = "") -> PreparedMap:
+    """Validate the map state (against the session's embedding dimension when given) and sort it by id."""
+    if not isinstance(map_state, MapState):
+        raise InvalidInputError(f"map_state must be a MapState, got {type(map_state).__name__}")
+    cluster_index: dict[str, int] = {}
+    clusters = sorted(map_state.clusters, key=lambda c: c.id)
+    by_input = {id(c): k for k, c in enumerate(map_state.clusters)}
+    cluster_vectors: list[FloatArray | None] = []
+    for cluster in clusters:
+        k = by_input[id(cluster)]
+        if cluster.id in cluster_index:
+            raise InvalidInputError(f"map_state.clusters[{k}].id {cluster.id!r} is not unique")
+        cluster_index[cluster.id] = len(cluster_vectors)
+        _view_count(cluster.view_count, f"map_state.clusters[{k}].view_count", cluster.id)
+        if cluster.embedding is None:
+            cluster_vectors.append(None)
+            continue
+        field = f"map_state.clusters[{k}].embedding"
+        vec = _vector(cluster.embedding, field, cluster.id, None)
+        dim = _check_dim(vec, field, cluster.id, dim, dim_source)
+        dim_source = dim_source or field
+        cluster_vectors.append(vec)
+
+    objects = sorted(map_state.objects, key=lambda o: o.id)
+    obj_input = {id(o): k for k, o in enumerate(map_state.objects)}
+    seen: set[str] = set()
+    positions: list[FloatArray] = []
+    object_cluster = np.empty(len(objects), dtype=np.intp)
+    objects_by_class: dict[str, list[int]] = {}
+    for i, obj in enumerate(objects):
+        k = obj_input[id(obj)]
+        if obj.id in seen:
+            raise InvalidInputError(f"map_state.objects[{k}].id {obj.id!r} is not unique")
+        seen.add(obj.id)
+        if obj.cluster_id not in cluster_index:
+            raise InvalidInputError(
+                f"map_state.objects[{k}].cluster_id {obj.cluster_id!r} (id {obj.id!r}) names no cluster"
+            )
+        c = cluster_index[obj.cluster_id]
+        if clusters[c].semantic_label != obj.semantic_label:
+            raise InvalidInputError(
+                f"map_state.objects[{k}].semantic_label {obj.semantic_label!r} (id {obj.id!r}) differs from "
+                f"its cluster's {clusters[c].semantic_label!r}"
+            )
+        object_cluster[i] = c
+        positions.append(_vector(obj.position, f"map_state.objects[{k}].position", obj.id, 3))
+        _view_count(obj.view_count, f"map_state.objects[{k}].view_count", obj.id)
+        if obj.embedding is not None:
+            field = f"map_state.objects[{k}].embedding"
+            vec = _vector(obj.embedding, field, obj.id, None)
+            dim = _check_dim(vec, field, obj.id, dim, dim_source)
+            dim_source = dim_source or field
+        objects_by_class.setdefault(obj.semantic_label, []).append(i)
+
+    cluster_row = np.full(len(clusters), -1, dtype=np.intp)
+    stacked: list[FloatArray] = []
+    clusters_by_class: dict[str, list[int]] = {}
+    for c, maybe in enumerate(cluster_vectors):
+        if maybe is not None:
+            cluster_row[c] = len(stacked)
+            stacked.append(maybe)
+        clusters_by_class.setdefault(clusters[c].semantic_label, []).append(c)
+    return PreparedMap(
+        objects=tuple(objects),
+        clusters=tuple(clusters),
+        positions=np.array(positions, dtype=np.float64).reshape(-1, 3),
+        object_cluster=object_cluster,
+        cluster_embeddings=np.array(stacked, dtype=np.float64).reshape(len(stacked), dim or 0),
+        cluster_row=cluster_row,
+        objects_by_class=dict(sorted(objects_by_class.items())),
+        clusters_by_class=dict(sorted(clusters_by_class.items())),
+        dim=dim,
+    )
