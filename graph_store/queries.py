@@ -149,7 +149,7 @@ def list_objects(
             first_session_id=row.first_session_id,
             last_seen_session_id=last_seen.get(row.id, row.first_session_id),
         )
-        for row, state, px, py, pz, _ in session.execute(past).tuples()
+        for row, state, px, py, pz, _ in session.execute(past)
     ]
 
 
@@ -164,7 +164,7 @@ def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict
         )
         .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
         .distinct(PositionHistory.object_id)
-    ).tuples()
+    )
     return dict(rows.all())
 
 
@@ -177,7 +177,7 @@ def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[Histor
         .outerjoin(Observation, Observation.id == PositionHistory.observation_id)
         .where(PositionHistory.object_id == object_id)
         .order_by(PositionHistory.sequence)
-    ).tuples()
+    )
     return [
         HistoryEntry(
             session_id=h.session_id,
@@ -237,7 +237,7 @@ def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int 
         .where(same_dim, MapObjectRow.map_id == map_id)
         .order_by(distance)
         .limit(k)
-    ).tuples()
+    )
     return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows]
 
 
@@ -253,7 +253,7 @@ def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 
         .where(same_dim, MappingSession.map_id == map_id)
         .order_by(distance)
         .limit(k)
-    ).tuples()
+    )
     return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
 
 
@@ -267,7 +267,7 @@ def nearest_by_attribute(session: Session, *, map_id: uuid.UUID, key: str, vecto
         .where(same_dim, Attribute.map_id == map_id, Attribute.key == key, Attribute.object_id.is_not(None))
         .order_by(distance)
         .limit(k)
-    ).tuples()
+    )
     return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows if object_id is not None]
 
 
@@ -323,7 +323,7 @@ def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | No
     neighbours: dict[str, list[str]] = {}
     for source, target in session.execute(
         select(SceneEdge.source, SceneEdge.target).where(SceneEdge.session_id == session_id)
-    ).tuples():
+    ):
         neighbours.setdefault(source, []).append(target)
         neighbours.setdefault(target, []).append(source)
     frontier = [symbol]

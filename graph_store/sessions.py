@@ -221,7 +221,7 @@ def replace_observations(
     if len(set(symbols)) != len(symbols):
         raise InvalidDataError("observation symbols must be unique within a session")
     frame_ids = dict(
-        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).tuples().all()
+        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).all()
     )
     existing = {o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))}
     for symbol, stale in existing.items():
@@ -324,7 +324,7 @@ def list_observations(session: Session, *, session_id: uuid.UUID, with_views: bo
             .where(View.observation_id.in_([r.id for r in rows]))
             .order_by(View.id)
         )
-        for view, frame in session.execute(query).tuples():
+        for view, frame in session.execute(query):
             x0, y0, x1, y1 = view.mask_box
             views.setdefault(view.observation_id, []).append(
                 ViewRecord(
