@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import Select, select, text
+from sqlalchemy.dialects.postgresql import distinct_on
 from sqlalchemy.orm import Session
 
 from graph_store.errors import InvalidDataError, NotFoundError
@@ -120,7 +121,7 @@ def list_objects(
         .join(MapObjectRow, MapObjectRow.id == PositionHistory.object_id)
         .where(MapObjectRow.map_id == map_id, PositionHistory.sequence <= sequence)
         .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
-        .distinct(PositionHistory.object_id)
+        .ext(distinct_on(PositionHistory.object_id))
         .subquery()
     )
     past = (
@@ -163,7 +164,7 @@ def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict
             PositionHistory.state == ObjectStateDb.PRESENT,
         )
         .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
-        .distinct(PositionHistory.object_id)
+        .ext(distinct_on(PositionHistory.object_id))
     )
     return dict(rows.all())
 
