@@ -1,0 +1,281 @@
+"""Session dumps on disk, in the directory layout the paper's reference code reads.
+
+::
+
+    DIR/
+      session.json                        map, robot, session id, start time, covered region, format version
+      backend/dsg.json                    Spark-DSG graph JSON (objects, places, rooms, buildings, edges)
+      map_views/map_views.json            [{map_view_id, file, stamp, world_T_camera, intrinsics}]
+      map_views/000000.png ...            frames, lossless PNG
+      instance_views/instance_views.json  [{node_id, symbol, class_id, name, masks: [{map_view_id, file}]}]
+      instance_views/masks/*.png          one 8-bit PNG per view (0 background, 255 object)
+
+Every ``file`` is a POSIX path relative to DIR (the reference code stored absolute paths; relative ones keep
+a dump movable). The reader refuses absolute paths and paths that leave DIR, symlinks included, and names
+the file and field of anything malformed. Writing then reading gives back an equal session
+(:func:`clients.session.session_differences` is empty): PNG is lossless and JSON floats round-trip.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+from collections.abc import Mapping
+from datetime import datetime
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+from PIL import Image
+
+from clients.errors import InvalidSessionError, UnsafePathError
+from clients.session import (
+    CameraIntrinsics,
+    CoveredRegion,
+    Frame,
+    SessionData,
+    View,
+    decode_symbol,
+    encode_symbol,
+)
+from clients.spark_dsg import label_ids, session_from_spark_dsg, session_to_spark_dsg
+
+logger = logging.getLogger(__name__)
+
+DUMP_FORMAT = "react-sg-session-dump"
+SCHEMA_VERSION = 1
+SESSION_FILE = "session.json"
+GRAPH_FILE = "backend/dsg.json"
+MAP_VIEWS_FILE = "map_views/map_views.json"
+INSTANCE_VIEWS_FILE = "instance_views/instance_views.json"
+
+
+def _png_bytes(image: Image.Image) -> bytes:
+    buffer = io.BytesIO()
+    # compress_level 1: frames are small and dumps are written often in tests; size barely changes.
+    image.save(buffer, format="PNG", compress_level=1)
+    return buffer.getvalue()
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1, allow_nan=False), encoding="utf-8")
+
+
+def write_dump(session: SessionData, directory: str | Path) -> Path:
+    """Write ``session`` as a dump into ``directory`` (created if needed; files of the layout are replaced).
+
+    Returns the directory.
+    """
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    _write_json(
+        root / SESSION_FILE,
+        {
+            "format": DUMP_FORMAT,
+            "schema_version": SCHEMA_VERSION,
+            "map_name": session.map_name,
+            "robot": session.robot,
+            "session_id": session.session_id,
+            "started_at": session.started_at.isoformat(),
+            "covered_region": None if session.covered_region is None else session.covered_region.polygon.tolist(),
+        },
+    )
+    _write_json(root / GRAPH_FILE, session_to_spark_dsg(session))
+    map_views = []
+    (root / "map_views").mkdir(parents=True, exist_ok=True)
+    for frame in session.frames:
+        rel = f"map_views/{frame.id:06d}.png"
+        (root / rel).write_bytes(_png_bytes(Image.fromarray(frame.rgb, mode="RGB")))
+        k = frame.intrinsics
+        map_views.append(
+            {
+                "map_view_id": frame.id,
+                "file": rel,
+                "stamp": float(frame.stamp),
+                "world_T_camera": frame.world_T_camera.tolist(),
+                "intrinsics": {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+            }
+        )
+    _write_json(root / MAP_VIEWS_FILE, map_views)
+    ids = label_ids(session)
+    instance_views = []
+    (root / "instance_views" / "masks").mkdir(parents=True, exist_ok=True)
+    for obj in session.objects:
+        node_id = encode_symbol(obj.symbol)
+        masks = []
+        for view in obj.views:
+            rel = f"instance_views/masks/{node_id}_{view.frame_id:06d}.png"
+            pixels = view.mask.astype(np.uint8) * np.uint8(255)
+            (root / rel).write_bytes(_png_bytes(Image.fromarray(pixels, mode="L")))
+            masks.append({"map_view_id": view.frame_id, "file": rel})
+        instance_views.append(
+            {
+                "node_id": node_id,
+                "symbol": obj.symbol,
+                "class_id": ids[obj.semantic_label],
+                "name": obj.semantic_label,
+                "masks": masks,
+            }
+        )
+    _write_json(root / INSTANCE_VIEWS_FILE, instance_views)
+    logger.info(
+        "wrote dump of %s/%s to %s (%d frames, %d views)",
+        session.map_name,
+        session.session_id,
+        root,
+        len(session.frames),
+        session.view_count,
+    )
+    return root
+
+
+def _resolve(root: Path, rel: object, where: str) -> Path:
+    """``rel`` resolved inside ``root``; raises :class:`UnsafePathError` when it is absolute or escapes."""
+    if not isinstance(rel, str) or not rel:
+        raise InvalidSessionError(f"{where}: expected a relative file path, got {rel!r}")
+    posix = PurePosixPath(rel)
+    if posix.is_absolute() or Path(rel).is_absolute() or "\\" in rel or ".." in posix.parts:
+        raise UnsafePathError(f"{where}: path {rel!r} must be relative to the dump and stay inside it")
+    resolved = (root / posix).resolve()
+    if not resolved.is_relative_to(root):
+        raise UnsafePathError(f"{where}: path {rel!r} resolves to {resolved}, outside the dump {root}")
+    return resolved
+
+
+def _read_json(root: Path, rel: str) -> Any:
+    path = _resolve(root, rel, f"{root}")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise InvalidSessionError(f"{root}: missing {rel} (not a session dump?)") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InvalidSessionError(f"{root / rel}: cannot read JSON: {exc}") from exc
+
+
+def _read_png(path: Path, mode: str, where: str) -> np.ndarray[Any, Any]:
+    try:
+        with Image.open(path) as image:
+            if image.format != "PNG":
+                raise InvalidSessionError(f"{where}: {path.name} is {image.format}, expected PNG")
+            return np.asarray(image.convert(mode))
+    except FileNotFoundError as exc:
+        raise InvalidSessionError(f"{where}: file {path} does not exist") from exc
+    except OSError as exc:
+        raise InvalidSessionError(f"{where}: cannot read image {path}: {exc}") from exc
+
+
+def _field(entry: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    value = entry.get(key)
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise InvalidSessionError(f"{where}.{key}: expected {kind}, got {value!r}"[:300])
+    return value
+
+
+def _read_frames(root: Path) -> tuple[Frame, ...]:
+    source = str(root / MAP_VIEWS_FILE)
+    entries = _read_json(root, MAP_VIEWS_FILE)
+    if not isinstance(entries, list):
+        raise InvalidSessionError(f"{source}: expected a list of map views")
+    frames = []
+    for index, entry in enumerate(entries):
+        where = f"{source}: [{index}]"
+        if not isinstance(entry, dict):
+            raise InvalidSessionError(f"{where}: expected an object, got {entry!r}"[:300])
+        raw_k = _field(entry, "intrinsics", dict, where)
+        try:
+            intrinsics = CameraIntrinsics(**raw_k)
+            frame_id = _field(entry, "map_view_id", int, where)
+            path = _resolve(root, entry.get("file"), f"{where}.file")
+            rgb = _read_png(path, "RGB", f"{where}.file")
+            frames.append(
+                Frame(
+                    id=frame_id,
+                    rgb=rgb.astype(np.uint8, copy=False),
+                    world_T_camera=np.asarray(_field(entry, "world_T_camera", list, where), dtype=np.float64),
+                    intrinsics=intrinsics,
+                    stamp=_field(entry, "stamp", (int, float), where),
+                )
+            )
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, UnsafePathError):
+                raise
+            raise InvalidSessionError(f"{where}: {exc}") from exc
+    return tuple(frames)
+
+
+def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, ...]]:
+    source = str(root / INSTANCE_VIEWS_FILE)
+    entries = _read_json(root, INSTANCE_VIEWS_FILE)
+    if not isinstance(entries, list):
+        raise InvalidSessionError(f"{source}: expected a list of instances")
+    shapes = {frame.id: frame.rgb.shape[:2] for frame in frames}
+    views: dict[str, tuple[View, ...]] = {}
+    for index, entry in enumerate(entries):
+        where = f"{source}: [{index}]"
+        if not isinstance(entry, dict):
+            raise InvalidSessionError(f"{where}: expected an object, got {entry!r}"[:300])
+        try:
+            symbol = decode_symbol(_field(entry, "node_id", int, where))
+        except InvalidSessionError as exc:
+            raise InvalidSessionError(f"{where}.node_id: {exc}") from exc
+        node_views = []
+        for mask_index, mask_entry in enumerate(_field(entry, "masks", list, where)):
+            mwhere = f"{where}.masks[{mask_index}]"
+            if not isinstance(mask_entry, dict):
+                raise InvalidSessionError(f"{mwhere}: expected an object, got {mask_entry!r}"[:300])
+            frame_id = _field(mask_entry, "map_view_id", int, mwhere)
+            if frame_id not in shapes:
+                raise InvalidSessionError(f"{mwhere}.map_view_id: no map view {frame_id}")
+            mask = _read_png(_resolve(root, mask_entry.get("file"), f"{mwhere}.file"), "L", f"{mwhere}.file") > 0
+            if mask.shape != shapes[frame_id]:
+                raise InvalidSessionError(
+                    f"{mwhere}.file: mask is {mask.shape}, map view {frame_id} is {shapes[frame_id]}"
+                )
+            node_views.append(View(frame_id=frame_id, mask=mask))
+        views[symbol] = tuple(node_views)
+    return views
+
+
+def read_dump(directory: str | Path) -> SessionData:
+    """Read a dump written by :func:`write_dump` (or laid out the same way) as a session."""
+    root = Path(directory).resolve()
+    if not root.is_dir():
+        raise InvalidSessionError(f"{root}: not a directory")
+    meta = _read_json(root, SESSION_FILE)
+    source = str(root / SESSION_FILE)
+    if not isinstance(meta, dict):
+        raise InvalidSessionError(f"{source}: expected an object")
+    if meta.get("format") != DUMP_FORMAT or meta.get("schema_version") != SCHEMA_VERSION:
+        raise InvalidSessionError(
+            f"{source}: format/schema_version: expected {DUMP_FORMAT!r} v{SCHEMA_VERSION}, "
+            f"got {meta.get('format')!r} v{meta.get('schema_version')!r}"
+        )
+    try:
+        started_at = datetime.fromisoformat(_field(meta, "started_at", str, source))
+    except ValueError as exc:
+        raise InvalidSessionError(f"{source}: started_at: {exc}") from exc
+    region = meta.get("covered_region")
+    try:
+        covered = None if region is None else CoveredRegion(np.asarray(region, dtype=np.float64))
+    except (TypeError, ValueError) as exc:
+        raise InvalidSessionError(f"{source}: covered_region: {exc}") from exc
+    frames = _read_frames(root)
+    views = _read_views(root, frames)
+    graph = _read_json(root, GRAPH_FILE)
+    session = session_from_spark_dsg(
+        graph,
+        source=str(root / GRAPH_FILE),
+        map_name=_field(meta, "map_name", str, source),
+        robot=_field(meta, "robot", str, source),
+        session_id=_field(meta, "session_id", str, source),
+        started_at=started_at,
+        frames=frames,
+        views=views,
+        covered_region=covered,
+    )
+    unknown = set(views) - {obj.symbol for obj in session.objects}
+    if unknown:
+        raise InvalidSessionError(f"{root / INSTANCE_VIEWS_FILE}: views of nodes not in the graph: {sorted(unknown)}")
+    return session
