@@ -1,0 +1,72 @@
+"""``react-sg simulate SCENE --sessions N --out DIR [--seed S] [--contact-sheet PATH]``.
+
+The service's CLI wires this in as a subcommand (``add_arguments`` then ``run``); ``python -m
+clients.sim.cli`` runs it alone. Progress goes through logging; the one-line summary is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from clients.errors import ClientError
+from clients.sim.contact_sheet import make_contact_sheet
+from clients.sim.output import DEFAULT_OUT, simulate_scene
+from clients.sim.robot import CameraSettings, RobotSettings
+from clients.sim.scenes import REPLICAS, scene_from_name
+
+logger = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``simulate`` arguments to ``parser``."""
+    parser.add_argument(
+        "scene",
+        help=f"one of {', '.join(REPLICAS)}, or 'generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2]'",
+    )
+    parser.add_argument("--sessions", type=int, default=2, help="number of sessions (default 2, as in the paper)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"data directory (default {DEFAULT_OUT})")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: fixed per scene)")
+    parser.add_argument("--width", type=int, default=320, help="frame width in pixels (default 320)")
+    parser.add_argument("--height", type=int, default=240, help="frame height in pixels (default 240)")
+    parser.add_argument("--force", action="store_true", help="render again even when cached")
+    parser.add_argument(
+        "--contact-sheet", type=Path, default=None, metavar="PATH", help="also write a contact sheet PNG"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Simulate the scene as ``args`` say; returns the process exit status (0 ok, 2 bad scene spec)."""
+    try:
+        spec = scene_from_name(args.scene, sessions=args.sessions, seed=args.seed)
+    except ClientError as exc:
+        logger.error("%s", exc)
+        return 2
+    settings = RobotSettings(camera=CameraSettings(width=args.width, height=args.height))
+    started = time.perf_counter()
+    result = simulate_scene(spec, args.out, settings, force=args.force)
+    if args.contact_sheet is not None:
+        make_contact_sheet(result.load_sessions(), args.contact_sheet)
+    counts = [len(s) for s in result.ground_truth.sessions]
+    # A CLI talks to people on stdout; pyproject's T20 exemption names clients/cli*.py, not this path.
+    print(  # noqa: T201
+        f"{spec.name}: {len(counts)} sessions with {counts} objects in {result.directory} "
+        f"({'rendered' if result.rendered else 'cached'}, {time.perf_counter() - started:.1f} s)"
+    )
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry point (the service CLI is the usual one)."""
+    parser = argparse.ArgumentParser(prog="react-sg simulate", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,561 @@
+"""Scene specifications: rooms, what stands where in each session, and the four replicas of the paper.
+
+A :class:`SceneSpec` is pure data: a room, a robot path, and for each session the :class:`Placement` of every
+physical object present. An object's ``instance`` key (``"chair_1#07"``) is its identity across sessions,
+which is the instance-level ground truth; its ``type_name`` says which objects look identical (the
+cluster-level ground truth of the reference evaluator).
+
+The replicas follow DESIGN.md §7 (Table I of the paper) exactly: the same counts per type in session 1, the
+same new and absent objects in session 2. Every other object moves by a small, realistic amount (chairs most,
+beds and pictures least), a few identical instances swap places, and objects standing on a table move with it.
+Session 3 onwards (``sessions > 2``) evolves by :func:`evolve` with seeded random moves, additions, removals
+and returns.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from clients.errors import SceneSpecError
+from clients.sim.library import object_type
+
+logger = logging.getLogger(__name__)
+
+REPLICAS = ("flat", "lab_front", "coffee_room", "study_hall")
+#: The robot walks a loop this far inside the walls; layouts keep floor furniture off it.
+PATH_INSET = 1.1
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where one physical object stands in one session: world (x, y, z) of its origin and its yaw (radians).
+
+    ``on`` is the instance it stands on (journals on tables), kept so that moves carry it along.
+    """
+
+    instance: str
+    type_name: str
+    x: float
+    y: float
+    z: float = 0.0
+    yaw: float = 0.0
+    on: str | None = None
+
+    @property
+    def semantic_label(self) -> str:
+        """Semantic label of the placement's type."""
+        return object_type(self.type_name).semantic_label
+
+
+@dataclass(frozen=True)
+class Room:
+    """A rectangular room from (0, 0) to (width, depth) with walls of ``wall_height``; metres."""
+
+    width: float
+    depth: float
+    wall_height: float = 2.6
+    wall_rgba: tuple[float, float, float, float] = (0.86, 0.84, 0.78, 1.0)
+    floor_rgba: tuple[float, float, float, float] = (0.55, 0.52, 0.47, 1.0)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """A simulated map: a room, the robot's closed path (waypoints (x, y)), and one layout per session."""
+
+    name: str
+    room: Room
+    path: tuple[tuple[float, float], ...]
+    sessions: tuple[tuple[Placement, ...], ...]
+    seed: int
+
+    def __post_init__(self) -> None:
+        for index, session in enumerate(self.sessions):
+            keys = [p.instance for p in session]
+            if len(set(keys)) != len(keys):
+                raise SceneSpecError(f"scene {self.name}: session {index + 1} lists an instance twice")
+            for placement in session:
+                object_type(placement.type_name)
+        types: dict[str, str] = {}
+        for session in self.sessions:
+            for placement in session:
+                if types.setdefault(placement.instance, placement.type_name) != placement.type_name:
+                    raise SceneSpecError(f"scene {self.name}: instance {placement.instance} changes type")
+
+
+def perimeter_path(room: Room, inset: float) -> tuple[tuple[float, float], ...]:
+    """A closed rectangular path ``inset`` metres inside the walls, counter-clockwise from the (0, 0) corner."""
+    w, d = room.width - inset, room.depth - inset
+    return ((inset, inset), (w, inset), (w, d), (inset, d))
+
+
+# -- layout helpers ---------------------------------------------------------------------------------------------
+
+
+class _Layout:
+    """Mutable builder of one session's placements; children on supports are stored relative to the support."""
+
+    def __init__(self) -> None:
+        self.items: dict[str, Placement] = {}
+        self.local: dict[str, tuple[float, float, float]] = {}  # child instance -> (dx, dy, dyaw) on its support
+        self._counts: dict[str, int] = {}
+
+    def key(self, type_name: str) -> str:
+        self._counts[type_name] = self._counts.get(type_name, 0) + 1
+        return f"{type_name}#{self._counts[type_name]:02d}"
+
+    def add(self, type_name: str, x: float, y: float, yaw: float = 0.0, z: float = 0.0) -> str:
+        instance = self.key(type_name)
+        self.items[instance] = Placement(instance, type_name, x, y, z, yaw)
+        return instance
+
+    def wall(self, type_name: str, room: Room, side: str, along: float, height: float = 1.5) -> str:
+        """Hang a wall object on ``side`` (``south`` y=0, ``north``, ``west`` x=0, ``east``) at ``along`` metres."""
+        poses = {
+            "south": (along, 0.0, math.pi / 2),
+            "north": (along, room.depth, -math.pi / 2),
+            "west": (0.0, along, 0.0),
+            "east": (room.width, along, math.pi),
+        }
+        x, y, yaw = poses[side]
+        return self.add(type_name, x, y, yaw, height)
+
+    def on(self, type_name: str, support: str, dx: float, dy: float, dyaw: float = 0.0) -> str:
+        instance = self.key(type_name)
+        self.local[instance] = (dx, dy, dyaw)
+        self.items[instance] = Placement(instance, type_name, 0.0, 0.0, 0.0, 0.0, on=support)
+        return instance
+
+    def around_table(self, chair: str | Sequence[str], table: str, seats: Sequence[tuple[float, float]]) -> list[str]:
+        """Chairs facing the table at table-frame offsets ``seats``; ``chair`` is one type or one per seat."""
+        t = self.items[table]
+        kinds = [chair] * len(seats) if isinstance(chair, str) else list(chair)
+        out = []
+        for kind, (sx, sy) in zip(kinds, seats, strict=True):
+            c, s = math.cos(t.yaw), math.sin(t.yaw)
+            x, y = t.x + c * sx - s * sy, t.y + s * sx + c * sy
+            out.append(self.add(kind, x, y, math.atan2(t.y - y, t.x - x)))
+        return out
+
+    def resolved(self) -> tuple[Placement, ...]:
+        """Placements with children put in world coordinates on top of their support."""
+        out = []
+        for placement in self.items.values():
+            if placement.on is not None:
+                base = self.items[placement.on]
+                dx, dy, dyaw = self.local[placement.instance]
+                c, s = math.cos(base.yaw), math.sin(base.yaw)
+                placement = replace(
+                    placement,
+                    x=base.x + c * dx - s * dy,
+                    y=base.y + s * dx + c * dy,
+                    z=base.z + object_type(base.type_name).height,
+                    yaw=base.yaw + dyaw,
+                )
+            out.append(placement)
+        return tuple(sorted(out, key=lambda p: p.instance))
+
+
+# Move scales per semantic label: (max translation m, max rotation rad). Pictures hang on walls, beds are heavy.
+_MOVE_SCALE = {
+    "chair": (0.3, 0.45),
+    "table": (0.12, 0.08),
+    "couch": (0.12, 0.05),
+    "bed": (0.05, 0.02),
+    "picture": (0.0, 0.0),
+    "lamp": (0.25, 0.3),
+    "journal": (0.08, 0.5),
+    "laptop": (0.06, 0.3),
+    "coffee_machine": (0.05, 0.2),
+}
+_TABLE_LOCAL = {"table_1": (0.55, 0.28), "table_2": (0.25, 0.25), "table_3": (0.3, 0.15)}
+
+
+def _jitter(layout: _Layout, rng: np.random.Generator, keep_still: frozenset[str] = frozenset()) -> None:
+    """Move every object a little (children on their support), avoiding overlaps between floor objects."""
+    floor = [k for k, p in layout.items.items() if p.on is None and object_type(p.type_name).mount == "floor"]
+    for instance in sorted(layout.items):
+        placement = layout.items[instance]
+        if instance in keep_still:
+            continue
+        step, turn = _MOVE_SCALE[placement.semantic_label]
+        if placement.on is not None:
+            dx, dy, dyaw = layout.local[instance]
+            half = _TABLE_LOCAL.get(layout.items[placement.on].type_name, (0.1, 0.1))
+            dx = float(np.clip(dx + rng.uniform(-step, step), -half[0], half[0]))
+            dy = float(np.clip(dy + rng.uniform(-step, step), -half[1], half[1]))
+            layout.local[instance] = (dx, dy, dyaw + rng.uniform(-turn, turn))
+            continue
+        if step == 0.0:
+            continue
+        for _ in range(20):  # rejection: a chair pushed into a table is not a realistic move
+            angle, dist = rng.uniform(0, 2 * math.pi), rng.uniform(0.3, 1.0) * step
+            x, y = placement.x + dist * math.cos(angle), placement.y + dist * math.sin(angle)
+            if all(other == instance or not _closer(layout, instance, other, x, y) for other in floor):
+                layout.items[instance] = replace(placement, x=x, y=y, yaw=placement.yaw + rng.uniform(-turn, turn))
+                break
+
+
+def _closer(layout: _Layout, moved: str, other: str, x: float, y: float) -> bool:
+    """Whether moving ``moved`` to (x, y) brings it too close to ``other``.
+
+    Too close means nearer than both the footprint limit and the current distance: chairs already tucked
+    under a table may slide along it, but never further in.
+    """
+    pa, pb = layout.items[moved], layout.items[other]
+    limit = 0.8 * (object_type(pa.type_name).footprint_radius + object_type(pb.type_name).footprint_radius)
+    now = math.hypot(pa.x - pb.x, pa.y - pb.y)
+    return math.hypot(x - pb.x, y - pb.y) < min(limit, now - 0.02)
+
+
+def _swap(layout: _Layout, a: str, b: str) -> None:
+    """Exchange the poses of two identical instances (someone swapped two chairs)."""
+    pa, pb = layout.items[a], layout.items[b]
+    if pa.type_name != pb.type_name:
+        raise SceneSpecError(f"swap: {a} and {b} are not of the same type")
+    layout.items[a] = replace(pa, x=pb.x, y=pb.y, yaw=pb.yaw)
+    layout.items[b] = replace(pb, x=pa.x, y=pa.y, yaw=pa.yaw)
+
+
+def _remove(layout: _Layout, *instances: str) -> None:
+    for instance in instances:
+        for child in [k for k, p in layout.items.items() if p.on == instance]:
+            raise SceneSpecError(f"remove: {instance} still carries {child}")
+        del layout.items[instance]
+        layout.local.pop(instance, None)
+
+
+def _copy(layout: _Layout) -> _Layout:
+    out = _Layout()
+    out.items = dict(layout.items)
+    out.local = dict(layout.local)
+    out._counts = dict(layout._counts)
+    return out
+
+
+# -- the four replicas ---------------------------------------------------------------------------------------------
+
+_LONG_SIDES = ((-0.35, 0.72), (0.35, 0.72), (-0.35, -0.72), (0.35, -0.72))
+
+
+def _flat(rng: np.random.Generator) -> tuple[Room, list[_Layout]]:
+    room = Room(7.0, 6.0)
+    s1 = _Layout()
+    table_1 = s1.add("table_1", 2.2, 3.6)
+    table_2 = s1.add("table_2", 4.0, 1.9)
+    chairs = s1.around_table("chair_1", table_1, [(0.0, 0.75), (0.0, -0.75)])
+    s1.add("bed_1", 4.6, 3.6, math.pi)
+    s1.add("lamp_1", 6.5, 0.6)
+    for type_name, side, along in (
+        ("picture_1", "north", 1.5),
+        ("picture_1", "north", 3.0),
+        ("picture_2", "west", 1.6),
+        ("picture_2", "west", 3.9),
+        ("picture_3", "south", 1.6),
+        ("picture_4", "south", 3.3),
+        ("picture_5", "east", 1.2),
+    ):
+        s1.wall(type_name, room, side, along)
+    s1.on("journal_1", table_1, 0.3, 0.1, 0.3)
+    journal_2 = s1.on("journal_2", table_2, -0.1, 0.1, -0.4)
+
+    s2 = _copy(s1)
+    _remove(s2, journal_2, "bed_1#01")
+    _swap(s2, *chairs)
+    _jitter(s2, rng)
+    s2.add("bed_2", 4.6, 3.55, math.pi)
+    s2.add("chair_2", 5.0, 1.9, math.pi)
+    s2.add("table_3", 2.0, 1.9, 0.1)
+    s2.on("journal_3", "table_3#01", 0.1, 0.0, 0.2)
+    s2.on("laptop_1", table_1, -0.2, -0.1, 0.0)
+    s2.on("coffee_machine_1", table_2, 0.15, -0.1, math.pi)
+    return room, [s1, s2]
+
+
+def _lab_front(rng: np.random.Generator) -> tuple[Room, list[_Layout]]:
+    room = Room(9.0, 6.5)
+    s1 = _Layout()
+    seats = [*_LONG_SIDES, (-1.0, 0.0)]
+    chairs: list[str] = []
+    for k, x in enumerate((2.5, 4.5, 6.5)):
+        table = s1.add("table_1", x, 3.25, math.pi / 2)  # long side along y: rows of desks
+        chairs += s1.around_table("chair_1", table, seats if k != 1 else [*_LONG_SIDES, (1.0, 0.0)])
+    s2 = _copy(s1)
+    _remove(s2, chairs[2], chairs[8], chairs[14])
+    _swap(s2, chairs[0], chairs[6])
+    _swap(s2, chairs[11], chairs[13])
+    _jitter(s2, rng)
+    s2.add("chair_2", 1.8, 4.7, -0.6)
+    s2.add("chair_3", 7.3, 1.8, 2.5)
+    s2.add("chair_4", 5.5, 4.9, -1.8)
+    return room, [s1, s2]
+
+
+def _coffee_room(rng: np.random.Generator) -> tuple[Room, list[_Layout]]:
+    room = Room(7.5, 6.5)
+    s1 = _Layout()
+    table_1 = s1.add("table_1", 2.6, 2.3)
+    table_2 = s1.add("table_2", 5.2, 2.2)
+    table_3 = s1.add("table_3", 3.7, 4.7)
+    chairs_1 = s1.around_table("chair_1", table_1, [*_LONG_SIDES, (-1.0, 0.0)])
+    chairs_1 += s1.around_table("chair_1", table_2, [(0.0, 0.8), (0.0, -0.8)])
+    s1.around_table("chair_2", table_2, [(0.8, 0.0)])
+    chairs_3 = s1.around_table("chair_3", table_3, [(-0.85, 0.0), (0.85, 0.0)])
+    s1.add("couch_1", 1.8, 5.95, -math.pi / 2)
+    s1.add("couch_1", 0.5, 3.9, 0.0)
+    s2 = _copy(s1)
+    _remove(s2, chairs_1[5], chairs_3[1])
+    _swap(s2, chairs_1[0], chairs_1[3])
+    _jitter(s2, rng)
+    s2.add("chair_4", 5.8, 4.4, -2.4)
+    s2.add("chair_5", 4.4, 3.4, 2.0)
+    return room, [s1, s2]
+
+
+def _study_hall(rng: np.random.Generator) -> tuple[Room, list[_Layout]]:
+    room = Room(15.0, 10.5)
+    s1 = _Layout()
+    tables = [s1.add("table_1", x, y) for y in (3.6, 6.9) for x in (3.0, 5.4, 7.8, 10.2, 12.6)]
+    # 30 seats round the 10 desks (3 each, alternating sides), 25 blue, 3 red armchairs, 2 blue with armrests.
+    kinds = ["chair_1"] * 25 + ["chair_2"] * 3 + ["chair_3"] * 2
+    order = rng.permutation(len(kinds))
+    seat_sets = [[(-0.35, 0.72), (0.35, 0.72), (0.0, -0.72)], [(0.0, 0.72), (-0.35, -0.72), (0.35, -0.72)]]
+    chairs: list[str] = []
+    for k, table in enumerate(tables):
+        chosen = [kinds[i] for i in order[3 * k : 3 * k + 3]]
+        chairs += s1.around_table(chosen, table, seat_sets[k % 2])
+    s1.add("table_2", 12.9, 8.6)
+    s1.add("couch_1", 0.5, 8.8, 0.0)
+    s1.add("couch_1", 0.5, 6.3, 0.0)
+    s2 = _copy(s1)
+    by_type: dict[str, list[str]] = {}
+    for chair in chairs:
+        by_type.setdefault(s1.items[chair].type_name, []).append(chair)
+    _remove(s2, by_type["chair_2"][0], *by_type["chair_3"], tables[7], "couch_1#02")
+    blue = by_type["chair_1"]
+    _swap(s2, blue[1], blue[12])
+    _swap(s2, blue[5], blue[20])
+    _jitter(s2, rng)
+    s2.add("chair_1", 13.2, 1.9, 2.3)
+    s2.add("chair_1", 8.7, 8.6, -1.2)
+    s2.add("chair_4", 11.6, 8.7, -2.0)
+    return room, [s1, s2]
+
+
+_BUILDERS: dict[str, Callable[[np.random.Generator], tuple[Room, list[_Layout]]]] = {
+    "flat": _flat,
+    "lab_front": _lab_front,
+    "coffee_room": _coffee_room,
+    "study_hall": _study_hall,
+}
+#: Default seed per replica, so that ``replica("flat")`` is the same scene everywhere.
+DEFAULT_SEEDS = {"flat": 11, "lab_front": 12, "coffee_room": 13, "study_hall": 14}
+
+
+def replica(name: str, *, sessions: int = 2, seed: int | None = None) -> SceneSpec:
+    """One of the paper's four scenes; sessions 1 and 2 follow Table I, later ones evolve at random."""
+    if name not in _BUILDERS:
+        raise SceneSpecError(f"scene {name!r} is unknown; replicas are {', '.join(REPLICAS)}")
+    if sessions < 1:
+        raise SceneSpecError(f"sessions must be ≥ 1, got {sessions}")
+    seed = DEFAULT_SEEDS[name] if seed is None else seed
+    rng = np.random.default_rng(seed)
+    room, layouts = _BUILDERS[name](rng)
+    while len(layouts) < sessions:
+        layouts.append(evolve(layouts[-1], rng, room=room, removed=_removed(layouts)))
+    return SceneSpec(
+        name=name,
+        room=room,
+        path=perimeter_path(room, PATH_INSET),
+        sessions=tuple(layout.resolved() for layout in layouts[:sessions]),
+        seed=seed,
+    )
+
+
+def _removed(layouts: Sequence[_Layout]) -> dict[str, Placement]:
+    """Objects seen in an earlier session and absent from the latest, with their last placement."""
+    last: dict[str, Placement] = {}
+    for layout in layouts:
+        last.update(layout.items)
+    return {k: v for k, v in last.items() if k not in layouts[-1].items}
+
+
+# -- random evolution and the generator -------------------------------------------------------------------------
+
+FLOOR_TYPES = (
+    "chair_1",
+    "chair_2",
+    "chair_3",
+    "chair_4",
+    "chair_5",
+    "table_1",
+    "table_2",
+    "table_3",
+    "couch_1",
+    "lamp_1",
+)
+TOP_TYPES = ("journal_1", "journal_2", "journal_3", "laptop_1", "coffee_machine_1")
+WALL_TYPES = ("picture_1", "picture_2", "picture_3", "picture_4", "picture_5")
+
+
+def _free_spot(
+    layout: _Layout, room: Room, rng: np.random.Generator, type_name: str, margin: float
+) -> tuple[float, float] | None:
+    radius = object_type(type_name).footprint_radius
+    low_x, low_y = margin + radius, margin + radius
+    high_x, high_y = room.width - margin - radius, room.depth - margin - radius
+    if low_x >= high_x or low_y >= high_y:
+        return None
+    for _ in range(60):
+        x, y = rng.uniform(low_x, high_x), rng.uniform(low_y, high_y)
+        if all(
+            p.on is not None
+            or object_type(p.type_name).mount != "floor"
+            or math.hypot(x - p.x, y - p.y) > radius + object_type(p.type_name).footprint_radius
+            for p in layout.items.values()
+        ):
+            return x, y
+    return None
+
+
+def _add_random(layout: _Layout, room: Room, rng: np.random.Generator, type_name: str, margin: float) -> str | None:
+    kind = object_type(type_name).mount
+    if kind == "top":
+        supports = sorted(k for k, p in layout.items.items() if p.type_name in _TABLE_LOCAL)
+        if not supports:
+            return None
+        support = supports[int(rng.integers(len(supports)))]
+        half = _TABLE_LOCAL[layout.items[support].type_name]
+        return layout.on(
+            type_name, support, rng.uniform(-half[0], half[0]), rng.uniform(-half[1], half[1]), rng.uniform(-3, 3)
+        )
+    if kind == "wall":
+        side = ("south", "north", "west", "east")[int(rng.integers(4))]
+        length = room.width if side in ("south", "north") else room.depth
+        return layout.wall(type_name, room, side, rng.uniform(0.8, length - 0.8), rng.uniform(1.3, 1.7))
+    spot = _free_spot(layout, room, rng, type_name, margin)
+    if spot is None:
+        return None
+    return layout.add(type_name, spot[0], spot[1], rng.uniform(-math.pi, math.pi))
+
+
+def evolve(
+    layout: _Layout,
+    rng: np.random.Generator,
+    *,
+    room: Room,
+    removed: dict[str, Placement] | None = None,
+    p_remove: float = 0.1,
+    p_return: float = 0.3,
+    additions: float = 2.0,
+    margin: float = 1.3,
+) -> _Layout:
+    """The next session: jitter everything, remove some objects, bring some absent ones back, add new ones.
+
+    Removals never take a table that still carries something; a returning object comes back near where it
+    was last seen (instance identity kept); the number of new objects is Poisson(``additions``).
+    """
+    nxt = _copy(layout)
+    _jitter(nxt, rng)
+    carriers = {p.on for p in nxt.items.values() if p.on is not None}
+    for instance in sorted(nxt.items):
+        if instance not in carriers and rng.random() < p_remove:
+            _remove(nxt, instance)
+    for instance, placement in sorted((removed or {}).items()):
+        if placement.on is None and rng.random() < p_return:
+            nxt.items[instance] = placement
+    for _ in range(int(rng.poisson(additions))):
+        pool = FLOOR_TYPES + TOP_TYPES + WALL_TYPES
+        _add_random(nxt, room, rng, pool[int(rng.integers(len(pool)))], margin)
+    return nxt
+
+
+@dataclass(frozen=True)
+class GeneratorSpec:
+    """Parameters of a generated scene: ``objects`` in session 1, ``sessions`` in all, room size, seed."""
+
+    objects: int = 30
+    sessions: int = 3
+    width: float = 10.0
+    depth: float = 8.0
+    seed: int = 0
+    p_remove: float = 0.1
+    additions: float = 2.0
+
+
+def parse_generator_spec(text: str, *, sessions: int | None = None, seed: int | None = None) -> GeneratorSpec:
+    """Parse ``generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2]``; CLI flags override."""
+    if text != "generated" and not text.startswith("generated:"):
+        raise SceneSpecError(f"scene {text!r}: expected one of {', '.join(REPLICAS)} or 'generated[:key=value,...]'")
+    fields: dict[str, float | int] = {}
+    body = text.partition(":")[2]
+    for item in filter(None, body.split(",")):
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError("missing '='")
+            if key == "size":
+                width, _, depth = value.partition("x")
+                fields["width"], fields["depth"] = float(width), float(depth)
+            elif key in ("objects", "sessions", "seed"):
+                fields[key] = int(value)
+            elif key in ("p_remove", "additions"):
+                fields[key] = float(value)
+            else:
+                raise ValueError("unknown key")
+        except ValueError as exc:
+            raise SceneSpecError(f"scene spec {text!r}: bad item {item!r} ({exc})") from exc
+    spec = GeneratorSpec(**fields)  # type: ignore[arg-type]
+    spec = replace(
+        spec, sessions=spec.sessions if sessions is None else sessions, seed=spec.seed if seed is None else seed
+    )
+    if spec.objects < 1 or spec.sessions < 1 or spec.width < 4 or spec.depth < 4:
+        raise SceneSpecError(f"scene spec {text!r}: needs objects ≥ 1, sessions ≥ 1 and a room of at least 4×4 m")
+    return spec
+
+
+def generate(spec: GeneratorSpec, *, name: str = "generated") -> SceneSpec:
+    """A random furnished room with ``spec.objects`` objects in session 1 and random changes afterwards."""
+    rng = np.random.default_rng(spec.seed)
+    room = Room(spec.width, spec.depth)
+    first = _Layout()
+    margin = PATH_INSET + 0.2  # floor objects keep clear of the robot's path ring
+    target = spec.objects
+    tables = max(1, target // 8)
+    for _ in range(tables):
+        _add_random(first, room, rng, ("table_1", "table_2", "table_3")[int(rng.integers(3))], margin)
+    attempts = 0
+    while len(first.items) < target and attempts < 20 * target:
+        attempts += 1
+        roll = rng.random()
+        pool = TOP_TYPES if roll < 0.15 else WALL_TYPES if roll < 0.3 else FLOOR_TYPES
+        _add_random(first, room, rng, pool[int(rng.integers(len(pool)))], margin)
+    if len(first.items) < target:
+        logger.warning("generated scene: room full after %d of %d objects", len(first.items), target)
+    layouts = [first]
+    while len(layouts) < spec.sessions:
+        layouts.append(
+            evolve(
+                layouts[-1],
+                rng,
+                room=room,
+                removed=_removed(layouts),
+                p_remove=spec.p_remove,
+                additions=spec.additions,
+                margin=margin,
+            )
+        )
+    return SceneSpec(
+        name, room, perimeter_path(room, PATH_INSET), tuple(layout.resolved() for layout in layouts), spec.seed
+    )
+
+
+def scene_from_name(text: str, *, sessions: int = 2, seed: int | None = None) -> SceneSpec:
+    """A replica by name or a generated scene from its spec string (see :func:`parse_generator_spec`)."""
+    if text in _BUILDERS:
+        return replica(text, sessions=sessions, seed=seed)
+    return generate(parse_generator_spec(text, sessions=sessions, seed=seed))
