@@ -7,6 +7,7 @@ its stable identity across sessions (a UUID string chosen by whoever stores it),
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -103,15 +104,17 @@ class MapState:
 class CoveredRegion:
     """The part of the map a session could have seen; objects outside it become *unobserved*, not absent.
 
-    A point is covered when it lies inside any of ``boxes`` (closed, axis-aligned) or within ``radius`` of any
-    point of ``trajectory`` (shape (k, 3), the robot's path). ``planar`` makes both tests ignore z, which is
-    what a floor-plan region usually means.
+    A point is covered when it lies inside any of ``boxes`` (closed, axis-aligned), inside any of ``polygons``
+    (each shape (k, 2), a floor outline in x, y; even-odd rule) or within ``radius`` of any point of
+    ``trajectory`` (shape (k, 3), the robot's path). ``planar`` makes box and trajectory tests ignore z, which is
+    what a floor-plan region usually means; polygons always ignore z.
     """
 
     boxes: tuple[BoundingBox, ...] = ()
     trajectory: FloatArray | None = None
     radius: float = 0.0
     planar: bool = False
+    polygons: tuple[FloatArray, ...] = ()
 
     def contains(self, points: FloatArray) -> NDArray[np.bool_]:
         """Which of ``points`` (shape (n, 3)) are covered; returns shape (n,)."""
@@ -129,7 +132,21 @@ class CoveredRegion:
             path = np.asarray(self.trajectory, dtype=np.float64).reshape(-1, 3)
             near = cdist(pts[:, :axes], path[:, :axes]).min(axis=1) <= self.radius
             inside |= near
+        for polygon in self.polygons:
+            inside |= _inside_polygon(pts[:, :2], np.asarray(polygon, dtype=np.float64).reshape(-1, 2))
         return inside
+
+
+def _inside_polygon(xy: FloatArray, polygon: FloatArray) -> NDArray[np.bool_]:
+    """Even-odd rule: a point is inside when a ray to +x crosses the outline an odd number of times."""
+    inside = np.zeros(xy.shape[0], dtype=bool)
+    ring = np.vstack([polygon, polygon[:1]])
+    for (x0, y0), (x1, y1) in itertools.pairwise(ring):
+        crosses = (y0 > xy[:, 1]) != (y1 > xy[:, 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x_at = x0 + (xy[:, 1] - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (xy[:, 0] < x_at)
+    return inside
 
 
 @dataclass(frozen=True)
