@@ -102,9 +102,12 @@ BACKBONES: dict[str, BackboneSpec] = {
 }
 
 
-# Chosen by benchmarks/embedding_speed.py (accuracy per millisecond on the 2-core target); see the README.
+# Chosen by benchmarks/embedding_speed.py, accuracy per millisecond on the 2-core target: lite0 at 160 px runs
+# ~110-130 crops/s where 224 px gives 60-75 (and misses 60 end to end when the machine is busy), and the
+# look-alike proxy F1 is no lower at 160 (0.69 vs 0.66). Frames are 320x240, so object crops are mostly under
+# 160 px already and 224 would mostly upsample. Lite2 and B2 cost more at every size without a proxy gain.
 DEFAULT_BACKBONE = "efficientnet-lite0"
-DEFAULT_INPUT_SIZE = 224
+DEFAULT_INPUT_SIZE = 160
 
 
 def get_backbone_spec(name: str) -> BackboneSpec:
