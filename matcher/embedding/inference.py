@@ -48,7 +48,8 @@ class Embedder:
 
     ``num_threads`` sets torch's intra-op thread count, which is process-wide in torch: give it once, in the
     process that owns the model. ``fold_bn`` folds BatchNorm into the convolutions and ``channels_last``
-    switches the memory layout; both only change speed (results agree to ~1e-5).
+    switches the memory layout; both only change speed (results agree to ~1e-5). ``device`` is a torch device
+    string ("cpu", "cuda:0"); outputs always come back as CPU numpy arrays.
     """
 
     def __init__(
@@ -60,12 +61,13 @@ class Embedder:
         l2_normalize: bool | None = None,
         fold_bn: bool = True,
         channels_last: bool = True,
+        device: str = "cpu",
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got batch_size={batch_size}")
         if num_threads is not None:
             torch.set_num_threads(num_threads)
-        self.checkpoint = checkpoint
+        # Only the card is kept: the network below holds the weights, a second copy would only cost memory.
         self.card: ModelCard = checkpoint.card
         self.batch_size = batch_size
         self.l2_normalize = self.card.l2_normalize if l2_normalize is None else l2_normalize
@@ -76,7 +78,8 @@ class Embedder:
         if channels_last:
             # torch's stubs lack Module.to(memory_format=...), which exists and is documented.
             model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
-        self._model = model.eval()
+        self._device = torch.device(device)
+        self._model = model.to(self._device).eval()
         self.model_id = checkpoint.model_id
 
     @property
@@ -104,12 +107,13 @@ class Embedder:
         with torch.inference_mode():
             for start in range(0, n, self.batch_size):
                 x = torch.from_numpy(normalize(crops[start : start + self.batch_size], self.card.normalization))
+                x = x.to(self._device)
                 if self._channels_last:
                     x = x.contiguous(memory_format=torch.channels_last)
                 y = self._model(x)
                 if self.l2_normalize:
                     y = torch.nn.functional.normalize(y, dim=1)
-                out[start : start + len(x)] = y.numpy()
+                out[start : start + len(x)] = y.cpu().numpy()
         return out
 
     def embed_views(self, views: Sequence[View]) -> Float32Array:
@@ -173,6 +177,7 @@ def load_embedder(
     batch_size: int = 16,
     num_threads: int | None = None,
     l2_normalize: bool | None = None,
+    device: str = "cpu",
 ) -> Embedder:
     """An Embedder from a checkpoint file, or from a backbone name for its ImageNet-only model.
 
@@ -186,4 +191,6 @@ def load_embedder(
             raise ValueError(
                 f"input_size={input_size} differs from the checkpoint's input_size={ckpt.card.input_size}"
             )
-    return Embedder(ckpt, batch_size=batch_size, num_threads=num_threads, l2_normalize=l2_normalize)
+    return Embedder(
+        ckpt, batch_size=batch_size, num_threads=num_threads, l2_normalize=l2_normalize, device=device
+    )

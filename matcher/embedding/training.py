@@ -77,6 +77,16 @@ class TrainConfig:
     backbone_weights: str | None = None
     seed: int = 0
     num_threads: int | None = None
+    # "cpu" or a torch device string such as "cuda:0"; only CPU is exercised by the tests.
+    device: str = "cpu"
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> TrainConfig:
+        """A config from a mapping (e.g. a parsed YAML/JSON file); unknown keys are refused by name."""
+        unknown = sorted(set(values) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown training options {unknown}; known: {sorted(cls.__dataclass_fields__)}")
+        return cls(**values)
 
     def __post_init__(self) -> None:
         get_backbone_spec(self.backbone)
@@ -94,6 +104,10 @@ class TrainConfig:
             raise ValueError(f"val_fraction must be in [0, 1), got val_fraction={self.val_fraction}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1, got num_threads={self.num_threads}")
+        try:
+            torch.device(self.device)
+        except RuntimeError:
+            raise ValueError(f"device must be a torch device string, got device={self.device!r}") from None
 
 
 @dataclass(frozen=True)
@@ -187,16 +201,22 @@ def _embed_eval(model: EmbeddingNet, crops: torch.Tensor, mean: torch.Tensor, st
     out = []
     with torch.inference_mode():
         for start in range(0, len(crops), 32):
-            x = _normalize(_to_input(crops[start : start + 32]), mean, std)
-            out.append(nn.functional.normalize(model(x), dim=1))
+            x = _normalize(_to_input(crops[start : start + 32]).to(mean.device), mean, std)
+            out.append(nn.functional.normalize(model(x), dim=1).cpu())
     return torch.cat(out) if out else torch.empty(0, model.embedding_dim)
+
+
+# The all-triplet validation loss builds an n^3 index set; beyond this many views it uses a fixed subsample.
+_MAX_VAL_LOSS_VIEWS = 192
 
 
 def _validate(
     emb: torch.Tensor, labels: NDArray[np.int64], loss_all: Any
 ) -> tuple[float, float, float, float, float]:
-    lab = torch.from_numpy(labels)
-    val_loss = float(loss_all(emb, lab))
+    keep = np.arange(len(labels))
+    if len(keep) > _MAX_VAL_LOSS_VIEWS:
+        keep = np.sort(np.random.default_rng(0).choice(len(keep), _MAX_VAL_LOSS_VIEWS, replace=False))
+    val_loss = float(loss_all(emb[torch.from_numpy(keep)], torch.from_numpy(labels[keep])))
     d = pairwise_distances(emb.numpy())
     same = labels[:, None] == labels[None, :]
     off = ~np.eye(len(labels), dtype=bool)
@@ -259,15 +279,16 @@ def train_model(
             config.backbone, config.input_size, len(usable), len(train_y), len(val_y),
         )
         backbone = build_backbone(config.backbone, weights=config.backbone_weights, pretrained=config.pretrained)
-        model = EmbeddingNet(backbone, config.embedding_dim)
+        device = torch.device(config.device)
+        model = EmbeddingNet(backbone, config.embedding_dim).to(device)
         if config.freeze_backbone:
             for p in model.backbone.parameters():
                 p.requires_grad_(False)
         params = [p for p in model.parameters() if p.requires_grad]
         optimizer = torch.optim.Adam(params, lr=config.learning_rate)
         miner, loss_fn = triplet_objectives(config.margin)
-        mean = torch.tensor(spec.normalization.mean).reshape(1, 3, 1, 1)
-        std = torch.tensor(spec.normalization.std).reshape(1, 3, 1, 1)
+        mean = torch.tensor(spec.normalization.mean, device=device).reshape(1, 3, 1, 1)
+        std = torch.tensor(spec.normalization.std, device=device).reshape(1, 3, 1, 1)
 
         def validated(stats: EpochStats) -> EpochStats:
             if len(np.unique(val_y)) < 2:
@@ -279,7 +300,7 @@ def train_model(
         # Epoch 0 is the untrained model: the baseline the run must beat, and kept if training only hurts.
         selected = validated(EpochStats(0, 0.0, 0.0, None, None, None, None, None))
         history: list[EpochStats] = [selected]
-        best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
         for epoch in range(1, config.epochs + 1):
             _set_train_mode(model, config)
             batches = _batches(train_y, config, rng)
@@ -287,11 +308,12 @@ def train_model(
             triplets_seen: list[int] = []
             bar = tqdm(batches, desc=f"epoch {epoch}/{config.epochs}", disable=not progress, leave=False)
             for idx in bar:
+                # Augmented on the CPU with the seeded generator, whatever the device: same crops everywhere.
                 x = augment(
                     _to_input(train_x[torch.from_numpy(idx)]), gen,
                     flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
-                )
-                labels = torch.from_numpy(train_y[idx])
+                ).to(device)
+                labels = torch.from_numpy(train_y[idx]).to(device)
                 emb = model(_normalize(x, mean, std))
                 triplets = miner(emb, labels)
                 triplets_seen.append(len(triplets[0]))
@@ -317,7 +339,7 @@ def train_model(
             # Keep the best validation epoch (see _selection_key); without validation, the last epoch.
             if selected is None or _selection_key(stats) > _selection_key(selected):
                 selected = stats
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+                best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
     if config.backbone_weights is not None:
         origin = f"file:{Path(config.backbone_weights).name}"

@@ -114,3 +114,10 @@ def test_train_config_bad_value_raises_naming_field() -> None:
     """A non-positive margin is refused with the field and value in the message."""
     with pytest.raises(ValueError, match="margin=0"):
         TrainConfig(margin=0)
+
+
+def test_train_config_from_dict_unknown_key_raises_naming_it() -> None:
+    """A config file with a misspelt option is refused with that option named; known keys build a config."""
+    assert TrainConfig.from_dict({"epochs": 2, "margin": 0.3}) == TrainConfig(epochs=2, margin=0.3)
+    with pytest.raises(ValueError, match="'epoch'"):
+        TrainConfig.from_dict({"epoch": 2})
