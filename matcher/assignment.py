@@ -34,6 +34,14 @@ def assign_pairs(cost: ArrayLike, allowed: ArrayLike | None = None) -> tuple[Int
             raise InvalidInputError(f"allowed must have shape {c.shape}, got {mask.shape}")
         ok &= mask
     empty = np.zeros(0, dtype=np.intp)
+    if c.size == 0:
+        return empty, empty
+    if ok.all():
+        # The common case (no gate bites): a plain rectangular assignment, no bookkeeping.
+        if c.min() < 0:
+            raise InvalidInputError("cost must be >= 0 where allowed")
+        full_rows, full_cols = linear_sum_assignment(c)
+        return full_rows.astype(np.intp), full_cols.astype(np.intp)
     if not ok.any():
         return empty, empty
     if np.any(c[ok] < 0):

@@ -22,6 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg.blas import ssyrk
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from matcher.errors import InvalidInputError
 from matcher.types import FloatArray, Observation
@@ -54,54 +57,145 @@ def cluster_embeddings(embeddings: ArrayLike, weights: ArrayLike, visual_thresho
     return labels
 
 
+def _gram(x: FloatArray) -> FloatArray:
+    """``x @ x.T`` (n, n) in float64, C-ordered.
+
+    Large classes use the symmetric rank-k BLAS update (half the work of a product) in float32 (half again):
+    the product is the whole cost of clustering a big class at d = 1,280, and float32 keeps squared distances
+    to about 1e-5 here, far below any useful γ. Small classes are cheap either way and stay in float64.
+    """
+    if x.shape[0] < 64:
+        gram: FloatArray = np.ascontiguousarray(x @ x.T)
+        return gram
+    # x.T is Fortran-ordered, which is what syrk wants without a copy; it fills the upper triangle only and
+    # leaves zeros below, so upper + upper.T is the full product with the diagonal counted twice.
+    upper = ssyrk(1.0, x.astype(np.float32).T, trans=1)
+    gram = np.empty((x.shape[0], x.shape[0]))
+    np.add(upper, upper.T, out=gram)
+    gram[np.diag_indices_from(gram)] *= 0.5
+    return gram
+
+
+def pairwise_distances(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Euclidean distances between the rows of ``a`` (n, d) and ``b`` (m, d); shape (n, m).
+
+    The Gram form (BLAS) rather than ``cdist``: cluster embeddings are 1,280-dimensional and a map has
+    thousands of clusters, where ``cdist``'s plain loop costs hundreds of milliseconds.
+    """
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return np.zeros((a.shape[0], b.shape[0]))
+    sq = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * (a @ b.T)
+    np.maximum(sq, 0.0, out=sq)
+    distances: FloatArray = np.sqrt(sq)
+    return distances
+
+
 def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -> IntArray:
-    """Run the merge loop; returns, per node, the index of the node its cluster survives as."""
+    """Run the merge loop; returns, per node, the index of the node its cluster survives as.
+
+    Big classes are split first into the connected components of "closer than γ" and each component is
+    merged on its own matrix: updating two columns of a 2,000-wide matrix per merge costs more (cache misses)
+    than everything else. The split is then proved exact: every intermediate cluster's centroid lies in the
+    ball around its final cluster's centroid that holds all its members, so if those balls of clusters from
+    different components stay more than γ apart, no pair across components was ever a merge candidate and the
+    components' merge sequences are exactly the whole class's. Components that fail the check are joined and
+    merged again, until none fails.
+    """
     n = x.shape[0]
-    sq_norms = np.einsum("ij,ij->i", x, x)
     # The Gram form runs in BLAS; it loses a little precision for nearly equal vectors, which only matters
     # far below any useful γ. Clipping removes the tiny negatives it can produce.
-    dist_sq = sq_norms[:, None] + sq_norms[None, :] - 2.0 * (x @ x.T)
+    dist_sq = _gram(x)
+    sq_norms = np.einsum("ij,ij->i", x, x)
+    dist_sq *= -2.0
+    dist_sq += sq_norms[:, None]
+    dist_sq += sq_norms[None, :]
     np.maximum(dist_sq, 0.0, out=dist_sq)
     np.fill_diagonal(dist_sq, np.inf)
+    if n <= _SPLIT_ABOVE:
+        return _merge_dense(dist_sq, mass, threshold_sq)
 
-    active = np.ones(n, dtype=bool)
+    _, component = connected_components(csr_matrix(dist_sq <= threshold_sq), directed=False)
     parent = np.arange(n, dtype=np.intp)
-    nearest = np.argmin(dist_sq, axis=1)
-    nearest_sq = dist_sq[np.arange(n), nearest]
+    pending = set(np.unique(component).tolist())
+    gamma = float(np.sqrt(threshold_sq))
+    while pending:
+        for c in sorted(pending):
+            members = np.flatnonzero(component == c)
+            if members.size > 1:
+                local = _merge_dense(dist_sq[np.ix_(members, members)], mass[members], threshold_sq)
+                parent[members] = members[local]
+        pending = set()
+        # Final clusters: weighted centroids and the radius that holds every member.
+        roots, label = np.unique(parent, return_inverse=True)
+        w = mass / np.bincount(label, weights=mass)[label]
+        centroids = csr_matrix((w, (label, np.arange(n))), shape=(roots.size, n)) @ x
+        radius = np.zeros(roots.size)
+        np.maximum.at(radius, label, np.linalg.norm(x - centroids[label], axis=1))
+        gap = pairwise_distances(centroids, centroids) - radius[:, None] - radius[None, :]
+        owner = component[roots]
+        close = np.argwhere((gap <= gamma) & (owner[:, None] != owner[None, :]))
+        for a, b in close.tolist():
+            ca, cb = owner[a], owner[b]
+            if ca != cb:
+                # Join the two components and redo them together (both keep the lower label).
+                low, high = min(ca, cb), max(ca, cb)
+                component[component == high] = low
+                owner[owner == high] = low
+                pending.add(int(low))
+        for c in pending:
+            members = np.flatnonzero(component == c)
+            parent[members] = members
+    return parent
 
+
+#: Classes up to this size are merged on one matrix; the split only pays off above it.
+_SPLIT_ABOVE = 256
+
+
+def _merge_dense(dist_sq: FloatArray, mass: FloatArray, threshold_sq: float) -> IntArray:
+    """The merge loop on one (n, n) matrix of squared distances (inf on the diagonal); it is overwritten."""
+    n = dist_sq.shape[0]
+    # 0 for live clusters, inf for absorbed ones: adding it to a row masks the dead in one operation.
+    dead = np.zeros(n)
+    weight = mass.tolist()
+    parent = np.arange(n, dtype=np.intp)
+    nearest = dist_sq.argmin(axis=1)
+    nearest_sq = dist_sq.min(axis=1)
+
+    # Every statement below runs once per merge; the loop is written for few NumPy calls, not for looks.
     while True:
-        i = int(np.argmin(nearest_sq))
-        if not nearest_sq[i] <= threshold_sq:
+        i = int(nearest_sq.argmin())
+        best = float(nearest_sq[i])
+        if not best <= threshold_sq:
             break
         j = int(nearest[i])
-        a, b = (i, j) if i < j else (j, i)
-        ma, mb = mass[a], mass[b]
-        total = ma + mb
-        merged = (ma * dist_sq[a] + mb * dist_sq[b]) / total - (ma * mb / total**2) * dist_sq[a, b]
-        np.maximum(merged, 0.0, out=merged)
-        merged[~active] = np.inf
-        merged[a] = np.inf
-        merged[b] = np.inf
-        dist_sq[a, :] = merged
-        dist_sq[:, a] = merged
-        dist_sq[b, :] = np.inf
-        dist_sq[:, b] = np.inf
-        active[b] = False
-        mass[a] = total
-        parent[b] = a
-        nearest_sq[b] = np.inf
+        if j < i:
+            i, j = j, i
+        wa, wb = weight[i], weight[j]
+        total = wa + wb
+        dead[j] = np.inf
+        merged = dist_sq[i] * (wa / total)
+        merged += dist_sq[j] * (wb / total)
+        merged += dead - (wa * wb / (total * total)) * best
+        merged[i] = np.inf
+        dist_sq[i] = merged
+        dist_sq[:, i] = merged
+        dist_sq[j] = np.inf
+        dist_sq[:, j] = np.inf
+        weight[i] = total
+        parent[j] = i
+        nearest_sq[j] = np.inf
 
-        # Rows whose nearest neighbour was a or b must rescan; every other row only compares against the new
-        # centroid. Equal distances go to the lower index, exactly as argmin would choose.
-        stale = active & ((nearest == a) | (nearest == b))
-        stale[a] = True
-        rows = np.flatnonzero(stale)
-        cols = np.argmin(dist_sq[rows], axis=1)
-        nearest[rows] = cols
-        nearest_sq[rows] = dist_sq[rows, cols]
-        better = active & ~stale & ((merged < nearest_sq) | ((merged == nearest_sq) & (a < nearest)))
-        nearest[better] = a
-        nearest_sq[better] = merged[better]
+        # Rows whose nearest neighbour was i or j rescan (i is among them: its nearest was j). Their new
+        # minimum includes the merged entry, so the comparison below can never pick them again; every other
+        # row only needs to compare against the new centroid. Dead rows hold only inf and stay inert.
+        rows = ((nearest == i) | (nearest == j)).nonzero()[0]
+        sub = dist_sq[rows]
+        nearest[rows] = sub.argmin(axis=1)
+        nearest_sq[rows] = sub.min(axis=1)
+        closer = (merged < nearest_sq).nonzero()[0]
+        nearest[closer] = i
+        nearest_sq[closer] = merged[closer]
 
     # Follow merge chains to the final survivor (a survivor always has a lower index than what it absorbed).
     for k in range(n):
@@ -161,7 +255,9 @@ def cluster_prepared(prepared: PreparedObservations, visual_threshold: float) ->
         without = [k for k in indices if prepared.embedding_row[k] < 0]
         if with_embedding:
             members = np.asarray(with_embedding, dtype=np.intp)
-            vectors = prepared.embeddings[prepared.embedding_row[members]]
+            rows = prepared.embedding_row[members]
+            # A class's embeddings are stacked contiguously (see prepare_observations): a view, not a copy.
+            vectors = prepared.embeddings[rows[0] : rows[-1] + 1]
             weights = prepared.view_counts[members].astype(np.float64)
             labels = cluster_embeddings(vectors, weights, visual_threshold)
             order = np.argsort(labels, kind="stable")

@@ -47,7 +47,7 @@ def greedy_match_session(
     """Match a session against the map with the greedy nearest-object baseline; same arguments as REACT's."""
     params = params or MatchParameters()
     obs = prepare_observations(observations)
-    pmap = prepare_map(map_state, dim=obs.dim, dim_source=obs.dim_source)
+    pmap = prepare_map(map_state, dim=obs.dim, dim_source=obs.dim_source, check_object_embeddings=True)
     metric = travel if travel is not None else EuclideanTravel(planar=params.planar)
     gamma = params.visual_threshold
     gate = params.max_travel_distance

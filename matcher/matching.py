@@ -27,10 +27,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.distance import cdist
+from scipy.sparse import csr_matrix
 
 from matcher.assignment import assign_pairs
-from matcher.clustering import IndexCluster, cluster_prepared
+from matcher.clustering import IndexCluster, cluster_prepared, pairwise_distances
 from matcher.travel import EuclideanTravel, TravelMetric
 from matcher.types import (
     ChangeSet,
@@ -134,7 +134,7 @@ class _Run:
                 continue
             session_emb = np.stack([groups[g].embedding for g in looked])  # type: ignore[misc]
             map_emb = self.map.cluster_embeddings[self.map.cluster_row[visual]]
-            v = cdist(session_emb, map_emb)
+            v = pairwise_distances(session_emb, map_emb)
             rows, cols = assign_pairs(v, v <= gamma)
             for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
                 self.partner[looked[r]] = (visual[c], float(v[r, c]))
@@ -142,10 +142,12 @@ class _Run:
             col_of_row = dict(zip(rows.tolist(), cols.tolist(), strict=True))
             if len(matched_cols) == len(visual) or not col_of_row:
                 continue
-            between = cdist(map_emb, map_emb)
+            between: np.ndarray | None = None
             for c in range(len(visual)):
-                if c in matched_cols:
+                if c in matched_cols or not (v[:, c] <= gamma).any():
                     continue
+                if between is None:
+                    between = pairwise_distances(map_emb, map_emb)
                 best: tuple[float, int] | None = None
                 for r, partner_col in col_of_row.items():
                     if v[r, c] <= gamma and between[partner_col, c] <= gamma:
@@ -218,43 +220,62 @@ class _Run:
             if g not in self.partner:
                 new_keys[g] = f"new:{len(new_keys)}"
 
-        # Final cluster key of every observation, and the V that put it there.
+        # Final cluster key of every observation, and the V that put it there. Python scalars and cached
+        # reason strings: this loop runs once per observation and is a visible share of a 10,000-node match.
         members_of: dict[str, list[int]] = {}
         visual_of_key: dict[str, float | None] = {}
         matched: list[Match] = []
         new: list[NewObject] = []
         decisions: list[Decision] = []
-        for k, observation in enumerate(observations):
-            g = int(group_of[k])
+        cluster_ids = [c.id for c in clusters]
+        final_id = [cluster_ids[self._final_cluster(c)] for c in range(len(clusters))]
+        object_cluster = self.map.object_cluster.tolist()
+        matched_object = self.matched_object.tolist()
+        travel = self.travel_distance.tolist()
+        class_only = self.by_class_only.tolist()
+        looked = [g.embedding is not None for g in groups]
+        reasons: dict[tuple[str, str], str] = {}
+
+        def reason_for(kind: str, subject: str) -> str:
+            cached = reasons.get((kind, subject))
+            if cached is None:
+                cached = {
+                    "cluster": f"minimum total travel distance inside map cluster {subject} (V <= γ={gamma:g})",
+                    "class": "class and travel distance only (no embedding to compare)",
+                    "joins": f"no free object of map cluster {subject} within reach; joins it",
+                    "fresh": f"no map cluster of class {subject!r} within γ={gamma:g}",
+                }[kind]
+                reasons[(kind, subject)] = cached
+            return cached
+
+        for k, g in enumerate(group_of.tolist()):
+            observation = observations[k]
             partner = self.partner.get(g)
-            v = partner[1] if partner is not None and groups[g].embedding is not None else None
-            i = int(self.matched_object[k])
+            v = partner[1] if partner is not None and looked[g] else None
+            i = matched_object[k]
             if i >= 0:
-                key = clusters[self._final_cluster(int(self.map.object_cluster[i]))].id
-                distance = float(self.travel_distance[k])
-                visual = None if self.by_class_only[k] else v
-                matched.append(Match(observation.id, objects[i].id, distance, visual))
-                reason = (
-                    "class and travel distance only (no embedding to compare)"
-                    if self.by_class_only[k]
-                    else f"minimum total travel distance inside map cluster {key} (V <= γ={gamma:g})"
-                )
+                key = final_id[object_cluster[i]]
+                distance = travel[k]
+                visual = None if class_only[k] else v
+                object_id = objects[i].id
+                matched.append(Match(observation.id, object_id, distance, visual))
+                reason = reason_for("class", "") if class_only[k] else reason_for("cluster", key)
                 decisions.append(
-                    Decision(DecisionKind.MATCHED, observation.id, objects[i].id, visual, distance, distance, reason)
+                    Decision(DecisionKind.MATCHED, observation.id, object_id, visual, distance, distance, reason)
                 )
             else:
                 if partner is not None:
-                    key = clusters[self._final_cluster(partner[0])].id
-                    reason = f"no free object of map cluster {key} within reach; joins it"
+                    key = final_id[partner[0]]
+                    reason = reason_for("joins", key)
                 else:
                     key = new_keys[g]
-                    reason = f"no map cluster of class {observation.semantic_label!r} within γ={gamma:g}"
+                    reason = reason_for("fresh", observation.semantic_label)
                     v = None
                 new.append(NewObject(observation.id, key))
                 decisions.append(Decision(DecisionKind.NEW, observation.id, None, v, None, None, reason))
             members_of.setdefault(key, []).append(k)
-            if partner is not None and groups[g].embedding is not None and not self.by_class_only[k]:
-                visual_of_key.setdefault(key, partner[1])
+            if v is not None and not class_only[k]:
+                visual_of_key.setdefault(key, v)
 
         # Merge targets get an update even without members: the absorbed cluster's embedding folds into them.
         for target in set(self.merged_into.values()):
@@ -282,50 +303,63 @@ class _Run:
         visual_of_key: dict[str, float | None],
         new_keys: dict[int, str],
     ) -> tuple[ClusterUpdate, ...]:
-        """One update per cluster that received observations (or absorbed another cluster)."""
+        """One update per cluster that received observations (or absorbed another cluster).
+
+        Each embedding is the view-weighted mean of the old cluster embedding(s) and the new members'. All of
+        them come out of two sparse-times-dense products instead of one small stack per cluster.
+        """
         cluster_index = {c.id: k for k, c in enumerate(self.map.clusters)}
         absorbed: dict[int, list[int]] = {}
         for source, target in self.merged_into.items():
             absorbed.setdefault(target, []).append(source)
         label_of_new = {key: groups[g].semantic_label for g, key in new_keys.items()}
-        updates: list[ClusterUpdate] = []
-        for key in sorted(members_of):
-            members = members_of[key]
-            vectors: list[FloatArray] = []
-            weights: list[float] = []
-            view_count = 0
+        keys = sorted(members_of)
+        view_counts = self.obs.view_counts.tolist()
+        embedding_row = self.obs.embedding_row.tolist()
+        obs_entries: tuple[list[int], list[int], list[float]] = ([], [], [])
+        map_entries: tuple[list[int], list[int], list[float]] = ([], [], [])
+        totals = [0] * len(keys)
+        labels: list[str] = []
+        for u, key in enumerate(keys):
             if key in cluster_index:
                 c = cluster_index[key]
-                label = self.map.clusters[c].semantic_label
+                labels.append(self.map.clusters[c].semantic_label)
                 for part in [c, *sorted(absorbed.get(c, []))]:
-                    cluster = self.map.clusters[part]
-                    view_count += cluster.view_count
+                    count = self.map.clusters[part].view_count
+                    totals[u] += count
                     if self.map.cluster_row[part] >= 0:
-                        vectors.append(self.map.cluster_embeddings[self.map.cluster_row[part]])
-                        weights.append(float(cluster.view_count))
-                map_cluster_id: str | None = key
+                        map_entries[0].append(u)
+                        map_entries[1].append(int(self.map.cluster_row[part]))
+                        map_entries[2].append(float(count))
             else:
-                label = label_of_new[key]
-                map_cluster_id = None
-            for k in members:
-                count = int(self.obs.view_counts[k])
-                view_count += count
-                row = self.obs.embedding_row[k]
-                if row >= 0:
-                    vectors.append(self.obs.embeddings[row])
-                    weights.append(float(count))
-            embedding = None
-            if vectors:
-                w = np.asarray(weights)
-                embedding = (w @ np.stack(vectors)) / w.sum()
+                labels.append(label_of_new[key])
+            for k in members_of[key]:
+                totals[u] += view_counts[k]
+                if embedding_row[k] >= 0:
+                    obs_entries[0].append(u)
+                    obs_entries[1].append(embedding_row[k])
+                    obs_entries[2].append(float(view_counts[k]))
+        dim = self.obs.dim or self.map.dim or 0
+        sums = np.zeros((len(keys), dim))
+        weight = np.zeros(len(keys))
+        for (rows, cols, values), vectors in (
+            (obs_entries, self.obs.embeddings),
+            (map_entries, self.map.cluster_embeddings),
+        ):
+            if rows:
+                w = csr_matrix((values, (rows, cols)), shape=(len(keys), vectors.shape[0]))
+                sums += w @ vectors
+                np.add.at(weight, rows, values)
+        updates: list[ClusterUpdate] = []
+        for u, key in enumerate(keys):
             updates.append(
                 ClusterUpdate(
                     key=key,
-                    map_cluster_id=map_cluster_id,
-                    semantic_label=label,
-                    observation_ids=tuple(self.obs.observations[k].id for k in members),
-                    embedding=embedding,
-                    view_count=view_count,
+                    map_cluster_id=key if key in cluster_index else None,
+                    semantic_label=labels[u],
+                    observation_ids=tuple(self.obs.observations[k].id for k in members_of[key]),
+                    embedding=sums[u] / weight[u] if weight[u] > 0 else None,
+                    view_count=totals[u],
                     visual_distance=visual_of_key.get(key),
                 )
             )

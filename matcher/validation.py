@@ -8,7 +8,7 @@ independent of input order.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,9 +24,10 @@ IntArray = NDArray[np.intp]
 class PreparedObservations:
     """One session's observations, validated and sorted by id.
 
-    ``positions`` (n, 3); ``embeddings`` (e, d) stacks the e observations that have one, and
-    ``embedding_row`` (n,) points into it (-1: no embedding). ``by_class`` maps each class (sorted) to its
-    observation indices (ascending). ``dim`` is d, or None when no observation has an embedding.
+    ``positions`` (n, 3); ``embeddings`` (e, d) stacks the e observations that have one, class by class
+    (each class a contiguous block), and ``embedding_row`` (n,) points into it (-1: no embedding).
+    ``by_class`` maps each class (sorted) to its observation indices (ascending). ``dim`` is d, or None when
+    no observation has an embedding.
     """
 
     observations: tuple[Observation, ...]
@@ -59,21 +60,36 @@ class PreparedMap:
     dim: int | None
 
 
-def _vector(value: object, field: str, ident: str, length: int | None) -> FloatArray:
-    """``value`` as a finite float vector of the given length (any length when None)."""
-    try:
-        vec = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{field} (id {ident!r}) is not numeric: {exc}") from None
+def _vector(value: object, field: str, ident: str, length: int | None, *, finite: bool = True) -> FloatArray:
+    """``value`` as a float vector of the given length (any length when None), finite unless told not to."""
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        vec: FloatArray = value  # the common case, and this runs once per node: skip the conversion
+    else:
+        try:
+            vec = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"{field} (id {ident!r}) is not numeric: {exc}") from None
     if vec.ndim != 1 or (length is not None and vec.shape[0] != length) or vec.shape[0] == 0:
         want = f"({length},)" if length is not None else "(d,) with d >= 1"
         raise InvalidInputError(f"{field} (id {ident!r}) must have shape {want}, got {vec.shape}")
-    if not np.all(np.isfinite(vec)):
+    if finite and not np.isfinite(vec).all():
         raise InvalidInputError(f"{field} (id {ident!r}) contains NaN or inf: {vec.tolist()[:6]}")
     return vec
 
 
+def _require_finite(rows: FloatArray, field_of: Callable[[int], tuple[str, str]]) -> None:
+    """Raise naming the first row of ``rows`` (n, k) that is not finite; ``field_of(row)`` is (field, id)."""
+    # One vectorised test for the whole stack: per-vector checks cost more than the matching itself.
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        field, ident = field_of(k)
+        raise InvalidInputError(f"{field} (id {ident!r}) contains NaN or inf: {rows[k].tolist()[:6]}")
+
+
 def _view_count(value: object, field: str, ident: str) -> int:
+    if type(value) is int and value >= 1:
+        return value
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise InvalidInputError(f"{field} (id {ident!r}) must be an integer >= 1, got {value!r}")
     return int(value)
@@ -107,42 +123,60 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
                 f"observations[{k}].semantic_label (id {obs.id!r}) must be a non-empty string, "
                 f"got {obs.semantic_label!r}"
             )
-        positions.append(_vector(obs.position, f"observations[{k}].position", obs.id, 3))
+        positions.append(_vector(obs.position, f"observations[{k}].position", obs.id, 3, finite=False))
         _view_count(obs.view_count, f"observations[{k}].view_count", obs.id)
         if obs.embedding is None:
             vectors.append(None)
             continue
-        field = f"observations[{k}].embedding"
-        vec = _vector(obs.embedding, field, obs.id, None)
-        dim = _check_dim(vec, field, obs.id, dim, dim_source)
-        dim_source = dim_source or field
+        vec = _vector(obs.embedding, f"observations[{k}].embedding", obs.id, None, finite=False)
+        dim = _check_dim(vec, f"observations[{k}].embedding", obs.id, dim, dim_source)
+        dim_source = dim_source or f"observations[{k}].embedding"
         vectors.append(vec)
 
     order = sorted(range(len(observations)), key=lambda k: observations[k].id)
     ordered = tuple(observations[k] for k in order)
     embedding_row = np.full(len(order), -1, dtype=np.intp)
     stacked: list[FloatArray] = []
+    stacked_fields: list[tuple[str, str]] = []
     by_class: dict[str, list[int]] = {}
-    for new_index, k in enumerate(order):
-        maybe = vectors[k]
-        if maybe is not None:
-            embedding_row[new_index] = len(stacked)
-            stacked.append(maybe)
-        by_class.setdefault(ordered[new_index].semantic_label, []).append(new_index)
+    for new_index, observation in enumerate(ordered):
+        by_class.setdefault(observation.semantic_label, []).append(new_index)
+    by_class = dict(sorted(by_class.items()))
+    # Stacked class by class, so each class's embeddings are one contiguous slice that clustering can use
+    # without another copy (at 10,000 x 1,280 a copy is 100 MB).
+    for indices in by_class.values():
+        for new_index in indices:
+            k = order[new_index]
+            maybe = vectors[k]
+            if maybe is not None:
+                embedding_row[new_index] = len(stacked)
+                stacked.append(maybe)
+                stacked_fields.append((f"observations[{k}].embedding", observations[k].id))
+    position_rows = np.array([positions[k] for k in order], dtype=np.float64).reshape(-1, 3)
+    _require_finite(position_rows, lambda r: (f"observations[{order[r]}].position", ordered[r].id))
+    embeddings = np.array(stacked, dtype=np.float64).reshape(len(stacked), dim or 0)
+    _require_finite(embeddings, stacked_fields.__getitem__)
     return PreparedObservations(
         observations=ordered,
-        positions=np.array([positions[k] for k in order], dtype=np.float64).reshape(-1, 3),
-        embeddings=np.array(stacked, dtype=np.float64).reshape(len(stacked), dim or 0),
+        positions=position_rows,
+        embeddings=embeddings,
         embedding_row=embedding_row,
         view_counts=np.array([ordered[i].view_count for i in range(len(order))], dtype=np.int64),
-        by_class=dict(sorted(by_class.items())),
+        by_class=by_class,
         dim=dim,
         dim_source=dim_source,
     )
 
 
-def prepare_map(map_state: MapState, *, dim: int | None = None, dim_source: str = "") -> PreparedMap:
-    """Validate the map state (against the session's embedding dimension when given) and sort it by id."""
+def prepare_map(
+    map_state: MapState, *, dim: int | None = None, dim_source: str = "", check_object_embeddings: bool = False
+) -> PreparedMap:
+    """Validate the map state (against the session's embedding dimension when given) and sort it by id.
+
+    Objects' own embeddings are checked for shape; their values only when ``check_object_embeddings``
+    (REACT compares cluster embeddings, never these, and checking 10,000 vectors one by one costs more than
+    the whole match).
+    """
     if not isinstance(map_state, MapState):
         raise InvalidInputError(f"map_state must be a MapState, got {type(map_state).__name__}")
     cluster_index: dict[str, int] = {}
@@ -186,11 +220,11 @@ def prepare_map(map_state: MapState, *, dim: int | None = None, dim_source: str 
                 f"its cluster's {clusters[c].semantic_label!r}"
             )
         object_cluster[i] = c
-        positions.append(_vector(obj.position, f"map_state.objects[{k}].position", obj.id, 3))
+        positions.append(_vector(obj.position, f"map_state.objects[{k}].position", obj.id, 3, finite=False))
         _view_count(obj.view_count, f"map_state.objects[{k}].view_count", obj.id)
         if obj.embedding is not None:
             field = f"map_state.objects[{k}].embedding"
-            vec = _vector(obj.embedding, field, obj.id, None)
+            vec = _vector(obj.embedding, field, obj.id, None, finite=check_object_embeddings)
             dim = _check_dim(vec, field, obj.id, dim, dim_source)
             dim_source = dim_source or field
         objects_by_class.setdefault(obj.semantic_label, []).append(i)
@@ -203,10 +237,14 @@ def prepare_map(map_state: MapState, *, dim: int | None = None, dim_source: str 
             cluster_row[c] = len(stacked)
             stacked.append(maybe)
         clusters_by_class.setdefault(clusters[c].semantic_label, []).append(c)
+    position_rows = np.array(positions, dtype=np.float64).reshape(-1, 3)
+    _require_finite(
+        position_rows, lambda r: (f"map_state.objects[{obj_input[id(objects[r])]}].position", objects[r].id)
+    )
     return PreparedMap(
         objects=tuple(objects),
         clusters=tuple(clusters),
-        positions=np.array(positions, dtype=np.float64).reshape(-1, 3),
+        positions=position_rows,
         object_cluster=object_cluster,
         cluster_embeddings=np.array(stacked, dtype=np.float64).reshape(len(stacked), dim or 0),
         cluster_row=cluster_row,

@@ -122,3 +122,18 @@ def test_cluster_observations_shuffled_input_same_clusters(seed: int, n: int, ga
         assert (x.embedding is None) == (y.embedding is None)
         if x.embedding is not None and y.embedding is not None:
             np.testing.assert_array_equal(x.embedding, y.embedding)
+
+
+@pytest.mark.parametrize("spread", [0.05, 0.6, 1.2])
+def test_cluster_embeddings_large_class_split_equals_one_matrix(spread: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Splitting a big class into components gives exactly the single-matrix result, even when kinds touch."""
+    import matcher.clustering as clustering
+
+    rng = np.random.default_rng(11)
+    centres = rng.normal(size=(60, 8)) * 1.2
+    x = centres[rng.integers(0, 60, size=400)] + rng.normal(size=(400, 8)) * spread
+    w = rng.integers(1, 9, size=400).astype(float)
+    split = cluster_embeddings(x, w, 1.0)
+    monkeypatch.setattr(clustering, "_SPLIT_ABOVE", 10**9)
+    whole = cluster_embeddings(x, w, 1.0)
+    assert split.tolist() == whole.tolist()
