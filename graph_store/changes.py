@@ -98,7 +98,8 @@ def apply_change_set(
     The caller holds the map lock (``lock_map``) from before it read the map state, and owns the transaction:
     on any error raised here, rolling back leaves the database exactly as it was.
     """
-    mapping_session = session.get(MappingSession, session_id)
+    # Lock and re-read the session row: another replica may have applied it since this transaction loaded it.
+    mapping_session = session.get(MappingSession, session_id, populate_existing=True, with_for_update=True)
     if mapping_session is None:
         raise NotFoundError(f"session {session_id} does not exist")
     _require_open(mapping_session)

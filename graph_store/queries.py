@@ -15,6 +15,9 @@ from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import (
     Attribute,
     ChangeSetRow,
+    Cluster,
+    Decision,
+    Frame,
     MapObjectRow,
     MappingSession,
     ObjectStateDb,
@@ -28,6 +31,8 @@ from graph_store.models import (
 from graph_store.records import (
     AttributeInfo,
     ChangeSetInfo,
+    ClusterInfo,
+    DecisionInfo,
     HistoryEntry,
     Neighbour,
     ObjectInfo,
@@ -342,3 +347,77 @@ def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | No
             )
         frontier = [n for n in candidates if nodes[n].layer == PLACE_LAYER]
     return None
+
+
+def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionInfo]:
+    """The audit record of a session's applied change set: every decision with its numbers."""
+    change_set_id = session.scalars(select(ChangeSetRow.id).where(ChangeSetRow.session_id == session_id)).first()
+    if change_set_id is None:
+        raise NotFoundError(f"session {session_id} has no applied change set")
+    rows = session.execute(
+        select(Decision, Observation.symbol)
+        .outerjoin(Observation, Observation.id == Decision.observation_id)
+        .where(Decision.change_set_id == change_set_id)
+        .order_by(Decision.id)
+    )
+    return [
+        DecisionInfo(
+            kind=d.kind,
+            observation_symbol=symbol,
+            object_id=d.object_id,
+            visual_distance=d.visual_distance,
+            travel_distance=d.travel_distance,
+            cost=d.cost,
+            reason=d.reason,
+        )
+        for d, symbol in rows
+    ]
+
+
+def list_clusters(session: Session, *, map_id: uuid.UUID) -> list[ClusterInfo]:
+    """The live (not merged-away) clusters of a map with their member objects."""
+    clusters = session.scalars(
+        select(Cluster)
+        .where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None))
+        .order_by(Cluster.semantic_label, Cluster.id)
+    ).all()
+    members: dict[uuid.UUID, list[uuid.UUID]] = {}
+    for object_id, cluster_id in session.execute(
+        select(MapObjectRow.id, MapObjectRow.cluster_id).where(MapObjectRow.map_id == map_id).order_by(MapObjectRow.id)
+    ):
+        members.setdefault(cluster_id, []).append(object_id)
+    return [
+        ClusterInfo(
+            id=c.id,
+            semantic_label=c.semantic_label,
+            view_count=c.view_count,
+            member_ids=tuple(members.get(c.id, ())),
+            embedding=None if c.embedding is None else as_vector(c.embedding),
+        )
+        for c in clusters
+    ]
+
+
+def list_object_views(session: Session, *, object_id: uuid.UUID, limit: int = 50) -> list[int]:
+    """Ids of the stored views of an object over all its sessions, newest first: its image library."""
+    rows = session.scalars(
+        select(View.id)
+        .join(Observation, Observation.id == View.observation_id)
+        .where(Observation.object_id == object_id)
+        .order_by(View.id.desc())
+        .limit(limit)
+    )
+    return list(rows)
+
+
+def get_view_pixels(session: Session, *, view_id: int) -> tuple[bytes, int, int, list[int], bytes]:
+    """``(frame image bytes, width, height, mask box, packed mask)`` of one stored view."""
+    found = session.execute(
+        select(Frame.image, Frame.width, Frame.height, View.mask_box, View.mask)
+        .join(Frame, Frame.id == View.frame_id)
+        .where(View.id == view_id)
+    ).one_or_none()
+    if found is None:
+        raise NotFoundError(f"view {view_id} does not exist")
+    image, width, height, box, mask = found
+    return image, width, height, list(box), mask

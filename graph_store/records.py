@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from graph_store.models import ObjectStateDb, Provenance, SessionStatus
+from graph_store.models import DecisionKindDb, ObjectStateDb, Provenance, SessionStatus
 
 Vector = NDArray[np.float32]
 Position = tuple[float, float, float]
@@ -225,3 +225,27 @@ class Neighbour:
 
     id: uuid.UUID | int
     distance: float
+
+
+@dataclass(frozen=True)
+class DecisionInfo:
+    """One audited decision of an applied change set."""
+
+    kind: DecisionKindDb
+    observation_symbol: str | None
+    object_id: uuid.UUID | None
+    visual_distance: float | None
+    travel_distance: float | None
+    cost: float | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    """A live cluster of a map and its members."""
+
+    id: uuid.UUID
+    semantic_label: str
+    view_count: int
+    member_ids: tuple[uuid.UUID, ...]
+    embedding: Vector | None

@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.dialects.postgresql import insert
 from sqlalchemy.orm import Session
 
@@ -220,9 +221,7 @@ def replace_observations(
     symbols = [o.symbol for o in observations]
     if len(set(symbols)) != len(symbols):
         raise InvalidDataError("observation symbols must be unique within a session")
-    frame_ids = dict(
-        session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).all()
-    )
+    frame_ids = dict(session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).all())
     existing = {o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))}
     for symbol, stale in existing.items():
         if symbol not in set(symbols):
@@ -242,12 +241,42 @@ def replace_observations(
         obs.attributes = dict(record.attributes)
         session.add(obs)
         session.flush()
-        session.execute(delete(View).where(View.observation_id == obs.id))
-        for view in record.views:
-            session.add(_view_row(obs.id, view, frame_ids, dim, what))
+        _replace_views(session, obs.id, record.views, frame_ids, dim, what)
         ids[record.symbol] = obs.id
     session.flush()
     return ids
+
+
+def _replace_views(
+    session: Session,
+    observation_id: int,
+    views: Sequence[ViewRecord],
+    frame_ids: Mapping[str, int],
+    dim: int | None,
+    what: str,
+) -> None:
+    """Make ``views`` the observation's views; an unchanged view keeps its row and its embedding.
+
+    Online robots resend the whole object layer as it grows: keeping unchanged views is what lets each view be
+    embedded once.
+    """
+    stored = {v.frame_id: v for v in session.scalars(select(View).where(View.observation_id == observation_id))}
+    wanted: set[int] = set()
+    for view in views:
+        row = _view_row(observation_id, view, frame_ids, dim, what)
+        wanted.add(row.frame_id)
+        old = stored.get(row.frame_id)
+        if old is not None and old.mask == row.mask and list(old.mask_box) == list(row.mask_box):
+            if row.embedding is not None:
+                old.embedding, old.embedding_dim = row.embedding, row.embedding_dim
+            continue
+        if old is not None:
+            session.delete(old)
+            session.flush()
+        session.add(row)
+    for frame_id, old in stored.items():
+        if frame_id not in wanted:
+            session.delete(old)
 
 
 def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int], dim: int | None, what: str) -> View:
@@ -396,3 +425,61 @@ def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> F
         captured_at=row.captured_at,
         camera_pose=tuple(row.camera_pose) if row.camera_pose is not None else None,
     )
+
+
+@dataclass(frozen=True)
+class PendingView:
+    """A stored view still to be embedded by a model: where its pixels are."""
+
+    view_id: int
+    observation_symbol: str
+    frame_external_id: str
+    mask_box: tuple[int, int, int, int]
+    mask: bytes
+
+
+def list_views_to_embed(session: Session, *, session_id: uuid.UUID, model_id: int) -> list[PendingView]:
+    """Views of a session without an embedding by ``model_id`` (never embedded, or by another model)."""
+    rows = session.execute(
+        select(View.id, Observation.symbol, Frame.external_id, View.mask_box, View.mask)
+        .join(Observation, Observation.id == View.observation_id)
+        .join(Frame, Frame.id == View.frame_id)
+        .where(
+            Observation.session_id == session_id,
+            (View.embedding_model_id.is_(None)) | (View.embedding_model_id != model_id) | View.embedding.is_(None),
+        )
+        .order_by(Frame.external_id, View.id)
+    )
+    return [
+        PendingView(view_id=i, observation_symbol=o, frame_external_id=f, mask_box=(b[0], b[1], b[2], b[3]), mask=m)
+        for i, o, f, b, m in rows
+    ]
+
+
+def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[int, Any]) -> None:
+    """Store the embeddings (by view id) that model ``model_id`` computed."""
+    dim = session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one_or_none()
+    if dim is None:
+        raise NotFoundError(f"embedding model {model_id} does not exist")
+    for view_id, vector in embeddings.items():
+        array = _checked_vector(vector, dim, f"view {view_id} embedding")
+        session.execute(
+            update(View)
+            .where(View.id == view_id)
+            .values(embedding=array, embedding_dim=dim, embedding_model_id=model_id)
+        )
+
+
+def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embeddings: Mapping[str, Any]) -> None:
+    """Store node embeddings (by observation symbol) of an open session."""
+    row = _get_row(session, session_id)
+    _require_open(row)
+    dim = _map_dim(session, row.map_id)
+    for symbol, vector in embeddings.items():
+        array = _checked_vector(vector, dim, f"observation {symbol} embedding")
+        assert array is not None
+        session.execute(
+            update(Observation)
+            .where(Observation.session_id == session_id, Observation.symbol == symbol)
+            .values(embedding=array, embedding_dim=int(array.shape[0]))
+        )

@@ -7,8 +7,8 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from service import __version__, problems
-from service.api import health
+from service import __version__, problems, stream
+from service.api import health, maps, objects, sessions
 from service.resources import Resources
 from service.settings import Settings
 
@@ -18,9 +18,12 @@ def create_app(settings: Settings) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.resources = Resources.open(settings)
+        app.state.resources = resources = Resources.open(settings)
         try:
-            yield
+            # Robots stream over zenoh while the HTTP API serves; the worker stops before the database closes.
+            with stream.open_worker(settings.zenoh, resources.ingestor, resources.sessions) as worker:
+                app.state.stream = worker
+                yield
         finally:
             app.state.resources.close()
 
@@ -33,4 +36,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.settings = settings
     problems.install(app)
     app.include_router(health.router)
+    app.include_router(maps.router)
+    app.include_router(sessions.router)
+    app.include_router(objects.router)
     return app

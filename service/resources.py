@@ -10,18 +10,21 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
+from service.ingest import Ingestor
 from service.settings import Settings
+from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass
 class Resources:
-    """Database engine and session factory, plus the embedded server when the service runs one."""
+    """Database engine and sessions, the embedded server when the service runs one, the ingestion pipeline."""
 
     engine: Engine
     sessions: sessionmaker[Session]
     embedded: EmbeddedPostgres | None
+    ingestor: Ingestor
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -38,7 +41,10 @@ class Resources:
             if embedded is not None:
                 embedded.stop()
             raise
-        return cls(engine=engine, sessions=database.make_sessionmaker(engine), embedded=embedded)
+        sessions = database.make_sessionmaker(engine)
+        embedder = ViewEmbedder(settings.embedding_model, num_threads=settings.torch_threads)
+        ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
+        return cls(engine=engine, sessions=sessions, embedded=embedded, ingestor=ingestor)
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""

@@ -7,9 +7,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from clients.wire import zenoh_config
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 class DatabaseSettings(BaseModel):
@@ -17,6 +23,31 @@ class DatabaseSettings(BaseModel):
 
     url: str | None = Field(default=None, description="PostgreSQL URL; None starts the embedded server")
     pool_size: int = Field(default=10, ge=1, le=200)
+
+
+class ZenohSettings(BaseModel):
+    """The zenoh side: robots stream sessions in, change sets, events and where-is answers go out."""
+
+    enabled: bool = Field(default=True, description="run the zenoh ingestion worker")
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"], description="endpoints to listen on")
+    connect: list[str] = Field(default_factory=list, description="endpoints (routers, peers) to connect to")
+    multicast_scouting: bool = Field(default=False, description="find peers by UDP multicast")
+    config_file: Path | None = Field(default=None, description="a zenoh JSON5 config these settings amend")
+    prefix: str = Field(default="react", pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$", description="key prefix")
+    channel_capacity: int = Field(default=256, ge=1, description="samples queued before zenoh applies back-pressure")
+    end_wait_s: float = Field(default=10.0, gt=0, description="how long an end waits for its session's last messages")
+    min_move_distance: float = Field(default=0.1, ge=0, description="metres a matched object must travel to be 'moved'")
+
+    def config(self) -> zenoh.Config:
+        """The zenoh config of the service (the clients' one builder, fed with these settings)."""
+        return zenoh_config(
+            mode=self.mode,
+            listen=self.listen,
+            connect=self.connect,
+            multicast_scouting=self.multicast_scouting,
+            config_file=None if self.config_file is None else str(self.config_file),
+        )
 
 
 class Settings(BaseSettings):
@@ -28,5 +59,11 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     log_level: str = "INFO"
-    default_visual_threshold: float = Field(default=1.0, gt=0)
+    # Measured on the simulated scenes with the default ImageNet-only efficientnet-lite0 model (L2-normalised,
+    # so V lies in [0, 2]): identical objects sit at V <= 0.32, different chair designs at V >= 0.57.
+    default_visual_threshold: float = Field(default=0.45, gt=0, description="γ of new maps")
+    embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
+    torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
+    max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
     database: DatabaseSettings = DatabaseSettings()
+    zenoh: ZenohSettings = ZenohSettings()

@@ -7,6 +7,8 @@ its scratch databases on that server instead (the URL's user needs CREATEDB).
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -19,15 +21,36 @@ from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
 
 
+def _public_tmp_dir(prefix: str) -> Path:
+    """A fresh directory the embedded server's own system user can reach.
+
+    Not under pytest's basetemp: every pytest process that starts resets that tree to mode 0700, which would
+    lock a running server (it runs as another user when we are root) out of its data directory.
+    """
+    return Path(tempfile.mkdtemp(prefix=prefix))
+
+
+@pytest.fixture
+def public_tmp() -> Iterator[Path]:
+    """A per-test directory an embedded server may live in (see ``_public_tmp_dir``); removed afterwards."""
+    root = _public_tmp_dir("react-test-")
+    yield root
+    shutil.rmtree(root, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
-def server_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+def server_url() -> Iterator[str]:
     """URL of a database on a real server, used only to create the suite's scratch databases."""
     given = os.environ.get("REACT_TEST_DATABASE_URL")
     if given:
         yield given
         return
-    with EmbeddedPostgres(Path(tmp_path_factory.mktemp("postgres")), delete_on_stop=True) as server:
-        yield server.url
+    root = _public_tmp_dir("react-test-pg-")
+    try:
+        with EmbeddedPostgres(root, delete_on_stop=True) as server:
+            yield server.url
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -8,6 +8,9 @@ from typing import Annotated
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
+from graph_store import maps
+from graph_store.errors import NotFoundError
+from graph_store.records import MapInfo
 from service.resources import Resources
 
 
@@ -25,3 +28,14 @@ def get_db(request: Request) -> Iterator[Session]:
 
 ResourcesDep = Annotated[Resources, Depends(get_resources)]
 SessionDep = Annotated[Session, Depends(get_db)]
+
+
+def get_map_info(map_name: str, db: SessionDep) -> MapInfo:
+    """The map named in the path (404 when there is none)."""
+    found = maps.find_map_by_name(db, name=map_name)
+    if found is None:
+        raise NotFoundError(f"map {map_name!r} does not exist")
+    return found
+
+
+MapDep = Annotated[MapInfo, Depends(get_map_info)]

@@ -63,9 +63,9 @@ def _stop(process: subprocess.Popen[bytes]) -> str:
 
 
 @pytest.mark.slow
-def test_serve_embedded_health_sigterm_restart_keeps_data(tmp_path: Path) -> None:
+def test_serve_embedded_health_sigterm_restart_keeps_data(public_tmp: Path) -> None:
     """serve answers /health with versions, stops cleanly on SIGTERM, and a restart finds the same data."""
-    state_dir = tmp_path / "state"
+    state_dir = public_tmp / "state"
     port = _free_port()
     process = _start(state_dir, port)
     try:

@@ -235,7 +235,8 @@ def test_apply_change_set_second_session_moves_matches_and_marks_absent(db: Sess
     summary = queries.get_change_set(db, session_id=s2)
     assert (summary.sequence, summary.matched_count, summary.absent_count, summary.new_count) == (2, 2, 1, 1)
     assert summary.total_travel_distance == pytest.approx(1.5)
-    assert db.scalar(select(func.count()).select_from(DecisionRow)) == 2
+    decisions = select(func.count()).select_from(DecisionRow).where(DecisionRow.change_set_id == summary.id)
+    assert db.scalar(decisions) == 1
 
 
 def test_apply_change_set_failure_half_way_leaves_nothing_behind(db: Session) -> None:

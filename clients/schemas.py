@@ -1,0 +1,186 @@
+"""HTTP API schemas, shared by the service (which answers with them) and the planner client (which reads them).
+
+Families follow ``XCreate`` (what a client sends) and ``XRead`` (what the API returns); lists come wrapped as
+``{"data": [...], "count": n}``.
+"""
+
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+from typing import Any, Generic, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+T = TypeVar("T")
+
+ObjectStateName = Literal["present", "absent", "unobserved"]
+ProvenanceName = Literal["measured", "transferred", "inherited"]
+
+
+class Strict(BaseModel):
+    """Inputs refuse unknown fields, so a typo is an error rather than silently ignored."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class ListRead(BaseModel, Generic[T]):
+    """A list envelope."""
+
+    data: list[T]
+    count: int
+
+
+class MapCreate(Strict):
+    """A new map."""
+
+    name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9_.\-]+$")
+    description: str = Field(default="", max_length=2000)
+    visual_threshold: float | None = Field(default=None, gt=0, le=100, description="γ; default: the service's")
+
+
+class ModelRead(BaseModel):
+    """An embedding model version."""
+
+    name: str
+    version: str
+    dim: int
+
+
+class MapRead(BaseModel):
+    """A map."""
+
+    id: uuid.UUID
+    name: str
+    description: str
+    visual_threshold: float
+    embedding_model: ModelRead | None
+    applied_sessions: int
+    created_at: datetime
+
+
+class SessionRead(BaseModel):
+    """A mapping session."""
+
+    id: uuid.UUID
+    map_id: uuid.UUID
+    robot: str
+    external_id: str
+    status: Literal["open", "applied", "failed"]
+    started_at: datetime
+    applied_at: datetime | None
+    sequence: int | None
+    error: str | None
+
+
+class MatchedRead(BaseModel):
+    """An object recognised again, maybe moved."""
+
+    object_id: uuid.UUID
+    observation: str
+    travel_distance: float
+    visual_distance: float | None
+
+
+class NewRead(BaseModel):
+    """An object seen for the first time."""
+
+    object_id: uuid.UUID | None
+    observation: str
+
+
+class ChangeSetRead(BaseModel):
+    """The change set of a session: Matched, Absent, New (and Unobserved), with the numbers behind them."""
+
+    session_id: uuid.UUID
+    provisional: bool
+    sequence: int | None
+    visual_threshold: float
+    matched: list[MatchedRead]
+    absent: list[uuid.UUID]
+    new: list[NewRead]
+    unobserved: list[uuid.UUID]
+    total_travel_distance: float
+
+
+class RoomRead(BaseModel):
+    """A room of the scene graph."""
+
+    symbol: str
+    semantic_label: str | None
+
+
+class ObjectRead(BaseModel):
+    """One object of a map, now or as of a past moment."""
+
+    id: uuid.UUID
+    cluster_id: uuid.UUID
+    semantic_label: str
+    state: ObjectStateName
+    position: tuple[float, float, float]
+    last_seen_session_id: uuid.UUID
+
+
+class WhereRead(BaseModel):
+    """Where an object is now: position, room, when it was last seen and how many sessions ago."""
+
+    object: ObjectRead
+    room: RoomRead | None
+    last_seen_at: datetime | None
+    sessions_since_seen: int
+
+
+class HistoryEntryRead(BaseModel):
+    """The verdict of one applied session on one object."""
+
+    session_id: uuid.UUID
+    sequence: int
+    state: ObjectStateName
+    position: tuple[float, float, float]
+    observation: str | None
+    recorded_at: datetime
+
+
+class AttributeCreate(Strict):
+    """An attribute to attach to an object (or, with ``shared``, to its whole cluster)."""
+
+    key: str = Field(min_length=1, max_length=200)
+    value: Any = None
+    vector: list[float] | None = Field(default=None, min_length=1, max_length=4096)
+    shared: bool = Field(default=False, description="attach to the object's cluster: members inherit it")
+
+
+class AttributeRead(BaseModel):
+    """An attribute with where it came from."""
+
+    key: str
+    value: Any
+    vector: list[float] | None
+    provenance: ProvenanceName
+    source_session_id: uuid.UUID | None
+    created_at: datetime
+
+
+class ClusterRead(BaseModel):
+    """A cluster of identical-looking objects and its image library."""
+
+    id: uuid.UUID
+    semantic_label: str
+    view_count: int
+    members: list[uuid.UUID]
+    views: list[int]
+
+
+class SearchCreate(Strict):
+    """A nearest-neighbour query: a visual embedding, or a named attribute vector."""
+
+    vector: list[float] = Field(min_length=1, max_length=4096)
+    k: int = Field(default=10, ge=1, le=1000)
+    attribute: str | None = Field(default=None, description="attribute key; None searches visual embeddings")
+
+
+class NeighbourRead(BaseModel):
+    """A search hit."""
+
+    object_id: uuid.UUID
+    distance: float

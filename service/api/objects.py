@@ -1,0 +1,245 @@
+"""``/maps/{map}/objects``, clusters, views and search: what planners, robots and auditors ask about objects."""
+
+from __future__ import annotations
+
+import io
+import uuid
+from datetime import datetime
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Query, Response, status
+from PIL import Image
+
+from clients.schemas import (
+    AttributeCreate,
+    AttributeRead,
+    ClusterRead,
+    HistoryEntryRead,
+    ListRead,
+    NeighbourRead,
+    ObjectRead,
+    ObjectStateName,
+    RoomRead,
+    SearchCreate,
+    WhereRead,
+)
+from graph_store import queries, sessions
+from graph_store.attributes import add_attribute
+from graph_store.errors import InvalidDataError, NotFoundError
+from graph_store.models import ObjectStateDb, Provenance
+from graph_store.records import AttributeInfo, ObjectInfo
+from service.api.deps import MapDep, SessionDep
+from service.convert import decode_image, view_mask
+
+router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
+
+
+def object_read(info: ObjectInfo) -> ObjectRead:
+    """The API view of an object."""
+    return ObjectRead(
+        id=info.id,
+        cluster_id=info.cluster_id,
+        semantic_label=info.semantic_label,
+        state=info.state.value,
+        position=info.position,
+        last_seen_session_id=info.last_seen_session_id,
+    )
+
+
+def _object_of_map(db: SessionDep, map_info: MapDep, object_id: uuid.UUID) -> ObjectInfo:
+    info = queries.get_object(db, object_id=object_id)
+    if info.map_id != map_info.id:
+        raise NotFoundError(f"object {object_id} is not an object of map {map_info.name!r}")
+    return info
+
+
+def _region(value: str | None) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    if value is None:
+        return None
+    try:
+        numbers = [float(v) for v in value.split(",")]
+    except ValueError:
+        numbers = []
+    if len(numbers) != 6 or not all(np.isfinite(numbers)):
+        raise InvalidDataError(f"region must be 6 finite numbers 'x0,y0,z0,x1,y1,z1', got {value!r}")
+    return (numbers[0], numbers[1], numbers[2]), (numbers[3], numbers[4], numbers[5])
+
+
+@router.get("/objects", operation_id="list_objects")
+def list_objects(
+    map_info: MapDep,
+    db: SessionDep,
+    label: str | None = None,
+    state: Annotated[list[ObjectStateName] | None, Query()] = None,
+    room: Annotated[str | None, Query(description="room symbol or semantic label, e.g. R(1) or kitchen")] = None,
+    region: Annotated[str | None, Query(description="box x0,y0,z0,x1,y1,z1 in metres")] = None,
+    as_of: Annotated[datetime | None, Query(description="state as it was at this time")] = None,
+    as_of_session: Annotated[uuid.UUID | None, Query(description="state right after this session")] = None,
+    limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> ListRead[ObjectRead]:
+    """Objects of the map now, or as of a time or a session, filtered by class, state, room and box."""
+    found = queries.list_objects(
+        db,
+        map_id=map_info.id,
+        semantic_label=label,
+        states=tuple(ObjectStateDb(s) for s in state) if state else None,
+        as_of=as_of,
+        as_of_session=as_of_session,
+        region=_region(region),
+        limit=None if room else limit,
+        offset=0 if room else offset,
+    )
+    if room is not None:
+        found = [o for o in found if _in_room(db, o.id, room)][offset : offset + limit]
+    data = [object_read(o) for o in found]
+    return ListRead(data=data, count=len(data))
+
+
+def _in_room(db: SessionDep, object_id: uuid.UUID, room: str) -> bool:
+    found = queries.find_room(db, object_id=object_id)
+    return found is not None and room in (found.symbol, found.semantic_label)
+
+
+@router.get("/objects/{object_id}", operation_id="where_is_object")
+def where_is_object(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> WhereRead:
+    """Where the object is now: position, state, room, when it was last seen, how many sessions since."""
+    info = _object_of_map(db, map_info, object_id)
+    room = queries.find_room(db, object_id=object_id)
+    last_seen = sessions.get_session(db, session_id=info.last_seen_session_id)
+    since = map_info.applied_sessions - (last_seen.sequence or map_info.applied_sessions)
+    return WhereRead(
+        object=object_read(info),
+        room=RoomRead(symbol=room.symbol, semantic_label=room.semantic_label) if room else None,
+        last_seen_at=last_seen.applied_at,
+        sessions_since_seen=since,
+    )
+
+
+@router.get("/objects/{object_id}/history", operation_id="get_object_history")
+def get_object_history(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[HistoryEntryRead]:
+    """Every applied session's verdict on the object, oldest first."""
+    _object_of_map(db, map_info, object_id)
+    data = [
+        HistoryEntryRead(
+            session_id=h.session_id,
+            sequence=h.sequence,
+            state=h.state.value,
+            position=h.position,
+            observation=h.observation_symbol,
+            recorded_at=h.recorded_at,
+        )
+        for h in queries.get_object_history(db, object_id=object_id)
+    ]
+    return ListRead(data=data, count=len(data))
+
+
+def _attribute_read(a: AttributeInfo, provenance: Provenance) -> AttributeRead:
+    return AttributeRead(
+        key=a.key,
+        value=a.value,
+        vector=None if a.vector is None else [float(v) for v in a.vector],
+        provenance=provenance.value,
+        source_session_id=a.source_session_id,
+        created_at=a.created_at,
+    )
+
+
+@router.get("/objects/{object_id}/attributes", operation_id="list_object_attributes")
+def list_object_attributes(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[AttributeRead]:
+    """The object's attributes, its own and those it shares with its cluster, each with its provenance.
+
+    An own attribute measured in an earlier session than the object's latest sighting has been *transferred*
+    (the object kept it when it moved); a cluster attribute is *inherited* by every member.
+    """
+    info = _object_of_map(db, map_info, object_id)
+    own = queries.list_attributes(db, object_id=object_id)
+    shared = queries.list_attributes(db, cluster_id=info.cluster_id)
+    data = [
+        _attribute_read(
+            a,
+            Provenance.TRANSFERRED
+            if a.provenance is Provenance.MEASURED and a.source_session_id not in (None, info.last_seen_session_id)
+            else a.provenance,
+        )
+        for a in own
+    ] + [_attribute_read(a, Provenance.INHERITED) for a in shared]
+    return ListRead(data=data, count=len(data))
+
+
+@router.post(
+    "/objects/{object_id}/attributes", operation_id="add_object_attribute", status_code=status.HTTP_201_CREATED
+)
+def add_object_attribute(
+    object_id: uuid.UUID, body: AttributeCreate, map_info: MapDep, db: SessionDep
+) -> AttributeRead:
+    """Attach an attribute (a JSON value and/or a vector, e.g. a CLIP embedding) to an object or its cluster."""
+    info = _object_of_map(db, map_info, object_id)
+    stored = add_attribute(
+        db,
+        map_id=map_info.id,
+        key=body.key,
+        value=body.value,
+        vector=None if body.vector is None else np.asarray(body.vector, dtype=np.float32),
+        object_id=None if body.shared else object_id,
+        cluster_id=info.cluster_id if body.shared else None,
+        source_session_id=info.last_seen_session_id,
+    )
+    return _attribute_read(stored, Provenance.INHERITED if body.shared else Provenance.MEASURED)
+
+
+@router.get("/clusters", operation_id="list_clusters")
+def list_clusters(map_info: MapDep, db: SessionDep) -> ListRead[ClusterRead]:
+    """The map's clusters of identical-looking objects, with members and their image library (view ids)."""
+    data = [
+        ClusterRead(
+            id=c.id,
+            semantic_label=c.semantic_label,
+            view_count=c.view_count,
+            members=list(c.member_ids),
+            views=[v for m in c.member_ids for v in queries.list_object_views(db, object_id=m, limit=5)][:20],
+        )
+        for c in queries.list_clusters(db, map_id=map_info.id)
+    ]
+    return ListRead(data=data, count=len(data))
+
+
+@router.get("/objects/{object_id}/views", operation_id="list_object_views")
+def list_object_views(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[int]:
+    """Ids of the object's stored views, newest first (fetch each as an image from /views/{id}.png)."""
+    _object_of_map(db, map_info, object_id)
+    data = queries.list_object_views(db, object_id=object_id)
+    return ListRead(data=data, count=len(data))
+
+
+@router.get(
+    "/views/{view_id}.png",
+    operation_id="get_view_image",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_view_image(view_id: int, map_info: MapDep, db: SessionDep) -> Response:
+    """One view as a PNG: the frame cropped to the mask's box, background blacked out."""
+    image, width, height, box, packed = queries.get_view_pixels(db, view_id=view_id)
+    rgb = decode_image(image)
+    mask = view_mask(box, packed, width, height)
+    x0, y0, x1, y1 = box
+    crop = np.where(mask[y0:y1, x0:x1, None], rgb[y0:y1, x0:x1], 0).astype(np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(crop).save(buffer, format="PNG")
+    return Response(buffer.getvalue(), media_type="image/png")
+
+
+@router.post("/search", operation_id="search_objects")
+def search_objects(body: SearchCreate, map_info: MapDep, db: SessionDep) -> ListRead[NeighbourRead]:
+    """Objects nearest to a vector: their visual embedding, or a named attribute vector (pgvector HNSW)."""
+    if body.attribute is None:
+        model = map_info.embedding_model
+        if model is not None and len(body.vector) != model.dim:
+            raise InvalidDataError(f"vector has dimension {len(body.vector)}, but the map's model has {model.dim}")
+        hits = queries.nearest_objects(db, map_id=map_info.id, vector=body.vector, k=body.k)
+    else:
+        hits = queries.nearest_by_attribute(db, map_id=map_info.id, key=body.attribute, vector=body.vector, k=body.k)
+    data = [NeighbourRead(object_id=uuid.UUID(str(h.id)), distance=h.distance) for h in hits]
+    return ListRead(data=data, count=len(data))

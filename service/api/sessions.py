@@ -1,0 +1,196 @@
+"""``/maps/{map}/sessions``: whole-session uploads, sessions and their change sets, graph export."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import tarfile
+import tempfile
+import uuid
+from pathlib import Path
+from typing import Any, Literal
+
+from fastapi import APIRouter, Request, status
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from clients.dump import read_dump
+from clients.errors import InvalidSessionError
+from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
+from clients.session import SessionData
+from graph_store import queries, sessions
+from graph_store.errors import InvalidDataError, NotFoundError
+from graph_store.models import DecisionKindDb
+from graph_store.records import SessionInfo
+from matcher import ChangeSet
+from service.api.deps import MapDep, ResourcesDep, SessionDep
+from service.export import node_link, spark_dsg
+from service.resources import Resources
+
+router = APIRouter(prefix="/maps/{map_name}/sessions", tags=["sessions"])
+
+
+def session_read(info: SessionInfo) -> SessionRead:
+    """The API view of a session."""
+    return SessionRead(
+        id=info.id,
+        map_id=info.map_id,
+        robot=info.robot,
+        external_id=info.external_id,
+        status=info.status.value,
+        started_at=info.started_at,
+        applied_at=info.applied_at,
+        sequence=info.sequence,
+        error=info.error,
+    )
+
+
+def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
+    """An applied change set, rebuilt from its audit decisions."""
+    summary = queries.get_change_set(db, session_id=session_id)
+    decisions = queries.list_decisions(db, session_id=session_id)
+    return ChangeSetRead(
+        session_id=session_id,
+        provisional=False,
+        sequence=summary.sequence,
+        visual_threshold=summary.visual_threshold,
+        matched=[
+            MatchedRead(
+                object_id=d.object_id,
+                observation=d.observation_symbol or "",
+                travel_distance=d.travel_distance or 0.0,
+                visual_distance=d.visual_distance,
+            )
+            for d in decisions
+            if d.kind is DecisionKindDb.MATCHED and d.object_id is not None
+        ],
+        absent=[d.object_id for d in decisions if d.kind is DecisionKindDb.ABSENT and d.object_id is not None],
+        new=[
+            NewRead(object_id=d.object_id, observation=d.observation_symbol or "")
+            for d in decisions
+            if d.kind is DecisionKindDb.NEW
+        ],
+        unobserved=[d.object_id for d in decisions if d.kind is DecisionKindDb.UNOBSERVED and d.object_id is not None],
+        total_travel_distance=summary.total_travel_distance,
+    )
+
+
+def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> ChangeSetRead:
+    """A change set computed for an open session; new objects have no identity yet."""
+    return ChangeSetRead(
+        session_id=session_id,
+        provisional=True,
+        sequence=None,
+        visual_threshold=change_set.visual_threshold,
+        matched=[
+            MatchedRead(
+                object_id=uuid.UUID(m.object_id),
+                observation=m.observation_id,
+                travel_distance=m.travel_distance,
+                visual_distance=m.visual_distance,
+            )
+            for m in change_set.matched
+        ],
+        absent=[uuid.UUID(a) for a in change_set.absent],
+        new=[NewRead(object_id=None, observation=n.observation_id) for n in change_set.new],
+        unobserved=[uuid.UUID(u) for u in change_set.unobserved],
+        total_travel_distance=change_set.total_travel_distance,
+    )
+
+
+async def _read_body(request: Request, limit: int) -> bytes:
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            raise InvalidDataError(f"upload exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _extract(archive: bytes, into: Path) -> Path:
+    """Unpack a (gzipped) tar of a session dump; members may not leave ``into``. Returns the dump's root."""
+    try:
+        with tarfile.open(fileobj=io.BytesIO(archive), mode="r:*") as tar:
+            # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
+            tar.extractall(into, filter="data")
+    except (tarfile.TarError, EOFError, OSError) as exc:
+        raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from exc
+    roots = [p.parent for p in into.rglob("session.json")]
+    if len(roots) != 1:
+        raise InvalidDataError(f"upload must contain exactly one session dump (session.json), found {len(roots)}")
+    return roots[0]
+
+
+@router.post(
+    "",
+    operation_id="upload_session",
+    status_code=status.HTTP_201_CREATED,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/gzip": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "a tar (optionally gzipped) of one session dump directory (react-sg simulate output)",
+        }
+    },
+)
+async def upload_session(map_name: str, request: Request, resources: ResourcesDep) -> ChangeSetRead:
+    """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set."""
+    body = await _read_body(request, request.app.state.settings.max_upload_bytes)
+    with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
+        try:
+            data = read_dump(_extract(body, Path(scratch)))
+        except InvalidSessionError as exc:
+            raise InvalidDataError(f"session dump: {exc}") from exc
+    # Matching and embedding are CPU work: keep them off the event loop.
+    return await run_in_threadpool(_ingest, resources, dataclasses.replace(data, map_name=map_name))
+
+
+def _ingest(resources: Resources, data: SessionData) -> ChangeSetRead:
+    outcome = resources.ingestor.ingest(data)
+    with resources.sessions.begin() as db:
+        return stored_change_set(db, outcome.session_id)
+
+
+def _session_of_map(db: SessionDep, map_info: MapDep, session_id: uuid.UUID) -> SessionInfo:
+    info = sessions.get_session(db, session_id=session_id)
+    if info.map_id != map_info.id:
+        raise NotFoundError(f"session {session_id} is not a session of map {map_info.name!r}")
+    return info
+
+
+@router.get("", operation_id="list_sessions")
+def list_sessions(map_info: MapDep, db: SessionDep) -> ListRead[SessionRead]:
+    """Sessions of the map, applied ones in their applied order first."""
+    data = [session_read(s) for s in sessions.list_sessions(db, map_id=map_info.id)]
+    return ListRead(data=data, count=len(data))
+
+
+@router.get("/{session_id}", operation_id="get_session")
+def get_session(session_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> SessionRead:
+    """One session."""
+    return session_read(_session_of_map(db, map_info, session_id))
+
+
+@router.get("/{session_id}/changes", operation_id="get_session_changes")
+def get_session_changes(
+    session_id: uuid.UUID, map_info: MapDep, db: SessionDep, resources: ResourcesDep
+) -> ChangeSetRead:
+    """The session's change set: the applied one, or a provisional one while the session is open."""
+    info = _session_of_map(db, map_info, session_id)
+    if info.sequence is not None:
+        return stored_change_set(db, session_id)
+    return provisional_change_set(session_id, resources.ingestor.provisional(session_id))
+
+
+@router.get("/{session_id}/graph", operation_id="export_session_graph")
+def export_session_graph(
+    session_id: uuid.UUID,
+    map_info: MapDep,
+    db: SessionDep,
+    format: Literal["spark_dsg", "node_link"] = "spark_dsg",
+) -> dict[str, Any]:
+    """The session's whole scene graph as Spark-DSG JSON or networkx node-link JSON, with object identities."""
+    _session_of_map(db, map_info, session_id)
+    graph = sessions.get_session_graph(db, session_id=session_id)
+    return spark_dsg(graph) if format == "spark_dsg" else node_link(graph)

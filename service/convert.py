@@ -1,0 +1,150 @@
+"""Conversions between the clients' session model, the store's records and the matcher's values."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from PIL import Image
+
+from clients.masks import decode_mask, encode_mask
+from clients.session import CoveredRegion as SessionRegion
+from clients.session import Frame, SessionData
+from graph_store.records import (
+    EdgeRecord,
+    FrameRecord,
+    ObservationRecord,
+    SceneNodeRecord,
+    SessionGraph,
+    ViewRecord,
+)
+from matcher import BoundingBox, CoveredRegion, Observation, PlacesGraph
+
+PLACE_LAYER = 3
+
+
+def encode_png(rgb: NDArray[np.uint8]) -> bytes:
+    """Lossless PNG bytes of an (H, W, 3) uint8 image."""
+    buffer = io.BytesIO()
+    Image.fromarray(rgb, mode="RGB").save(buffer, format="PNG", compress_level=6)
+    return buffer.getvalue()
+
+
+def decode_image(data: bytes) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 pixels of PNG or JPEG bytes."""
+    with Image.open(io.BytesIO(data)) as image:
+        return np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
+def frame_id(frame_number: int) -> str:
+    """The store's external id of a session frame."""
+    return str(frame_number)
+
+
+def frame_record(frame: Frame) -> FrameRecord:
+    """A clients frame as the store keeps it (PNG-encoded, pose row-major)."""
+    height, width = frame.rgb.shape[:2]
+    return FrameRecord(
+        external_id=frame_id(frame.id),
+        width=int(width),
+        height=int(height),
+        media_type="image/png",
+        image=encode_png(frame.rgb),
+        camera_pose=tuple(float(v) for v in frame.world_T_camera.reshape(-1)),
+    )
+
+
+def observation_records(data: SessionData) -> list[ObservationRecord]:
+    """The object layer of a session with its views (masks box-cropped and bit-packed)."""
+    records = []
+    for obj in data.objects:
+        views = []
+        for view in obj.views:
+            if view.pixel_count == 0:
+                continue
+            box, packed = encode_mask(view.mask)
+            views.append(ViewRecord(frame_external_id=frame_id(view.frame_id), mask_box=box, mask=packed))
+        bbox = obj.bbox
+        records.append(
+            ObservationRecord(
+                symbol=obj.symbol,
+                semantic_label=obj.semantic_label,
+                position=_triple(obj.position),
+                bbox_min=_triple(bbox.min) if bbox is not None else None,
+                bbox_max=_triple(bbox.max) if bbox is not None else None,
+                view_count=len(views),
+                attributes=dict(obj.attributes),
+                views=tuple(views),
+            )
+        )
+    return records
+
+
+def _triple(values: Any) -> tuple[float, float, float]:
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def graph_records(data: SessionData) -> tuple[list[SceneNodeRecord], list[EdgeRecord]]:
+    """Places, rooms, buildings and every edge of a session."""
+    nodes = [
+        SceneNodeRecord(
+            layer=node.layer,
+            symbol=node.symbol,
+            position=_triple(node.position),
+            semantic_label=node.semantic_label,
+            attributes=dict(node.attributes),
+        )
+        for node in (*data.places, *data.rooms, *data.buildings)
+    ]
+    edges = [EdgeRecord(source=e.source, target=e.target, weight=e.weight) for e in data.edges]
+    return nodes, edges
+
+
+def region_json(region: SessionRegion | None) -> list[Any] | None:
+    """A covered region as the session row stores it: a list of floor polygons, each a list of (x, y)."""
+    if region is None:
+        return None
+    return [{"polygon": region.polygon.tolist()}]
+
+
+def matcher_region(stored: list[Any] | None) -> CoveredRegion | None:
+    """The matcher's covered region from the stored polygons (z ignored: a floor-plan region)."""
+    if not stored:
+        return None
+    polygons = tuple(np.asarray(entry["polygon"], dtype=np.float64) for entry in stored)
+    return CoveredRegion(polygons=polygons, planar=True)
+
+
+def matcher_observations(records: Sequence[ObservationRecord]) -> list[Observation]:
+    """Stored observations as the matcher takes them."""
+    return [
+        Observation(
+            id=r.symbol,
+            semantic_label=r.semantic_label,
+            position=np.asarray(r.position, dtype=np.float64),
+            embedding=None if r.embedding is None else np.asarray(r.embedding, dtype=np.float64),
+            view_count=max(r.view_count, 1),
+            bbox=BoundingBox(min=np.asarray(r.bbox_min, float), max=np.asarray(r.bbox_max, float))
+            if r.bbox_min is not None and r.bbox_max is not None
+            else None,
+        )
+        for r in records
+    ]
+
+
+def places_graph(graph: SessionGraph) -> PlacesGraph | None:
+    """The session's places layer as a travel metric, when it has places joined by edges."""
+    places = [n for n in graph.nodes if n.layer == PLACE_LAYER]
+    index = {n.symbol: i for i, n in enumerate(places)}
+    edges = [(index[e.source], index[e.target]) for e in graph.edges if e.source in index and e.target in index]
+    if not places or not edges:
+        return None
+    return PlacesGraph.from_arrays([n.position for n in places], edges)
+
+
+def view_mask(view_box: Sequence[int], packed: bytes, width: int, height: int) -> NDArray[np.bool_]:
+    """Decode a stored view mask to frame size."""
+    return decode_mask(tuple(view_box), packed, width=width, height=height)

@@ -1,0 +1,177 @@
+"""Ingesting a whole session (an HTTP upload, a dump on disk, or a stream that has ended).
+
+Three transactions, each short: store what arrived (so nothing is lost), embed the views, then match and
+apply under the map's lock. A session that was already applied answers with its stored change set, so a
+resent upload is harmless.
+"""
+
+from __future__ import annotations
+
+import logging
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from clients.session import SessionData
+from graph_store import maps, sessions
+from graph_store.models import SessionStatus
+from graph_store.records import (
+    EdgeRecord,
+    FrameRecord,
+    MapInfo,
+    ModelInfo,
+    ObservationRecord,
+    SceneNodeRecord,
+    SessionInfo,
+)
+from matcher import ChangeSet
+from service.convert import frame_record, graph_records, observation_records, region_json
+from service.matching import SessionResult, apply_session, compute_change_set
+from service.views import ViewEmbedder
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class IngestOutcome:
+    """The session's id and whether this call applied it (False: it had been applied before)."""
+
+    session_id: uuid.UUID
+    applied_now: bool
+    result: SessionResult | None
+
+
+class Ingestor:
+    """Turns arriving session data into applied change sets."""
+
+    def __init__(self, db: sessionmaker[Session], embedder: ViewEmbedder, *, default_visual_threshold: float) -> None:
+        self._db = db
+        self._embedder = embedder
+        self._default_gamma = default_visual_threshold
+
+    @property
+    def default_visual_threshold(self) -> float:
+        """γ given to maps created without one."""
+        return self._default_gamma
+
+    def register_model(self, db: Session) -> ModelInfo:
+        """The stored row of this process's embedding model (loads the model on first use)."""
+        return self._embedder.register(db)
+
+    def ensure_map(self, db: Session, name: str, *, with_images: bool) -> MapInfo:
+        """The map called ``name``, created with this process's model when it has never been seen."""
+        found = maps.find_map_by_name(db, name=name)
+        if found is not None:
+            return found
+        model_id = self._embedder.register(db).id if with_images else None
+        return maps.add_map(db, name=name, visual_threshold=self._default_gamma, embedding_model_id=model_id)
+
+    def open_session(
+        self,
+        *,
+        map_name: str,
+        robot: str,
+        external_id: str,
+        started_at: datetime | None = None,
+        with_images: bool = True,
+        covered_region: list[Any] | None = None,
+        parameters: Mapping[str, Any] | None = None,
+    ) -> SessionInfo:
+        """The robot's session ``external_id`` on ``map_name``, opened (and the map created) if new.
+
+        Idempotent: a robot that resends its opening message gets the same session back, in whatever state.
+        """
+        with self._db.begin() as db:
+            map_info = self.ensure_map(db, map_name, with_images=with_images)
+            info = sessions.find_session(db, map_id=map_info.id, robot=robot, external_id=external_id)
+            if info is None:
+                info = sessions.add_session(
+                    db,
+                    map_id=map_info.id,
+                    robot=robot,
+                    external_id=external_id,
+                    started_at=started_at,
+                    covered_region=covered_region,
+                    parameters=parameters,
+                )
+            return info
+
+    def add_frames(self, session_id: uuid.UUID, frames: Sequence[FrameRecord]) -> int:
+        """Persist frames as they arrive (a frame already stored is skipped); returns how many were new."""
+        with self._db.begin() as db:
+            return sessions.add_frames(db, session_id=session_id, frames=frames)
+
+    def replace_layers(
+        self,
+        session_id: uuid.UUID,
+        observations: Sequence[ObservationRecord],
+        nodes: Sequence[SceneNodeRecord] = (),
+        edges: Sequence[EdgeRecord] = (),
+    ) -> None:
+        """Persist the session's latest object layer and upper layers (unchanged views keep their embeddings)."""
+        with self._db.begin() as db:
+            sessions.replace_observations(db, session_id=session_id, observations=observations)
+            sessions.replace_graph(db, session_id=session_id, nodes=nodes, edges=edges)
+
+    def store(self, data: SessionData) -> uuid.UUID:
+        """Persist everything of a whole session (idempotent; an applied session is left as it is)."""
+        info = self.open_session(
+            map_name=data.map_name,
+            robot=data.robot,
+            external_id=data.session_id,
+            started_at=data.started_at,
+            with_images=bool(data.frames),
+            covered_region=region_json(data.covered_region),
+        )
+        if info.status is SessionStatus.OPEN:
+            # One transaction, so a whole upload lands completely or not at all.
+            with self._db.begin() as db:
+                sessions.add_frames(db, session_id=info.id, frames=[frame_record(f) for f in data.frames])
+                sessions.replace_observations(db, session_id=info.id, observations=observation_records(data))
+                nodes, edges = graph_records(data)
+                sessions.replace_graph(db, session_id=info.id, nodes=nodes, edges=edges)
+        return info.id
+
+    def provisional(self, session_id: uuid.UUID) -> ChangeSet:
+        """Embed what is pending and match the open session against the map, writing no change set."""
+        self.embed(session_id)
+        with self._db.begin() as db:
+            return compute_change_set(db, session_id=session_id)
+
+    def embed(self, session_id: uuid.UUID) -> int | None:
+        """Embed the session's pending views with its map's model; returns that model's id (None: no model)."""
+        with self._db.begin() as db:
+            info = sessions.get_session(db, session_id=session_id)
+            model = maps.get_map(db, map_id=info.map_id).embedding_model
+            if model is None:
+                return None
+            count = self._embedder.embed_session(db, session_id=session_id, model=model)
+            logger.info("session %s: embedded %d views", session_id, count)
+            return model.id
+
+    def finish(self, session_id: uuid.UUID) -> IngestOutcome:
+        """Embed what is pending, then match and apply the session (once)."""
+        with self._db.begin() as db:
+            if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
+                return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+        model_id = self.embed(session_id)
+        with self._db.begin() as db:
+            if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
+                return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+            result = apply_session(db, session_id=session_id, model_id=model_id)
+        logger.info(
+            "session %s applied: %d matched, %d absent, %d new",
+            session_id,
+            len(result.change_set.matched),
+            len(result.change_set.absent),
+            len(result.change_set.new),
+        )
+        return IngestOutcome(session_id=session_id, applied_now=True, result=result)
+
+    def ingest(self, data: SessionData) -> IngestOutcome:
+        """Store, embed, match and apply a whole session."""
+        return self.finish(self.store(data))

@@ -1,0 +1,92 @@
+"""Running REACT on a stored session: a provisional change set while it is open, the final one when it ends."""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from graph_store import changes, maps, sessions
+from graph_store.models import Provenance
+from graph_store.records import AppliedChangeSet, AttributeWrite
+from matcher import ChangeSet, MatchParameters, match_session
+from service.convert import matcher_observations, matcher_region, places_graph
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """A session's change set, and what applying it created (None while provisional)."""
+
+    session_id: uuid.UUID
+    change_set: ChangeSet
+    applied: AppliedChangeSet | None
+
+
+def parameters_for(db: Session, session_id: uuid.UUID) -> MatchParameters:
+    """The map's γ, overridden by whatever the session was opened with."""
+    info = sessions.get_session(db, session_id=session_id)
+    map_info = maps.get_map(db, map_id=info.map_id)
+    given: dict[str, Any] = {"visual_threshold": map_info.visual_threshold}
+    given.update(
+        {k: v for k, v in info.parameters.items() if k in ("visual_threshold", "max_travel_distance", "planar")}
+    )
+    return MatchParameters(**given)
+
+
+def compute_change_set(db: Session, *, session_id: uuid.UUID) -> ChangeSet:
+    """Match the session, as stored now, against the map as it stands now (nothing is written)."""
+    info = sessions.get_session(db, session_id=session_id)
+    graph = sessions.get_session_graph(db, session_id=session_id)
+    return match_session(
+        matcher_observations(graph.observations),
+        changes.get_map_state(db, map_id=info.map_id),
+        parameters_for(db, session_id),
+        covered_region=matcher_region(info.covered_region),
+        travel=places_graph(graph),
+    )
+
+
+def _measured_attributes(db: Session, session_id: uuid.UUID) -> list[AttributeWrite]:
+    """Attributes robots sent with observations: numeric lists become vectors, everything else JSON."""
+    writes = []
+    for observation in sessions.list_observations(db, session_id=session_id):
+        for key, value in observation.attributes.items():
+            is_vector = isinstance(value, list) and value and all(isinstance(v, int | float) for v in value)
+            writes.append(
+                AttributeWrite(
+                    key=key,
+                    value=None if is_vector else value,
+                    vector=np.asarray(value, dtype=np.float32) if is_vector else None,
+                    provenance=Provenance.MEASURED,
+                    observation_symbol=observation.symbol,
+                )
+            )
+    return writes
+
+
+def apply_session(db: Session, *, session_id: uuid.UUID, model_id: int | None) -> SessionResult:
+    """Match and apply an open session in the caller's transaction, holding its map's lock throughout.
+
+    Sessions of one map are thereby applied one at a time, each against the state the previous one left, even
+    across service replicas.
+    """
+    info = sessions.get_session(db, session_id=session_id)
+    maps.lock_map(db, map_id=info.map_id)
+    change_set = compute_change_set(db, session_id=session_id)
+    params = parameters_for(db, session_id)
+    applied = changes.apply_change_set(
+        db,
+        session_id=session_id,
+        change_set=change_set,
+        embedding_model_id=model_id,
+        attributes=_measured_attributes(db, session_id),
+        parameters={
+            "visual_threshold": params.visual_threshold,
+            "max_travel_distance": params.max_travel_distance,
+            "planar": params.planar,
+        },
+    )
+    return SessionResult(session_id=session_id, change_set=change_set, applied=applied)

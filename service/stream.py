@@ -1,0 +1,765 @@
+"""The zenoh ingestion worker: robots stream sessions in; change sets, events and where-is answers go out.
+
+Threads, each draining its own zenoh ``FifoChannel`` (nothing runs in a zenoh callback):
+
+- *intake* — every put on ``{prefix}/*/sessions/*/*/*`` in arrival order: opens sessions, stores frames and
+  object-layer snapshots as they arrive (so a restart loses nothing; an open session in the database keeps
+  accepting messages after one), then marks the session for a provisional run. One thread keeps a robot's
+  frames ahead of the snapshot that references them: zenoh delivers one peer's puts in order.
+- *provisional* — re-runs matching on each marked session and publishes the provisional change set on
+  ``{prefix}/{map}/changes/{robot}/{session}``. Snapshots queued while a run is going coalesce into one run
+  on the latest stored layer.
+- *end* — answers ``.../end`` queries: waits until the session's announced frames and snapshots are stored,
+  applies it in one transaction (``Ingestor.finish``), replies with the final change set, publishes it on the
+  change-set key and the object events on ``{prefix}/{map}/events``. A repeated end gets the stored result.
+- *where* — answers ``{prefix}/{map}/where/{object_id}`` and ``{prefix}/{map}/where?label=...`` queries.
+
+A bad message is logged, counted (:class:`StreamStats`), kept as a warning of its session (returned with the
+final change set) and answered: an error reply to a query, an :class:`~clients.wire.ErrorReply` on the
+session's change-set key for a put. No message stops a worker.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import logging
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+import zenoh
+from sqlalchemy.orm import Session, sessionmaker
+
+from clients.errors import InvalidSessionError
+from clients.session import CoveredRegion as SessionRegion
+from clients.wire import (
+    ChangeSetReply,
+    ErrorCode,
+    ErrorReply,
+    Keys,
+    MapEvents,
+    MatchedEntry,
+    NewEntry,
+    ObjectEvent,
+    ObjectLayerSnapshot,
+    ObjectWhere,
+    RoomRef,
+    SessionEnd,
+    SessionKey,
+    SessionOpen,
+    WhereQuery,
+    WhereReply,
+    WireError,
+    decode,
+    decode_frame,
+    decode_snapshot,
+    encode,
+    where_query,
+)
+from graph_store import maps, queries, sessions
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
+from graph_store.models import DecisionKindDb, ObjectStateDb, SessionStatus
+from graph_store.records import (
+    EdgeRecord,
+    FrameRecord,
+    ObjectInfo,
+    ObservationRecord,
+    SceneNodeRecord,
+    ViewRecord,
+)
+from matcher import ChangeSet
+from service.convert import region_json
+from service.ingest import Ingestor, IngestOutcome
+from service.settings import ZenohSettings
+
+logger = logging.getLogger(__name__)
+
+_JOIN_TIMEOUT_S = 10.0
+_MAX_WARNINGS = 20
+T = TypeVar("T")
+
+
+@dataclass
+class StreamStats:
+    """What the worker has seen since it started; read with :meth:`snapshot` (thread-safe)."""
+
+    received: collections.Counter[str] = field(default_factory=collections.Counter)
+    refused: collections.Counter[str] = field(default_factory=collections.Counter)
+    duplicates: int = 0
+    frames_stored: int = 0
+    snapshots_stored: int = 0
+    provisional_runs: int = 0
+    sessions_applied: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def add(self, name: str, count: int = 1) -> None:
+        """Increase a plain counter."""
+        with self._lock:
+            setattr(self, name, getattr(self, name) + count)
+
+    def count(self, counter: str, key: str) -> None:
+        """Increase ``received[key]`` or ``refused[key]``."""
+        with self._lock:
+            getattr(self, counter)[key] += 1
+
+    def snapshot(self) -> dict[str, Any]:
+        """A consistent copy of every counter."""
+        with self._lock:
+            return {
+                "received": dict(self.received),
+                "refused": dict(self.refused),
+                "duplicates": self.duplicates,
+                "frames_stored": self.frames_stored,
+                "snapshots_stored": self.snapshots_stored,
+                "provisional_runs": self.provisional_runs,
+                "sessions_applied": self.sessions_applied,
+            }
+
+
+@dataclass
+class _SessionState:
+    """What this process knows of an open session beyond the database: progress for the end barrier."""
+
+    id: uuid.UUID
+    map_id: uuid.UUID
+    frames: set[str] = field(default_factory=set)
+    frames_refused: int = 0
+    snapshot_stored: int = 0
+    snapshot_handled: int = 0
+    closed: bool = False
+    warnings: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=_MAX_WARNINGS))
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+
+def snapshot_records(
+    snapshot: ObjectLayerSnapshot,
+) -> tuple[list[ObservationRecord], list[SceneNodeRecord], list[EdgeRecord]]:
+    """A validated snapshot as the store's records (the same records ``service.convert`` makes of a dump)."""
+    observations = [
+        ObservationRecord(
+            symbol=o.symbol,
+            semantic_label=o.semantic_label,
+            position=o.position,
+            bbox_min=None if o.bbox is None else o.bbox.min,
+            bbox_max=None if o.bbox is None else o.bbox.max,
+            view_count=len(o.views),
+            attributes=dict(o.attributes),
+            views=tuple(ViewRecord(frame_external_id=v.frame, mask_box=v.box, mask=v.mask) for v in o.views),
+        )
+        for o in snapshot.objects
+    ]
+    nodes = [
+        SceneNodeRecord(
+            layer=n.layer,
+            symbol=n.symbol,
+            position=n.position,
+            semantic_label=n.semantic_label,
+            attributes=dict(n.attributes),
+        )
+        for n in (*snapshot.places, *snapshot.rooms, *snapshot.buildings)
+    ]
+    edges = [EdgeRecord(source=e.source, target=e.target, weight=e.weight) for e in snapshot.edges]
+    return observations, nodes, edges
+
+
+def _store_error_code(exc: StoreError) -> ErrorCode:
+    if isinstance(exc, ConflictError):
+        return ErrorCode.SESSION_CLOSED
+    if isinstance(exc, NotFoundError):
+        return ErrorCode.NOT_FOUND
+    if isinstance(exc, InvalidDataError):
+        return ErrorCode.INVALID_MESSAGE
+    return ErrorCode.INTERNAL
+
+
+def _query_parameters(query: zenoh.Query) -> dict[str, str]:
+    """The selector parameters of a query (``label=chair;state=present``), without zenoh's own ``_x`` ones."""
+    out: dict[str, str] = {}
+    for pair in str(query.parameters).split(";"):
+        if not pair:
+            continue
+        name, _, value = pair.partition("=")
+        if not name.startswith("_"):
+            out[name] = value
+    return out
+
+
+class StreamWorker:
+    """The zenoh side of the service; use as a context manager (``with StreamWorker(...):``)."""
+
+    def __init__(self, ingestor: Ingestor, db: sessionmaker[Session], settings: ZenohSettings) -> None:
+        self._ingestor = ingestor
+        self._db = db
+        self._settings = settings
+        self._keys = Keys(settings.prefix)
+        self.stats = StreamStats()
+        self._states: dict[tuple[str, str, str], _SessionState] = {}
+        self._states_lock = threading.Lock()
+        # Woken when a session's progress moves (end barrier) or a provisional run is wanted.
+        self._progress = threading.Condition()
+        self._dirty: dict[uuid.UUID, tuple[SessionKey, int]] = {}
+        self._stopping = threading.Event()
+        self._stack: contextlib.ExitStack | None = None
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._threads: list[threading.Thread] = []
+
+    # ------------------------------------------------------------------------------------- lifecycle
+
+    def __enter__(self) -> StreamWorker:
+        self.start()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, traceback: TracebackType | None
+    ) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        """Open the zenoh session, declare the subscriber and queryables, start the threads."""
+        stack = contextlib.ExitStack()
+        try:
+            session = stack.enter_context(zenoh.open(self._settings.config()))
+            capacity = self._settings.channel_capacity
+            inbound = session.declare_subscriber(self._keys.inbound(), zenoh.handlers.FifoChannel(capacity))
+            ends = session.declare_queryable(self._keys.end_queries(), zenoh.handlers.FifoChannel(capacity))
+            wheres = session.declare_queryable(self._keys.where_queries(), zenoh.handlers.FifoChannel(capacity))
+        except BaseException:
+            stack.close()
+            raise
+        self._stack, self._session = stack, session
+        self._entities = [inbound, ends, wheres]
+        self._stopping.clear()
+        self._threads = [
+            threading.Thread(target=self._drain, args=(inbound.handler, self._on_put), name="zenoh-intake"),
+            threading.Thread(target=self._drain, args=(ends.handler, self._on_end), name="zenoh-end"),
+            threading.Thread(target=self._drain, args=(wheres.handler, self._on_where), name="zenoh-where"),
+            threading.Thread(target=self._provisional_loop, name="zenoh-provisional"),
+        ]
+        for thread in self._threads:
+            thread.start()
+        logger.info(
+            "zenoh worker up: %s mode, listening on %s, connecting to %s, prefix %r",
+            self._settings.mode,
+            self._settings.listen,
+            self._settings.connect,
+            self._settings.prefix,
+        )
+
+    def stop(self) -> None:
+        """Stop taking messages, let the threads finish what they hold, close the zenoh session."""
+        if self._stack is None:
+            return
+        self._stopping.set()
+        with self._progress:
+            self._progress.notify_all()
+        # Undeclaring closes each FifoChannel, which ends the thread draining it.
+        for entity in self._entities:
+            entity.undeclare()
+        for thread in self._threads:
+            thread.join(_JOIN_TIMEOUT_S)
+            if thread.is_alive():
+                logger.warning("zenoh worker thread %s did not stop within %.0f s", thread.name, _JOIN_TIMEOUT_S)
+        self._stack.close()
+        self._stack, self._session, self._entities, self._threads = None, None, [], []
+        logger.info("zenoh worker stopped: %s", self.stats.snapshot())
+
+    def _drain(self, handler: zenoh.Handler[T], handle: Callable[[T], None]) -> None:
+        while True:
+            try:
+                item = handler.recv()
+            except zenoh.ZError:
+                return  # the channel closed: stop() undeclared its entity
+            try:
+                handle(item)
+            except Exception:
+                # Handlers answer what they expect; this is the last line that keeps the thread alive.
+                logger.exception("zenoh worker: unexpected error handling a message")
+                self.stats.count("refused", ErrorCode.INTERNAL)
+
+    # ------------------------------------------------------------------------------------- helpers
+
+    def _put(self, key: str, payload: bytes) -> None:
+        assert self._session is not None
+        # Change sets and events must reach their subscribers: never let zenoh drop them under load.
+        self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def _state(self, where: SessionKey, *, open_message: SessionOpen | None = None) -> _SessionState | None:
+        """This process's state of the session, from memory or the database; None: it was applied already.
+
+        Raises WireError ``unknown_session`` when the session was never opened, ``session_closed`` when failed.
+        """
+        name = (where.map, where.robot, where.session)
+        with self._states_lock:
+            found = self._states.get(name)
+        if found is not None:
+            return None if found.closed else found
+        if open_message is not None:
+            info = self._open(open_message)
+        else:
+            with self._db.begin() as db:
+                map_info = maps.find_map_by_name(db, name=where.map)
+                info = (
+                    None
+                    if map_info is None
+                    else sessions.find_session(db, map_id=map_info.id, robot=where.robot, external_id=where.session)
+                )
+            if info is None:
+                raise WireError(
+                    f"session {where.session!r} of robot {where.robot!r} on map {where.map!r} was never opened: "
+                    f"put a SessionOpen on .../open first",
+                    ErrorCode.UNKNOWN_SESSION,
+                )
+        if info.status is SessionStatus.FAILED:
+            raise WireError(f"session {where.session!r} failed earlier: {info.error}", ErrorCode.SESSION_CLOSED)
+        state = _SessionState(id=info.id, map_id=info.map_id, closed=info.status is SessionStatus.APPLIED)
+        with self._states_lock:
+            state = self._states.setdefault(name, state)
+        return None if state.closed else state
+
+    def _open(self, message: SessionOpen) -> Any:
+        region = None
+        if message.covered_region is not None:
+            try:
+                region = [
+                    entry
+                    for polygon in message.covered_region
+                    for entry in region_json(SessionRegion(np.asarray(polygon, dtype=np.float64))) or []
+                ]
+            except InvalidSessionError as exc:
+                raise WireError(f"SessionOpen.covered_region: {exc}") from None
+        # The token is carried for the auth layer (issue 6 point 6); it is not checked yet.
+        return self._ingestor.open_session(
+            map_name=message.map,
+            robot=message.robot,
+            external_id=message.session,
+            started_at=message.started_at,
+            with_images=message.with_images,
+            covered_region=region,
+            parameters=message.parameters.model_dump(exclude_none=True),
+        )
+
+    def _refuse(self, key: str, where: SessionKey | None, code: ErrorCode, detail: str) -> ErrorReply:
+        """Log, count and remember a refusal; publish it on the session's change-set key when there is one."""
+        logger.warning("refused %s: %s: %s", key, code.value, detail)
+        self.stats.count("refused", code)
+        reply = ErrorReply(code=code, detail=detail, key=key)
+        if where is not None:
+            with self._states_lock:
+                state = self._states.get((where.map, where.robot, where.session))
+            if state is not None:
+                state.warnings.append(f"{key}: {code.value}: {detail}")
+            with contextlib.suppress(WireError):
+                self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
+        return reply
+
+    def _notify(self) -> None:
+        with self._progress:
+            self._progress.notify_all()
+
+    # ------------------------------------------------------------------------------------- intake
+
+    def _on_put(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        where: SessionKey | None = None
+        try:
+            where = self._keys.parse_session(key)
+            self.stats.count("received", where.part)
+            payload = sample.payload.to_bytes()
+            if where.part == "open":
+                self._handle_open(where, decode(SessionOpen, payload))
+            elif where.part == "frames":
+                attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+                self._handle_frame(where, payload, attachment)
+            elif where.part == "objects":
+                self._handle_snapshot(where, decode_snapshot(payload))
+            else:
+                raise WireError("end of session is a query (get) answered with the change set, not a put")
+        except WireError as exc:
+            self._refuse(key, where, exc.code, str(exc))
+        except StoreError as exc:
+            self._refuse(key, where, _store_error_code(exc), str(exc))
+
+    def _handle_open(self, where: SessionKey, message: SessionOpen) -> None:
+        for field_name, in_key in (("map", where.map), ("robot", where.robot), ("session", where.session)):
+            if getattr(message, field_name) != in_key:
+                raise WireError(
+                    f"SessionOpen.{field_name}: {getattr(message, field_name)!r} differs from the key's {in_key!r}"
+                )
+        state = self._state(where, open_message=message)
+        if state is None:
+            self.stats.add("duplicates")
+            logger.info("open of %s/%s/%s: already applied, nothing to do", where.map, where.robot, where.session)
+        else:
+            logger.info("session %s/%s/%s open as %s", where.map, where.robot, where.session, state.id)
+
+    def _handle_frame(self, where: SessionKey, payload: bytes, attachment: bytes | None) -> None:
+        state = self._state(where)
+        if state is None:
+            self.stats.add("duplicates")
+            return
+        try:
+            message = decode_frame(payload, attachment)
+        except WireError:
+            state.frames_refused += 1
+            self._notify()
+            raise
+        record = FrameRecord(
+            external_id=message.frame,
+            width=message.width,
+            height=message.height,
+            media_type=message.media_type,
+            image=message.image,
+            captured_at=message.captured_at,
+            camera_pose=message.camera_pose,
+        )
+        stored = self._ingestor.add_frames(state.id, [record])
+        self.stats.add("frames_stored" if stored else "duplicates")
+        state.frames.add(message.frame)
+        self._notify()
+
+    def _handle_snapshot(self, where: SessionKey, snapshot: ObjectLayerSnapshot) -> None:
+        state = self._state(where)
+        if state is None or snapshot.sequence <= state.snapshot_stored:
+            self.stats.add("duplicates")
+            return
+        try:
+            observations, nodes, edges = snapshot_records(snapshot)
+            self._ingestor.replace_layers(state.id, observations, nodes, edges)
+            state.snapshot_stored = snapshot.sequence
+            self.stats.add("snapshots_stored")
+            with self._progress:
+                # Only the latest stored layer matters: an older pending run is replaced, not queued.
+                self._dirty[state.id] = (where, snapshot.sequence)
+        finally:
+            state.snapshot_handled = max(state.snapshot_handled, snapshot.sequence)
+            self._notify()
+
+    # ------------------------------------------------------------------------------------- provisional
+
+    def _provisional_loop(self) -> None:
+        while True:
+            with self._progress:
+                while not self._dirty and not self._stopping.is_set():
+                    self._progress.wait()
+                if self._stopping.is_set():
+                    return
+                batch, self._dirty = self._dirty, {}
+            for session_id, (where, sequence) in batch.items():
+                try:
+                    self._run_provisional(session_id, where, sequence)
+                except Exception as exc:
+                    logger.exception("provisional run of %s failed", session_id)
+                    self._refuse(
+                        self._keys.session(where.map, where.robot, where.session, "objects"),
+                        where,
+                        ErrorCode.INTERNAL,
+                        f"provisional matching failed: {type(exc).__name__}: {exc}",
+                    )
+
+    def _run_provisional(self, session_id: uuid.UUID, where: SessionKey, sequence: int) -> None:
+        state = self._state(where)
+        if state is None:
+            return
+        with state.lock:
+            if state.closed:
+                return
+            with self._db.begin() as db:
+                if sessions.get_session(db, session_id=session_id).status is not SessionStatus.OPEN:
+                    return  # another replica applied it meanwhile
+            started = time.perf_counter()
+            change_set = self._ingestor.provisional(session_id)
+        self.stats.add("provisional_runs")
+        reply = self._change_set_reply(where, session_id, change_set, final=False, snapshot_sequence=sequence)
+        self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
+        logger.info(
+            "provisional change set of %s (snapshot %d) in %.0f ms: %d matched, %d absent, %d new",
+            session_id,
+            sequence,
+            1000 * (time.perf_counter() - started),
+            len(change_set.matched),
+            len(change_set.absent),
+            len(change_set.new),
+        )
+
+    def _change_set_reply(
+        self,
+        where: SessionKey,
+        session_id: uuid.UUID,
+        change_set: ChangeSet,
+        *,
+        final: bool,
+        snapshot_sequence: int | None = None,
+        outcome: IngestOutcome | None = None,
+        warnings: Sequence[str] = (),
+    ) -> ChangeSetReply:
+        applied = None if outcome is None or outcome.result is None else outcome.result.applied
+        new_ids = {} if applied is None else dict(applied.object_ids)
+        return ChangeSetReply(
+            map=where.map,
+            robot=where.robot,
+            session=where.session,
+            session_uuid=session_id,
+            final=final,
+            applied_now=None if outcome is None else outcome.applied_now,
+            sequence=None if applied is None else applied.sequence,
+            snapshot_sequence=snapshot_sequence,
+            visual_threshold=change_set.visual_threshold,
+            matched=[
+                MatchedEntry(
+                    observation=m.observation_id,
+                    object_id=uuid.UUID(m.object_id),
+                    travel_distance=m.travel_distance,
+                    visual_distance=m.visual_distance,
+                )
+                for m in change_set.matched
+            ],
+            absent=[uuid.UUID(a) for a in change_set.absent],
+            new=[
+                NewEntry(observation=n.observation_id, object_id=new_ids.get(n.observation_id), cluster=n.cluster_key)
+                for n in change_set.new
+            ],
+            unobserved=[uuid.UUID(u) for u in change_set.unobserved],
+            total_travel_distance=change_set.total_travel_distance,
+            warnings=list(warnings),
+        )
+
+    # ------------------------------------------------------------------------------------- end
+
+    def _on_end(self, query: zenoh.Query) -> None:
+        with query:
+            key = str(query.key_expr)
+            where: SessionKey | None = None
+            try:
+                where = self._keys.parse_session(key)
+                self.stats.count("received", "end")
+                payload = b"{}" if query.payload is None else query.payload.to_bytes()
+                reply, events = self._handle_end(where, decode(SessionEnd, payload))
+            except WireError as exc:
+                query.reply_err(encode(self._refuse(key, where, exc.code, str(exc))))
+                return
+            except StoreError as exc:
+                query.reply_err(encode(self._refuse(key, where, _store_error_code(exc), str(exc))))
+                return
+            except Exception as exc:
+                # The session stays open: a transient failure (database, model) must not lose it; the robot
+                # may end again.
+                logger.exception("end of %s failed", key)
+                detail = f"applying the session failed: {type(exc).__name__}: {exc}"
+                query.reply_err(encode(self._refuse(key, where, ErrorCode.INTERNAL, detail)))
+                return
+            # Published before replying, so a robot that got its reply knows its change-set subscribers have it.
+            self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
+            if events is not None:
+                self._put(self._keys.events(where.map), encode(events))
+            query.reply(query.key_expr, encode(reply))
+
+    def _handle_end(self, where: SessionKey, end: SessionEnd) -> tuple[ChangeSetReply, MapEvents | None]:
+        name = (where.map, where.robot, where.session)
+        state = self._state(where)
+        if state is None:
+            with self._states_lock:
+                known = self._states[name]
+            return self._stored_reply(where, known.id), None
+        self._await_progress(state, end)
+        with state.lock:
+            with self._db.begin() as db:
+                before = {o.id: o for o in queries.list_objects(db, map_id=state.map_id)}
+            outcome = self._ingestor.finish(state.id)
+            state.closed = True
+            with self._progress:
+                self._dirty.pop(state.id, None)
+        if outcome.result is None:
+            return self._stored_reply(where, state.id), None
+        self.stats.add("sessions_applied")
+        reply = self._change_set_reply(
+            where, state.id, outcome.result.change_set, final=True, outcome=outcome, warnings=list(state.warnings)
+        )
+        return reply, self._events(where, reply, before)
+
+    def _await_progress(self, state: _SessionState, end: SessionEnd) -> None:
+        """Wait until what the robot says it sent has been handled; raise ``incomplete`` at the deadline."""
+
+        def complete() -> bool:
+            frames = len(state.frames) + state.frames_refused
+            return frames >= end.frame_count and state.snapshot_handled >= end.snapshot_sequence
+
+        with self._progress:
+            if self._progress.wait_for(complete, timeout=self._settings.end_wait_s):
+                return
+        raise WireError(
+            f"received {len(state.frames)} of {end.frame_count} frames and snapshot {state.snapshot_handled} of "
+            f"{end.snapshot_sequence} within {self._settings.end_wait_s:.0f} s: resend them, then end again",
+            ErrorCode.INCOMPLETE,
+        )
+
+    def _stored_reply(self, where: SessionKey, session_id: uuid.UUID) -> ChangeSetReply:
+        """The final change set of a session applied earlier, rebuilt from its audit record."""
+        with self._db.begin() as db:
+            info = sessions.get_session(db, session_id=session_id)
+            summary = queries.get_change_set(db, session_id=session_id)
+            decisions = queries.list_decisions(db, session_id=session_id)
+        matched, new, absent, unobserved = [], [], [], []
+        for d in decisions:
+            if d.kind is DecisionKindDb.MATCHED and d.object_id is not None and d.observation_symbol is not None:
+                matched.append(
+                    MatchedEntry(
+                        observation=d.observation_symbol,
+                        object_id=d.object_id,
+                        travel_distance=d.travel_distance or 0.0,
+                        visual_distance=d.visual_distance,
+                    )
+                )
+            elif d.kind is DecisionKindDb.NEW and d.observation_symbol is not None:
+                new.append(NewEntry(observation=d.observation_symbol, object_id=d.object_id))
+            elif d.kind is DecisionKindDb.ABSENT and d.object_id is not None:
+                absent.append(d.object_id)
+            elif d.kind is DecisionKindDb.UNOBSERVED and d.object_id is not None:
+                unobserved.append(d.object_id)
+        return ChangeSetReply(
+            map=where.map,
+            robot=where.robot,
+            session=where.session,
+            session_uuid=session_id,
+            final=True,
+            applied_now=False,
+            sequence=info.sequence,
+            visual_threshold=summary.visual_threshold,
+            matched=matched,
+            absent=absent,
+            new=new,
+            unobserved=unobserved,
+            total_travel_distance=summary.total_travel_distance,
+        )
+
+    def _events(self, where: SessionKey, reply: ChangeSetReply, before: dict[uuid.UUID, ObjectInfo]) -> MapEvents:
+        """Object events of an applied session, from the map as it was just before and just after it.
+
+        ``before`` is read under the session's lock just before applying; another replica applying a session
+        of the same map in between would only make an event's previous position stale, never lose one.
+        """
+        with self._db.begin() as db:
+            map_info = maps.find_map_by_name(db, name=where.map)
+            assert map_info is not None  # the session was just applied to it
+            after = {o.id: o for o in queries.list_objects(db, map_id=map_info.id)}
+        events: list[ObjectEvent] = []
+        for m in reply.matched:
+            now, was = after.get(m.object_id), before.get(m.object_id)
+            kind: Literal["moved", "returned"]
+            if now is None:
+                continue
+            if was is not None and was.state is not ObjectStateDb.PRESENT:
+                kind = "returned"
+            elif was is not None and math.dist(was.position, now.position) > self._settings.min_move_distance:
+                kind = "moved"
+            else:
+                continue
+            events.append(
+                ObjectEvent(
+                    kind=kind,
+                    object_id=m.object_id,
+                    semantic_label=now.semantic_label,
+                    position=now.position,
+                    previous_position=None if was is None else was.position,
+                    travel_distance=m.travel_distance,
+                )
+            )
+        for object_id in reply.absent:
+            was = before.get(object_id)
+            if was is not None:
+                events.append(
+                    ObjectEvent(
+                        kind="absent", object_id=object_id, semantic_label=was.semantic_label, position=was.position
+                    )
+                )
+        for n in reply.new:
+            now = None if n.object_id is None else after.get(n.object_id)
+            if now is not None:
+                events.append(
+                    ObjectEvent(kind="new", object_id=now.id, semantic_label=now.semantic_label, position=now.position)
+                )
+        return MapEvents(
+            map=where.map, robot=where.robot, session=where.session, sequence=reply.sequence or 0, events=events
+        )
+
+    # ------------------------------------------------------------------------------------- where
+
+    def _on_where(self, query: zenoh.Query) -> None:
+        with query:
+            key = str(query.key_expr)
+            try:
+                map_name, object_id = self._keys.parse_where(key)
+                self.stats.count("received", "where")
+                reply = self._where(map_name, where_query(object_id, _query_parameters(query)))
+            except WireError as exc:
+                query.reply_err(encode(self._refuse(key, None, exc.code, str(exc))))
+                return
+            except StoreError as exc:
+                query.reply_err(encode(self._refuse(key, None, _store_error_code(exc), str(exc))))
+                return
+            except Exception as exc:
+                logger.exception("where query %s failed", key)
+                detail = f"{type(exc).__name__}: {exc}"
+                query.reply_err(encode(self._refuse(key, None, ErrorCode.INTERNAL, detail)))
+                return
+            query.reply(query.key_expr, encode(reply))
+
+    def _where(self, map_name: str, asked: WhereQuery) -> WhereReply:
+        with self._db.begin() as db:
+            map_info = maps.find_map_by_name(db, name=map_name)
+            if map_info is None:
+                raise WireError(f"map {map_name!r} does not exist", ErrorCode.NOT_FOUND)
+            if asked.object_id is not None:
+                found = queries.get_object(db, object_id=asked.object_id)
+                if found.map_id != map_info.id:
+                    raise WireError(f"object {asked.object_id} is not on map {map_name!r}", ErrorCode.NOT_FOUND)
+                objects = [found]
+            else:
+                states = None if asked.state is None else (ObjectStateDb(asked.state),)
+                objects = queries.list_objects(
+                    db, map_id=map_info.id, semantic_label=asked.label, states=states, limit=asked.limit
+                )
+            seen_in: dict[uuid.UUID, Any] = {}
+            answers = []
+            for obj in objects:
+                if obj.last_seen_session_id not in seen_in:
+                    seen_in[obj.last_seen_session_id] = sessions.get_session(db, session_id=obj.last_seen_session_id)
+                last = seen_in[obj.last_seen_session_id]
+                room = queries.find_room(db, object_id=obj.id)
+                answers.append(
+                    ObjectWhere(
+                        object_id=obj.id,
+                        semantic_label=obj.semantic_label,
+                        state=obj.state.value,
+                        position=obj.position,
+                        cluster_id=obj.cluster_id,
+                        room=None
+                        if room is None
+                        else RoomRef(symbol=room.symbol, semantic_label=room.semantic_label, position=room.position),
+                        last_seen_session=last.external_id,
+                        last_seen_robot=last.robot,
+                        last_seen_at=last.started_at,
+                        sessions_since=max(0, map_info.applied_sessions - (last.sequence or 0)),
+                    )
+                )
+        return WhereReply(map=map_name, objects=answers)
+
+
+@contextlib.contextmanager
+def open_worker(
+    settings: ZenohSettings, ingestor: Ingestor, db: sessionmaker[Session]
+) -> Iterator[StreamWorker | None]:
+    """The running stream worker for the app's lifespan, or None when zenoh is disabled in the settings."""
+    if not settings.enabled:
+        logger.info("zenoh ingestion disabled")
+        yield None
+        return
+    with StreamWorker(ingestor, db, settings) as worker:
+        yield worker

@@ -1,0 +1,100 @@
+"""Embedding a session's views: each view once per model, batched; node embedding = median of its views.
+
+The model loads lazily, on the first session with images, so a service that only ever sees image-less
+sessions (plain Spark-DSG graphs) never imports torch.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import uuid
+from collections import defaultdict
+from typing import TYPE_CHECKING
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from graph_store import maps, sessions
+from graph_store.records import ModelInfo
+from matcher import median_embedding
+from service.convert import decode_image, view_mask
+
+if TYPE_CHECKING:
+    from matcher.embedding import Embedder
+
+logger = logging.getLogger(__name__)
+
+
+class ViewEmbedder:
+    """Owns the embedding model of this process and embeds the stored views of sessions with it.
+
+    ``model`` is a backbone name (its ImageNet-only model) or a checkpoint path.
+    """
+
+    def __init__(self, model: str, *, num_threads: int | None = None, batch_size: int = 16) -> None:
+        self._model_name = model
+        self._num_threads = num_threads
+        self._batch_size = batch_size
+        self._embedder: Embedder | None = None
+        self._lock = threading.Lock()
+
+    def embedder(self) -> Embedder:
+        """The loaded model (loaded on first use; thread-safe)."""
+        with self._lock:
+            if self._embedder is None:
+                from matcher.embedding import load_embedder
+
+                logger.info("loading embedding model %s", self._model_name)
+                self._embedder = load_embedder(
+                    self._model_name, num_threads=self._num_threads, batch_size=self._batch_size
+                )
+            return self._embedder
+
+    def register(self, db: Session) -> ModelInfo:
+        """The stored row of this process's model (added on first use)."""
+        embedder = self.embedder()
+        card = embedder.card
+        return maps.ensure_embedding_model(
+            db,
+            name=card.backbone,
+            version=embedder.model_id,
+            dim=embedder.dim,
+            card={"backbone": card.backbone, "input_size": card.input_size, "model_id": embedder.model_id},
+        )
+
+    def embed_session(self, db: Session, *, session_id: uuid.UUID, model: ModelInfo) -> int:
+        """Embed every view of the session not yet embedded by ``model``, then its node embeddings.
+
+        Returns how many views were embedded. Views are read frame by frame so each frame decodes once.
+        """
+        pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model.id)
+        if pending:
+            embedder = self.embedder()
+            crops = []
+            frames: dict[str, tuple[np.ndarray, int, int]] = {}
+            for view in pending:
+                if view.frame_external_id not in frames:
+                    record = sessions.get_frame(db, session_id=session_id, external_id=view.frame_external_id)
+                    frames[view.frame_external_id] = (decode_image(record.image), record.width, record.height)
+                rgb, width, height = frames[view.frame_external_id]
+                crops.append((rgb, view_mask(view.mask_box, view.mask, width, height)))
+            vectors = embedder.embed_views(crops)
+            sessions.set_view_embeddings(
+                db, model_id=model.id, embeddings={v.view_id: vectors[i] for i, v in enumerate(pending)}
+            )
+        self._update_nodes(db, session_id)
+        return len(pending)
+
+    @staticmethod
+    def _update_nodes(db: Session, session_id: uuid.UUID) -> None:
+        by_symbol: dict[str, list[np.ndarray]] = defaultdict(list)
+        for observation in sessions.list_observations(db, session_id=session_id, with_views=True):
+            for view in observation.views:
+                if view.embedding is not None:
+                    by_symbol[observation.symbol].append(view.embedding)
+        sessions.set_observation_embeddings(
+            db,
+            session_id=session_id,
+            embeddings={s: median_embedding(np.stack(v)).astype(np.float32) for s, v in by_symbol.items()},
+        )
