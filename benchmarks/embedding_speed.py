@@ -36,14 +36,18 @@ GOAL = 60.0
 
 
 def lookalike_views(rng: np.random.Generator, per_identity: int = 8) -> tuple[list[View], list[str]]:
-    """Eight identities of striped discs on 320x240 noise frames: 2 stripe periods x 2 palettes x appendage."""
+    """Eight identities of striped discs on 320x240 noise frames: 2 stripe counts x 2 palettes x appendage.
+
+    The stripe period is relative to the disc's radius (5 or 8 stripes per radius) because preprocessing
+    normalises object size: a fixed pixel period would make the two stripe identities overlap.
+    """
     views: list[View] = []
     labels: list[str] = []
     yy, xx = np.mgrid[:240, :320]
-    for period in (4, 6):
+    for stripes_per_radius in (5, 8):
         for palette in ((230, 120, 30, 40, 60, 200), (200, 60, 40, 40, 160, 90)):
             for appendage in (False, True):
-                name = f"p{period}-{palette[0]}-{'a' if appendage else 'n'}"
+                name = f"s{stripes_per_radius}-{palette[0]}-{'a' if appendage else 'n'}"
                 for _ in range(per_identity):
                     rgb = rng.integers(0, 256, size=(240, 320, 3), dtype=np.uint8)
                     r = int(rng.integers(30, 60))
@@ -51,7 +55,8 @@ def lookalike_views(rng: np.random.Generator, per_identity: int = 8) -> tuple[li
                     mask = (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
                     if appendage:  # an "armrest": a bar sticking out on one side
                         mask |= (abs(yy - cy) < r // 6) & (xx > cx) & (xx < cx + r + r // 2)
-                    stripes = ((yy + xx * 0) // period) % 2 == 0
+                    period = max(2, r // stripes_per_radius)
+                    stripes = (yy // period) % 2 == 0
                     shade = rng.uniform(0.8, 1.2)  # lighting changes between views
                     a = np.clip(np.array(palette[:3]) * shade, 0, 255)
                     b = np.clip(np.array(palette[3:]) * shade, 0, 255)
@@ -77,7 +82,7 @@ def crops_per_second(embedder: Embedder, crops: np.ndarray, seconds: float) -> t
     return max(rates), statistics.median(rates)
 
 
-def main(threads: int, seconds: float, sizes: list[int]) -> None:
+def main(threads: int, seconds: float, sizes: list[int], backbones: list[str]) -> None:
     """Run every measurement, print one line each and the summary."""
     torch.set_num_threads(threads)
     # Random-init B2 activations underflow into denormals, which CPUs compute ~20x slower; flushing them
@@ -90,7 +95,7 @@ def main(threads: int, seconds: float, sizes: list[int]) -> None:
     results: dict[tuple[str, int, int], float] = {}
     medians: dict[tuple[str, int, int], float] = {}
     proxy: dict[tuple[str, int], float] = {}
-    for name in BACKBONES:
+    for name in backbones:
         for size in sizes:
             ckpt = pretrained_checkpoint(name, input_size=size)
             embedder = Embedder(ckpt, batch_size=16)
@@ -141,5 +146,8 @@ if __name__ == "__main__":
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seconds", type=float, default=1.5)
     parser.add_argument("--sizes", type=int, nargs="+", default=[160, 192, 224])
+    parser.add_argument("--backbones", nargs="+", default=list(BACKBONES), choices=BACKBONES)
     args = parser.parse_args()
-    main(args.threads, args.seconds, args.sizes)
+    if 224 not in args.sizes or "efficientnet-lite0" not in args.backbones:
+        print("note: lite0 at 224 px not in this run, so there is no baseline ratio")
+    main(args.threads, args.seconds, args.sizes, args.backbones)

@@ -103,9 +103,11 @@ BACKBONES: dict[str, BackboneSpec] = {
 
 
 # Chosen by benchmarks/embedding_speed.py, accuracy per millisecond on the 2-core target: lite0 at 160 px runs
-# ~110-130 crops/s where 224 px gives 60-75 (and misses 60 end to end when the machine is busy), and the
-# look-alike proxy F1 is no lower at 160 (0.69 vs 0.66). Frames are 320x240, so object crops are mostly under
-# 160 px already and 224 would mostly upsample. Lite2 and B2 cost more at every size without a proxy gain.
+# ~105-125 crops/s where 224 px gives 45-75 (and misses 60 end to end when the machine is busy), and its
+# look-alike proxy F1 is no lower at 160 (0.79 vs 0.75). Frames are 320x240, so object crops are mostly under
+# 160 px already and 224 would mostly upsample. Lite2 at 160 px is the runner-up: its proxy F1 is within the
+# proxy's noise of lite0's (rankings flip between seeds) and it is ~40% slower at batch 1, which is what the
+# online mode sees. B2 ships no ImageNet weights and is slower still. Re-check on the simulated scenes.
 DEFAULT_BACKBONE = "efficientnet-lite0"
 DEFAULT_INPUT_SIZE = 160
 
