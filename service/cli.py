@@ -30,6 +30,48 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _settings(args: argparse.Namespace) -> Any:
+    from service.settings import Settings
+
+    given: dict[str, Any] = {"state_dir": getattr(args, "state_dir", None)}
+    return Settings(**{key: value for key, value in given.items() if value is not None})
+
+
+def _ingest(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from tqdm import tqdm
+
+    from clients.dump import read_dump
+    from service.resources import Resources
+
+    resources = Resources.open(_settings(args))
+    try:
+        for directory in tqdm(args.dumps, desc="sessions", unit="session", disable=len(args.dumps) < 2):
+            data = read_dump(directory)
+            if args.map is not None:
+                data = dataclasses.replace(data, map_name=args.map)
+            outcome = resources.ingestor.ingest(data)
+            with resources.sessions.begin() as db:
+                from graph_store import queries
+
+                summary = queries.get_change_set(db, session_id=outcome.session_id)
+            print(
+                f"{directory}: session {outcome.session_id} on map {data.map_name!r}: "
+                f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
+                f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)")
+            )
+    finally:
+        resources.close()
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from clients.sim import cli as sim_cli
+
+    return sim_cli.run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(prog="react-sg", description="Persistent, updatable 3D scene graphs (REACT).")
@@ -43,6 +85,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--state-dir", type=Path, default=None, help="directory of the embedded database (env REACT_STATE_DIR)"
     )
     serve.set_defaults(handler=_serve)
+
+    ingest = commands.add_parser("ingest", help="store, match and apply session dumps (in the order given)")
+    ingest.add_argument("dumps", type=Path, nargs="+", help="session dump directories (react-sg simulate output)")
+    ingest.add_argument("--map", default=None, help="map to apply them to (default: the name in each dump)")
+    ingest.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
+    ingest.set_defaults(handler=_ingest)
+
+    from clients.sim import cli as sim_cli
+
+    simulate = commands.add_parser("simulate", help="render a simulated scene (the paper's four replicas or generated)")
+    sim_cli.add_arguments(simulate)
+    simulate.set_defaults(handler=_simulate)
     return parser
 
 
