@@ -93,13 +93,14 @@ def pairwise_distances(a: FloatArray, b: FloatArray) -> FloatArray:
 def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -> IntArray:
     """Run the merge loop; returns, per node, the index of the node its cluster survives as.
 
-    Big classes are split first into the connected components of "closer than γ" and each component is
-    merged on its own matrix: updating two columns of a 2,000-wide matrix per merge costs more (cache misses)
-    than everything else. The split is then proved exact: every intermediate cluster's centroid lies in the
-    ball around its final cluster's centroid that holds all its members, so if those balls of clusters from
-    different components stay more than γ apart, no pair across components was ever a merge candidate and the
-    components' merge sequences are exactly the whole class's. Components that fail the check are joined and
-    merged again, until none fails.
+    Classes are split first into the connected components of "closer than γ" and each component is merged on
+    its own: updating two columns of a 2,000-wide matrix per merge costs more (cache misses) than everything
+    else, and a component whose members are all within γ of each other needs no merge loop at all. The split
+    is then proved exact: every intermediate cluster's centroid lies in the ball around its final cluster's
+    centroid that holds all its members, so if those balls of clusters from different components stay more
+    than γ apart, no pair across components was ever a merge candidate and the components' merge sequences
+    are exactly the whole class's. Components that fail the check are joined and merged again, until none
+    fails.
     """
     n = x.shape[0]
     # The Gram form runs in BLAS; it loses a little precision for nearly equal vectors, which only matters
@@ -121,14 +122,25 @@ def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -
     while pending:
         for c in sorted(pending):
             members = np.flatnonzero(component == c)
-            if members.size > 1:
-                local = _merge_dense(dist_sq[np.ix_(members, members)], mass[members], threshold_sq)
-                parent[members] = members[local]
+            if members.size == 1:
+                continue
+            sub = dist_sq[np.ix_(members, members)]
+            np.fill_diagonal(sub, 0.0)
+            if sub.max() <= threshold_sq:
+                # Every pair within γ: every centroid (inside the members' hull) is within γ of every other,
+                # so whatever the order, the component ends as one cluster. The usual case for identical
+                # objects, and it skips the loop entirely.
+                parent[members] = members[0]
+                continue
+            np.fill_diagonal(sub, np.inf)
+            parent[members] = members[_merge_dense(sub, mass[members], threshold_sq)]
         pending = set()
         # Final clusters: weighted centroids and the radius that holds every member.
         roots, label = np.unique(parent, return_inverse=True)
         w = mass / np.bincount(label, weights=mass)[label]
-        centroids = csr_matrix((w, (label, np.arange(n))), shape=(roots.size, n)) @ x
+        by_label = np.argsort(label, kind="stable")
+        starts = np.searchsorted(label[by_label], np.arange(roots.size))
+        centroids = np.add.reduceat(x[by_label] * w[by_label, None], starts, axis=0)
         radius = np.zeros(roots.size)
         np.maximum.at(radius, label, np.linalg.norm(x - centroids[label], axis=1))
         gap = pairwise_distances(centroids, centroids) - radius[:, None] - radius[None, :]
@@ -148,8 +160,8 @@ def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -
     return parent
 
 
-#: Classes up to this size are merged on one matrix; the split only pays off above it.
-_SPLIT_ABOVE = 256
+#: Classes up to this size are merged on one matrix; the split's fixed cost only pays off above it.
+_SPLIT_ABOVE = 64
 
 
 def _merge_dense(dist_sq: FloatArray, mass: FloatArray, threshold_sq: float) -> IntArray:

@@ -132,7 +132,7 @@ class _Run:
                     self.partner[g] = (plain[0], float("nan"))
             if not looked or not visual:
                 continue
-            session_emb = np.stack([groups[g].embedding for g in looked])  # type: ignore[misc]
+            session_emb = np.stack([e for g in looked if (e := groups[g].embedding) is not None])
             map_emb = self.map.cluster_embeddings[self.map.cluster_row[visual]]
             v = pairwise_distances(session_emb, map_emb)
             rows, cols = assign_pairs(v, v <= gamma)
