@@ -32,6 +32,7 @@ from matcher.embedding.errors import (
 from matcher.embedding.evaluation import (
     ReidReport,
     ReidScores,
+    best_pair_threshold,
     best_threshold,
     evaluate_reid,
     pairwise_distances,
@@ -64,6 +65,7 @@ __all__ = [
     "TrainingDataError",
     "UnknownBackboneError",
     "View",
+    "best_pair_threshold",
     "best_threshold",
     "build_backbone",
     "crop_view",

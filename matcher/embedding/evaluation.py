@@ -92,7 +92,15 @@ def best_threshold(embeddings: NDArray[np.floating], labels: Sequence[str]) -> R
     the middle of a gap rather than on a sample; among equal F1 the widest gap wins.
     """
     dist, same = _pairs(embeddings, labels)
-    n = len(labels)
+    return best_pair_threshold(dist, same, len(labels))
+
+
+def best_pair_threshold(dist: NDArray[np.float64], same: NDArray[np.bool_], n_nodes: int) -> ReidScores:
+    """:func:`best_threshold` on given pairs: ``dist`` (p,) pair distances, ``same`` (p,) same-identity flags.
+
+    For protocols that count only some pairs (e.g. validation queries against a training gallery).
+    """
+    n = n_nodes
     if dist.size == 0:
         return _scores(0.0, dist, same, n)
     order = np.argsort(dist, kind="stable")

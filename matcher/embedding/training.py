@@ -40,7 +40,7 @@ from matcher.embedding.backbones import (
 from matcher.embedding.checkpoint import Checkpoint, ModelCard
 from matcher.embedding.data import IdentityViews, load_crop_folders, split_identities
 from matcher.embedding.errors import TrainingDataError
-from matcher.embedding.evaluation import best_threshold, pairwise_distances
+from matcher.embedding.evaluation import best_pair_threshold, pairwise_distances
 from matcher.embedding.model import EmbeddingNet
 from matcher.embedding.preprocessing import DEFAULT_MARGIN, View, crop_view
 
@@ -211,18 +211,28 @@ _MAX_VAL_LOSS_VIEWS = 192
 
 
 def _validate(
-    emb: torch.Tensor, labels: NDArray[np.int64], loss_all: Any
-) -> tuple[float, float, float, float, float]:
+    emb: torch.Tensor, labels: NDArray[np.int64], n_val: int, loss_all: Any
+) -> tuple[float, float | None, float | None, float | None, float | None]:
+    """Validation figures over the pairs that involve a validation view.
+
+    Rows ``[:n_val]`` are validation views; any rows after them are (unaugmented) training views that act
+    as a gallery, for when the validation views alone hold no same-identity pair. Figures without a pair to
+    measure them are None.
+    """
     keep = np.arange(len(labels))
     if len(keep) > _MAX_VAL_LOSS_VIEWS:
         keep = np.sort(np.random.default_rng(0).choice(len(keep), _MAX_VAL_LOSS_VIEWS, replace=False))
     val_loss = float(loss_all(emb[torch.from_numpy(keep)], torch.from_numpy(labels[keep])))
     d = pairwise_distances(emb.numpy())
-    same = labels[:, None] == labels[None, :]
-    off = ~np.eye(len(labels), dtype=bool)
-    within = float(d[same & off].mean()) if np.any(same & off) else float("nan")
-    between = float(d[~same].mean()) if np.any(~same) else float("nan")
-    best = best_threshold(emb.numpy(), [str(x) for x in labels])
+    iu = np.triu_indices(len(labels), k=1)
+    counted = iu[0] < n_val  # i < j, so the pair holds a validation view exactly when i does
+    dist = d[iu][counted]
+    same = (labels[iu[0]] == labels[iu[1]])[counted]
+    within = float(dist[same].mean()) if same.any() else None
+    between = float(dist[~same].mean()) if (~same).any() else None
+    if not same.any():
+        return val_loss, within, between, None, None
+    best = best_pair_threshold(dist, same, len(labels))
     return val_loss, within, between, best.f1, best.threshold
 
 
@@ -241,10 +251,11 @@ def triplet_objectives(margin: float) -> tuple[Any, Any]:
 
 
 def _selection_key(stats: EpochStats) -> tuple[float, float, float]:
-    if stats.val_f1 is None or stats.val_loss is None or stats.val_within is None or stats.val_between is None:
-        return (0.0, 0.0, stats.epoch)  # no validation: later epochs win
+    if stats.val_f1 is None or stats.val_loss is None:
+        return (0.0, 0.0, stats.epoch)  # no usable validation: later epochs win
     # F1 first; the all-triplet loss and then the gap between identities separate runs that are all at F1 1.
-    return (stats.val_f1, -stats.val_loss, stats.val_between - stats.val_within)
+    gap = (stats.val_between or 0.0) - (stats.val_within or 0.0)
+    return (stats.val_f1, -stats.val_loss, gap)
 
 
 def train_model(
@@ -290,11 +301,19 @@ def train_model(
         mean = torch.tensor(spec.normalization.mean, device=device).reshape(1, 3, 1, 1)
         std = torch.tensor(spec.normalization.std, device=device).reshape(1, 3, 1, 1)
 
+        # Small identities leave one validation view each (5 views split 4/1): then validation views are
+        # scored as queries against the training views, or there would be no same-identity pair to measure.
+        val_has_pairs = len(val_y) > len(np.unique(val_y))
+        eval_x = val_x if val_has_pairs else torch.cat([val_x, train_x])
+        eval_y = val_y if val_has_pairs else np.concatenate([val_y, train_y])
+
         def validated(stats: EpochStats) -> EpochStats:
-            if len(np.unique(val_y)) < 2:
+            if len(val_y) == 0:
                 return stats
             # Validation loss over all triplets (not mined): mining would make it 0 once nothing is semi-hard.
-            v_loss, within, between, f1, thr = _validate(_embed_eval(model, val_x, mean, std), val_y, loss_fn)
+            v_loss, within, between, f1, thr = _validate(
+                _embed_eval(model, eval_x, mean, std), eval_y, len(val_y), loss_fn
+            )
             return EpochStats(stats.epoch, stats.train_loss, stats.mean_triplets, v_loss, within, between, f1, thr)
 
         # Epoch 0 is the untrained model: the baseline the run must beat, and kept if training only hurts.
@@ -337,7 +356,7 @@ def train_model(
                 stats.val_f1,
             )
             # Keep the best validation epoch (see _selection_key); without validation, the last epoch.
-            if selected is None or _selection_key(stats) > _selection_key(selected):
+            if _selection_key(stats) > _selection_key(selected):
                 selected = stats
                 best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 

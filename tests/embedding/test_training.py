@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -121,3 +122,17 @@ def test_train_config_from_dict_unknown_key_raises_naming_it() -> None:
     assert TrainConfig.from_dict({"epochs": 2, "margin": 0.3}) == TrainConfig(epochs=2, margin=0.3)
     with pytest.raises(ValueError, match="'epoch'"):
         TrainConfig.from_dict({"epoch": 2})
+
+
+def test_train_model_one_validation_view_per_identity_scores_against_train(
+    toy_identities: dict[str, list[View]],
+) -> None:
+    """With 5 views per identity (4 train / 1 val) validation still yields F1 and finite distances."""
+    small = {k: v[:5] for k, v in toy_identities.items()}
+    checkpoint = train_model(TrainConfig(**{**TINY.__dict__, "epochs": 1}), small, progress=False)
+    run = _run(checkpoint)
+    assert run["views_per_identity"] == {"h": [4, 1], "v": [4, 1]}
+    for epoch in run["history"]:
+        assert epoch["val_f1"] is not None
+        assert np.isfinite(epoch["val_within"]) and np.isfinite(epoch["val_between"])
+    json.dumps(checkpoint.card.to_dict(), allow_nan=False)
