@@ -5,10 +5,11 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+from fastapi import Depends, FastAPI
 
 from service import __version__, problems, stream
 from service.api import health, maps, objects, sessions
+from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
 from service.settings import Settings
 
@@ -19,6 +20,8 @@ def create_app(settings: Settings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.resources = resources = Resources.open(settings)
+        if settings.auth.enabled:
+            ensure_admin_key(resources.sessions, settings.state_dir)
         try:
             # Robots stream over zenoh while the HTTP API serves; the worker stops before the database closes.
             with stream.open_worker(settings.zenoh, resources.ingestor, resources.sessions) as worker:
@@ -36,7 +39,8 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.settings = settings
     problems.install(app)
     app.include_router(health.router)
-    app.include_router(maps.router)
-    app.include_router(sessions.router)
-    app.include_router(objects.router)
+    secured = [Depends(authorize)]
+    app.include_router(maps.router, dependencies=secured)
+    app.include_router(sessions.router, dependencies=secured)
+    app.include_router(objects.router, dependencies=secured)
     return app

@@ -66,6 +66,45 @@ def _ingest(args: argparse.Namespace) -> int:
     return 0
 
 
+def _keys(args: argparse.Namespace) -> int:
+    from datetime import UTC, datetime, timedelta
+
+    from graph_store import keys, maps
+    from graph_store.models import Role
+    from service.resources import Resources
+
+    resources = Resources.open(_settings(args))
+    try:
+        with resources.sessions.begin() as db:
+            if args.action == "create":
+                map_id = None
+                if args.map is not None:
+                    found = maps.find_map_by_name(db, name=args.map)
+                    if found is None:
+                        print(f"no map named {args.map!r}", file=sys.stderr)
+                        return 2
+                    map_id = found.id
+                expires = datetime.now(UTC) + timedelta(days=args.expires_days) if args.expires_days else None
+                info, token = keys.add_api_key(
+                    db, name=args.name, role=Role(args.role), map_id=map_id, robot=args.robot, expires_at=expires
+                )
+                print(f"created {info.role.value} key {info.prefix} ({info.name}); the token, shown only once:")
+                print(token)
+            elif args.action == "revoke":
+                info = keys.revoke_api_key(db, prefix=args.prefix)
+                print(f"revoked {info.prefix} ({info.name})")
+            else:
+                for info in keys.list_api_keys(db):
+                    state = "revoked" if info.revoked_at else "expired" if not info.usable(datetime.now(UTC)) else "ok"
+                    print(
+                        f"{info.prefix}  {info.role.value:6s}  map={info.map_name or '*'}  robot={info.robot or '*'}"
+                        f"  {state:7s}  {info.name}"
+                    )
+    finally:
+        resources.close()
+    return 0
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from clients.sim import cli as sim_cli
 
@@ -91,6 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
     ingest.add_argument("--map", default=None, help="map to apply them to (default: the name in each dump)")
     ingest.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
     ingest.set_defaults(handler=_ingest)
+
+    keys = commands.add_parser("keys", help="create, list and revoke API keys")
+    keys.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
+    key_actions = keys.add_subparsers(dest="action", required=True)
+    create = key_actions.add_parser("create", help="create a key and print its token once")
+    create.add_argument("--role", choices=["reader", "robot", "admin"], required=True)
+    create.add_argument("--name", required=True, help="who or what the key is for")
+    create.add_argument("--map", default=None, help="scope the key to this map (default: every map)")
+    create.add_argument("--robot", default=None, help="robot keys: the robot whose sessions it may write")
+    create.add_argument("--expires-days", type=int, default=None, help="expire after this many days")
+    key_actions.add_parser("list", help="list keys (never their secrets)")
+    revoke = key_actions.add_parser("revoke", help="revoke a key by its prefix")
+    revoke.add_argument("prefix")
+    keys.set_defaults(handler=_keys)
 
     from clients.sim import cli as sim_cli
 

@@ -50,6 +50,12 @@ class ZenohSettings(BaseModel):
         )
 
 
+class AuthSettings(BaseModel):
+    """API keys (see service/auth.py)."""
+
+    enabled: bool = Field(default=True, description="off: every caller is an admin (a lab bench, tests)")
+
+
 class Settings(BaseSettings):
     """Everything the service reads from its environment."""
 
@@ -66,4 +72,5 @@ class Settings(BaseSettings):
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
     database: DatabaseSettings = DatabaseSettings()
+    auth: AuthSettings = AuthSettings()
     zenoh: ZenohSettings = ZenohSettings()

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import APIRouter, Depends, status
 
 from clients.schemas import ListRead, MapCreate, MapRead, ModelRead
 from graph_store import maps
 from graph_store.records import MapInfo
 from service.api.deps import MapDep, ResourcesDep, SessionDep
+from service.auth import require_admin
 
 router = APIRouter(prefix="/maps", tags=["maps"])
 
@@ -26,7 +27,7 @@ def map_read(info: MapInfo) -> MapRead:
     )
 
 
-@router.post("", operation_id="create_map", status_code=status.HTTP_201_CREATED)
+@router.post("", operation_id="create_map", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_admin)])
 def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapRead:
     """Create a map; it uses the service's embedding model and, unless given, its default γ."""
     model = resources.ingestor.register_model(db)

@@ -24,6 +24,7 @@ from graph_store.models import DecisionKindDb
 from graph_store.records import SessionInfo
 from matcher import ChangeSet
 from service.api.deps import MapDep, ResourcesDep, SessionDep
+from service.auth import AuthorizedDep, check_robot
 from service.export import node_link, spark_dsg
 from service.resources import Resources
 
@@ -134,7 +135,7 @@ def _extract(archive: bytes, into: Path) -> Path:
         }
     },
 )
-async def upload_session(map_name: str, request: Request, resources: ResourcesDep) -> ChangeSetRead:
+async def upload_session(map_name: str, request: Request, resources: ResourcesDep, key: AuthorizedDep) -> ChangeSetRead:
     """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set."""
     body = await _read_body(request, request.app.state.settings.max_upload_bytes)
     with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
@@ -142,6 +143,7 @@ async def upload_session(map_name: str, request: Request, resources: ResourcesDe
             data = read_dump(_extract(body, Path(scratch)))
         except InvalidSessionError as exc:
             raise InvalidDataError(f"session dump: {exc}") from exc
+    check_robot(key, data.robot)
     # Matching and embedding are CPU work: keep them off the event loop.
     return await run_in_threadpool(_ingest, resources, dataclasses.replace(data, map_name=map_name))
 

@@ -15,7 +15,7 @@ from clients.dump import write_dump
 from clients.sim.robot import RenderedSession, RobotSettings, render_session
 from clients.sim.scenes import scene_from_name
 from service.app import create_app
-from service.settings import DatabaseSettings, Settings
+from service.settings import AuthSettings, DatabaseSettings, Settings
 
 SCENE = "generated:objects=7,size=6x5,seed=5"
 
@@ -46,7 +46,7 @@ def uploads(rendered: list[RenderedSession], tmp_path_factory: pytest.TempPathFa
 @pytest.fixture(scope="module")
 def client(database_url: str) -> Iterator[TestClient]:
     """The app against the suite's database (uploads commit, so each test uses its own map name)."""
-    settings = Settings(database=DatabaseSettings(url=database_url), torch_threads=2)
+    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False), torch_threads=2)
     with TestClient(create_app(settings)) as test_client:
         yield test_client
 

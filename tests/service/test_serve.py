@@ -17,7 +17,7 @@ from fastapi.testclient import TestClient
 from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
 from service.app import create_app
-from service.settings import DatabaseSettings, Settings
+from service.settings import AuthSettings, DatabaseSettings, Settings
 
 
 def _free_port() -> int:
@@ -97,7 +97,7 @@ def test_serve_embedded_health_sigterm_restart_keeps_data(public_tmp: Path) -> N
 
 def test_health_external_database_reports_versions(database_url: str) -> None:
     """With a database URL configured the app uses that server and says so."""
-    settings = Settings(database=DatabaseSettings(url=database_url))
+    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False))
     with TestClient(create_app(settings)) as client:
         response = client.get("/health")
     assert response.status_code == 200
@@ -107,7 +107,7 @@ def test_health_external_database_reports_versions(database_url: str) -> None:
 
 def test_unknown_route_returns_problem_details(database_url: str) -> None:
     """Errors are RFC 9457 problem details, even for routes that do not exist."""
-    settings = Settings(database=DatabaseSettings(url=database_url))
+    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False))
     with TestClient(create_app(settings)) as client:
         response = client.get("/no-such-thing")
     assert response.status_code == 404

@@ -1,0 +1,103 @@
+"""Who is calling, and may they: bearer API keys with roles reader < robot < admin, scoped to maps.
+
+Reads need a reader key; writes (POST, PUT, PATCH, DELETE) a robot or admin key; a key scoped to a map works
+only on that map, and a robot key writes only its own robot's sessions. Missing or bad tokens get 401,
+insufficient ones 403, both as problem details. With ``auth.enabled`` off (a lab bench, the tests) every caller
+is an unscoped admin.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store import keys, maps
+from graph_store.keys import ApiKeyInfo
+from graph_store.models import Role
+
+logger = logging.getLogger(__name__)
+
+RANK = {Role.READER: 0, Role.ROBOT: 1, Role.ADMIN: 2}
+READ_METHODS = {"GET", "HEAD", "OPTIONS"}
+ADMIN_TOKEN_FILE = "admin.token"
+
+
+class Forbidden(HTTPException):
+    """403 with a reason."""
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(status_code=403, detail=detail)
+
+
+def _unauthorized(detail: str) -> HTTPException:
+    return HTTPException(status_code=401, detail=detail, headers={"WWW-Authenticate": "Bearer"})
+
+
+def ensure_admin_key(sessions: sessionmaker[Session], state_dir: Path) -> Path | None:
+    """On the first start, create an admin key and write its token to ``state_dir/admin.token`` (mode 0600)."""
+    with sessions.begin() as db:
+        if keys.has_admin_key(db):
+            return None
+        _, token = keys.add_api_key(db, name="first-admin", role=Role.ADMIN)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / ADMIN_TOKEN_FILE
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w") as handle:
+        handle.write(token + "\n")
+    logger.warning("created the first admin API key; its token is in %s (read it with: cat %s)", path, path)
+    return path
+
+
+def principal(request: Request) -> ApiKeyInfo | None:
+    """The key behind the request's bearer token; None when auth is off."""
+    settings = request.app.state.settings
+    if not settings.auth.enabled:
+        return None
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    if scheme.lower() != "bearer" or not token:
+        raise _unauthorized("an API key is required: send 'Authorization: Bearer <token>'")
+    with request.app.state.resources.sessions.begin() as db:
+        key = keys.authenticate(db, token=token.strip())
+    if key is None:
+        raise _unauthorized("the API key is unknown, revoked or expired")
+    return key
+
+
+PrincipalDep = Annotated[ApiKeyInfo | None, Depends(principal)]
+
+
+def authorize(request: Request, key: PrincipalDep) -> ApiKeyInfo | None:
+    """Router-level check: role by HTTP method, map scope by the ``map_name`` path parameter."""
+    if key is None:
+        return None
+    needed = Role.READER if request.method in READ_METHODS else Role.ROBOT
+    if RANK[key.role] < RANK[needed]:
+        raise Forbidden(f"a {key.role.value} key may not {request.method} here; it needs the {needed.value} role")
+    map_name = request.path_params.get("map_name")
+    if map_name is not None and key.map_id is not None:
+        with request.app.state.resources.sessions.begin() as db:
+            found = maps.find_map_by_name(db, name=map_name)
+        if found is None or found.id != key.map_id:
+            raise Forbidden(f"this key is scoped to map {key.map_name!r}, not {map_name!r}")
+    return key
+
+
+def require_admin(key: Annotated[ApiKeyInfo | None, Depends(authorize)]) -> None:
+    """Admin-only routes (creating maps and keys)."""
+    if key is not None and key.role is not Role.ADMIN:
+        raise Forbidden(f"this needs an admin key, not a {key.role.value} key")
+
+
+def check_robot(key: ApiKeyInfo | None, robot: str) -> None:
+    """A robot key writes only its own robot's sessions."""
+    if key is not None and key.role is Role.ROBOT and key.robot is not None and key.robot != robot:
+        raise Forbidden(f"this key belongs to robot {key.robot!r} and may not write sessions of {robot!r}")
+
+
+AuthorizedDep = Annotated[ApiKeyInfo | None, Depends(authorize)]
