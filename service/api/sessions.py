@@ -26,6 +26,7 @@ from matcher import ChangeSet
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.auth import AuthorizedDep, check_robot
 from service.export import node_link, spark_dsg
+from service.metrics import Metrics
 from service.resources import Resources
 
 router = APIRouter(prefix="/maps/{map_name}/sessions", tags=["sessions"])
@@ -145,11 +146,14 @@ async def upload_session(map_name: str, request: Request, resources: ResourcesDe
             raise InvalidDataError(f"session dump: {exc}") from exc
     check_robot(key, data.robot)
     # Matching and embedding are CPU work: keep them off the event loop.
-    return await run_in_threadpool(_ingest, resources, dataclasses.replace(data, map_name=map_name))
+    data = dataclasses.replace(data, map_name=map_name)
+    return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics)
 
 
-def _ingest(resources: Resources, data: SessionData) -> ChangeSetRead:
+def _ingest(resources: Resources, data: SessionData, metrics: Metrics) -> ChangeSetRead:
     outcome = resources.ingestor.ingest(data)
+    if outcome.applied_now:
+        metrics.sessions_applied.inc()
     with resources.sessions.begin() as db:
         return stored_change_set(db, outcome.session_id)
 

@@ -137,3 +137,11 @@ def test_create_map_twice_conflicts_and_unknown_map_is_404(client: TestClient) -
     assert client.get("/maps/does-not-exist").status_code == 404
     bad = client.post("/maps", json={"name": "x", "colour": "red"})
     assert bad.status_code == 422 and "colour" in bad.json()["detail"]
+
+
+def test_metrics_count_requests_by_route_template(client: TestClient) -> None:
+    """/metrics exposes request counts labelled by route template, not by concrete object id."""
+    client.get("/maps/does-not-exist")
+    text = client.get("/metrics").text
+    assert 'react_http_requests_total{method="GET",route="/maps/{map_name}",status="404"}' in text
+    assert "react_sessions_applied_total" in text
