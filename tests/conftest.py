@@ -12,6 +12,7 @@ import tempfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from sqlalchemy import Engine, create_engine, make_url, text
@@ -19,6 +20,7 @@ from sqlalchemy.orm import Session
 
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
+from service.settings import DatabaseSettings, Settings, ZenohSettings
 
 
 def _public_tmp_dir(prefix: str) -> Path:
@@ -100,3 +102,23 @@ def db(engine: Engine) -> Iterator[Session]:
         finally:
             session.close()
             transaction.rollback()
+
+
+@pytest.fixture
+def app_settings(database_url: str, public_tmp: Path) -> Callable[..., Settings]:
+    """Service settings on the suite's database, state in a fresh directory, zenoh off (HTTP-only tests).
+
+    Keyword arguments override fields, e.g. ``app_settings(auth=AuthSettings(enabled=False))``.
+    """
+
+    def build(**overrides: Any) -> Settings:
+        given: dict[str, Any] = {
+            "database": DatabaseSettings(url=database_url),
+            "state_dir": public_tmp,
+            "zenoh": ZenohSettings(enabled=False),
+            "torch_threads": 2,
+            **overrides,
+        }
+        return Settings(**given)
+
+    return build

@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import tarfile
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -15,7 +15,7 @@ from clients.dump import write_dump
 from clients.sim.robot import RenderedSession, RobotSettings, render_session
 from clients.sim.scenes import scene_from_name
 from service.app import create_app
-from service.settings import AuthSettings, DatabaseSettings, Settings
+from service.settings import AuthSettings, Settings
 
 SCENE = "generated:objects=7,size=6x5,seed=5"
 
@@ -43,11 +43,10 @@ def uploads(rendered: list[RenderedSession], tmp_path_factory: pytest.TempPathFa
     return [_tarball(r, tmp) for r in rendered]
 
 
-@pytest.fixture(scope="module")
-def client(database_url: str) -> Iterator[TestClient]:
+@pytest.fixture
+def client(app_settings: Callable[..., Settings]) -> Iterator[TestClient]:
     """The app against the suite's database (uploads commit, so each test uses its own map name)."""
-    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False), torch_threads=2)
-    with TestClient(create_app(settings)) as test_client:
+    with TestClient(create_app(app_settings(auth=AuthSettings(enabled=False)))) as test_client:
         yield test_client
 
 

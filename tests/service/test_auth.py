@@ -20,14 +20,13 @@ from clients.session import ObjectNode, SessionData
 from graph_store import database, keys, maps
 from graph_store.models import ApiKey, Role
 from service.app import create_app
-from service.settings import DatabaseSettings, Settings
+from service.settings import DatabaseSettings, Settings, ZenohSettings
 
 
 @pytest.fixture
-def app_client(database_url: str, public_tmp: Path) -> Iterator[TestClient]:
+def app_client(app_settings: Callable[..., Settings]) -> Iterator[TestClient]:
     """The app with auth on, its state (the first admin token) in a fresh directory."""
-    settings = Settings(database=DatabaseSettings(url=database_url), state_dir=public_tmp)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(app_settings())) as client:
         yield client
 
 
@@ -52,7 +51,7 @@ def test_first_start_writes_admin_token_file_readable_only_by_owner(
 ) -> None:
     """On a fresh database the first start creates an admin key in admin.token (0600); a restart keeps it."""
     url = create_database("react_first_start")
-    settings = Settings(database=DatabaseSettings(url=url), state_dir=public_tmp)
+    settings = Settings(database=DatabaseSettings(url=url), state_dir=public_tmp, zenoh=ZenohSettings(enabled=False))
     with TestClient(create_app(settings)) as client:
         path = public_tmp / "admin.token"
         token = path.read_text().strip()

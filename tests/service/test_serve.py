@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import httpx
@@ -17,7 +18,7 @@ from fastapi.testclient import TestClient
 from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
 from service.app import create_app
-from service.settings import AuthSettings, DatabaseSettings, Settings
+from service.settings import Settings
 
 
 def _free_port() -> int:
@@ -44,6 +45,8 @@ def _wait_healthy(url: str, process: subprocess.Popen[bytes], deadline_s: float 
 
 def _start(state_dir: Path, port: int) -> subprocess.Popen[bytes]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
+    # The real zenoh worker runs too, on a free port so that parallel runs and a dev service don't collide.
+    env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{_free_port()}"]'
     return subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--state-dir", str(state_dir)],
         env=env,
@@ -70,6 +73,8 @@ def test_serve_embedded_health_sigterm_restart_keeps_data(public_tmp: Path) -> N
     process = _start(state_dir, port)
     try:
         health = _wait_healthy(f"http://127.0.0.1:{port}", process)
+        token_file = state_dir / "admin.token"
+        assert token_file.exists() and (token_file.stat().st_mode & 0o077) == 0
         assert health["status"] == "ok" and health["database"] == "embedded"
         assert health["postgres"].startswith("18") and health["pgvector"].startswith("0.8")
         # Write through the running server's database, as any client of the store would.
@@ -95,20 +100,18 @@ def test_serve_embedded_health_sigterm_restart_keeps_data(public_tmp: Path) -> N
         _stop(process)
 
 
-def test_health_external_database_reports_versions(database_url: str) -> None:
+def test_health_external_database_reports_versions(app_settings: Callable[..., Settings]) -> None:
     """With a database URL configured the app uses that server and says so."""
-    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False))
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(app_settings())) as client:
         response = client.get("/health")
     assert response.status_code == 200
     body = response.json()
     assert body["database"] == "external" and body["postgres"].startswith("18")
 
 
-def test_unknown_route_returns_problem_details(database_url: str) -> None:
+def test_unknown_route_returns_problem_details(app_settings: Callable[..., Settings]) -> None:
     """Errors are RFC 9457 problem details, even for routes that do not exist."""
-    settings = Settings(database=DatabaseSettings(url=database_url), auth=AuthSettings(enabled=False))
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(app_settings())) as client:
         response = client.get("/no-such-thing")
     assert response.status_code == 404
     assert response.headers["content-type"].startswith("application/problem+json")
