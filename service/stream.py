@@ -72,6 +72,7 @@ from graph_store.records import (
     ObjectInfo,
     ObservationRecord,
     SceneNodeRecord,
+    SessionInfo,
     ViewRecord,
 )
 from matcher import ChangeSet
@@ -107,7 +108,7 @@ class StreamStats:
     def count(self, counter: str, key: str) -> None:
         """Increase ``received[key]`` or ``refused[key]``."""
         with self._lock:
-            getattr(self, counter)[key] += 1
+            getattr(self, counter)[str(key)] += 1
 
     def snapshot(self) -> dict[str, Any]:
         """A consistent copy of every counter."""
@@ -301,6 +302,7 @@ class StreamWorker:
             found = self._states.get(name)
         if found is not None:
             return None if found.closed else found
+        info: SessionInfo | None
         if open_message is not None:
             info = self._open(open_message)
         else:
@@ -324,7 +326,7 @@ class StreamWorker:
             state = self._states.setdefault(name, state)
         return None if state.closed else state
 
-    def _open(self, message: SessionOpen) -> Any:
+    def _open(self, message: SessionOpen) -> SessionInfo:
         region = None
         if message.covered_region is not None:
             try:
@@ -394,6 +396,7 @@ class StreamWorker:
                     f"SessionOpen.{field_name}: {getattr(message, field_name)!r} differs from the key's {in_key!r}"
                 )
         state = self._state(where, open_message=message)
+        self._notify()
         if state is None:
             self.stats.add("duplicates")
             logger.info("open of %s/%s/%s: already applied, nothing to do", where.map, where.robot, where.session)
@@ -408,8 +411,9 @@ class StreamWorker:
         try:
             message = decode_frame(payload, attachment)
         except WireError:
-            state.frames_refused += 1
-            self._notify()
+            with self._progress:
+                state.frames_refused += 1
+                self._progress.notify_all()
             raise
         record = FrameRecord(
             external_id=message.frame,
@@ -422,8 +426,9 @@ class StreamWorker:
         )
         stored = self._ingestor.add_frames(state.id, [record])
         self.stats.add("frames_stored" if stored else "duplicates")
-        state.frames.add(message.frame)
-        self._notify()
+        with self._progress:
+            state.frames.add(message.frame)
+            self._progress.notify_all()
 
     def _handle_snapshot(self, where: SessionKey, snapshot: ObjectLayerSnapshot) -> None:
         state = self._state(where)
@@ -439,8 +444,9 @@ class StreamWorker:
                 # Only the latest stored layer matters: an older pending run is replaced, not queued.
                 self._dirty[state.id] = (where, snapshot.sequence)
         finally:
-            state.snapshot_handled = max(state.snapshot_handled, snapshot.sequence)
-            self._notify()
+            with self._progress:
+                state.snapshot_handled = max(state.snapshot_handled, snapshot.sequence)
+                self._progress.notify_all()
 
     # ------------------------------------------------------------------------------------- provisional
 
@@ -563,7 +569,7 @@ class StreamWorker:
 
     def _handle_end(self, where: SessionKey, end: SessionEnd) -> tuple[ChangeSetReply, MapEvents | None]:
         name = (where.map, where.robot, where.session)
-        state = self._state(where)
+        state = self._arrived_state(where)
         if state is None:
             with self._states_lock:
                 known = self._states[name]
@@ -576,6 +582,7 @@ class StreamWorker:
             state.closed = True
             with self._progress:
                 self._dirty.pop(state.id, None)
+                state.frames.clear()  # only the end barrier needed them
         if outcome.result is None:
             return self._stored_reply(where, state.id), None
         self.stats.add("sessions_applied")
@@ -583,6 +590,19 @@ class StreamWorker:
             where, state.id, outcome.result.change_set, final=True, outcome=outcome, warnings=list(state.warnings)
         )
         return reply, self._events(where, reply, before)
+
+    def _arrived_state(self, where: SessionKey) -> _SessionState | None:
+        """The session's state, waiting up to ``end_wait_s`` for an opening still queued behind other puts."""
+        deadline = time.monotonic() + self._settings.end_wait_s
+        while True:
+            try:
+                return self._state(where)
+            except WireError as exc:
+                left = deadline - time.monotonic()
+                if exc.code is not ErrorCode.UNKNOWN_SESSION or left <= 0:
+                    raise
+            with self._progress:
+                self._progress.wait(min(left, 0.2))
 
     def _await_progress(self, state: _SessionState, end: SessionEnd) -> None:
         """Wait until what the robot says it sent has been handled; raise ``incomplete`` at the deadline."""

@@ -1,7 +1,9 @@
-"""``react-sg simulate SCENE --sessions N --out DIR [--seed S] [--contact-sheet PATH]``.
+"""``react-sg simulate SCENE --sessions N --out DIR [--seed S] [--contact-sheet PATH] [--stream ...]``.
 
 The service's CLI wires this in as a subcommand (``add_arguments`` then ``run``); ``python -m
 clients.sim.cli`` runs it alone. Progress goes through logging; the one-line summary is printed.
+``--stream`` then sends every session to a running service over zenoh, as a live robot would
+(``clients.publisher``), and prints each final change set's counts.
 """
 
 from __future__ import annotations
@@ -11,9 +13,11 @@ import logging
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from clients.errors import ClientError
+from clients.session import SessionData
 from clients.sim.contact_sheet import make_contact_sheet
 from clients.sim.output import DEFAULT_OUT, simulate_scene
 from clients.sim.robot import CameraSettings, RobotSettings
@@ -37,6 +41,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--contact-sheet", type=Path, default=None, metavar="PATH", help="also write a contact sheet PNG"
     )
+    stream = parser.add_argument_group("streaming to a service over zenoh")
+    stream.add_argument("--stream", action="store_true", help="stream the sessions to a running service")
+    stream.add_argument(
+        "--connect", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint, e.g. tcp/127.0.0.1:7447"
+    )
+    stream.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
+    stream.add_argument("--prefix", default="react", help="zenoh key prefix (default react)")
+    stream.add_argument("--map", default=None, help="map name to stream as (default: the scene's name)")
+    stream.add_argument("--snapshot-every", type=int, default=5, help="frames between object-layer snapshots")
+    stream.add_argument("--visual-threshold", type=float, default=None, help="γ for these sessions (default: map's)")
+    stream.add_argument("--end-timeout", type=float, default=120.0, help="seconds to wait for each change set")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +72,40 @@ def run(args: argparse.Namespace) -> int:
         f"{spec.name}: {len(counts)} sessions with {counts} objects in {result.directory} "
         f"({'rendered' if result.rendered else 'cached'}, {time.perf_counter() - started:.1f} s)"
     )
+    if args.stream:
+        sessions = result.load_sessions()
+        if args.map is not None:
+            sessions = [replace(data, map_name=args.map) for data in sessions]
+        return _stream(args, sessions)
+    return 0
+
+
+def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
+    """Stream the sessions; 0 when every one was applied, 1 when the service refused or did not answer."""
+    # Imported here: plain simulation must not need zenoh.
+    from clients.publisher import PublishError, publish_sessions
+    from clients.wire import SessionParameters, WireError, zenoh_config
+
+    try:
+        config = zenoh_config(listen=args.listen, connect=args.connect)
+        parameters = SessionParameters(visual_threshold=args.visual_threshold)
+        results = publish_sessions(
+            config,
+            sessions,
+            prefix=args.prefix,
+            snapshot_every=args.snapshot_every,
+            parameters=parameters,
+            end_timeout_s=args.end_timeout,
+        )
+    except (PublishError, WireError, ValueError) as exc:
+        logger.error("streaming failed: %s", exc)
+        return 1
+    for data, outcome in zip(sessions, results, strict=True):
+        final = outcome.final
+        print(  # noqa: T201
+            f"{data.session_id}: {len(final.matched)} matched, {len(final.absent)} absent, {len(final.new)} new "
+            f"(ΣD {final.total_travel_distance:.2f} m, {len(outcome.provisional)} provisional change sets)"
+        )
     return 0
 
 

@@ -1,0 +1,106 @@
+"""Fixtures of the stream tests: a tiny rendered scene with ground truth, free loopback ports, real zenoh.
+
+Every zenoh session here is a peer with multicast scouting off and explicit loopback endpoints, so parallel
+test runs never find each other. The stream worker commits through its own database sessions, so each test
+uses its own map name instead of the rolled-back ``db`` fixture.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from typing import TypeVar
+
+import pytest
+import zenoh
+from sqlalchemy import Engine
+
+from clients.session import SessionData
+from clients.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
+from clients.sim.scenes import scene_from_name
+from clients.wire import SessionParameters, zenoh_config
+from graph_store import database
+from service.ingest import Ingestor
+from service.settings import ZenohSettings
+from service.stream import StreamWorker
+from service.views import ViewEmbedder
+
+#: Seven objects; session 2 removes a chair and adds a chair of another type and a picture.
+TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
+#: γ under which the ImageNet-only model separates this scene's chair types (0.45-0.8 all do).
+GAMMA = 0.6
+PARAMETERS = SessionParameters(visual_threshold=GAMMA)
+T = TypeVar("T")
+
+
+def free_port() -> int:
+    """A TCP port on loopback that was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(poll: Callable[[], T | None], timeout_s: float = 20.0, what: str = "condition") -> T:
+    """Poll until ``poll`` returns something other than None, failing the test at the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = poll()
+        if value is not None:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(0.01)
+
+
+def on_map(data: SessionData, map_name: str) -> SessionData:
+    """The same session, on another map (tests share one database, so each uses its own maps)."""
+    return replace(data, map_name=map_name)
+
+
+def unique_map(prefix: str = "tiny") -> str:
+    """A map name no other test uses."""
+    return f"{prefix}-{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture(scope="session")
+def tiny_rendered() -> list[RenderedSession]:
+    """Both sessions of the tiny scene at 160×120 with at most four views per object (about a second)."""
+    spec = scene_from_name(TINY_SCENE, sessions=2)
+    settings = RobotSettings(stop_spacing=1.5, camera=CameraSettings(width=160, height=120), max_views_per_object=4)
+    return [render_session(spec, index, settings) for index in range(2)]
+
+
+@pytest.fixture(scope="session")
+def embedder() -> ViewEmbedder:
+    """One embedding model for the whole run, loaded up front so no test's deadline includes loading it."""
+    embedder = ViewEmbedder("efficientnet-lite0")
+    embedder.embedder()
+    return embedder
+
+
+@pytest.fixture
+def zenoh_settings() -> ZenohSettings:
+    """The worker's zenoh settings: a peer listening on a free loopback port, short end barrier."""
+    return ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=2.0)
+
+
+@pytest.fixture
+def ingestor(engine: Engine, embedder: ViewEmbedder) -> Ingestor:
+    """An ingestion pipeline on the suite's database."""
+    return Ingestor(database.make_sessionmaker(engine), embedder, default_visual_threshold=GAMMA)
+
+
+@pytest.fixture
+def worker(ingestor: Ingestor, engine: Engine, zenoh_settings: ZenohSettings) -> Iterator[StreamWorker]:
+    """A running stream worker."""
+    with StreamWorker(ingestor, database.make_sessionmaker(engine), zenoh_settings) as running:
+        yield running
+
+
+@pytest.fixture
+def client_config(zenoh_settings: ZenohSettings) -> Callable[[], zenoh.Config]:
+    """A factory of client configs connecting to the worker (a fresh object per session: open consumes it)."""
+    return lambda: zenoh_config(connect=zenoh_settings.listen)

@@ -1,0 +1,198 @@
+"""End to end over real zenoh: the service app streams two sessions in, planners ask where things are.
+
+One app (its lifespan runs the stream worker against the suite's database) serves the whole module; the two
+sessions of the tiny scene are streamed once by the simulated robot's publisher and every test reads what
+came back.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import zenoh
+from fastapi.testclient import TestClient
+
+from clients.planner import PlannerError, ZenohPlanner
+from clients.publisher import PublishResult, RobotPublisher
+from clients.sim.robot import RenderedSession
+from clients.wire import ChangeSetReply, ErrorCode, Keys, MapEvents, decode, zenoh_config
+from service.app import create_app
+from service.ingest import IngestOutcome
+from service.settings import DatabaseSettings, Settings, ZenohSettings
+from tests.stream.conftest import GAMMA, PARAMETERS, free_port, on_map, unique_map, wait_for
+
+
+@dataclass(frozen=True)
+class Streamed:
+    """What streaming the tiny scene's two sessions produced, online and offline."""
+
+    map_name: str
+    rendered: list[RenderedSession]
+    results: list[PublishResult]
+    events: MapEvents
+    offline: list[IngestOutcome]
+    endpoint: str
+
+    def config(self) -> zenoh.Config:
+        """A client config reaching the app's worker."""
+        return zenoh_config(connect=[self.endpoint])
+
+    def instance_of_object(self) -> dict[uuid.UUID, str]:
+        """Map object id → physical instance, from session 1's new objects."""
+        identities = self.rendered[0].identities
+        return {n.object_id: identities[n.observation] for n in self.results[0].final.new if n.object_id}
+
+
+@pytest.fixture(scope="module")
+def streamed(
+    database_url: str, tiny_rendered: list[RenderedSession], tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Streamed]:
+    """Run the app, stream both sessions, collect events, ingest the same sessions offline on another map."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    settings = Settings(
+        state_dir=Path(tmp_path_factory.mktemp("state")),
+        database=DatabaseSettings(url=database_url, pool_size=4),
+        zenoh=ZenohSettings(listen=[endpoint]),
+        default_visual_threshold=GAMMA,
+    )
+    map_name = unique_map("stream")
+    sessions = [on_map(r.session, map_name) for r in tiny_rendered]
+    with TestClient(create_app(settings)) as client, zenoh.open(zenoh_config(connect=[endpoint])) as listener:
+        events = listener.declare_subscriber(Keys().events(map_name), zenoh.handlers.FifoChannel(16))
+        with RobotPublisher(zenoh_config(connect=[endpoint]), snapshot_every=9) as robot:
+            results = [robot.publish(data, parameters=PARAMETERS) for data in sessions]
+
+        def second_session_events() -> MapEvents | None:
+            sample = events.try_recv()
+            if sample is None:
+                return None
+            message = decode(MapEvents, sample.payload.to_bytes())
+            return message if message.session == sessions[1].session_id else None
+
+        session_2_events = wait_for(second_session_events, what="the events of session 2")
+        ingestor = client.app.state.resources.ingestor  # type: ignore[attr-defined]
+        offline_map = unique_map("offline")
+        offline = [ingestor.ingest(on_map(r.session, offline_map)) for r in tiny_rendered]
+        yield Streamed(map_name, tiny_rendered, results, session_2_events, offline, endpoint)
+
+
+def _instances(reply: ChangeSetReply, streamed: Streamed) -> tuple[set[tuple[str, str]], set[str], set[str]]:
+    """(observation instance, object instance) pairs matched, instances absent, instances new."""
+    of_object = streamed.instance_of_object()
+    seen = streamed.rendered[1].identities
+    matched = {(seen[m.observation], of_object[m.object_id]) for m in reply.matched}
+    return matched, {of_object[a] for a in reply.absent}, {seen[n.observation] for n in reply.new}
+
+
+def _truth(streamed: Streamed) -> tuple[set[str], set[str], set[str]]:
+    before, after = (set(r.identities.values()) for r in streamed.rendered)
+    return before & after, before - after, after - before
+
+
+def test_stream_first_session_applied_all_new(streamed: Streamed) -> None:
+    """Session 1 on an empty map is applied first and every object in it is new, with an identity."""
+    final = streamed.results[0].final
+    assert final.final and final.applied_now and final.sequence == 1
+    assert not final.matched and not final.absent
+    assert {n.observation for n in final.new} == set(streamed.rendered[0].identities)
+    assert all(n.object_id is not None for n in final.new)
+
+
+def test_stream_second_session_matches_ground_truth_instances(streamed: Streamed) -> None:
+    """Session 2's final change set recognises each kept object as itself, the removed one absent, the added new."""
+    matched, absent, new = _instances(streamed.results[1].final, streamed)
+    kept, removed, added = _truth(streamed)
+    assert all(observed == known for observed, known in matched)
+    assert {observed for observed, _ in matched} == kept
+    assert (absent, new) == (removed, added)
+    assert streamed.results[1].final.sequence == 2
+
+
+def test_stream_provisional_change_sets_published_while_open(streamed: Streamed) -> None:
+    """While a session is open the service publishes provisional change sets computed from its snapshots."""
+    for result in streamed.results:
+        assert result.provisional, "no provisional change set arrived"
+        assert all(not p.final and p.snapshot_sequence is not None for p in result.provisional)
+        sequences = [p.snapshot_sequence for p in result.provisional]
+        assert sequences == sorted(sequences)
+    assert not any(r.refusals for r in streamed.results)
+
+
+def test_stream_events_after_apply_name_absent_and_new(streamed: Streamed) -> None:
+    """The map's event key gets one message per applied session with its absent and new objects."""
+    of_object = streamed.instance_of_object()
+    seen = streamed.rendered[1].identities
+    new_ids = {n.object_id: seen[n.observation] for n in streamed.results[1].final.new}
+    kinds: dict[str, set[str]] = {}
+    for event in streamed.events.events:
+        kinds.setdefault(event.kind, set()).add(of_object.get(event.object_id) or new_ids[event.object_id])
+    _, removed, added = _truth(streamed)
+    assert kinds.get("absent") == removed and kinds.get("new") == added
+    assert streamed.events.sequence == 2
+
+
+def test_planner_where_object_answers_state_room_last_seen(streamed: Streamed) -> None:
+    """Where-is over zenoh gives a kept object's new position and room, and an absent one's last sighting."""
+    final = streamed.results[1].final
+    kept = final.matched[0]
+    observed = streamed.rendered[1].session.object(kept.observation)
+    with ZenohPlanner(streamed.config()) as planner:
+        here = planner.where(streamed.map_name, kept.object_id)
+        gone = planner.where(streamed.map_name, final.absent[0])
+    assert here.state == "present" and here.sessions_since == 0 and here.room is not None
+    assert here.last_seen_session == streamed.rendered[1].session.session_id
+    assert math.dist(here.position, observed.position.tolist()) < 1e-6
+    assert gone.state == "absent" and gone.sessions_since == 1
+    assert gone.last_seen_session == streamed.rendered[0].session.session_id
+
+
+def test_planner_find_by_label_lists_class(streamed: Streamed) -> None:
+    """A where query by label lists every object of that class on the map."""
+    labels = [o.semantic_label for o in streamed.rendered[1].session.objects]
+    with ZenohPlanner(streamed.config()) as planner:
+        machines = planner.find(streamed.map_name, label="coffee_machine", state="present")
+    assert len(machines) == labels.count("coffee_machine") and {m.semantic_label for m in machines} == {
+        "coffee_machine"
+    }
+
+
+def test_planner_where_unknown_object_not_found(streamed: Streamed) -> None:
+    """An object id the map does not have is answered with a not_found error reply."""
+    with ZenohPlanner(streamed.config()) as planner, pytest.raises(PlannerError) as caught:
+        planner.where(streamed.map_name, uuid.uuid4())
+    assert caught.value.reply is not None and caught.value.reply.code is ErrorCode.NOT_FOUND
+
+
+def test_stream_online_equals_offline(streamed: Streamed) -> None:
+    """Streaming a session and ingesting it whole give the same change set, instance by instance."""
+    for index, outcome in enumerate(streamed.offline):
+        assert outcome.result is not None
+        offline = outcome.result.change_set
+        online = streamed.results[index].final
+        seen = streamed.rendered[index].identities
+        assert {n.observation_id for n in offline.new} == {n.observation for n in online.new}
+        assert {m.observation_id for m in offline.matched} == {m.observation for m in online.matched}
+        assert len(offline.absent) == len(online.absent)
+        distances = {m.observation_id: m.travel_distance for m in offline.matched}
+        for m in online.matched:
+            assert m.travel_distance == pytest.approx(distances[m.observation], abs=1e-6), seen[m.observation]
+        assert online.total_travel_distance == pytest.approx(offline.total_travel_distance, abs=1e-6)
+
+
+def test_stream_repeated_session_answers_stored_change_set(streamed: Streamed) -> None:
+    """Streaming an applied session again changes nothing and the end answers with the stored change set."""
+    data = on_map(streamed.rendered[1].session, streamed.map_name)
+    with RobotPublisher(streamed.config(), snapshot_every=100) as robot:
+        again = robot.publish(data, parameters=PARAMETERS).final
+    first = streamed.results[1].final
+    assert again.applied_now is False and again.sequence == first.sequence
+    assert {(m.observation, m.object_id) for m in again.matched} == {
+        (m.observation, m.object_id) for m in first.matched
+    }
+    assert {(n.observation, n.object_id) for n in again.new} == {(n.observation, n.object_id) for n in first.new}
+    assert set(again.absent) == set(first.absent)
