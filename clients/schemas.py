@@ -184,3 +184,88 @@ class NeighbourRead(BaseModel):
 
     object_id: uuid.UUID
     distance: float
+
+
+class TrainingCreate(Strict):
+    """Train the map its own embedding model on identity groups, then switch the map to it."""
+
+    groups: list[list[uuid.UUID]] | None = Field(
+        default=None, description="object ids per identity; default: the map's clusters with their members"
+    )
+    epochs: int = Field(default=5, ge=1, le=200)
+    input_size: int = Field(default=160, ge=32, le=512)
+    embedding_dim: int = Field(default=128, ge=8, le=2000)
+    seed: int = 0
+
+
+class TrainingRead(BaseModel):
+    """A map's training job."""
+
+    state: Literal["training", "embedding", "switching", "done", "failed"]
+    progress: float
+    groups: int
+    started_at: datetime
+    finished_at: datetime | None
+    model_version: str | None
+    visual_threshold: float | None
+    error: str | None
+
+
+# Identity labelling: people confirm which objects are the same kind; the map's model trains on the groups.
+
+
+class LabelCreate(Strict):
+    """A person's answer on a pair of objects of one class: the same kind (identical-looking), or not."""
+
+    object_a_id: uuid.UUID
+    object_b_id: uuid.UUID
+    same: bool
+
+
+class LabelRead(BaseModel):
+    """A stored answer (``object_a_id < object_b_id``; answering a pair again replaces its answer)."""
+
+    id: int
+    object_a_id: uuid.UUID
+    object_b_id: uuid.UUID
+    same: bool
+    visual_distance: float | None = Field(description="V between the two objects' embeddings when answered")
+    labelled_by: str | None = Field(description="name of the API key that answered; None with auth off")
+    created_at: datetime
+    updated_at: datetime
+
+
+class LabelProposalRead(BaseModel):
+    """A pair worth asking about, with a few of each object's masked views (ids for ``/views/{id}.png``)."""
+
+    object_a: ObjectRead
+    object_b: ObjectRead
+    visual_distance: float
+    views_a: list[int]
+    views_b: list[int]
+
+
+class LabelProposalsRead(BaseModel):
+    """Proposed pairs, closest first, and the loose γ they were picked with."""
+
+    data: list[LabelProposalRead]
+    count: int
+    max_distance: float = Field(description="pairs have V <= this: the map's γ times the requested factor")
+
+
+class LabelGroupRead(BaseModel):
+    """Objects confirmed to be the same kind: one identity for training (a single object stands alone)."""
+
+    semantic_label: str
+    object_ids: list[uuid.UUID]
+
+
+class LabelGroupsRead(BaseModel):
+    """The confirmed groups of a map (components of "same" answers, plus singletons), and contradictions."""
+
+    data: list[LabelGroupRead]
+    count: int
+    labels: int = Field(description="answers the groups are built from")
+    conflicts: list[tuple[uuid.UUID, uuid.UUID]] = Field(
+        description='pairs answered "different" that "same" answers put in one group; look at them again'
+    )

@@ -7,8 +7,8 @@ from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 
-from service import __version__, metrics, problems, stream
-from service.api import health, maps, objects, sessions
+from service import __version__, metrics, problems, stream, viewer
+from service.api import evaluations, health, labels, maps, objects, sessions, training
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
 from service.settings import Settings
@@ -44,4 +44,9 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(maps.router, dependencies=secured)
     app.include_router(sessions.router, dependencies=secured)
     app.include_router(objects.router, dependencies=secured)
+    app.include_router(training.router, dependencies=secured)
+    app.include_router(labels.router, dependencies=secured)
+    app.include_router(evaluations.router, dependencies=secured)
+    # The viewer's page is public (it holds no data); what it fetches goes through the secured routers above.
+    viewer.install(app)
     return app

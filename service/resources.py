@@ -12,6 +12,7 @@ from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
 from service.ingest import Ingestor
 from service.settings import Settings
+from service.training import TrainingJobs
 from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
@@ -25,6 +26,7 @@ class Resources:
     sessions: sessionmaker[Session]
     embedded: EmbeddedPostgres | None
     ingestor: Ingestor
+    training: TrainingJobs
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -44,7 +46,8 @@ class Resources:
         sessions = database.make_sessionmaker(engine)
         embedder = ViewEmbedder(settings.embedding_model, num_threads=settings.torch_threads)
         ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
-        return cls(engine=engine, sessions=sessions, embedded=embedded, ingestor=ingestor)
+        training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
+        return cls(engine=engine, sessions=sessions, embedded=embedded, ingestor=ingestor, training=training)
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""

@@ -27,41 +27,39 @@ logger = logging.getLogger(__name__)
 
 
 class ViewEmbedder:
-    """Owns the embedding model of this process and embeds the stored views of sessions with it.
+    """Owns this process's embedding models and embeds the stored views of sessions with them.
 
-    ``model`` is a backbone name (its ImageNet-only model) or a checkpoint path.
+    ``model`` (a backbone name or a checkpoint path) is the default given to new maps; a map that was switched
+    to a model trained for it names that model's checkpoint in its stored card, and is embedded with it.
     """
 
     def __init__(self, model: str, *, num_threads: int | None = None, batch_size: int = 16) -> None:
-        self._model_name = model
+        self._default = model
         self._num_threads = num_threads
         self._batch_size = batch_size
-        self._embedder: Embedder | None = None
+        self._loaded: dict[str, Embedder] = {}
         self._lock = threading.Lock()
 
-    def embedder(self) -> Embedder:
-        """The loaded model (loaded on first use; thread-safe)."""
+    def load(self, source: str) -> Embedder:
+        """The model from a backbone name or checkpoint path (loaded once per process; thread-safe)."""
         with self._lock:
-            if self._embedder is None:
+            if source not in self._loaded:
                 from matcher.embedding import load_embedder
 
-                logger.info("loading embedding model %s", self._model_name)
-                self._embedder = load_embedder(
-                    self._model_name, num_threads=self._num_threads, batch_size=self._batch_size
-                )
-            return self._embedder
+                logger.info("loading embedding model %s", source)
+                self._loaded[source] = load_embedder(source, num_threads=self._num_threads, batch_size=self._batch_size)
+            return self._loaded[source]
+
+    def embedder(self, model: ModelInfo | None = None) -> Embedder:
+        """The embedder of a stored model, or the default one."""
+        if model is None:
+            return self.load(self._default)
+        # A model trained for a map names its checkpoint; a stock one its backbone.
+        return self.load(str(model.card.get("checkpoint") or model.card.get("source") or model.name))
 
     def register(self, db: Session) -> ModelInfo:
-        """The stored row of this process's model (added on first use)."""
-        embedder = self.embedder()
-        card = embedder.card
-        return maps.ensure_embedding_model(
-            db,
-            name=card.backbone,
-            version=embedder.model_id,
-            dim=embedder.dim,
-            card={"backbone": card.backbone, "input_size": card.input_size, "model_id": embedder.model_id},
-        )
+        """The stored row of the default model (added on first use)."""
+        return register_model(db, self.embedder(), source=self._default)
 
     def embed_session(self, db: Session, *, session_id: uuid.UUID, model: ModelInfo) -> int:
         """Embed every view of the session not yet embedded by ``model``, then its node embeddings.
@@ -70,7 +68,7 @@ class ViewEmbedder:
         """
         pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model.id)
         if pending:
-            embedder = self.embedder()
+            embedder = self.embedder(model)
             crops = []
             frames: dict[str, tuple[np.ndarray, int, int]] = {}
             for view in pending:
@@ -98,3 +96,22 @@ class ViewEmbedder:
             session_id=session_id,
             embeddings={s: median_embedding(np.stack(v)).astype(np.float32) for s, v in by_symbol.items()},
         )
+
+
+def register_model(db: Session, embedder: Embedder, *, source: str, checkpoint: str | None = None) -> ModelInfo:
+    """Store (or find) the row of a loaded model; ``source`` or ``checkpoint`` is how to load it again."""
+    card = embedder.card
+    return maps.ensure_embedding_model(
+        db,
+        name=card.backbone,
+        version=embedder.model_id,
+        dim=embedder.dim,
+        card={
+            "backbone": card.backbone,
+            "input_size": card.input_size,
+            "model_id": embedder.model_id,
+            "source": source,
+            "checkpoint": checkpoint,
+            "suggested_threshold": (card.training or {}).get("suggested_threshold"),
+        },
+    )
