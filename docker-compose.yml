@@ -17,7 +17,7 @@ services:
       retries: 20
 
   zenoh:
-    image: eclipse/zenoh:1.0.0
+    image: eclipse/zenoh:1.10.2   # keep in step with eclipse-zenoh in requirements.lock
     command: ["--listen", "tcp/0.0.0.0:7447"]
     ports:
       - "7447:7447"
@@ -31,6 +31,12 @@ services:
         condition: service_started
     environment:
       REACT_DATABASE__URL: postgresql://react:${REACT_DB_PASSWORD:-change-me}@db:5432/react_sg
+      REACT_STATE_DIR: /app/var
+      REACT_ZENOH__MODE: client
+      REACT_ZENOH__LISTEN: "[]"
+      REACT_ZENOH__CONNECT: '["tcp/zenoh:7447"]'
+    volumes:
+      - state:/app/var          # admin.token and trained models
     ports:
       - "8000:8000"
     healthcheck:
@@ -39,5 +45,19 @@ services:
       timeout: 5s
       retries: 10
 
+  # A simulated robot streaming the Flat replica through the router, as a real robot would.
+  # Give it a robot key: docker compose exec service react-sg keys create --role robot --robot sim_robot --name sim
+  robot:
+    build: .
+    profiles: ["demo"]
+    depends_on:
+      service:
+        condition: service_healthy
+    environment:
+      REACT_TOKEN: ${REACT_ROBOT_TOKEN:-}
+    command: ["react-sg", "simulate", "flat", "--sessions", "2", "--out", "/tmp/sim", "--stream",
+              "--connect", "tcp/zenoh:7447"]
+
 volumes:
   pgdata:
+  state:
