@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import tarfile
 import uuid
@@ -79,9 +80,9 @@ def test_upload_two_sessions_change_set_matches_instance_ground_truth(
 
 
 def test_where_history_attributes_follow_the_moved_object(
-    client: TestClient, uploads: list[bytes], rendered: list[RenderedSession]
+    client: TestClient, uploads: list[bytes], rendered: list[RenderedSession], tmp_path: Path
 ) -> None:
-    """After session 2, a matched object answers where-is at its new place, with history and kept attributes."""
+    """A matched object answers where-is at its new place, with history and attributes kept over 3 sessions."""
     map_name = f"room-{uuid.uuid4().hex[:6]}"
     first = _upload(client, map_name, uploads[0])
     match_symbol = next(s for s, i in rendered[1].identities.items() if i in set(rendered[0].identities.values()))
@@ -103,6 +104,18 @@ def test_where_history_attributes_follow_the_moved_object(
     attributes = client.get(f"/maps/{map_name}/objects/{object_id}/attributes").json()["data"]
     caption = next(a for a in attributes if a["key"] == "caption")
     assert caption["value"] == "a chair by the door" and caption["provenance"] == "transferred"
+
+    # A third session, by another robot, sees the room as session 2 left it: the object keeps its attribute.
+    third = dataclasses.replace(rendered[1].session, robot="second_robot", session_id="s3")
+    third_upload = _tarball(RenderedSession(third, rendered[1].identities, ()), tmp_path)
+    assert object_id in {m["object_id"] for m in _upload(client, map_name, third_upload)["matched"]}
+    attributes = client.get(f"/maps/{map_name}/objects/{object_id}/attributes").json()["data"]
+    assert any(a["key"] == "caption" and a["provenance"] == "transferred" for a in attributes)
+    assert [h["sequence"] for h in client.get(f"/maps/{map_name}/objects/{object_id}/history").json()["data"]] == [
+        1,
+        2,
+        3,
+    ]
 
     sessions = client.get(f"/maps/{map_name}/sessions").json()["data"]
     past = client.get(f"/maps/{map_name}/objects", params={"as_of_session": sessions[0]["id"]}).json()
