@@ -16,6 +16,7 @@ from typing import Any
 from pgvector.sqlalchemy import Vector
 from sqlalchemy import (
     BigInteger,
+    Boolean,
     CheckConstraint,
     DateTime,
     Enum,
@@ -388,3 +389,28 @@ class ApiKey(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
     expires_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class IdentityLabel(Base):
+    """A person's answer to "are these two objects the same kind?": the ground truth the map's model trains on.
+
+    One row per unordered pair (stored with ``object_a_id < object_b_id``); answering again replaces the answer.
+    """
+
+    __tablename__ = "identity_label"
+    __table_args__ = (
+        UniqueConstraint("object_a_id", "object_b_id"),
+        CheckConstraint("object_a_id < object_b_id", name="ordered_pair"),
+    )
+
+    id: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    map_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("map.id", ondelete="CASCADE"), index=True)
+    object_a_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("object.id", ondelete="CASCADE"))
+    object_b_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("object.id", ondelete="CASCADE"), index=True)
+    same: Mapped[bool] = mapped_column(Boolean)
+    # V between the two objects when the question was asked: audits how loose the proposal γ was.
+    visual_distance: Mapped[float | None] = mapped_column(Float)
+    # Name of the API key that answered (None with auth off).
+    labelled_by: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
