@@ -49,6 +49,9 @@ SESSION_FILE = "session.json"
 GRAPH_FILE = "backend/dsg.json"
 MAP_VIEWS_FILE = "map_views/map_views.json"
 INSTANCE_VIEWS_FILE = "instance_views/instance_views.json"
+#: Largest frame or mask a dump may hold (8192 × 8192): refused before decoding, so a small, highly compressed
+#: PNG cannot make the reader allocate gigabytes.
+MAX_IMAGE_PIXELS = 8192 * 8192
 
 
 def _png_bytes(image: Image.Image) -> bytes:
@@ -150,19 +153,30 @@ def _read_json(root: Path, rel: str) -> Any:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
         raise InvalidSessionError(f"{root}: missing {rel} (not a session dump?)") from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidSessionError(f"{root / rel}: cannot read JSON: {exc}") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        # RecursionError: JSON nested deeper than Python's parser goes.
+        raise InvalidSessionError(f"{root / rel}: cannot read JSON: {exc}"[:500]) from exc
 
 
-def _read_png(path: Path, mode: str, where: str) -> np.ndarray[Any, Any]:
+def _read_png(path: Path, mode: str, where: str, size: tuple[int, int] | None = None) -> np.ndarray[Any, Any]:
+    """The PNG's pixels in ``mode``; with ``size`` (width, height) the image must have it, checked before decoding."""
     try:
         with Image.open(path) as image:
             if image.format != "PNG":
                 raise InvalidSessionError(f"{where}: {path.name} is {image.format}, expected PNG")
+            if size is not None and image.size != size:
+                raise InvalidSessionError(
+                    f"{where}: {path.name} is {image.size[0]}×{image.size[1]}, expected {size[0]}×{size[1]}"
+                )
+            if image.size[0] * image.size[1] > MAX_IMAGE_PIXELS:
+                raise InvalidSessionError(f"{where}: {path.name} has more than {MAX_IMAGE_PIXELS} pixels")
             return np.asarray(image.convert(mode))
     except FileNotFoundError as exc:
         raise InvalidSessionError(f"{where}: file {path} does not exist") from exc
-    except OSError as exc:
+    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
+        # PIL reports corrupt data with any of these (SyntaxError: a broken PNG chunk).
+        if isinstance(exc, InvalidSessionError):
+            raise
         raise InvalidSessionError(f"{where}: cannot read image {path}: {exc}") from exc
 
 
@@ -188,7 +202,7 @@ def _read_frames(root: Path) -> tuple[Frame, ...]:
             intrinsics = CameraIntrinsics(**raw_k)
             frame_id = _field(entry, "map_view_id", int, where)
             path = _resolve(root, entry.get("file"), f"{where}.file")
-            rgb = _read_png(path, "RGB", f"{where}.file")
+            rgb = _read_png(path, "RGB", f"{where}.file", (intrinsics.width, intrinsics.height))
             frames.append(
                 Frame(
                     id=frame_id,
@@ -198,7 +212,7 @@ def _read_frames(root: Path) -> tuple[Frame, ...]:
                     stamp=_field(entry, "stamp", (int, float), where),
                 )
             )
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond float64
             if isinstance(exc, UnsafePathError):
                 raise
             raise InvalidSessionError(f"{where}: {exc}") from exc
@@ -228,7 +242,9 @@ def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, 
             frame_id = _field(mask_entry, "map_view_id", int, mwhere)
             if frame_id not in shapes:
                 raise InvalidSessionError(f"{mwhere}.map_view_id: no map view {frame_id}")
-            mask = _read_png(_resolve(root, mask_entry.get("file"), f"{mwhere}.file"), "L", f"{mwhere}.file") > 0
+            height, width = shapes[frame_id]
+            path = _resolve(root, mask_entry.get("file"), f"{mwhere}.file")
+            mask = _read_png(path, "L", f"{mwhere}.file", (width, height)) > 0
             if mask.shape != shapes[frame_id]:
                 raise InvalidSessionError(
                     f"{mwhere}.file: mask is {mask.shape}, map view {frame_id} is {shapes[frame_id]}"
@@ -259,7 +275,9 @@ def read_dump(directory: str | Path) -> SessionData:
     region = meta.get("covered_region")
     try:
         covered = None if region is None else CoveredRegion(np.asarray(region, dtype=np.float64))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
+        if isinstance(exc, InvalidSessionError):
+            raise
         raise InvalidSessionError(f"{source}: covered_region: {exc}") from exc
     frames = _read_frames(root)
     views = _read_views(root, frames)

@@ -10,7 +10,9 @@ import uuid
 from datetime import datetime
 from typing import Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from clients.storable import storable_json
 
 T = TypeVar("T")
 
@@ -19,9 +21,18 @@ ProvenanceName = Literal["measured", "transferred", "inherited"]
 
 
 class Strict(BaseModel):
-    """Inputs refuse unknown fields, so a typo is an error rather than silently ignored."""
+    """Inputs refuse unknown fields (a typo is an error rather than silently ignored), NaN, infinities and NUL text.
 
-    model_config = ConfigDict(extra="forbid")
+    The last two reach PostgreSQL otherwise, which refuses them in ``jsonb``, ``vector`` and ``text`` columns.
+    """
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _storable(cls, data: Any) -> Any:
+        # Covers the free-form fields too (an attribute's JSON value), which no field constraint reaches.
+        return storable_json(data, "", others=True)
 
 
 class ListRead(BaseModel, Generic[T]):

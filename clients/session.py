@@ -20,7 +20,6 @@ category character and index), and are only unique inside one session.
 from __future__ import annotations
 
 import itertools
-import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -31,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clients.errors import InvalidSessionError
+from clients.storable import finite_number, storable_json, storable_text
 
 FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
@@ -75,13 +75,20 @@ def _float_array(value: object, shape: tuple[int, ...], what: str) -> FloatArray
     """Return ``value`` as a finite float64 array of ``shape`` (-1 = any length), or raise naming ``what``."""
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidSessionError(f"{what}: expected numbers of shape {shape}, got {value!r}") from exc
+    except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond float64
+        raise InvalidSessionError(f"{what}: expected numbers of shape {shape}, got {value!r}"[:300]) from exc
     if array.ndim != len(shape) or any(want not in (-1, got) for want, got in zip(shape, array.shape, strict=True)):
         raise InvalidSessionError(f"{what}: expected shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
         raise InvalidSessionError(f"{what}: expected finite numbers, got {array.tolist()!r}")
     return array
+
+
+def _check_attributes(value: object, where: str) -> None:
+    """Attributes are a mapping of JSON values every store holds (see :mod:`clients.storable`)."""
+    if not isinstance(value, Mapping):
+        raise InvalidSessionError(f"{where}: expected a mapping, got {type(value).__name__}")
+    storable_json(dict(value), where)
 
 
 @dataclass(frozen=True)
@@ -102,8 +109,8 @@ class CameraIntrinsics:
             )
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise InvalidSessionError(f"intrinsics.{name}: expected a finite number, got {value!r}")
+            if not finite_number(value):
+                raise InvalidSessionError(f"intrinsics.{name}: expected a finite number, got {value!r}"[:300])
         if self.fx <= 0 or self.fy <= 0:
             raise InvalidSessionError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
 
@@ -138,8 +145,8 @@ class Frame:
         if not np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0]):
             raise InvalidSessionError(f"{where}.world_T_camera: last row must be [0, 0, 0, 1], got {pose[3].tolist()}")
         object.__setattr__(self, "world_T_camera", pose)
-        if not isinstance(self.stamp, (int, float)) or not math.isfinite(self.stamp):
-            raise InvalidSessionError(f"{where}.stamp: expected a finite number, got {self.stamp!r}")
+        if not finite_number(self.stamp):
+            raise InvalidSessionError(f"{where}.stamp: expected a finite number, got {self.stamp!r}"[:300])
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,6 +220,8 @@ class ObjectNode:
         encode_symbol(self.symbol)
         if not isinstance(self.semantic_label, str) or not self.semantic_label:
             raise InvalidSessionError(f"object {self.symbol}: semantic_label must be a non-empty string")
+        storable_text(self.semantic_label, f"object {self.symbol}.semantic_label")
+        _check_attributes(self.attributes, f"object {self.symbol}.attributes")
         object.__setattr__(self, "position", _float_array(self.position, (3,), f"object {self.symbol}.position"))
         object.__setattr__(self, "views", tuple(self.views))
         frame_ids = [view.frame_id for view in self.views]
@@ -234,8 +243,8 @@ class SceneNode:
         encode_symbol(self.symbol)
         if self.layer not in (LAYER_PLACES, LAYER_ROOMS, LAYER_BUILDINGS):
             raise InvalidSessionError(f"node {self.symbol}: layer must be 3, 4 or 5, got {self.layer!r}")
-        if not isinstance(self.semantic_label, str):
-            raise InvalidSessionError(f"node {self.symbol}: semantic_label must be a string")
+        storable_text(self.semantic_label, f"node {self.symbol}.semantic_label")
+        _check_attributes(self.attributes, f"node {self.symbol}.attributes")
         object.__setattr__(self, "position", _float_array(self.position, (3,), f"node {self.symbol}.position"))
 
 
@@ -248,7 +257,7 @@ class Edge:
     weight: float = 1.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.weight, (int, float)) or not math.isfinite(self.weight) or self.weight < 0:
+        if not finite_number(self.weight) or self.weight < 0:
             raise InvalidSessionError(f"edge {self.source}–{self.target}: weight must be finite and ≥ 0")
 
 
@@ -301,7 +310,8 @@ class SessionData:
         for name in ("map_name", "robot", "session_id"):
             value = getattr(self, name)
             if not isinstance(value, str) or not value:
-                raise InvalidSessionError(f"session.{name}: must be a non-empty string, got {value!r}")
+                raise InvalidSessionError(f"session.{name}: must be a non-empty string, got {value!r}"[:300])
+            storable_text(value, f"session.{name}")
         if not isinstance(self.started_at, datetime) or self.started_at.utcoffset() is None:
             raise InvalidSessionError(f"session.started_at: must be a timezone-aware datetime, got {self.started_at!r}")
         for name in ("frames", "objects", "places", "rooms", "buildings", "edges"):

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -43,6 +42,7 @@ from clients.session import (
     decode_symbol,
     encode_symbol,
 )
+from clients.storable import finite_number
 
 logger = logging.getLogger(__name__)
 
@@ -64,9 +64,7 @@ def _expect(value: object, kind: type | tuple[type, ...], where: str) -> Any:
 
 def _vector(value: object, where: str) -> FloatArray:
     items = _expect(value, list, where)
-    if len(items) != 3 or not all(
-        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in items
-    ):
+    if len(items) != 3 or not all(finite_number(v) for v in items):
         raise InvalidSessionError(f"{where}: expected 3 finite numbers, got {value!r}"[:300])
     return np.array(items, dtype=np.float64)
 
@@ -173,11 +171,16 @@ def session_from_spark_dsg(
     for index, raw in enumerate(_expect(data.get("edges", []), list, f"{source}: edges")):
         where = f"{source}: edges[{index}]"
         edge = _expect(raw, dict, where)
-        ends = [decode_symbol(_expect(edge.get(k), int, f"{where}.{k}")) for k in ("source", "target")]
+        try:
+            ends = [decode_symbol(_expect(edge.get(k), int, f"{where}.{k}")) for k in ("source", "target")]
+        except InvalidSessionError as exc:
+            raise InvalidSessionError(f"{where}: {exc}") from exc
         if not all(end in kept for end in ends):
             continue  # an edge to an agent pose (or to a node of a layer we do not keep)
         info = _expect(edge.get("info", {}), dict, f"{where}.info")
         weight = _expect(info.get("weight", 1.0), (int, float), f"{where}.info.weight")
+        if not finite_number(weight):
+            raise InvalidSessionError(f"{where}.info.weight: expected a finite number, got {weight!r}"[:300])
         try:
             edges.append(Edge(ends[0], ends[1], float(weight)))
         except InvalidSessionError as exc:
@@ -219,8 +222,9 @@ def read_spark_dsg(
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InvalidSessionError(f"{path}: cannot read Spark-DSG JSON: {exc}") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        # RecursionError: JSON nested deeper than Python's parser goes.
+        raise InvalidSessionError(f"{path}: cannot read Spark-DSG JSON: {exc}"[:500]) from exc
     if started_at is None:
         started_at = datetime.fromtimestamp(path.stat().st_mtime, tz=UTC)
     return session_from_spark_dsg(

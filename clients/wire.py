@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 import numpy as np
 from PIL import Image
 from pydantic import (
+    AfterValidator,
     AwareDatetime,
     BaseModel,
     BeforeValidator,
@@ -61,6 +62,7 @@ from pydantic import (
 from clients.errors import ClientError
 from clients.masks import encode_mask
 from clients.session import Frame, SessionData
+from clients.storable import storable_json, storable_text
 
 if TYPE_CHECKING:
     import zenoh
@@ -138,7 +140,21 @@ Base64Bytes = Annotated[
 Name = Annotated[str, Field(pattern=NAME_PATTERN)]
 FrameId = Annotated[str, Field(pattern=FRAME_PATTERN)]
 Symbol = Annotated[str, Field(pattern=SYMBOL_PATTERN)]
-Label = Annotated[str, Field(min_length=1, max_length=128)]
+
+
+def _storable_text(value: str) -> str:
+    return storable_text(value, "", max_length=None)
+
+
+def _storable_attributes(value: dict[str, Any]) -> dict[str, Any]:
+    # NaN, infinities and NUL text parse as JsonValue but no store holds them.
+    storable_json(value, "")
+    return value
+
+
+Label = Annotated[str, Field(min_length=1, max_length=128), AfterValidator(_storable_text)]
+#: JSON attributes of a node, as every store holds them: finite numbers, text without NUL.
+Attributes = Annotated[dict[str, JsonValue], Field(max_length=256), AfterValidator(_storable_attributes)]
 Vec3 = tuple[float, float, float]
 Point2 = tuple[float, float]
 Polygon = Annotated[list[Point2], Field(min_length=3, max_length=10_000)]
@@ -265,7 +281,7 @@ class ObjectMessage(_Strict):
     position: Vec3
     bbox: BoxMessage | None = None
     views: list[ViewMessage] = Field(default_factory=list, max_length=MAX_VIEWS_PER_OBJECT)
-    attributes: dict[str, JsonValue] = Field(default_factory=dict, max_length=256)
+    attributes: Attributes = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _one_view_per_frame(self) -> ObjectMessage:
@@ -280,9 +296,9 @@ class NodeMessage(_Strict):
 
     layer: Literal[3, 4, 5]
     symbol: Symbol
-    semantic_label: str = Field(default="", max_length=128)
+    semantic_label: Annotated[str, Field(max_length=128), AfterValidator(_storable_text)] = ""
     position: Vec3
-    attributes: dict[str, JsonValue] = Field(default_factory=dict, max_length=256)
+    attributes: Attributes = Field(default_factory=dict)
 
 
 class EdgeMessage(_Strict):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import re
 import secrets
 import uuid
 from dataclasses import dataclass
@@ -42,6 +43,9 @@ class ApiKeyInfo:
     def usable(self, now: datetime) -> bool:
         """Neither revoked nor expired at ``now``."""
         return self.revoked_at is None and (self.expires_at is None or self.expires_at > now)
+
+
+_PREFIX_RE = re.compile(r"[0-9a-f]{1,32}")
 
 
 def _digest(secret: str) -> str:
@@ -97,7 +101,8 @@ def add_api_key(
 def authenticate(session: Session, *, token: str, now: datetime | None = None) -> ApiKeyInfo | None:
     """The usable key a token belongs to, or None (unknown, wrong secret, revoked or expired)."""
     parts = token.split("_", 2)
-    if len(parts) != 3 or parts[0] != TOKEN_PREFIX:
+    # Only the shape add_api_key mints can match; anything else (NUL, non-ASCII) must not reach the database.
+    if len(parts) != 3 or parts[0] != TOKEN_PREFIX or not _PREFIX_RE.fullmatch(parts[1]) or not parts[2].isascii():
         return None
     row = session.scalars(select(ApiKey).where(ApiKey.prefix == parts[1])).one_or_none()
     if row is None or not hmac.compare_digest(row.secret_hash, _digest(parts[2])):

@@ -7,7 +7,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 
-from service import __version__, metrics, problems, stream, viewer
+from service import __version__, boundary, metrics, problems, stream, viewer
 from service.api import evaluations, health, labels, maps, objects, sessions, training
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
@@ -38,6 +38,7 @@ def create_app(settings: Settings) -> FastAPI:
     )
     app.state.settings = settings
     problems.install(app)
+    boundary.install(app)
     metrics.install(app)
     app.include_router(health.router)
     secured = [Depends(authorize)]

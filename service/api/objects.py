@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Query, Response, status
+from fastapi import APIRouter, Path, Query, Response, status
 from PIL import Image
 
 from clients.schemas import (
@@ -33,6 +33,9 @@ from service.api.deps import MapDep, SessionDep
 from service.convert import decode_image, view_mask
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
+
+#: Largest id or offset PostgreSQL's bigint holds: anything larger is refused as invalid input, not sent to SQL.
+MAX_BIGINT = 2**63 - 1
 
 
 def object_read(info: ObjectInfo) -> ObjectRead:
@@ -77,7 +80,7 @@ def list_objects(
     as_of: Annotated[datetime | None, Query(description="state as it was at this time")] = None,
     as_of_session: Annotated[uuid.UUID | None, Query(description="state right after this session")] = None,
     limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_BIGINT)] = 0,
 ) -> ListRead[ObjectRead]:
     """Objects of the map now, or as of a time or a session, filtered by class, state, room and box."""
     found = queries.list_objects(
@@ -219,7 +222,7 @@ def list_object_views(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) ->
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}},
 )
-def get_view_image(view_id: int, map_info: MapDep, db: SessionDep) -> Response:
+def get_view_image(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
     """One view as a PNG: the frame cropped to the mask's box, background blacked out."""
     image, width, height, box, packed = queries.get_view_pixels(db, view_id=view_id)
     rgb = decode_image(image)

@@ -7,10 +7,11 @@ import io
 import tarfile
 import tempfile
 import uuid
-from pathlib import Path
+import zlib
+from pathlib import Path, PurePosixPath
 from typing import Any, Literal
 
-from fastapi import APIRouter, Request, status
+from fastapi import APIRouter, HTTPException, Request, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -18,6 +19,7 @@ from clients.dump import read_dump
 from clients.errors import InvalidSessionError
 from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
 from clients.session import SessionData
+from clients.storable import storable_text
 from graph_store import queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import DecisionKindDb
@@ -100,23 +102,61 @@ def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> Chan
     )
 
 
+#: An upload unpacks to at most this many times REACT_MAX_UPLOAD_BYTES (PNGs barely compress; a bigger ratio
+#: is a decompression bomb).
+MAX_EXPANSION = 4
+
+
+def _too_large(detail: str) -> HTTPException:
+    return HTTPException(status_code=status.HTTP_413_REQUEST_ENTITY_TOO_LARGE, detail=detail)
+
+
 async def _read_body(request: Request, limit: int) -> bytes:
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit:
+        raise _too_large(f"upload of {declared} bytes exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
     chunks, size = [], 0
     async for chunk in request.stream():
         size += len(chunk)
         if size > limit:
-            raise InvalidDataError(f"upload exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
+            raise _too_large(f"upload exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
         chunks.append(chunk)
     return b"".join(chunks)
 
 
-def _extract(archive: bytes, into: Path) -> Path:
+def _gunzip(archive: bytes, limit: int) -> bytes:
+    """The tar inside a gzip upload, inflated at most to ``limit`` bytes; a cut-short stream is refused.
+
+    tarfile alone accepts a gzip that ends early as long as the last member is whole; the gzip trailer (CRC and
+    length) is what proves the upload arrived complete.
+    """
+    if not archive.startswith(b"\x1f\x8b"):
+        return archive
+    inflater = zlib.decompressobj(wbits=31)
+    raw = inflater.decompress(archive, limit + 1)
+    if len(raw) > limit:
+        raise _too_large(f"upload unpacks to more than {MAX_EXPANSION} × the upload limit")
+    if not inflater.eof:
+        raise InvalidDataError("upload is not a readable tar archive of a session dump: the gzip stream is truncated")
+    return raw
+
+
+def _extract(archive: bytes, into: Path, limit: int) -> Path:
     """Unpack a (gzipped) tar of a session dump; members may not leave ``into``. Returns the dump's root."""
     try:
-        with tarfile.open(fileobj=io.BytesIO(archive), mode="r:*") as tar:
+        with tarfile.open(fileobj=io.BytesIO(_gunzip(archive, limit * MAX_EXPANSION)), mode="r:*") as tar:
+            members = tar.getmembers()
+            for member in members:
+                # A dump is plain files and directories; a link, a device, an absolute path or '..' is an attack.
+                name = PurePosixPath(member.name)
+                if not (member.isfile() or member.isdir()) or name.is_absolute() or ".." in name.parts:
+                    raise InvalidDataError(f"upload member {member.name!r}: only files and directories inside the dump")
+            unpacked = sum(m.size for m in members if m.isfile())
+            if unpacked > limit * MAX_EXPANSION:
+                raise _too_large(f"upload unpacks to {unpacked} bytes, more than {MAX_EXPANSION} × the upload limit")
             # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
-            tar.extractall(into, filter="data")
-    except (tarfile.TarError, EOFError, OSError) as exc:
+            tar.extractall(into, members=members, filter="data")
+    except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
         raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from exc
     roots = [p.parent for p in into.rglob("session.json")]
     if len(roots) != 1:
@@ -138,10 +178,15 @@ def _extract(archive: bytes, into: Path) -> Path:
 )
 async def upload_session(map_name: str, request: Request, resources: ResourcesDep, key: AuthorizedDep) -> ChangeSetRead:
     """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set."""
-    body = await _read_body(request, request.app.state.settings.max_upload_bytes)
+    try:
+        storable_text(map_name, "map name")
+    except InvalidSessionError as exc:
+        raise InvalidDataError(str(exc)) from None
+    limit = request.app.state.settings.max_upload_bytes
+    body = await _read_body(request, limit)
     with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
         try:
-            data = read_dump(_extract(body, Path(scratch)))
+            data = read_dump(_extract(body, Path(scratch), limit))
         except InvalidSessionError as exc:
             raise InvalidDataError(f"session dump: {exc}") from exc
     check_robot(key, data.robot)
