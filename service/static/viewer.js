@@ -199,10 +199,10 @@ async function loadScene({ fit = false } = {}) {
     const scene = buildScene(objects.data, before.data, changes, graph);
     state.objects = new Map(scene.objects.map((o) => [o.id, o]));
     mapView.render(scene);
-    if (fit) fitMap();
     renderSummary(scene, focus);
     renderChanges(focus, previous);
     renderClusterLegend(scene);
+    if (fit) fitMap(); // after the overlays are filled: their sizes decide the free area
     writeHash();
     setStatus(`${scene.objects.length} objects`, "ok");
     if (state.selected && state.objects.has(state.selected)) selectObject(state.selected, { switchTab: false });

@@ -87,6 +87,9 @@ def test_viewer_click_object_shows_its_history_and_images(page: Any, seeded: See
     _open(page, seeded)
     changes = seeded.change_sets[1]
     moved = max(changes["matched"], key=lambda m: m["travel_distance"])["object_id"]
+    attributes = f"{seeded.url}/maps/{seeded.map_name}/objects/{moved}/attributes"
+    for body in ({"key": "caption", "value": "by the window"}, {"key": "colour", "value": "blue", "shared": True}):
+        assert httpx.post(attributes, json=body, timeout=30).status_code == 201
     page.click(f"#map .object[data-object-id='{moved}'] circle.body")
     page.wait_for_selector("#panel-object table.history")
     history = seeded.get(f"/maps/{seeded.map_name}/objects/{moved}/history")
@@ -101,7 +104,33 @@ def test_viewer_click_object_shows_its_history_and_images(page: Any, seeded: See
     )
     assert page.locator("[data-gallery=cluster-views] img").count() > 0
     assert "first seen" in page.text_content("#panel-object .state-changes")
+    badges = page.eval_on_selector_all("#panel-object table.attributes tr", "rows => rows.map(r => r.innerText)")
+    assert any("caption" in r and "measured" in r for r in badges)
+    assert any("colour" in r and "inherited" in r for r in badges)
     page.screenshot(path=str(ARTIFACTS / "viewer-object.png"))
+
+
+def test_viewer_wheel_zooms_drag_pans_and_fit_restores(page: Any, seeded: Seeded) -> None:
+    """The map zooms about the cursor with the wheel, pans with a drag, and 'fit' brings the whole map back."""
+    _open(page, seeded)
+
+    def view() -> list[float]:
+        return [float(v) for v in page.get_attribute("#map", "viewBox").split()]
+
+    fitted = view()
+    box = page.locator("#map").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.wheel(0, -400)
+    page.wait_for_function(f"() => document.querySelector('#map').viewBox.baseVal.width < {fitted[2] * 0.9}")
+    zoomed = view()
+    page.mouse.move(box["x"] + 300, box["y"] + 300)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 400, box["y"] + 350, steps=5)
+    page.mouse.up()
+    panned = view()
+    assert panned[0] < zoomed[0] and panned[1] < zoomed[1] and panned[2] == pytest.approx(zoomed[2])
+    page.click("#zoom-fit")
+    assert view() == pytest.approx(fitted)
 
 
 def test_viewer_labelling_key_presses_store_the_confirmed_groups(page: Any, seeded: Seeded) -> None:
