@@ -201,7 +201,7 @@ class TrainingCreate(Strict):
     """Train the map its own embedding model on identity groups, then switch the map to it."""
 
     groups: list[list[uuid.UUID]] | None = Field(
-        default=None, description="object ids per identity; default: the map's clusters with their members"
+        default=None, description="object ids per identity; default: confirmed label groups, else the map's clusters"
     )
     epochs: int = Field(default=5, ge=1, le=200)
     input_size: int = Field(default=160, ge=32, le=512)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, status
 
 from clients.schemas import TrainingCreate, TrainingRead
-from graph_store import queries
+from graph_store import labels, queries
 from graph_store.errors import NotFoundError
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.auth import require_admin
@@ -35,10 +35,13 @@ def training_read(job: TrainingJob) -> TrainingRead:
     dependencies=[Depends(require_admin)],
 )
 def start_training(body: TrainingCreate, map_info: MapDep, db: SessionDep, resources: ResourcesDep) -> TrainingRead:
-    """Start training on identity groups (default: the map's clusters); 409 while a job runs."""
+    """Train on identity groups (default: confirmed label groups, else the map's clusters); 409 while one runs."""
     groups = body.groups
     if groups is None:
-        groups = [list(c.member_ids) for c in queries.list_clusters(db, map_id=map_info.id) if c.member_ids]
+        # What a person confirmed in the viewer's labelling comes first; the map's own clusters otherwise.
+        confirmed = [list(g.object_ids) for g in labels.list_label_groups(db, map_id=map_info.id).groups]
+        clusters = [list(c.member_ids) for c in queries.list_clusters(db, map_id=map_info.id) if c.member_ids]
+        groups = confirmed if len(confirmed) >= 2 else clusters
     options = {
         "epochs": body.epochs,
         "input_size": body.input_size,
