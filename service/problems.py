@@ -10,9 +10,11 @@ import logging
 from http import HTTPStatus
 from typing import Any
 
+import psycopg
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException
 
 from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
@@ -72,6 +74,18 @@ async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     return problem(exc.status_code, str(exc.detail), headers=dict(exc.headers or {}))
 
 
+async def _database_error(request: Request, exc: Exception) -> JSONResponse:
+    # A lost connection (the database stopped or was killed) is an outage, not a bug: 503, so clients retry.
+    if isinstance(exc, DBAPIError) and (exc.connection_invalidated or _connection_lost(exc)):
+        logger.error("database unavailable on %s %s: %s", request.method, request.url.path, type(exc.orig).__name__)
+        return problem(503, "the database is unavailable; retry later (see /health)", headers={"Retry-After": "5"})
+    return await _unexpected_error(request, exc)
+
+
+def _connection_lost(exc: DBAPIError) -> bool:
+    return isinstance(exc.orig, psycopg.OperationalError | psycopg.InterfaceError)
+
+
 async def _unexpected_error(request: Request, exc: Exception) -> JSONResponse:
     logger.exception("unexpected error on %s %s", request.method, request.url.path, exc_info=exc)
     return problem(500, "the service hit an unexpected error; it has been logged")
@@ -83,4 +97,5 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(MatcherError, _known_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(HTTPException, _http_error)
+    app.add_exception_handler(DBAPIError, _database_error)
     app.add_exception_handler(Exception, _unexpected_error)
