@@ -111,6 +111,18 @@ def _simulate(args: argparse.Namespace) -> int:
     return sim_cli.run(args)
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from service import evaluation
+
+    return evaluation.run(args)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from service import evaluation
+
+    return evaluation.run_train(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(prog="react-sg", description="Persistent, updatable 3D scene graphs (REACT).")
@@ -150,6 +162,16 @@ def build_parser() -> argparse.ArgumentParser:
     simulate = commands.add_parser("simulate", help="render a simulated scene (the paper's four replicas or generated)")
     sim_cli.add_arguments(simulate)
     simulate.set_defaults(handler=_simulate)
+
+    from service import evaluation
+
+    evaluate = commands.add_parser("evaluate", help="paper metrics and γ sweep on a simulated scene (no database)")
+    evaluation.add_arguments(evaluate)
+    evaluate.set_defaults(handler=_evaluate)
+
+    train = commands.add_parser("train", help="train the embedding model on identity folders or a simulated scene")
+    evaluation.add_train_arguments(train)
+    train.set_defaults(handler=_train)
     return parser
 
 
