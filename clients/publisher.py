@@ -2,15 +2,16 @@
 
 ::
 
-    with RobotPublisher(zenoh_config(connect=["tcp/service-host:7447"])) as robot:
+    with RobotPublisher(zenoh_config(connect=["tcp/service-host:7447"]), token=robot_key) as robot:
         result = robot.publish(session_data)          # frames as captured, snapshots as the graph grows
         result.final.matched, result.final.new, ...   # the applied change set
 
 ``publish`` sends what a live robot sends, in the order it would: the opening message, each frame as it is
 captured, after every ``snapshot_every`` frames the object layer seen so far (objects with their views up to
 that frame), the whole layer after the last frame, then the end-of-session query, whose reply is the final
-change set. Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and refusals of puts) that
-the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
+change set. Every message carries ``token`` (a robot key of this robot, or an admin key; None when the
+service runs without auth). Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and refusals
+of puts) that the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
 """
 
 from __future__ import annotations
@@ -178,7 +179,7 @@ class RobotPublisher:
                     f"(waited {self._match_timeout_s:.0f} s): is it running and reachable?"
                 )
             sequence = self._stream(data, parameters, publishers)
-            end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence)
+            end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence, token=self._token)
             try:
                 final = self._end(names, end)
             except PublishError as exc:
@@ -187,7 +188,8 @@ class RobotPublisher:
                 # Something was lost (or the service restarted mid-session): resend it all, once.
                 logger.warning("service reports an incomplete session (%s); resending it", exc.reply.detail)
                 sequence = self._stream(data, parameters, publishers, first_sequence=sequence + 1)
-                final = self._end(names, SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence))
+                end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence, token=self._token)
+                final = self._end(names, end)
         provisional, refusals = collected.drain()
         return PublishResult(
             final=final, provisional=tuple(p for p in provisional if not p.final), refusals=tuple(refusals)
@@ -202,16 +204,18 @@ class RobotPublisher:
         first_sequence: int = 1,
     ) -> int:
         """Send open, frames and snapshots; returns the sequence number of the last snapshot."""
-        publishers["open"].put(encode(session_open(data, parameters=parameters, token=self._token)))
+        token = self._token
+        publishers["open"].put(encode(session_open(data, parameters=parameters, token=token)))
         sequence = first_sequence - 1
         for index, frame in enumerate(data.frames, start=1):
-            payload, header = encode_frame(frame_message(frame))
+            payload, header = encode_frame(frame_message(frame, token=token))
             publishers["frames"].put(payload, attachment=header)
             if index % self._snapshot_every == 0 and index < len(data.frames):
                 sequence += 1
-                publishers["objects"].put(encode(object_layer_snapshot(data, sequence=sequence, up_to_frame=frame.id)))
+                snapshot = object_layer_snapshot(data, sequence=sequence, up_to_frame=frame.id, token=token)
+                publishers["objects"].put(encode(snapshot))
         sequence += 1
-        publishers["objects"].put(encode(object_layer_snapshot(data, sequence=sequence)))
+        publishers["objects"].put(encode(object_layer_snapshot(data, sequence=sequence, token=token)))
         return sequence
 
     def _end(self, names: tuple[str, str, str], end: SessionEnd) -> ChangeSetReply:
@@ -246,13 +250,16 @@ def publish_sessions(
     sessions: Sequence[SessionData],
     *,
     prefix: str = "react",
+    token: str | None = None,
     snapshot_every: int = 5,
     parameters: SessionParameters | None = None,
     end_timeout_s: float = 120.0,
 ) -> list[PublishResult]:
     """Stream sessions one after another through one zenoh session (the typed main of ``--stream``)."""
     results = []
-    with RobotPublisher(config, prefix=prefix, snapshot_every=snapshot_every, end_timeout_s=end_timeout_s) as robot:
+    with RobotPublisher(
+        config, prefix=prefix, token=token, snapshot_every=snapshot_every, end_timeout_s=end_timeout_s
+    ) as robot:
         for data in sessions:
             started = time.perf_counter()
             results.append(robot.publish(data, parameters=parameters))

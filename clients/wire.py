@@ -26,6 +26,13 @@ Key layout under a configurable prefix (default ``react``), see :class:`Keys`::
 The change-set key carries the robot as well as the session because a session id is the robot's own name
 for its pass: only map × robot × session is unique. Inbound puts must be sent with
 ``CongestionControl.BLOCK``: the default drops samples under load.
+
+Auth. Every inbound message carries the sender's API key in a ``token`` field: :class:`SessionOpen`,
+:class:`FrameHeader` (so a frame's token travels in its attachment and is checked before the image is
+decoded), :class:`ObjectLayerSnapshot` and :class:`SessionEnd`; a where query sends :class:`Credentials` as its
+payload (never in the selector, which routers may log). No message relies on an earlier one's token, so a
+revoked key stops working in the middle of a session. Refusals use codes ``unauthorized`` (no usable key)
+and ``forbidden`` (a key without the right). See docs/wire.md.
 """
 
 from __future__ import annotations
@@ -102,6 +109,8 @@ class ErrorCode(StrEnum):
     SESSION_CLOSED = "session_closed"
     INCOMPLETE = "incomplete"
     NOT_FOUND = "not_found"
+    UNAUTHORIZED = "unauthorized"
+    FORBIDDEN = "forbidden"
     INTERNAL = "internal"
 
 
@@ -158,6 +167,8 @@ Attributes = Annotated[dict[str, JsonValue], Field(max_length=256), AfterValidat
 Vec3 = tuple[float, float, float]
 Point2 = tuple[float, float]
 Polygon = Annotated[list[Point2], Field(min_length=3, max_length=10_000)]
+#: The sender's API key (``rsg_<prefix>_<secret>``); None when the service runs without auth.
+Token = Annotated[str | None, Field(max_length=512, repr=False, description="the sender's API key")]
 ObjectStateName = Literal["present", "absent", "unobserved"]
 
 
@@ -203,7 +214,7 @@ class SessionOpen(WireMessage):
         default=None, max_length=100, description="floor polygons (world x, y) the session covers"
     )
     parameters: SessionParameters = SessionParameters()
-    token: str | None = Field(default=None, max_length=512, description="the robot's API key")
+    token: Token = None
 
 
 class FrameHeader(WireMessage):
@@ -218,6 +229,7 @@ class FrameHeader(WireMessage):
     camera_pose: tuple[float, ...] | None = Field(
         default=None, min_length=16, max_length=16, description="world_T_camera, row-major 4×4, OpenCV axes"
     )
+    token: Token = None
 
 
 class FrameMessage(FrameHeader):
@@ -322,6 +334,7 @@ class ObjectLayerSnapshot(WireMessage):
     rooms: list[NodeMessage] = Field(default_factory=list, max_length=MAX_NODES)
     buildings: list[NodeMessage] = Field(default_factory=list, max_length=MAX_NODES)
     edges: list[EdgeMessage] = Field(default_factory=list, max_length=MAX_EDGES)
+    token: Token = None
 
     @model_validator(mode="after")
     def _consistent(self) -> ObjectLayerSnapshot:
@@ -352,6 +365,13 @@ class SessionEnd(WireMessage):
     ended_at: AwareDatetime | None = None
     frame_count: int = Field(default=0, ge=0)
     snapshot_sequence: int = Field(default=0, ge=0)
+    token: Token = None
+
+
+class Credentials(WireMessage):
+    """The payload of a where query: who asks (a reader key of the map at least, when auth is on)."""
+
+    token: Token = None
 
 
 # --------------------------------------------------------------------------------------------- outbound
@@ -515,11 +535,20 @@ def encode_frame(message: FrameMessage) -> tuple[bytes, bytes]:
     return message.image, message.model_dump_json(exclude={"image"}).encode()
 
 
-def decode_frame(payload: bytes, attachment: bytes | None) -> FrameMessage:
-    """Inverse of :func:`encode_frame`; raises :class:`WireError`."""
+def decode_frame_header(attachment: bytes | None) -> FrameHeader:
+    """The JSON header of a frame sample (its attachment), without touching the image; raises WireError."""
     if attachment is None:
         raise WireError("FrameMessage: the JSON header must travel as the sample's attachment, and there is none")
-    header = decode(FrameHeader, attachment)
+    return decode(FrameHeader, attachment)
+
+
+def decode_frame(payload: bytes, attachment: bytes | None) -> FrameMessage:
+    """Inverse of :func:`encode_frame`; raises :class:`WireError`."""
+    return frame_with_image(decode_frame_header(attachment), payload)
+
+
+def frame_with_image(header: FrameHeader, payload: bytes) -> FrameMessage:
+    """The frame of an already decoded header and its image payload (validated: magic, size, decodable)."""
     if len(payload) > MAX_IMAGE_BYTES:
         raise WireError(f"FrameMessage.image: {len(payload)} bytes exceeds the limit of {MAX_IMAGE_BYTES}")
     try:
@@ -703,7 +732,7 @@ def session_open(
     )
 
 
-def frame_message(frame: Frame) -> FrameMessage:
+def frame_message(frame: Frame, *, token: str | None = None) -> FrameMessage:
     """A session frame as it travels (PNG)."""
     height, width = frame.rgb.shape[:2]
     return FrameMessage(
@@ -714,10 +743,13 @@ def frame_message(frame: Frame) -> FrameMessage:
         stamp=float(frame.stamp),
         camera_pose=tuple(float(v) for v in frame.world_T_camera.reshape(-1)),
         image=encode_png(frame.rgb),
+        token=token,
     )
 
 
-def object_layer_snapshot(data: SessionData, *, sequence: int, up_to_frame: int | None = None) -> ObjectLayerSnapshot:
+def object_layer_snapshot(
+    data: SessionData, *, sequence: int, up_to_frame: int | None = None, token: str | None = None
+) -> ObjectLayerSnapshot:
     """The object layer as the robot knew it after frame ``up_to_frame`` (None: the whole session).
 
     Objects with no view yet are left out (objects of a session without images are always in); upper layers
@@ -764,7 +796,7 @@ def object_layer_snapshot(data: SessionData, *, sequence: int, up_to_frame: int 
         for e in data.edges
         if e.source in present and e.target in present
     ]
-    return ObjectLayerSnapshot(sequence=sequence, objects=objects, edges=edges, **nodes)
+    return ObjectLayerSnapshot(sequence=sequence, objects=objects, edges=edges, token=token, **nodes)
 
 
 def _vec3(values: Any) -> Vec3:

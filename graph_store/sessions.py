@@ -427,6 +427,11 @@ def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> F
     )
 
 
+def list_frame_ids(session: Session, *, session_id: uuid.UUID) -> set[str]:
+    """The external ids of a session's stored frames (no image is read); empty for an unknown session."""
+    return set(session.scalars(select(Frame.external_id).where(Frame.session_id == session_id)))
+
+
 @dataclass(frozen=True)
 class PendingView:
     """A stored view still to be embedded by a model: where its pixels are."""

@@ -24,7 +24,13 @@ def create_app(settings: Settings) -> FastAPI:
             ensure_admin_key(resources.sessions, settings.state_dir)
         try:
             # Robots stream over zenoh while the HTTP API serves; the worker stops before the database closes.
-            with stream.open_worker(settings.zenoh, resources.ingestor, resources.sessions) as worker:
+            with stream.open_worker(
+                settings.zenoh,
+                resources.ingestor,
+                resources.sessions,
+                auth=settings.auth.enabled,
+                registry=app.state.metrics.registry,
+            ) as worker:
                 app.state.stream = worker
                 yield
         finally:

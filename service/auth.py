@@ -1,9 +1,10 @@
 """Who is calling, and may they: bearer API keys with roles reader < robot < admin, scoped to maps.
 
-Reads need a reader key; writes (POST, PUT, PATCH, DELETE) a robot or admin key; a key scoped to a map works
-only on that map, and a robot key writes only its own robot's sessions. Missing or bad tokens get 401,
-insufficient ones 403, both as problem details. With ``auth.enabled`` off (a lab bench, the tests) every caller
-is an unscoped admin.
+Reads need a reader key; writes (POST, PUT, PATCH, DELETE, but not the POST of a search) a robot or admin
+key; a key scoped to a map works only on that map, and a robot key writes only its own robot's sessions.
+Missing or bad tokens get 401, insufficient ones 403, both as problem details. With ``auth.enabled`` off (a lab
+bench, the tests) every caller is an unscoped admin. The zenoh side applies the same rules
+(``service/stream_auth.py``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ logger = logging.getLogger(__name__)
 
 RANK = {Role.READER: 0, Role.ROBOT: 1, Role.ADMIN: 2}
 READ_METHODS = {"GET", "HEAD", "OPTIONS"}
+#: POST routes that only read (their query is a body: a vector is too long for a URL); a reader key may call them.
+READ_OPERATIONS = {"search_objects"}
 ADMIN_TOKEN_FILE = "admin.token"
 
 
@@ -76,7 +79,9 @@ def authorize(request: Request, key: PrincipalDep) -> ApiKeyInfo | None:
     """Router-level check: role by HTTP method, map scope by the ``map_name`` path parameter."""
     if key is None:
         return None
-    needed = Role.READER if request.method in READ_METHODS else Role.ROBOT
+    operation = getattr(request.scope.get("route"), "operation_id", None)
+    reads = request.method in READ_METHODS or operation in READ_OPERATIONS
+    needed = Role.READER if reads else Role.ROBOT
     if RANK[key.role] < RANK[needed]:
         raise Forbidden(f"a {key.role.value} key may not {request.method} here; it needs the {needed.value} role")
     map_name = request.path_params.get("map_name")

@@ -38,6 +38,9 @@ class ZenohSettings(BaseModel):
     channel_capacity: int = Field(default=256, ge=1, description="samples queued before zenoh applies back-pressure")
     end_wait_s: float = Field(default=10.0, gt=0, description="how long an end waits for its session's last messages")
     min_move_distance: float = Field(default=0.1, ge=0, description="metres a matched object must travel to be 'moved'")
+    token_cache_s: float = Field(
+        default=5.0, ge=0, description="seconds a token's key is cached (auth on): how long a revoked key still works"
+    )
 
     def config(self) -> zenoh.Config:
         """The zenoh config of the service (the clients' one builder, fed with these settings)."""

@@ -17,6 +17,10 @@ Threads, each draining its own zenoh ``FifoChannel`` (nothing runs in a zenoh ca
 A bad message is logged, counted (:class:`StreamStats`), kept as a warning of its session (returned with the
 final change set) and answered: an error reply to a query, an :class:`~clients.wire.ErrorReply` on the
 session's change-set key for a put. No message stops a worker.
+
+With auth on, every message's token is checked (:mod:`service.stream_auth`) before anything of it is stored
+or looked up; a refused message changes nothing and is not kept as a warning of the session it names (its
+sender may not be that session's robot). :class:`StreamCollector` exports the counters to Prometheus.
 """
 
 from __future__ import annotations
@@ -35,12 +39,15 @@ from typing import Any, Literal, TypeVar
 
 import numpy as np
 import zenoh
+from prometheus_client.core import CounterMetricFamily, Metric
+from prometheus_client.registry import Collector, CollectorRegistry
 from sqlalchemy.orm import Session, sessionmaker
 
 from clients.errors import InvalidSessionError
 from clients.session import CoveredRegion as SessionRegion
 from clients.wire import (
     ChangeSetReply,
+    Credentials,
     ErrorCode,
     ErrorReply,
     Keys,
@@ -58,9 +65,10 @@ from clients.wire import (
     WhereReply,
     WireError,
     decode,
-    decode_frame,
+    decode_frame_header,
     decode_snapshot,
     encode,
+    frame_with_image,
     where_query,
 )
 from graph_store import maps, queries, sessions
@@ -79,6 +87,7 @@ from matcher import ChangeSet
 from service.convert import region_json
 from service.ingest import Ingestor, IngestOutcome
 from service.settings import ZenohSettings
+from service.stream_auth import StreamAuth
 
 logger = logging.getLogger(__name__)
 
@@ -122,6 +131,37 @@ class StreamStats:
                 "provisional_runs": self.provisional_runs,
                 "sessions_applied": self.sessions_applied,
             }
+
+
+class StreamCollector(Collector):
+    """Prometheus view of a worker's :class:`StreamStats`, read at each scrape (``react_stream_*``)."""
+
+    def __init__(self, stats: StreamStats) -> None:
+        self._stats = stats
+
+    def collect(self) -> Iterator[Metric]:
+        """One counter family per statistic; received by session part or query, refused by error code."""
+        snapshot = self._stats.snapshot()
+        received = CounterMetricFamily(
+            "react_stream_messages_received", "zenoh messages received, by key part", labels=["part"]
+        )
+        for part, count in sorted(snapshot["received"].items()):
+            received.add_metric([part], count)
+        yield received
+        refused = CounterMetricFamily(
+            "react_stream_messages_refused", "zenoh messages refused, by error code", labels=["code"]
+        )
+        for code, count in sorted(snapshot["refused"].items()):
+            refused.add_metric([code], count)
+        yield refused
+        for name, help_text in (
+            ("duplicates", "repeated or stale zenoh messages ignored"),
+            ("frames_stored", "frames stored from zenoh"),
+            ("snapshots_stored", "object-layer snapshots stored from zenoh"),
+            ("provisional_runs", "provisional change sets computed and published"),
+            ("sessions_applied", "sessions applied at the end of a zenoh stream"),
+        ):
+            yield CounterMetricFamily(f"react_stream_{name}", help_text, value=snapshot[name])
 
 
 @dataclass
@@ -195,10 +235,12 @@ def _query_parameters(query: zenoh.Query) -> dict[str, str]:
 class StreamWorker:
     """The zenoh side of the service; use as a context manager (``with StreamWorker(...):``)."""
 
-    def __init__(self, ingestor: Ingestor, db: sessionmaker[Session], settings: ZenohSettings) -> None:
+    def __init__(self, ingestor: Ingestor, db: sessionmaker[Session], settings: ZenohSettings, *, auth: bool) -> None:
         self._ingestor = ingestor
         self._db = db
         self._settings = settings
+        # None: auth is off (a lab bench, tests) and every message is trusted.
+        self._auth = StreamAuth(db, ttl_s=settings.token_cache_s) if auth else None
         self._keys = Keys(settings.prefix)
         self.stats = StreamStats()
         self._states: dict[tuple[str, str, str], _SessionState] = {}
@@ -247,11 +289,12 @@ class StreamWorker:
         for thread in self._threads:
             thread.start()
         logger.info(
-            "zenoh worker up: %s mode, listening on %s, connecting to %s, prefix %r",
+            "zenoh worker up: %s mode, listening on %s, connecting to %s, prefix %r, auth %s",
             self._settings.mode,
             self._settings.listen,
             self._settings.connect,
             self._settings.prefix,
+            "on" if self._auth is not None else "off",
         )
 
     def stop(self) -> None:
@@ -322,6 +365,11 @@ class StreamWorker:
         if info.status is SessionStatus.FAILED:
             raise WireError(f"session {where.session!r} failed earlier: {info.error}", ErrorCode.SESSION_CLOSED)
         state = _SessionState(id=info.id, map_id=info.map_id, closed=info.status is SessionStatus.APPLIED)
+        if not state.closed:
+            # Frames stored before this process started (a restart) count toward the end barrier, so the robot
+            # need not resend them.
+            with self._db.begin() as db:
+                state.frames = sessions.list_frame_ids(db, session_id=info.id)
         with self._states_lock:
             state = self._states.setdefault(name, state)
         return None if state.closed else state
@@ -337,7 +385,6 @@ class StreamWorker:
                 ]
             except InvalidSessionError as exc:
                 raise WireError(f"SessionOpen.covered_region: {exc}") from None
-        # The token is carried for the auth layer (issue 6 point 6); it is not checked yet.
         return self._ingestor.open_session(
             map_name=message.map,
             robot=message.robot,
@@ -349,14 +396,17 @@ class StreamWorker:
         )
 
     def _refuse(self, key: str, where: SessionKey | None, code: ErrorCode, detail: str) -> ErrorReply:
-        """Log, count and remember a refusal; publish it on the session's change-set key when there is one."""
+        """Log, count and remember a refusal; publish it on the session's change-set key when there is one.
+
+        Auth refusals are not remembered: whoever sent them may not be the session's robot.
+        """
         logger.warning("refused %s: %s: %s", key, code.value, detail)
         self.stats.count("refused", code)
         reply = ErrorReply(code=code, detail=detail, key=key)
         if where is not None:
             with self._states_lock:
                 state = self._states.get((where.map, where.robot, where.session))
-            if state is not None:
+            if state is not None and code not in (ErrorCode.UNAUTHORIZED, ErrorCode.FORBIDDEN):
                 state.warnings.append(f"{key}: {code.value}: {detail}")
             with contextlib.suppress(WireError):
                 self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
@@ -365,6 +415,11 @@ class StreamWorker:
     def _notify(self) -> None:
         with self._progress:
             self._progress.notify_all()
+
+    def _check_writer(self, where: SessionKey, token: str | None) -> None:
+        """Raise WireError unauthorized / forbidden unless ``token`` may write this session (auth on)."""
+        if self._auth is not None:
+            self._auth.session_writer(token, map_name=where.map, robot=where.robot)
 
     # ------------------------------------------------------------------------------------- intake
 
@@ -381,7 +436,9 @@ class StreamWorker:
                 attachment = None if sample.attachment is None else sample.attachment.to_bytes()
                 self._handle_frame(where, payload, attachment)
             elif where.part == "objects":
-                self._handle_snapshot(where, decode_snapshot(payload))
+                snapshot = decode_snapshot(payload)
+                self._check_writer(where, snapshot.token)
+                self._handle_snapshot(where, snapshot)
             else:
                 raise WireError("end of session is a query (get) answered with the change set, not a put")
         except WireError as exc:
@@ -395,6 +452,7 @@ class StreamWorker:
                 raise WireError(
                     f"SessionOpen.{field_name}: {getattr(message, field_name)!r} differs from the key's {in_key!r}"
                 )
+        self._check_writer(where, message.token)
         state = self._state(where, open_message=message)
         self._notify()
         if state is None:
@@ -404,16 +462,23 @@ class StreamWorker:
             logger.info("session %s/%s/%s open as %s", where.map, where.robot, where.session, state.id)
 
     def _handle_frame(self, where: SessionKey, payload: bytes, attachment: bytes | None) -> None:
+        try:
+            header = decode_frame_header(attachment)
+        except WireError:
+            if self._auth is None:
+                # Without auth the bad frame is the robot's own: count it toward its end barrier. With auth, an
+                # unreadable header has no token, and a stranger's garbage must not satisfy the barrier.
+                self._count_refused_frame(where)
+            raise
+        self._check_writer(where, header.token)
         state = self._state(where)
         if state is None:
             self.stats.add("duplicates")
             return
         try:
-            message = decode_frame(payload, attachment)
+            message = frame_with_image(header, payload)
         except WireError:
-            with self._progress:
-                state.frames_refused += 1
-                self._progress.notify_all()
+            self._count_refused_frame(where)
             raise
         record = FrameRecord(
             external_id=message.frame,
@@ -429,6 +494,16 @@ class StreamWorker:
         with self._progress:
             state.frames.add(message.frame)
             self._progress.notify_all()
+
+    def _count_refused_frame(self, where: SessionKey) -> None:
+        try:
+            state = self._state(where)
+        except (WireError, StoreError):
+            return  # no session to count it for; the refusal itself says why
+        if state is not None:
+            with self._progress:
+                state.frames_refused += 1
+                self._progress.notify_all()
 
     def _handle_snapshot(self, where: SessionKey, snapshot: ObjectLayerSnapshot) -> None:
         state = self._state(where)
@@ -547,7 +622,9 @@ class StreamWorker:
                 where = self._keys.parse_session(key)
                 self.stats.count("received", "end")
                 payload = b"{}" if query.payload is None else query.payload.to_bytes()
-                reply, events = self._handle_end(where, decode(SessionEnd, payload))
+                end = decode(SessionEnd, payload)
+                self._check_writer(where, end.token)
+                reply, events = self._handle_end(where, end)
             except WireError as exc:
                 query.reply_err(encode(self._refuse(key, where, exc.code, str(exc))))
                 return
@@ -717,6 +794,10 @@ class StreamWorker:
             try:
                 map_name, object_id = self._keys.parse_where(key)
                 self.stats.count("received", "where")
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                credentials = decode(Credentials, payload) if payload else Credentials()
+                if self._auth is not None:
+                    self._auth.reader(credentials.token, map_name=map_name)
                 reply = self._where(map_name, where_query(object_id, _query_parameters(query)))
             except WireError as exc:
                 query.reply_err(encode(self._refuse(key, None, exc.code, str(exc))))
@@ -774,12 +855,27 @@ class StreamWorker:
 
 @contextlib.contextmanager
 def open_worker(
-    settings: ZenohSettings, ingestor: Ingestor, db: sessionmaker[Session]
+    settings: ZenohSettings,
+    ingestor: Ingestor,
+    db: sessionmaker[Session],
+    *,
+    auth: bool,
+    registry: CollectorRegistry | None = None,
 ) -> Iterator[StreamWorker | None]:
-    """The running stream worker for the app's lifespan, or None when zenoh is disabled in the settings."""
+    """The running stream worker for the app's lifespan, or None when zenoh is disabled in the settings.
+
+    With a ``registry``, the worker's counters are on it (``react_stream_*``) while the worker runs.
+    """
     if not settings.enabled:
         logger.info("zenoh ingestion disabled")
         yield None
         return
-    with StreamWorker(ingestor, db, settings) as worker:
-        yield worker
+    with StreamWorker(ingestor, db, settings, auth=auth) as worker:
+        collector = StreamCollector(worker.stats)
+        if registry is not None:
+            registry.register(collector)
+        try:
+            yield worker
+        finally:
+            if registry is not None:
+                registry.unregister(collector)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -48,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     stream.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
     stream.add_argument("--prefix", default="react", help="zenoh key prefix (default react)")
+    stream.add_argument(
+        "--token",
+        default=os.environ.get("REACT_TOKEN"),
+        help="the robot's API key (default: $REACT_TOKEN); needed when the service runs with auth",
+    )
     stream.add_argument("--map", default=None, help="map name to stream as (default: the scene's name)")
     stream.add_argument("--snapshot-every", type=int, default=5, help="frames between object-layer snapshots")
     stream.add_argument("--visual-threshold", type=float, default=None, help="γ for these sessions (default: map's)")
@@ -93,6 +99,7 @@ def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
             config,
             sessions,
             prefix=args.prefix,
+            token=args.token or None,
             snapshot_every=args.snapshot_every,
             parameters=parameters,
             end_timeout_s=args.end_timeout,

@@ -11,13 +11,16 @@ import socket
 import time
 import uuid
 from collections.abc import Callable, Iterator
-from dataclasses import replace
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import TypeVar
 
 import pytest
 import zenoh
 from sqlalchemy import Engine
 
+from clients import wire
+from clients.publisher import matching
 from clients.session import SessionData
 from clients.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
 from clients.sim.scenes import scene_from_name
@@ -33,6 +36,8 @@ TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
 #: γ under which the ImageNet-only model separates this scene's chair types (0.45-0.8 all do).
 GAMMA = 0.6
 PARAMETERS = SessionParameters(visual_threshold=GAMMA)
+BLOCK = zenoh.CongestionControl.BLOCK
+KEYS = wire.Keys()
 T = TypeVar("T")
 
 
@@ -95,8 +100,8 @@ def ingestor(engine: Engine, embedder: ViewEmbedder) -> Ingestor:
 
 @pytest.fixture
 def worker(ingestor: Ingestor, engine: Engine, zenoh_settings: ZenohSettings) -> Iterator[StreamWorker]:
-    """A running stream worker."""
-    with StreamWorker(ingestor, database.make_sessionmaker(engine), zenoh_settings) as running:
+    """A running stream worker, auth off (tests/stream/test_auth.py runs its own with auth on)."""
+    with StreamWorker(ingestor, database.make_sessionmaker(engine), zenoh_settings, auth=False) as running:
         yield running
 
 
@@ -104,3 +109,66 @@ def worker(ingestor: Ingestor, engine: Engine, zenoh_settings: ZenohSettings) ->
 def client_config(zenoh_settings: ZenohSettings) -> Callable[[], zenoh.Config]:
     """A factory of client configs connecting to the worker (a fresh object per session: open consumes it)."""
     return lambda: zenoh_config(connect=zenoh_settings.listen)
+
+
+@dataclass
+class Robot:
+    """A hand-driven robot: raw puts and end queries on one session's keys, and its change-set key read back.
+
+    Every message it builds carries ``token``.
+    """
+
+    session: zenoh.Session
+    data: SessionData
+    changes: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]
+    token: str | None = None
+
+    def key(self, part: wire.SessionPart) -> str:
+        """An inbound key of this robot's session."""
+        return KEYS.session(self.data.map_name, self.data.robot, self.data.session_id, part)
+
+    def put(self, part: wire.SessionPart, payload: bytes, attachment: bytes | None = None) -> None:
+        """Put raw bytes on one of the session's keys."""
+        self.session.put(self.key(part), payload, attachment=attachment, congestion_control=BLOCK)
+
+    def open(self) -> None:
+        """Send the opening message."""
+        self.put("open", wire.encode(wire.session_open(self.data, parameters=PARAMETERS, token=self.token)))
+
+    def frames(self, start: int = 0, stop: int | None = None) -> None:
+        """Send frames ``start:stop``."""
+        for frame in self.data.frames[start:stop]:
+            self.put("frames", *wire.encode_frame(wire.frame_message(frame, token=self.token)))
+
+    def snapshot(self, sequence: int, up_to_frame: int | None = None) -> None:
+        """Send an object-layer snapshot."""
+        snapshot = wire.object_layer_snapshot(self.data, sequence=sequence, up_to_frame=up_to_frame, token=self.token)
+        self.put("objects", wire.encode(snapshot))
+
+    def end(self, frame_count: int, snapshot_sequence: int) -> wire.ChangeSetReply | wire.ErrorReply:
+        """Ask for the end of the session and return the reply."""
+        end = wire.SessionEnd(frame_count=frame_count, snapshot_sequence=snapshot_sequence, token=self.token)
+        for reply in self.session.get(self.key("end"), payload=wire.encode(end), timeout=30.0):
+            sample = reply.ok if reply.ok is not None else reply.err
+            assert sample is not None
+            return wire.decode_session_reply(sample.payload.to_bytes())
+        raise AssertionError("no reply to end")
+
+    def next_change(self) -> wire.ChangeSetReply | wire.ErrorReply:
+        """The next message on the session's change-set key (within a deadline)."""
+        sample = wait_for(self.changes.try_recv, what=f"a message on {self.changes.key_expr}")
+        return wire.decode_session_reply(sample.payload.to_bytes())
+
+
+@contextmanager
+def robot_on(config: zenoh.Config, data: SessionData, token: str | None = None) -> Iterator[Robot]:
+    """A hand-driven robot connected to a worker, already listening on its change-set key."""
+    with zenoh.open(config) as session:
+        changes = session.declare_subscriber(
+            KEYS.changes(data.map_name, data.robot, data.session_id), zenoh.handlers.FifoChannel(64)
+        )
+        robot = Robot(session, data, changes, token)
+        # Puts made before the worker's subscription reached this session would be dropped.
+        with session.declare_publisher(robot.key("open")) as probe:
+            wait_for(lambda: matching(probe) or None, what="the worker's subscription")
+        yield robot

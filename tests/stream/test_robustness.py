@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -14,78 +12,23 @@ from sqlalchemy import Engine
 
 from clients import wire
 from clients.planner import PlannerError, ZenohPlanner
-from clients.publisher import PublishError, RobotPublisher, matching
-from clients.session import SessionData
+from clients.publisher import PublishError, RobotPublisher
 from clients.sim import cli
 from clients.sim.robot import RenderedSession
 from graph_store import database
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
-from tests.stream.conftest import GAMMA, PARAMETERS, TINY_SCENE, free_port, on_map, unique_map, wait_for
-
-BLOCK = zenoh.CongestionControl.BLOCK
-KEYS = wire.Keys()
-
-
-@dataclass
-class Robot:
-    """A hand-driven robot: raw puts and end queries on one session's keys, and its change-set key read back."""
-
-    session: zenoh.Session
-    data: SessionData
-    changes: zenoh.Subscriber[zenoh.Handler[zenoh.Sample]]
-
-    def key(self, part: wire.SessionPart) -> str:
-        """An inbound key of this robot's session."""
-        return KEYS.session(self.data.map_name, self.data.robot, self.data.session_id, part)
-
-    def put(self, part: wire.SessionPart, payload: bytes, attachment: bytes | None = None) -> None:
-        """Put raw bytes on one of the session's keys."""
-        self.session.put(self.key(part), payload, attachment=attachment, congestion_control=BLOCK)
-
-    def open(self) -> None:
-        """Send the opening message."""
-        self.put("open", wire.encode(wire.session_open(self.data, parameters=PARAMETERS)))
-
-    def frames(self, start: int = 0, stop: int | None = None) -> None:
-        """Send frames ``start:stop``."""
-        for frame in self.data.frames[start:stop]:
-            self.put("frames", *wire.encode_frame(wire.frame_message(frame)))
-
-    def snapshot(self, sequence: int, up_to_frame: int | None = None) -> None:
-        """Send an object-layer snapshot."""
-        self.put(
-            "objects", wire.encode(wire.object_layer_snapshot(self.data, sequence=sequence, up_to_frame=up_to_frame))
-        )
-
-    def end(self, frame_count: int, snapshot_sequence: int) -> wire.ChangeSetReply | wire.ErrorReply:
-        """Ask for the end of the session and return the reply."""
-        end = wire.SessionEnd(frame_count=frame_count, snapshot_sequence=snapshot_sequence)
-        for reply in self.session.get(self.key("end"), payload=wire.encode(end), timeout=30.0):
-            sample = reply.ok if reply.ok is not None else reply.err
-            assert sample is not None
-            return wire.decode_session_reply(sample.payload.to_bytes())
-        raise AssertionError("no reply to end")
-
-    def next_change(self) -> wire.ChangeSetReply | wire.ErrorReply:
-        """The next message on the session's change-set key (within a deadline)."""
-        sample = wait_for(self.changes.try_recv, what=f"a message on {self.changes.key_expr}")
-        return wire.decode_session_reply(sample.payload.to_bytes())
-
-
-@contextmanager
-def robot_on(config: zenoh.Config, data: SessionData) -> Iterator[Robot]:
-    """A hand-driven robot connected to a worker, already listening on its change-set key."""
-    with zenoh.open(config) as session:
-        changes = session.declare_subscriber(
-            KEYS.changes(data.map_name, data.robot, data.session_id), zenoh.handlers.FifoChannel(64)
-        )
-        robot = Robot(session, data, changes)
-        # Puts made before the worker's subscription reached this session would be dropped.
-        with session.declare_publisher(robot.key("open")) as probe:
-            wait_for(lambda: matching(probe) or None, what="the worker's subscription")
-        yield robot
+from tests.stream.conftest import (
+    GAMMA,
+    PARAMETERS,
+    TINY_SCENE,
+    free_port,
+    on_map,
+    robot_on,
+    unique_map,
+    wait_for,
+)
 
 
 def test_stream_malformed_messages_refused_worker_keeps_serving(
@@ -163,27 +106,29 @@ def test_stream_duplicate_and_stale_messages_harmless(
 def test_stream_restart_open_session_keeps_accepting(
     ingestor: Ingestor, engine: Engine, tiny_rendered: list[RenderedSession]
 ) -> None:
-    """Frames stored before a restart stay; after it the open session takes the rest and applies once resent."""
+    """Frames stored before a restart stay and count toward the end: the session applies without a resend."""
     data = on_map(tiny_rendered[0].session, unique_map())
     half, count = len(data.frames) // 2, len(data.frames)
     db = database.make_sessionmaker(engine)
     first = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=1.0)
-    with StreamWorker(ingestor, db, first) as before, robot_on(wire.zenoh_config(connect=first.listen), data) as robot:
+    with (
+        StreamWorker(ingestor, db, first, auth=False) as before,
+        robot_on(wire.zenoh_config(connect=first.listen), data) as robot,
+    ):
         robot.open()
         robot.frames(0, half)
         wait_for(lambda: before.stats.snapshot()["frames_stored"] == half or None, what="the first frames")
-    second = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=1.0)
-    with StreamWorker(ingestor, db, second), robot_on(wire.zenoh_config(connect=second.listen), data) as robot:
+    second = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=5.0)
+    with (
+        StreamWorker(ingestor, db, second, auth=False) as after,
+        robot_on(wire.zenoh_config(connect=second.listen), data) as robot,
+    ):
         robot.frames(half)  # no new opening: the worker finds the open session in the database
         robot.snapshot(1)  # its views on the first frames resolve against what the old worker stored
         provisional = robot.next_change()
         assert isinstance(provisional, wire.ChangeSetReply) and not provisional.final
-        # This process never saw the first frames arrive, so the end asks for them before applying.
-        incomplete = robot.end(frame_count=count, snapshot_sequence=1)
-        assert isinstance(incomplete, wire.ErrorReply) and incomplete.code is wire.ErrorCode.INCOMPLETE
-        assert f"received {count - half} of {count} frames" in incomplete.detail
-        robot.frames(0, half)
         final = robot.end(frame_count=count, snapshot_sequence=1)
+        assert after.stats.snapshot()["frames_stored"] == count - half  # nothing was sent twice
     assert isinstance(final, wire.ChangeSetReply) and final.applied_now is True
     assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
 

@@ -1,8 +1,8 @@
 """End to end over real zenoh: the service app streams two sessions in, planners ask where things are.
 
-One app (its lifespan runs the stream worker against the suite's database) serves the whole module; the two
-sessions of the tiny scene are streamed once by the simulated robot's publisher and every test reads what
-came back.
+One app (its lifespan runs the stream worker against the suite's database, auth on) serves the whole module;
+the two sessions of the tiny scene are streamed once by the simulated robot's publisher with that robot's key,
+and every test reads what came back. Planners ask with a reader key.
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ from clients.planner import PlannerError, ZenohPlanner
 from clients.publisher import PublishResult, RobotPublisher
 from clients.sim.robot import RenderedSession
 from clients.wire import ChangeSetReply, ErrorCode, Keys, MapEvents, decode, zenoh_config
+from graph_store import keys
+from graph_store.models import Role
 from service.app import create_app
 from service.ingest import IngestOutcome
 from service.settings import DatabaseSettings, Settings, ZenohSettings
@@ -37,10 +39,17 @@ class Streamed:
     events: MapEvents
     offline: list[IngestOutcome]
     endpoint: str
+    robot_token: str
+    reader_token: str
+    metrics: str
 
     def config(self) -> zenoh.Config:
         """A client config reaching the app's worker."""
         return zenoh_config(connect=[self.endpoint])
+
+    def planner(self) -> ZenohPlanner:
+        """A zenoh planner with a reader key."""
+        return ZenohPlanner(self.config(), token=self.reader_token)
 
     def instance_of_object(self) -> dict[uuid.UUID, str]:
         """Map object id → physical instance, from session 1's new objects."""
@@ -52,7 +61,7 @@ class Streamed:
 def streamed(
     database_url: str, tiny_rendered: list[RenderedSession], tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[Streamed]:
-    """Run the app, stream both sessions, collect events, ingest the same sessions offline on another map."""
+    """Run the app, stream both sessions with a robot key, collect events and metrics, ingest offline too."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = Settings(
         state_dir=Path(tmp_path_factory.mktemp("state")),
@@ -63,8 +72,11 @@ def streamed(
     map_name = unique_map("stream")
     sessions = [on_map(r.session, map_name) for r in tiny_rendered]
     with TestClient(create_app(settings)) as client, zenoh.open(zenoh_config(connect=[endpoint])) as listener:
+        with client.app.state.resources.sessions.begin() as db:  # type: ignore[attr-defined]
+            _, robot_token = keys.add_api_key(db, name="sim", role=Role.ROBOT, robot=sessions[0].robot)
+            _, reader_token = keys.add_api_key(db, name="planner", role=Role.READER)
         events = listener.declare_subscriber(Keys().events(map_name), zenoh.handlers.FifoChannel(16))
-        with RobotPublisher(zenoh_config(connect=[endpoint]), snapshot_every=9) as robot:
+        with RobotPublisher(zenoh_config(connect=[endpoint]), token=robot_token, snapshot_every=9) as robot:
             results = [robot.publish(data, parameters=PARAMETERS) for data in sessions]
 
         def second_session_events() -> MapEvents | None:
@@ -78,7 +90,10 @@ def streamed(
         ingestor = client.app.state.resources.ingestor  # type: ignore[attr-defined]
         offline_map = unique_map("offline")
         offline = [ingestor.ingest(on_map(r.session, offline_map)) for r in tiny_rendered]
-        yield Streamed(map_name, tiny_rendered, results, session_2_events, offline, endpoint)
+        metrics = client.get("/metrics").text
+        yield Streamed(
+            map_name, tiny_rendered, results, session_2_events, offline, endpoint, robot_token, reader_token, metrics
+        )
 
 
 def _instances(reply: ChangeSetReply, streamed: Streamed) -> tuple[set[tuple[str, str]], set[str], set[str]]:
@@ -141,7 +156,7 @@ def test_planner_where_object_answers_state_room_last_seen(streamed: Streamed) -
     final = streamed.results[1].final
     kept = final.matched[0]
     observed = streamed.rendered[1].session.object(kept.observation)
-    with ZenohPlanner(streamed.config()) as planner:
+    with streamed.planner() as planner:
         here = planner.where(streamed.map_name, kept.object_id)
         gone = planner.where(streamed.map_name, final.absent[0])
     assert here.state == "present" and here.sessions_since == 0 and here.room is not None
@@ -154,7 +169,7 @@ def test_planner_where_object_answers_state_room_last_seen(streamed: Streamed) -
 def test_planner_find_by_label_lists_class(streamed: Streamed) -> None:
     """A where query by label lists every object of that class on the map."""
     labels = [o.semantic_label for o in streamed.rendered[1].session.objects]
-    with ZenohPlanner(streamed.config()) as planner:
+    with streamed.planner() as planner:
         machines = planner.find(streamed.map_name, label="coffee_machine", state="present")
     assert len(machines) == labels.count("coffee_machine") and {m.semantic_label for m in machines} == {
         "coffee_machine"
@@ -163,7 +178,7 @@ def test_planner_find_by_label_lists_class(streamed: Streamed) -> None:
 
 def test_planner_where_unknown_object_not_found(streamed: Streamed) -> None:
     """An object id the map does not have is answered with a not_found error reply."""
-    with ZenohPlanner(streamed.config()) as planner, pytest.raises(PlannerError) as caught:
+    with streamed.planner() as planner, pytest.raises(PlannerError) as caught:
         planner.where(streamed.map_name, uuid.uuid4())
     assert caught.value.reply is not None and caught.value.reply.code is ErrorCode.NOT_FOUND
 
@@ -187,7 +202,7 @@ def test_stream_online_equals_offline(streamed: Streamed) -> None:
 def test_stream_repeated_session_answers_stored_change_set(streamed: Streamed) -> None:
     """Streaming an applied session again changes nothing and the end answers with the stored change set."""
     data = on_map(streamed.rendered[1].session, streamed.map_name)
-    with RobotPublisher(streamed.config(), snapshot_every=100) as robot:
+    with RobotPublisher(streamed.config(), token=streamed.robot_token, snapshot_every=100) as robot:
         again = robot.publish(data, parameters=PARAMETERS).final
     first = streamed.results[1].final
     assert again.applied_now is False and again.sequence == first.sequence
@@ -196,3 +211,20 @@ def test_stream_repeated_session_answers_stored_change_set(streamed: Streamed) -
     }
     assert {(n.observation, n.object_id) for n in again.new} == {(n.observation, n.object_id) for n in first.new}
     assert set(again.absent) == set(first.absent)
+
+
+def test_metrics_export_stream_counters(streamed: Streamed) -> None:
+    """The app's /metrics carries the stream worker's counters: messages by part, frames, sessions applied."""
+    frames = sum(len(r.session.frames) for r in streamed.rendered)
+    assert 'react_stream_messages_received_total{part="frames"} ' + f"{float(frames)}" in streamed.metrics
+    assert 'react_stream_messages_received_total{part="end"} 2.0' in streamed.metrics
+    assert f"react_stream_frames_stored_total {float(frames)}" in streamed.metrics
+    assert "react_stream_sessions_applied_total 2.0" in streamed.metrics
+    assert "react_stream_provisional_runs_total" in streamed.metrics
+
+
+def test_planner_where_without_key_unauthorized(streamed: Streamed) -> None:
+    """With auth on, a where query without a token is refused as unauthorized."""
+    with ZenohPlanner(streamed.config()) as planner, pytest.raises(PlannerError) as caught:
+        planner.find(streamed.map_name)
+    assert caught.value.code is ErrorCode.UNAUTHORIZED
