@@ -40,6 +40,7 @@ from clients.session import (
     encode_symbol,
 )
 from clients.spark_dsg import label_ids, session_from_spark_dsg, session_to_spark_dsg
+from clients.storable import storable_text
 
 logger = logging.getLogger(__name__)
 
@@ -138,6 +139,10 @@ def _resolve(root: Path, rel: object, where: str) -> Path:
     """``rel`` resolved inside ``root``; raises :class:`UnsafePathError` when it is absolute or escapes."""
     if not isinstance(rel, str) or not rel:
         raise InvalidSessionError(f"{where}: expected a relative file path, got {rel!r}")
+    try:
+        storable_text(rel, where, max_length=4096)  # NUL or a lone surrogate would fail inside the OS call
+    except InvalidSessionError as exc:
+        raise InvalidSessionError(f"{exc} (not a valid file path)") from None
     posix = PurePosixPath(rel)
     if posix.is_absolute() or Path(rel).is_absolute() or "\\" in rel or ".." in posix.parts:
         raise UnsafePathError(f"{where}: path {rel!r} must be relative to the dump and stay inside it")

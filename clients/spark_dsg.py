@@ -138,6 +138,8 @@ def session_from_spark_dsg(
         except InvalidSessionError as exc:
             raise InvalidSessionError(f"{where}.id: {exc}") from exc
         node_type = attributes.get("type")
+        if node_type is not None:
+            _expect(node_type, str, f"{where}.attributes.type")
         is_object = node_type == "ObjectNodeAttributes" or (
             node_type is None and layer == LAYER_OBJECTS and symbol[0] == "O"
         )

@@ -209,3 +209,26 @@ def test_spark_dsg_mutated_graph_refused_with_invalid_session_error(
         )
     except InvalidSessionError as exc:
         assert str(exc).startswith("apartment.json") or "node" in str(exc), str(exc)
+
+
+@pytest.mark.parametrize("rel", ["map_views/\x00.png", "map_views/\ud800.png"])
+def test_read_dump_unencodable_file_path_refused_invalid_session(pristine: Path, scratch: Path, rel: str) -> None:
+    """A mask file path with a NUL or a lone surrogate is refused naming the field, not failed inside the OS call."""
+    root = _copy(pristine, scratch)
+    views = json.loads((root / INSTANCE_VIEWS_FILE).read_text())
+    views[0]["masks"][0]["file"] = rel
+    (root / INSTANCE_VIEWS_FILE).write_text(json.dumps(views))
+    with pytest.raises(InvalidSessionError, match=r"masks\[0\]\.file.*not a valid file path"):
+        read_dump(root)
+
+
+def test_spark_dsg_non_string_node_type_refused_naming_field(apartment: dict[str, Any]) -> None:
+    """An attribute type that is not a string (here a list) is refused naming the node, not a TypeError."""
+    from datetime import UTC, datetime
+
+    document = copy.deepcopy(apartment)
+    document["nodes"][1]["attributes"]["type"] = ["ObjectNodeAttributes"]
+    with pytest.raises(InvalidSessionError, match=r"nodes\[1\]\.attributes\.type"):
+        session_from_spark_dsg(
+            document, source="apartment.json", map_name="m", robot="r", session_id="s", started_at=datetime.now(UTC)
+        )
