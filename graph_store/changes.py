@@ -57,7 +57,9 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
                 position=np.array([o.x, o.y, o.z], dtype=np.float64),
                 state=ObjectState(o.state.value),
                 embedding=_vector_or_none(o.embedding),
-                view_count=o.view_count,
+                # Objects of image-less sessions (plain Spark-DSG graphs) have no views; the matcher weighs
+                # every sighting at least once, as service.convert.matcher_observations does.
+                view_count=max(o.view_count, 1),
             )
             for o in objects
         ),
@@ -66,7 +68,7 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
                 id=str(c.id),
                 semantic_label=c.semantic_label,
                 embedding=_vector_or_none(c.embedding),
-                view_count=c.view_count,
+                view_count=max(c.view_count, 1),
             )
             for c in clusters
         ),

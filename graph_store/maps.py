@@ -36,18 +36,26 @@ def _map_info(session: Session, row: Map) -> MapInfo:
 def ensure_embedding_model(
     session: Session, *, name: str, version: str, dim: int, card: Mapping[str, Any] | None = None
 ) -> ModelInfo:
-    """The stored model ``name``/``version``, added if new; its indexes exist afterwards."""
+    """The stored model ``name``/``version``, added if new; its indexes exist afterwards.
+
+    Safe when several replicas register the same model at once: they all get the one row.
+    """
     if dim <= 0:
         raise InvalidDataError(f"embedding model dim must be positive, got {dim}")
-    row = session.scalars(
-        select(EmbeddingModel).where(EmbeddingModel.name == name, EmbeddingModel.version == version)
-    ).one_or_none()
+    query = select(EmbeddingModel).where(EmbeddingModel.name == name, EmbeddingModel.version == version)
+    row = session.scalars(query).one_or_none()
     if row is None:
-        row = EmbeddingModel(name=name, version=version, dim=dim, card=dict(card or {}))
-        session.add(row)
-        session.flush()
-        ensure_hnsw_indexes(session, dim=dim)
-    elif row.dim != dim:
+        # ON CONFLICT waits for a concurrent insert of the same model and then yields to it, where a plain
+        # INSERT would fail with a unique violation.
+        session.execute(
+            insert(EmbeddingModel)
+            .values(name=name, version=version, dim=dim, card=dict(card or {}))
+            .on_conflict_do_nothing(index_elements=["name", "version"])
+        )
+        row = session.scalars(query.execution_options(populate_existing=True)).one()
+        if row.dim == dim:
+            ensure_hnsw_indexes(session, dim=dim)
+    if row.dim != dim:
         raise ConflictError(f"embedding model {name} {version} has dim {row.dim}, not {dim}")
     return _model_info(row)
 
@@ -78,6 +86,37 @@ def add_map(
     return _map_info(session, row)
 
 
+def ensure_map(
+    session: Session, *, name: str, visual_threshold: float, embedding_model_id: int | None = None
+) -> MapInfo:
+    """The map called ``name``, created with these parameters if there is none yet.
+
+    Safe when several sessions (threads or replicas) create the same new map at once: one row is created and
+    every caller gets it; the parameters of the losers are ignored, as they would be had the map existed.
+    """
+    found = find_map_by_name(session, name=name)
+    if found is not None:
+        return found
+    if embedding_model_id is not None and session.get(EmbeddingModel, embedding_model_id) is None:
+        raise NotFoundError(f"embedding model {embedding_model_id} does not exist")
+    # ON CONFLICT waits for a concurrent creator's transaction and then yields to its row; a plain INSERT
+    # after the lookup above would fail with a unique violation instead.
+    session.execute(
+        insert(Map)
+        .values(
+            id=uuid.uuid4(),
+            name=name,
+            description="",
+            visual_threshold=visual_threshold,
+            embedding_model_id=embedding_model_id,
+            applied_sessions=0,
+        )
+        .on_conflict_do_nothing(index_elements=["name"])
+    )
+    row = session.scalars(select(Map).where(Map.name == name).execution_options(populate_existing=True)).one()
+    return _map_info(session, row)
+
+
 def get_map(session: Session, *, map_id: uuid.UUID) -> MapInfo:
     """The map with this id (raises NotFoundError)."""
     row = session.get(Map, map_id)
@@ -88,8 +127,14 @@ def get_map(session: Session, *, map_id: uuid.UUID) -> MapInfo:
 
 def find_map_by_name(session: Session, *, name: str) -> MapInfo | None:
     """The map with this name, or None."""
-    row = session.scalars(select(Map).where(Map.name == name)).one_or_none()
-    return _map_info(session, row) if row else None
+    # Its model comes in the same round trip (the identity map then answers _map_info's lookup): every request
+    # on a map's routes starts here.
+    found = session.execute(
+        select(Map, EmbeddingModel)
+        .outerjoin(EmbeddingModel, EmbeddingModel.id == Map.embedding_model_id)
+        .where(Map.name == name)
+    ).one_or_none()
+    return _map_info(session, found[0]) if found else None
 
 
 def list_maps(session: Session) -> list[MapInfo]:
@@ -113,9 +158,11 @@ def lock_map(session: Session, *, map_id: uuid.UUID) -> None:
     """Hold the map's row lock until the transaction ends: matching and applying of one map are serialised.
 
     Every service replica takes this lock before reading the map state it matches against, so two sessions of
-    one map are applied one after the other with no lost update.
+    one map are applied one after the other with no lost update, in the order they get the lock. It is a
+    ``FOR NO KEY UPDATE`` lock: it excludes other holders of this lock but not inserts that merely reference
+    the map, so robots can open sessions on a map while one of its sessions is being applied.
     """
-    locked = session.scalars(select(Map.id).where(Map.id == map_id).with_for_update()).first()
+    locked = session.scalars(select(Map.id).where(Map.id == map_id).with_for_update(key_share=True)).first()
     if locked is None:
         raise NotFoundError(f"map {map_id} does not exist")
 

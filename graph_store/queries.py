@@ -7,9 +7,9 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, select, text
+from sqlalchemy import CompoundSelect, Select, bindparam, literal, select, text, union, union_all
 from sqlalchemy.dialects.postgresql import distinct_on
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import (
@@ -37,6 +37,7 @@ from graph_store.records import (
     Neighbour,
     ObjectInfo,
     SceneNodeRecord,
+    WhereInfo,
 )
 from graph_store.vectors import as_vector, l2_distance_to
 
@@ -60,7 +61,8 @@ def _object_info(row: MapObjectRow) -> ObjectInfo:
 
 def get_object(session: Session, *, object_id: uuid.UUID) -> ObjectInfo:
     """One object as it stands now (raises NotFoundError)."""
-    row = session.get(MapObjectRow, object_id)
+    # Not its embedding: "where is" asks this at a high rate, and a 1,280-d vector costs more to parse than the rest.
+    row = session.get(MapObjectRow, object_id, options=[defer(MapObjectRow.embedding)])
     if row is None:
         raise NotFoundError(f"object {object_id} does not exist")
     return _object_info(row)
@@ -308,45 +310,126 @@ def list_change_sets(session: Session, *, map_id: uuid.UUID) -> list[ChangeSetIn
     return [_change_set_info(row) for row in rows]
 
 
+def _room_statement() -> CompoundSelect[Any]:
+    """One statement for the rooms around an object's latest sighting: (hop, room columns) rows.
+
+    Hop 1: rooms joined to the observation directly; hop 2: rooms joined to a place (layer 3) it is joined
+    to. Only the handful of nodes around the object are read, never the session's whole graph (thousands of
+    edges), and the whole walk is one round trip: this is the heart of "where is". Bound parameter:
+    ``object_id``.
+    """
+    history, observation = PositionHistory.__table__, Observation.__table__
+    edge, node = SceneEdge.__table__, SceneNode.__table__
+    latest = (
+        select(observation.c.session_id, observation.c.symbol)
+        .join(history, history.c.observation_id == observation.c.id)
+        .where(history.c.object_id == bindparam("object_id"))
+        .order_by(history.c.sequence.desc())
+        .limit(1)
+        .cte("latest")
+    )
+
+    def adjacent(name: str, to: Any) -> Any:
+        # Edges are undirected: a neighbour may sit at either end.
+        here = edge.c.session_id == latest.c.session_id
+        return union(
+            select(edge.c.target.label("symbol")).where(here, edge.c.source.in_(to)),
+            select(edge.c.source.label("symbol")).where(here, edge.c.target.in_(to)),
+        ).cte(name)
+
+    hop1 = adjacent("hop1", select(latest.c.symbol))
+    places = select(node.c.symbol).where(
+        node.c.session_id == latest.c.session_id,
+        node.c.layer == PLACE_LAYER,
+        node.c.symbol.in_(select(hop1.c.symbol)),
+    )
+    hop2 = adjacent("hop2", places)
+    columns = (node.c.symbol, node.c.semantic_label, node.c.x, node.c.y, node.c.z, node.c.attributes)
+    return union_all(
+        *(
+            select(literal(hop).label("hop"), *columns).where(
+                node.c.session_id == latest.c.session_id,
+                node.c.layer == ROOM_LAYER,
+                node.c.symbol.in_(select(symbols.c.symbol)),
+            )
+            for hop, symbols in ((1, hop1), (2, hop2))
+        )
+    )
+
+
+def _where_statement() -> Select[Any]:
+    """The object's row and its last sighting's place in the map's order. Bound parameter: ``object_id``."""
+    o, last_seen = MapObjectRow.__table__, MappingSession.__table__
+    return (
+        select(
+            o.c.id,
+            o.c.map_id,
+            o.c.cluster_id,
+            o.c.semantic_label,
+            o.c.state,
+            o.c.x,
+            o.c.y,
+            o.c.z,
+            o.c.view_count,
+            o.c.first_session_id,
+            o.c.last_seen_session_id,
+            last_seen.c.sequence,
+            last_seen.c.applied_at,
+        )
+        .join(last_seen, last_seen.c.id == o.c.last_seen_session_id)
+        .where(o.c.id == bindparam("object_id"))
+    )
+
+
+# Built once: SQLAlchemy memoises a statement's cache key, so executing the same object costs no compilation.
+_ROOM = _room_statement()
+_WHERE = _where_statement()
+
+
+def _nearest_room(session: Session, object_id: uuid.UUID) -> SceneNodeRecord | None:
+    rows = session.execute(_ROOM, {"object_id": object_id}).all()
+    if not rows:
+        return None
+    _hop, symbol, label, x, y, z, attributes = min(rows, key=lambda r: (r[0], r[1]))
+    return SceneNodeRecord(
+        layer=ROOM_LAYER, symbol=symbol, position=(x, y, z), semantic_label=label, attributes=dict(attributes)
+    )
+
+
 def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | None:
     """The room (layer 4) the object was in when last seen, from that session's graph; None if it has none.
 
-    Hydra links an object to a room directly or through the place (layer 3) it sits on.
+    Hydra links an object to a room directly or through the place (layer 3) it sits on; a direct link wins,
+    then the smallest symbol.
     """
-    observation = session.execute(
-        select(Observation.session_id, Observation.symbol)
-        .join(PositionHistory, PositionHistory.observation_id == Observation.id)
-        .where(PositionHistory.object_id == object_id)
-        .order_by(PositionHistory.sequence.desc())
-        .limit(1)
-    ).one_or_none()
-    if observation is None:
-        if session.get(MapObjectRow, object_id) is None:
-            raise NotFoundError(f"object {object_id} does not exist")
-        return None
-    session_id, symbol = observation
-    nodes = {n.symbol: n for n in session.scalars(select(SceneNode).where(SceneNode.session_id == session_id))}
-    neighbours: dict[str, list[str]] = {}
-    for source, target in session.execute(
-        select(SceneEdge.source, SceneEdge.target).where(SceneEdge.session_id == session_id)
-    ):
-        neighbours.setdefault(source, []).append(target)
-        neighbours.setdefault(target, []).append(source)
-    frontier = [symbol]
-    for _ in range(2):  # object -> room, or object -> place -> room
-        candidates = sorted({n for s in frontier for n in neighbours.get(s, ()) if n in nodes})
-        rooms = [n for n in candidates if nodes[n].layer == ROOM_LAYER]
-        if rooms:
-            room = nodes[rooms[0]]
-            return SceneNodeRecord(
-                layer=room.layer,
-                symbol=room.symbol,
-                position=(room.x, room.y, room.z),
-                semantic_label=room.semantic_label,
-                attributes=dict(room.attributes),
-            )
-        frontier = [n for n in candidates if nodes[n].layer == PLACE_LAYER]
-    return None
+    room = _nearest_room(session, object_id)
+    if room is None and session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    return room
+
+
+def get_where(session: Session, *, object_id: uuid.UUID) -> WhereInfo:
+    """Where the object is now, in two round trips (raises NotFoundError): "where is X" at a high rate."""
+    found = session.execute(_WHERE, {"object_id": object_id}).one_or_none()
+    if found is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    info = ObjectInfo(
+        id=found.id,
+        map_id=found.map_id,
+        cluster_id=found.cluster_id,
+        semantic_label=found.semantic_label,
+        state=found.state,
+        position=(found.x, found.y, found.z),
+        view_count=found.view_count,
+        first_session_id=found.first_session_id,
+        last_seen_session_id=found.last_seen_session_id,
+    )
+    return WhereInfo(
+        object=info,
+        room=_nearest_room(session, object_id),
+        last_seen_sequence=found.sequence,
+        last_seen_at=found.applied_at,
+    )
 
 
 def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionInfo]:

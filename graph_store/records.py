@@ -190,6 +190,16 @@ class ObjectInfo:
 
 
 @dataclass(frozen=True)
+class WhereInfo:
+    """Where an object is now: the object, the room it was last seen in, and when that sighting was applied."""
+
+    object: ObjectInfo
+    room: SceneNodeRecord | None
+    last_seen_sequence: int | None
+    last_seen_at: datetime | None
+
+
+@dataclass(frozen=True)
 class HistoryEntry:
     """An object's state and position after one applied session."""
 

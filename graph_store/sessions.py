@@ -110,6 +110,58 @@ def add_session(
     return _session_info(row, robot)
 
 
+def ensure_session(
+    session: Session,
+    *,
+    map_id: uuid.UUID,
+    robot: str,
+    external_id: str,
+    started_at: datetime | None = None,
+    parameters: Mapping[str, Any] | None = None,
+    covered_region: list[Any] | None = None,
+) -> SessionInfo:
+    """The robot's session ``external_id`` on the map, opened with these values if it does not exist yet.
+
+    Safe when the same session is opened twice at once (a robot resending to two replicas): ON CONFLICT waits
+    for the other opener's transaction and yields to its row, where ``add_session`` would fail.
+    """
+    if session.get(Map, map_id) is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+    robot_id = ensure_robot(session, name=robot)
+    values: dict[str, Any] = {
+        "id": uuid.uuid4(),
+        "map_id": map_id,
+        "robot_id": robot_id,
+        "external_id": external_id,
+        "status": SessionStatus.OPEN,
+        "parameters": dict(parameters or {}),
+        "covered_region": covered_region,
+    }
+    if started_at is not None:
+        values["started_at"] = started_at
+    session.execute(
+        insert(MappingSession)
+        .values(values)
+        .on_conflict_do_nothing(index_elements=["map_id", "robot_id", "external_id"])
+    )
+    found = find_session(session, map_id=map_id, robot=robot, external_id=external_id)
+    assert found is not None  # inserted above, or by the transaction the insert yielded to
+    return found
+
+
+def lock_session(session: Session, *, session_id: uuid.UUID) -> SessionInfo:
+    """The session as committed now, its row locked until the transaction ends.
+
+    Writers of one session's data take it so that two copies of one upload are stored one after the other.
+    A ``FOR NO KEY UPDATE`` lock: frames and observations may still be inserted for the session meanwhile.
+    """
+    row = session.get(MappingSession, session_id, populate_existing=True, with_for_update={"key_share": True})
+    if row is None:
+        raise NotFoundError(f"session {session_id} does not exist")
+    robot = session.scalars(select(Robot.name).where(Robot.id == row.robot_id)).one()
+    return _session_info(row, robot)
+
+
 def get_session(session: Session, *, session_id: uuid.UUID) -> SessionInfo:
     """The session with this id (raises NotFoundError)."""
     row = _get_row(session, session_id)

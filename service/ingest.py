@@ -68,7 +68,7 @@ class Ingestor:
         if found is not None:
             return found
         model_id = self._embedder.register(db).id if with_images else None
-        return maps.add_map(db, name=name, visual_threshold=self._default_gamma, embedding_model_id=model_id)
+        return maps.ensure_map(db, name=name, visual_threshold=self._default_gamma, embedding_model_id=model_id)
 
     def open_session(
         self,
@@ -89,7 +89,7 @@ class Ingestor:
             map_info = self.ensure_map(db, map_name, with_images=with_images)
             info = sessions.find_session(db, map_id=map_info.id, robot=robot, external_id=external_id)
             if info is None:
-                info = sessions.add_session(
+                info = sessions.ensure_session(
                     db,
                     map_id=map_info.id,
                     robot=robot,
@@ -128,8 +128,11 @@ class Ingestor:
             covered_region=region_json(data.covered_region),
         )
         if info.status is SessionStatus.OPEN:
-            # One transaction, so a whole upload lands completely or not at all.
+            # One transaction, so a whole upload lands completely or not at all; the session's lock makes two
+            # copies of one upload (a resend to another replica) store one after the other.
             with self._db.begin() as db:
+                if sessions.lock_session(db, session_id=info.id).status is not SessionStatus.OPEN:
+                    return info.id
                 sessions.add_frames(db, session_id=info.id, frames=[frame_record(f) for f in data.frames])
                 sessions.replace_observations(db, session_id=info.id, observations=observation_records(data))
                 nodes, edges = graph_records(data)
@@ -154,12 +157,16 @@ class Ingestor:
             return model.id
 
     def finish(self, session_id: uuid.UUID) -> IngestOutcome:
-        """Embed what is pending, then match and apply the session (once)."""
+        """Embed what is pending, then match and apply the session (once, however many callers finish it at once)."""
         with self._db.begin() as db:
-            if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
-                return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+            info = sessions.get_session(db, session_id=session_id)
+        if info.status is SessionStatus.APPLIED:
+            return IngestOutcome(session_id=session_id, applied_now=False, result=None)
         model_id = self.embed(session_id)
         with self._db.begin() as db:
+            # Look again only once the map lock is held: another thread or replica finishing the same session
+            # (a resent upload) may have applied it while this one waited, and it must not be applied twice.
+            maps.lock_map(db, map_id=info.map_id)
             if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
                 return IngestOutcome(session_id=session_id, applied_now=False, result=None)
             result = apply_session(db, session_id=session_id, model_id=model_id)

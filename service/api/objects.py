@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Response, status
+from fastapi import APIRouter, Path, Query, Request, Response, status
 from PIL import Image
 
 from clients.schemas import (
@@ -24,12 +24,12 @@ from clients.schemas import (
     SearchCreate,
     WhereRead,
 )
-from graph_store import queries, sessions
+from graph_store import queries
 from graph_store.attributes import add_attribute
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import ObjectStateDb, Provenance
 from graph_store.records import AttributeInfo, ObjectInfo
-from service.api.deps import MapDep, SessionDep
+from service.api.deps import MapDep, SessionDep, get_map_info, get_resources
 from service.convert import decode_image, view_mask
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
@@ -106,16 +106,22 @@ def _in_room(db: SessionDep, object_id: uuid.UUID, room: str) -> bool:
 
 
 @router.get("/objects/{object_id}", operation_id="where_is_object")
-def where_is_object(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> WhereRead:
+def where_is_object(map_name: str, object_id: uuid.UUID, request: Request) -> WhereRead:
     """Where the object is now: position, state, room, when it was last seen, how many sessions since."""
-    info = _object_of_map(db, map_info, object_id)
-    room = queries.find_room(db, object_id=object_id)
-    last_seen = sessions.get_session(db, session_id=info.last_seen_session_id)
-    since = map_info.applied_sessions - (last_seen.sequence or map_info.applied_sessions)
+    # Planners ask this at a high rate (benchmarks/api_load.py), so it takes no dependencies of its own (FastAPI
+    # runs each plain-def one on a worker thread, and the hops cost more than the queries) and makes three
+    # round trips in one transaction.
+    with get_resources(request).sessions.begin() as db:
+        map_info = get_map_info(map_name, db)
+        where = queries.get_where(db, object_id=object_id)
+    if where.object.map_id != map_info.id:
+        raise NotFoundError(f"object {object_id} is not an object of map {map_info.name!r}")
+    room = where.room
+    since = map_info.applied_sessions - (where.last_seen_sequence or map_info.applied_sessions)
     return WhereRead(
-        object=object_read(info),
+        object=object_read(where.object),
         room=RoomRead(symbol=room.symbol, semantic_label=room.semantic_label) if room else None,
-        last_seen_at=last_seen.applied_at,
+        last_seen_at=where.last_seen_at,
         sessions_since_seen=since,
     )
 

@@ -1,0 +1,1 @@
+"""Tests of many robots on one map: concurrent application through threads and through service replicas."""

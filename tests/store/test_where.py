@@ -1,0 +1,88 @@
+"""The "where is" queries: the room walk around an object's latest sighting, and the one-call where-is record."""
+
+from __future__ import annotations
+
+import uuid
+
+import pytest
+from sqlalchemy.orm import Session
+
+from graph_store import changes, maps, queries, sessions
+from graph_store.errors import NotFoundError
+from graph_store.records import EdgeRecord, ObservationRecord, SceneNodeRecord
+from matcher import ChangeSet, ClusterUpdate, NewObject
+
+
+def _applied_object(db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord]) -> uuid.UUID:
+    """One object O(1) in a session with the given upper layers and edges, applied; returns its id."""
+    lab = maps.ensure_map(db, name=f"where-{uuid.uuid4().hex[:6]}", visual_threshold=0.5)
+    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    observation = ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 2.0, 0.0))
+    sessions.replace_observations(db, session_id=info.id, observations=[observation])
+    sessions.replace_graph(db, session_id=info.id, nodes=nodes, edges=edges)
+    change_set = ChangeSet(
+        matched=(),
+        absent=(),
+        new=(NewObject("O(1)", "new:0"),),
+        unobserved=(),
+        clusters=(ClusterUpdate("new:0", None, "chair", ("O(1)",), None, 1, None),),
+        visual_threshold=0.5,
+    )
+    return changes.apply_change_set(db, session_id=info.id, change_set=change_set).object_ids["O(1)"]
+
+
+def _place(symbol: str) -> SceneNodeRecord:
+    return SceneNodeRecord(layer=3, symbol=symbol, position=(0.0, 0.0, 0.0))
+
+
+def _room(symbol: str, label: str) -> SceneNodeRecord:
+    return SceneNodeRecord(layer=4, symbol=symbol, position=(0.0, 0.0, 0.0), semantic_label=label)
+
+
+def test_find_room_direct_link_wins_over_a_place_link(db: Session) -> None:
+    """A room joined to the object itself is preferred to one reached through a place, whichever way edges run."""
+    object_id = _applied_object(
+        db,
+        [_place("P(1)"), _room("R(1)", "hall"), _room("R(2)", "kitchen")],
+        [EdgeRecord("O(1)", "P(1)"), EdgeRecord("P(1)", "R(1)"), EdgeRecord("R(2)", "O(1)")],
+    )
+    room = queries.find_room(db, object_id=object_id)
+    assert room is not None and (room.symbol, room.semantic_label) == ("R(2)", "kitchen")
+
+
+def test_find_room_two_rooms_through_places_smallest_symbol(db: Session) -> None:
+    """With several rooms two hops away, the smallest symbol is the answer; a third hop is never taken."""
+    object_id = _applied_object(
+        db,
+        [_place("P(1)"), _place("P(2)"), _place("P(3)"), _room("R(7)", "b"), _room("R(3)", "a"), _room("R(1)", "c")],
+        [
+            EdgeRecord("O(1)", "P(1)"),
+            EdgeRecord("P(2)", "O(1)"),
+            EdgeRecord("P(1)", "R(7)"),
+            EdgeRecord("R(3)", "P(2)"),
+            EdgeRecord("P(2)", "P(3)"),
+            EdgeRecord("P(3)", "R(1)"),
+        ],
+    )
+    room = queries.find_room(db, object_id=object_id)
+    assert room is not None and room.symbol == "R(3)"
+
+
+def test_find_room_no_rooms_none_and_unknown_object_404(db: Session) -> None:
+    """An object whose session has no rooms is in no room; an unknown object is NotFound."""
+    object_id = _applied_object(db, [_place("P(1)")], [EdgeRecord("O(1)", "P(1)")])
+    assert queries.find_room(db, object_id=object_id) is None
+    with pytest.raises(NotFoundError):
+        queries.find_room(db, object_id=uuid.uuid4())
+
+
+def test_get_where_applied_object_position_room_and_last_sighting(db: Session) -> None:
+    """get_where answers object, room and the last sighting's sequence and time in one record."""
+    object_id = _applied_object(db, [_room("R(1)", "lab")], [EdgeRecord("O(1)", "R(1)")])
+    where = queries.get_where(db, object_id=object_id)
+    assert where.object.id == object_id and where.object.position == (1.0, 2.0, 0.0)
+    assert where.room is not None and where.room.semantic_label == "lab"
+    assert where.last_seen_sequence == 1 and where.last_seen_at is not None
+    assert where.object == queries.get_object(db, object_id=object_id)
+    with pytest.raises(NotFoundError):
+        queries.get_where(db, object_id=uuid.uuid4())
