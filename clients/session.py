@@ -19,7 +19,6 @@ category character and index), and are only unique inside one session.
 
 from __future__ import annotations
 
-import itertools
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -263,7 +262,10 @@ class Edge:
 
 @dataclass(frozen=True, eq=False)
 class CoveredRegion:
-    """The part of the map floor the session observed: a simple polygon in world x, y, shape (K, 2), K ≥ 3."""
+    """The part of the map floor the session observed: a simple polygon in world x, y, shape (K, 2), K ≥ 3.
+
+    The service hands it to the matcher (``matcher.CoveredRegion(polygons=...)``), which owns the inside test.
+    """
 
     polygon: FloatArray
 
@@ -272,18 +274,6 @@ class CoveredRegion:
         if polygon.shape[0] < 3:
             raise InvalidSessionError(f"covered_region.polygon: needs at least 3 vertices, got {polygon.shape[0]}")
         object.__setattr__(self, "polygon", polygon)
-
-    def contains(self, points: FloatArray) -> BoolArray:
-        """Whether each point (N, 2) or (N, 3) lies inside the polygon (even–odd rule; z is ignored)."""
-        xy = np.asarray(points, dtype=np.float64).reshape(-1, points.shape[-1])[:, :2]
-        inside = np.zeros(xy.shape[0], dtype=np.bool_)
-        ring = np.vstack([self.polygon, self.polygon[:1]])
-        for (x0, y0), (x1, y1) in itertools.pairwise(ring):
-            crosses = (y0 > xy[:, 1]) != (y1 > xy[:, 1])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                x_at = x0 + (xy[:, 1] - y0) * (x1 - x0) / (y1 - y0)
-            inside ^= crosses & (xy[:, 0] < x_at)
-        return inside
 
 
 @dataclass(frozen=True, eq=False)

@@ -11,6 +11,7 @@ from clients.session import session_differences
 from clients.sim.library import object_type
 from clients.sim.robot import RenderedSession, RobotSettings, _World, project, render_session
 from clients.sim.scenes import SceneSpec
+from matcher import CoveredRegion
 
 
 def test_render_every_object_seen_with_identity(tiny_spec: SceneSpec, tiny_rendered: RenderedSession) -> None:
@@ -86,4 +87,5 @@ def test_render_graph_layers_and_region(tiny_spec: SceneSpec, tiny_rendered: Ren
     linked = {e.target for e in session.edges} | {e.source for e in session.edges}
     assert {o.symbol for o in session.objects} <= linked
     assert session.covered_region is not None
-    assert session.covered_region.contains(np.array([o.position for o in session.objects])).all()
+    region = CoveredRegion(polygons=(session.covered_region.polygon,))  # the matcher's test of the same polygon
+    assert region.contains(np.array([o.position for o in session.objects])).all()
