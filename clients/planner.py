@@ -21,7 +21,6 @@ refusal raises :class:`PlannerError`: from HTTP with the problem-details fields 
 
 from __future__ import annotations
 
-import contextlib
 import io
 import tarfile
 import urllib.parse
@@ -57,6 +56,7 @@ from clients.wire import (
     decode,
     encode,
 )
+from clients.zenoh_session import ZenohSessionOwner
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -272,7 +272,7 @@ class HttpPlanner:
 # --------------------------------------------------------------------------------------------- zenoh
 
 
-class ZenohPlanner:
+class ZenohPlanner(ZenohSessionOwner):
     """Where-is queries over zenoh; use as a context manager (it owns its zenoh session).
 
     ``token`` (a reader key of the map at least) travels as each query's :class:`~clients.wire.Credentials`
@@ -282,25 +282,10 @@ class ZenohPlanner:
     def __init__(
         self, config: zenoh.Config, *, prefix: str = "react", token: str | None = None, timeout_s: float = 10.0
     ) -> None:
-        self._config = config
+        super().__init__(config)
         self._keys = Keys(prefix)
         self._credentials = encode(Credentials(token=token))
         self._timeout_s = timeout_s
-        self._stack: contextlib.ExitStack | None = None
-        self._session: zenoh.Session | None = None
-
-    def __enter__(self) -> ZenohPlanner:
-        stack = contextlib.ExitStack()
-        self._session = stack.enter_context(zenoh.open(self._config))
-        self._stack = stack
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, traceback: TracebackType | None
-    ) -> None:
-        if self._stack is not None:
-            self._stack.close()
-        self._stack, self._session = None, None
 
     def where(self, map_name: str, object_id: uuid.UUID | str) -> ObjectWhere:
         """Where object ``object_id`` of ``map_name`` is now (raises PlannerError ``not_found`` if unknown)."""
@@ -321,9 +306,7 @@ class ZenohPlanner:
         return self._ask(f"{self._keys.where(map_name)}?{';'.join(parameters)}").objects
 
     def _ask(self, selector: str) -> WhereReply:
-        if self._session is None:
-            raise RuntimeError("ZenohPlanner is used outside its with-block")
-        for reply in self._session.get(selector, payload=self._credentials, timeout=self._timeout_s):
+        for reply in self.session.get(selector, payload=self._credentials, timeout=self._timeout_s):
             if reply.ok is not None:
                 return decode(WhereReply, reply.ok.payload.to_bytes(), limit=64 * 1024 * 1024)
             assert reply.err is not None  # a reply is either ok or an error

@@ -23,7 +23,6 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from types import TracebackType
 
 import zenoh
 
@@ -44,6 +43,7 @@ from clients.wire import (
     object_layer_snapshot,
     session_open,
 )
+from clients.zenoh_session import ZenohSessionOwner
 
 logger = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ def matching(publisher: zenoh.Publisher) -> bool:
     return bool(getattr(status, "matching", status))
 
 
-class RobotPublisher:
+class RobotPublisher(ZenohSessionOwner):
     """A robot's zenoh session toward the service; use as a context manager."""
 
     def __init__(
@@ -118,34 +118,12 @@ class RobotPublisher:
     ) -> None:
         if snapshot_every < 1:
             raise ValueError(f"snapshot_every must be >= 1, got {snapshot_every}")
-        self._config = config
+        super().__init__(config)
         self._keys = Keys(prefix)
         self._token = token
         self._snapshot_every = snapshot_every
         self._match_timeout_s = match_timeout_s
         self._end_timeout_s = end_timeout_s
-        self._stack: contextlib.ExitStack | None = None
-        self._session: zenoh.Session | None = None
-
-    def __enter__(self) -> RobotPublisher:
-        stack = contextlib.ExitStack()
-        self._session = stack.enter_context(zenoh.open(self._config))
-        self._stack = stack
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, traceback: TracebackType | None
-    ) -> None:
-        if self._stack is not None:
-            self._stack.close()
-        self._stack, self._session = None, None
-
-    @property
-    def session(self) -> zenoh.Session:
-        """The open zenoh session (only inside the with-block)."""
-        if self._session is None:
-            raise RuntimeError("RobotPublisher is used outside its with-block")
-        return self._session
 
     def publish(self, data: SessionData, *, parameters: SessionParameters | None = None) -> PublishResult:
         """Stream a whole session as a live robot would and return its applied change set.
