@@ -68,9 +68,10 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     log_level: str = "INFO"
-    # Measured on the simulated scenes with the default ImageNet-only efficientnet-lite0 model (L2-normalised,
-    # so V lies in [0, 2]): identical objects sit at V <= 0.32, different chair designs at V >= 0.57.
-    default_visual_threshold: float = Field(default=0.45, gt=0, description="γ of new maps")
+    # Four simulated replicas (docs/evaluation.md), ImageNet-only efficientnet-lite0 at 160 px (V in [0, 2]):
+    # identical objects reach V 0.39, the armrest / no-armrest chair pair comes as close as 0.26, so no γ
+    # separates all; 0.34..0.40 scores best on all four scenes, 0.38 is its middle.
+    default_visual_threshold: float = Field(default=0.38, gt=0, description="γ of new maps")
     embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
