@@ -293,36 +293,83 @@ def time_calls(call: Callable[[], object], n: int) -> list[float]:
     return out
 
 
+class _KeepAlive:
+    """One HTTP/1.1 keep-alive connection to the service, speaking just enough HTTP for GETs.
+
+    The load generator shares the 2 cores with the service and PostgreSQL: httpx's AsyncClient spent 2-5 ms
+    of CPU per request here, as much as the service itself, and capped the achieved rate at ~120/s. This
+    costs a tenth of that, so the rate measured is the service's.
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def get(self, path: str) -> int:
+        """The status of GET ``path`` (body read and dropped); reconnects when the server closed the socket."""
+        if self.writer is None or self.reader is None or self.reader.at_eof():
+            self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+        self.writer.write(f"GET {path} HTTP/1.1\r\nHost: {self.host}\r\n\r\n".encode())
+        status = int((await self.reader.readline()).split()[1])
+        length, close = 0, False
+        while (line := await self.reader.readline()) not in (b"\r\n", b""):
+            name, _, value = line.partition(b":")
+            name = name.strip().lower()
+            if name == b"content-length":
+                length = int(value)
+            elif name == b"connection" and value.strip().lower() == b"close":
+                close = True
+        await self.reader.readexactly(length)
+        if close:
+            self.close()
+        return status
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        self.reader = self.writer = None
+
+
 async def open_loop(
     base: str, paths: Sequence[str], *, rate: float, concurrency: int
 ) -> tuple[list[float], list[int], float]:
-    """Issue ``paths[i]`` at t0 + i / rate; returns latencies from each due time, statuses and the wall time."""
-    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    """Issue ``paths[i]`` at t0 + i / rate; returns latencies from each due time, statuses and the wall time.
+
+    At most ``concurrency`` requests are in flight (one per connection); a request that finds them all busy
+    waits, and that wait counts in its latency.
+    """
+    url = httpx.URL(base)
     latencies = [float("nan")] * len(paths)
     statuses = [0] * len(paths)
-    gate = asyncio.Semaphore(concurrency)
+    idle: asyncio.Queue[_KeepAlive] = asyncio.Queue()
+    for _ in range(concurrency):
+        idle.put_nowait(_KeepAlive(url.host, url.port or 80))
     loop = asyncio.get_running_loop()
-    async with httpx.AsyncClient(base_url=base, limits=limits, timeout=30.0) as client:
-        t0 = loop.time() + 0.05
+    t0 = loop.time() + 0.05
 
-        async def one(i: int) -> None:
-            due = t0 + i / rate
-            async with gate:
-                try:
-                    response = await client.get(paths[i])
-                    statuses[i] = response.status_code
-                except httpx.HTTPError:
-                    statuses[i] = -1
-            latencies[i] = loop.time() - due
+    async def one(i: int) -> None:
+        due = t0 + i / rate
+        connection = await idle.get()
+        try:
+            statuses[i] = await asyncio.wait_for(connection.get(paths[i]), timeout=30.0)
+        except (OSError, ValueError, IndexError, asyncio.IncompleteReadError, TimeoutError):
+            statuses[i] = -1
+            connection.close()
+        finally:
+            idle.put_nowait(connection)
+        latencies[i] = loop.time() - due
 
-        tasks = []
-        for i in range(len(paths)):
-            delay = t0 + i / rate - loop.time()
-            if delay > 0:
-                await asyncio.sleep(delay)
-            tasks.append(asyncio.create_task(one(i)))
-        await asyncio.gather(*tasks)
-        wall = loop.time() - t0
+    tasks = []
+    for i in range(len(paths)):
+        delay = t0 + i / rate - loop.time()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        tasks.append(asyncio.create_task(one(i)))
+    await asyncio.gather(*tasks)
+    wall = loop.time() - t0
+    while not idle.empty():
+        idle.get_nowait().close()
     return latencies, statuses, wall
 
 

@@ -6,7 +6,7 @@ Everything a robot sends is stored as it arrives, so a restart loses nothing of 
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.dialects.postgresql import insert
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
 from graph_store.maps import ensure_robot
@@ -265,7 +265,8 @@ def replace_observations(
     """Make ``observations`` the object layer of an open session (online robots resend it as it grows).
 
     Observations no longer in the layer are deleted; the others are updated in place, keeping their ids, and
-    their views are replaced. Returns observation ids by symbol.
+    their views are replaced. An observation sent without a node embedding keeps the one it has while its
+    views stay as they were (the node embedding is their median). Returns observation ids by symbol.
     """
     row = _get_row(session, session_id)
     _require_open(row)
@@ -274,7 +275,22 @@ def replace_observations(
     if len(set(symbols)) != len(symbols):
         raise InvalidDataError("observation symbols must be unique within a session")
     frame_ids = dict(session.execute(select(Frame.external_id, Frame.id).where(Frame.session_id == session_id)).all())
-    existing = {o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))}
+    # Vectors are neither compared nor needed here, and parsing 1,000 of them per snapshot was most of an
+    # online cycle: they stay unloaded unless replaced.
+    existing = {
+        o.symbol: o
+        for o in session.scalars(
+            select(Observation).where(Observation.session_id == session_id).options(defer(Observation.embedding))
+        )
+    }
+    stored_views: dict[int, dict[int, View]] = {}
+    for view in session.scalars(
+        select(View)
+        .join(Observation, Observation.id == View.observation_id)
+        .where(Observation.session_id == session_id)
+        .options(defer(View.embedding))
+    ):
+        stored_views.setdefault(view.observation_id, {})[view.frame_id] = view
     for symbol, stale in existing.items():
         if symbol not in set(symbols):
             session.delete(stale)
@@ -282,18 +298,24 @@ def replace_observations(
     for record in observations:
         what = f"observation {record.symbol}"
         embedding = _checked_vector(record.embedding, dim, f"{what} embedding")
-        obs = existing.get(record.symbol) or Observation(session_id=session_id, symbol=record.symbol)
+        obs = existing.get(record.symbol)
+        if obs is None:
+            obs = Observation(session_id=session_id, symbol=record.symbol, embedding=None, embedding_dim=None)
+            session.add(obs)
         obs.semantic_label = record.semantic_label
         obs.x, obs.y, obs.z = _checked_position(record.position, f"{what} position")
         obs.bbox_min = list(_checked_position(record.bbox_min, f"{what} bbox_min")) if record.bbox_min else None
         obs.bbox_max = list(_checked_position(record.bbox_max, f"{what} bbox_max")) if record.bbox_max else None
-        obs.embedding = embedding
-        obs.embedding_dim = None if embedding is None else int(embedding.shape[0])
         obs.view_count = record.view_count or len(record.views)
         obs.attributes = dict(record.attributes)
-        session.add(obs)
-        session.flush()
-        _replace_views(session, obs.id, record.views, frame_ids, dim, what)
+        if obs.id is None:
+            session.flush()
+        views_changed = _replace_views(
+            session, obs.id, stored_views.get(obs.id, {}), record.views, frame_ids, dim, what
+        )
+        if embedding is not None or views_changed:
+            obs.embedding = embedding
+            obs.embedding_dim = None if embedding is None else int(embedding.shape[0])
         ids[record.symbol] = obs.id
     session.flush()
     return ids
@@ -302,17 +324,18 @@ def replace_observations(
 def _replace_views(
     session: Session,
     observation_id: int,
+    stored: Mapping[int, View],
     views: Sequence[ViewRecord],
     frame_ids: Mapping[str, int],
     dim: int | None,
     what: str,
-) -> None:
-    """Make ``views`` the observation's views; an unchanged view keeps its row and its embedding.
+) -> bool:
+    """Make ``views`` the observation's views (``stored``: its views now, by frame id); True if any changed.
 
-    Online robots resend the whole object layer as it grows: keeping unchanged views is what lets each view be
-    embedded once.
+    An unchanged view keeps its row and its embedding. Online robots resend the whole object layer as it
+    grows: keeping unchanged views is what lets each view be embedded once.
     """
-    stored = {v.frame_id: v for v in session.scalars(select(View).where(View.observation_id == observation_id))}
+    changed = False
     wanted: set[int] = set()
     for view in views:
         row = _view_row(observation_id, view, frame_ids, dim, what)
@@ -321,7 +344,9 @@ def _replace_views(
         if old is not None and old.mask == row.mask and list(old.mask_box) == list(row.mask_box):
             if row.embedding is not None:
                 old.embedding, old.embedding_dim = row.embedding, row.embedding_dim
+                changed = True
             continue
+        changed = True
         if old is not None:
             session.delete(old)
             session.flush()
@@ -329,6 +354,8 @@ def _replace_views(
     for frame_id, old in stored.items():
         if frame_id not in wanted:
             session.delete(old)
+            changed = True
+    return changed
 
 
 def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int], dim: int | None, what: str) -> View:
@@ -391,12 +418,19 @@ def replace_graph(
     session.flush()
 
 
-def list_observations(session: Session, *, session_id: uuid.UUID, with_views: bool = False) -> list[ObservationRecord]:
-    """The object layer of a session, by symbol."""
+def list_observations(
+    session: Session,
+    *,
+    session_id: uuid.UUID,
+    with_views: bool = False,
+    symbols: Collection[str] | None = None,
+) -> list[ObservationRecord]:
+    """The object layer of a session (only the observations named in ``symbols`` when given), by symbol."""
     _get_row(session, session_id)
-    rows = session.scalars(
-        select(Observation).where(Observation.session_id == session_id).order_by(Observation.symbol)
-    ).all()
+    chosen = select(Observation).where(Observation.session_id == session_id).order_by(Observation.symbol)
+    if symbols is not None:
+        chosen = chosen.where(Observation.symbol.in_(list(symbols)))
+    rows = session.scalars(chosen).all()
     views: dict[int, list[ViewRecord]] = {}
     if with_views and rows:
         query = (
@@ -432,13 +466,24 @@ def list_observations(session: Session, *, session_id: uuid.UUID, with_views: bo
     ]
 
 
+def list_unembedded_symbols(session: Session, *, session_id: uuid.UUID) -> list[str]:
+    """Symbols of the session's observations that have no node embedding (new, or their views changed)."""
+    return list(
+        session.scalars(
+            select(Observation.symbol)
+            .where(Observation.session_id == session_id, Observation.embedding.is_(None))
+            .order_by(Observation.symbol)
+        )
+    )
+
+
 def _position_or_none(values: list[float] | None) -> tuple[float, float, float] | None:
     return None if values is None else (values[0], values[1], values[2])
 
 
-def get_session_graph(session: Session, *, session_id: uuid.UUID) -> SessionGraph:
-    """A session's whole scene graph as stored: objects, the other layers and the edges."""
-    observations = list_observations(session, session_id=session_id, with_views=True)
+def get_session_graph(session: Session, *, session_id: uuid.UUID, with_views: bool = True) -> SessionGraph:
+    """A session's whole scene graph as stored: objects (with their views unless told not), other layers, edges."""
+    observations = list_observations(session, session_id=session_id, with_views=with_views)
     nodes = session.scalars(
         select(SceneNode).where(SceneNode.session_id == session_id).order_by(SceneNode.layer, SceneNode.symbol)
     ).all()

@@ -39,7 +39,8 @@ def parameters_for(db: Session, session_id: uuid.UUID) -> MatchParameters:
 def compute_change_set(db: Session, *, session_id: uuid.UUID) -> ChangeSet:
     """Match the session, as stored now, against the map as it stands now (nothing is written)."""
     info = sessions.get_session(db, session_id=session_id)
-    graph = sessions.get_session_graph(db, session_id=session_id)
+    # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
+    graph = sessions.get_session_graph(db, session_id=session_id, with_views=False)
     return match_session(
         matcher_observations(graph.observations),
         changes.get_map_state(db, map_id=info.map_id),

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
+from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]  # ships no type hints
 
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
@@ -31,6 +32,12 @@ class Resources:
     @classmethod
     def open(cls, settings: Settings) -> Resources:
         """Connect to the configured database (starting the embedded one if none is) and migrate it."""
+        # One BLAS thread for NumPy, i.e. the matcher, for the whole process (the limit is process-wide, so it is
+        # set once here rather than around each match). On 2 cores shared with the HTTP workers, torch (its own
+        # OpenMP pool, not affected) and PostgreSQL, OpenBLAS's second thread only spins against them: a full
+        # re-run of 1,000 observations took 96 ms with one thread and 170 ms with two, 3,000 took 338 ms and
+        # 1,183 ms; a 50-object online match takes 3 ms either way (benchmarks/online_latency.py prints both).
+        threadpool_limits(limits=1, user_api="blas")
         embedded = None
         url = settings.database.url
         if url is None:

@@ -81,13 +81,20 @@ class ViewEmbedder:
             sessions.set_view_embeddings(
                 db, model_id=model.id, embeddings={v.view_id: vectors[i] for i, v in enumerate(pending)}
             )
-        self._update_nodes(db, session_id)
+        self._update_nodes(db, session_id, {v.observation_symbol for v in pending})
         return len(pending)
 
     @staticmethod
-    def _update_nodes(db: Session, session_id: uuid.UUID) -> None:
+    def _update_nodes(db: Session, session_id: uuid.UUID, refreshed: set[str]) -> None:
+        """Node embedding = median of its views, for the observations whose views were just embedded or changed.
+
+        The others keep theirs: reading every view's vector on every online snapshot cost far more than the match.
+        """
+        stale = refreshed | set(sessions.list_unembedded_symbols(db, session_id=session_id))
+        if not stale:
+            return
         by_symbol: dict[str, list[np.ndarray]] = defaultdict(list)
-        for observation in sessions.list_observations(db, session_id=session_id, with_views=True):
+        for observation in sessions.list_observations(db, session_id=session_id, with_views=True, symbols=stale):
             for view in observation.views:
                 if view.embedding is not None:
                     by_symbol[observation.symbol].append(view.embedding)

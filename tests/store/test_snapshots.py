@@ -1,0 +1,53 @@
+"""Online snapshots of an object layer: what a resent layer keeps (view rows, node embeddings) and what it drops."""
+
+from __future__ import annotations
+
+import uuid
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from graph_store import maps, sessions
+from graph_store.records import FrameRecord, ObservationRecord, ViewRecord
+
+
+def _layer(mask: bytes, view_embedding: np.ndarray | None = None) -> list[ObservationRecord]:
+    view = ViewRecord(frame_external_id="0", mask_box=(0, 0, 8, 1), mask=mask, embedding=view_embedding)
+    return [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=(view,))]
+
+
+def _open(db: Session) -> uuid.UUID:
+    model = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4)
+    lab = maps.ensure_map(db, name=f"snap-{uuid.uuid4().hex[:6]}", visual_threshold=0.5, embedding_model_id=model.id)
+    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    frame = FrameRecord(external_id="0", width=8, height=1, media_type="image/png", image=b"png")
+    sessions.add_frames(db, session_id=info.id, frames=[frame])
+    return info.id
+
+
+def test_replace_observations_unchanged_views_keep_node_embedding(db: Session) -> None:
+    """Resending a layer with the same views keeps the view embeddings and the node embedding derived from them."""
+    session_id = _open(db)
+    vector = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
+    sessions.replace_observations(db, session_id=session_id, observations=_layer(b"\xff", vector))
+    sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": vector})
+    assert sessions.list_unembedded_symbols(db, session_id=session_id) == []
+
+    sessions.replace_observations(db, session_id=session_id, observations=_layer(b"\xff"))
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
+    assert observation.embedding is not None and np.allclose(observation.embedding, vector)
+    assert observation.views[0].embedding is not None and np.allclose(observation.views[0].embedding, vector)
+
+
+def test_replace_observations_changed_view_clears_node_embedding(db: Session) -> None:
+    """A view whose mask changed is a new view: its node embedding is dropped until its views are embedded again."""
+    session_id = _open(db)
+    vector = np.array([0.0, 1.0, 0.0, 0.0], dtype=np.float32)
+    sessions.replace_observations(db, session_id=session_id, observations=_layer(b"\xff", vector))
+    sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": vector})
+
+    sessions.replace_observations(db, session_id=session_id, observations=_layer(b"\x0f"))
+    assert sessions.list_unembedded_symbols(db, session_id=session_id) == ["O(1)"]
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True, symbols=["O(1)"])
+    assert observation.embedding is None and observation.views[0].embedding is None
+    assert sessions.list_observations(db, session_id=session_id, symbols=["O(2)"]) == []
