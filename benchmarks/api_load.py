@@ -46,7 +46,7 @@ import numpy as np
 from sqlalchemy import insert, text
 from sqlalchemy.orm import Session, sessionmaker
 
-from graph_store import database, maps, queries, sessions
+from graph_store import database, maps, queries
 from graph_store.embedded import EmbeddedPostgres
 from graph_store.models import (
     HNSW_INDEX_PREFIX,
@@ -269,13 +269,9 @@ def _node(session_id: uuid.UUID, layer: int, symbol: str, label: str | None, xyz
 
 
 def where_is_direct(db: sessionmaker[Session], object_id: uuid.UUID) -> None:
-    """The repository calls of GET /maps/{map}/objects/{id}, in one transaction, without HTTP."""
-    with db.begin() as s:
-        found = maps.find_map_by_name(s, name=MAP_NAME)
-        assert found is not None
-        info = queries.get_object(s, object_id=object_id)
-        queries.find_room(s, object_id=object_id)
-        sessions.get_session(s, session_id=info.last_seen_session_id)
+    """What GET /maps/{map}/objects/{id} asks the graph store, on the same kind of session, without HTTP."""
+    with db() as s:
+        queries.get_where(s, map_name=MAP_NAME, object_id=object_id)
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -373,6 +369,21 @@ async def open_loop(
     return latencies, statuses, wall
 
 
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds a process has used (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _http_stack() -> str:
+    """Which event loop and HTTP parser uvicorn picks here ("auto" takes uvloop and httptools when installed)."""
+    from importlib.util import find_spec
+
+    loop = "uvloop" if find_spec("uvloop") else "asyncio"
+    http = "httptools" if find_spec("httptools") else "h11"
+    return f"{loop} + {http}"
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -422,10 +433,11 @@ def main(args: argparse.Namespace) -> None:
                 f"seeded {len(seeded.object_ids):,} objects over {args.sessions} sessions "
                 f"({seeded.rows:,} rows, dim {args.dim}) in {seeded.seconds:.1f} s"
             )
+            reads = database.make_read_sessionmaker(engine)
             sample = [seeded.object_ids[i] for i in rng.integers(len(seeded.object_ids), size=args.baseline)]
             it = iter(sample * 2)
-            time_calls(lambda: where_is_direct(db, next(it)), min(200, args.baseline))
-            direct = time_calls(lambda: where_is_direct(db, next(it)), args.baseline)
+            time_calls(lambda: where_is_direct(reads, next(it)), min(200, args.baseline))
+            direct = time_calls(lambda: where_is_direct(reads, next(it)), args.baseline)
             engine.dispose()
 
             port = _free_port()
@@ -443,9 +455,12 @@ def main(args: argparse.Namespace) -> None:
             paths = [f"/maps/{MAP_NAME}/objects/{seeded.object_ids[i]}" for i in picks]
             warm = int(args.rate * args.warmup)
             asyncio.run(open_loop(base, paths[:warm], rate=args.rate, concurrency=args.concurrency))
+            server_cpu, client_cpu = _cpu_seconds(process.pid), time.process_time()
             latencies, statuses, wall = asyncio.run(
                 open_loop(base, paths[warm:], rate=args.rate, concurrency=args.concurrency)
             )
+            server_cpu = (_cpu_seconds(process.pid) - server_cpu) / count
+            client_cpu = (time.process_time() - client_cpu) / count
     finally:
         if process is not None and process.poll() is None:
             process.send_signal(signal.SIGTERM)
@@ -467,6 +482,10 @@ def main(args: argparse.Namespace) -> None:
     print(
         f"HTTP, open loop at {args.rate:.0f}/s for {args.seconds:.0f} s: p50 {p50:.2f} ms  p99 {p99:.2f} ms  "
         f"max {pmax:.1f} ms  mean {statistics.fmean(ok) * ms:.2f} ms  achieved {achieved:.1f}/s  errors {errors}"
+    )
+    print(
+        f"CPU per request: service {server_cpu * ms:.2f} ms, load generator {client_cpu * ms:.2f} ms "
+        f"(HTTP stack: {_http_stack()})"
     )
     verdict = "meets" if p99 <= GOAL_P99_MS and errors == 0 else "MISSES"
     print(

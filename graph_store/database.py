@@ -32,6 +32,15 @@ def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
     return sessionmaker(engine, expire_on_commit=False)
 
 
+def make_read_sessionmaker(engine: Engine) -> sessionmaker[Session]:
+    """Sessions for read-only work whose every statement stands alone: no BEGIN and COMMIT round trips.
+
+    On the same pool as ``engine``; psycopg switches autocommit on the client, so checking a connection out
+    this way costs nothing extra. Never write through these (each statement would commit by itself).
+    """
+    return sessionmaker(engine.execution_options(isolation_level="AUTOCOMMIT"), expire_on_commit=False)
+
+
 def alembic_config(url: str) -> Config:
     """An Alembic config pointing at our migrations and at ``url``."""
     config = Config()

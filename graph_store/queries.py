@@ -18,6 +18,7 @@ from graph_store.models import (
     Cluster,
     Decision,
     Frame,
+    Map,
     MapObjectRow,
     MappingSession,
     ObjectStateDb,
@@ -358,10 +359,13 @@ def _room_statement() -> CompoundSelect[Any]:
 
 
 def _where_statement() -> Select[Any]:
-    """The object's row and its last sighting's place in the map's order. Bound parameter: ``object_id``."""
-    o, last_seen = MapObjectRow.__table__, MappingSession.__table__
+    """The map by name, with the object (any map's: the caller tells 404s apart) and its last sighting's place
+    in the map's order, as one row. Bound parameters: ``map_name``, ``object_id``."""
+    m, o, last_seen = Map.__table__, MapObjectRow.__table__, MappingSession.__table__
     return (
         select(
+            m.c.id.label("the_map_id"),
+            m.c.applied_sessions,
             o.c.id,
             o.c.map_id,
             o.c.cluster_id,
@@ -376,8 +380,10 @@ def _where_statement() -> Select[Any]:
             last_seen.c.sequence,
             last_seen.c.applied_at,
         )
-        .join(last_seen, last_seen.c.id == o.c.last_seen_session_id)
-        .where(o.c.id == bindparam("object_id"))
+        .select_from(m)
+        .outerjoin(o, o.c.id == bindparam("object_id"))
+        .outerjoin(last_seen, last_seen.c.id == o.c.last_seen_session_id)
+        .where(m.c.name == bindparam("map_name"))
     )
 
 
@@ -408,11 +414,20 @@ def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | No
     return room
 
 
-def get_where(session: Session, *, object_id: uuid.UUID) -> WhereInfo:
-    """Where the object is now, in two round trips (raises NotFoundError): "where is X" at a high rate."""
-    found = session.execute(_WHERE, {"object_id": object_id}).one_or_none()
+def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> WhereInfo:
+    """Where the map's object is now, in two round trips: "where is X", asked at a high rate.
+
+    Raises NotFoundError when the map does not exist, the object does not exist, or it is another map's. The
+    map's count of applied sessions and the object's row come from one statement, so "sessions since seen" is
+    never computed from two different moments.
+    """
+    found = session.execute(_WHERE, {"map_name": map_name, "object_id": object_id}).one_or_none()
     if found is None:
+        raise NotFoundError(f"map {map_name!r} does not exist")
+    if found.id is None:
         raise NotFoundError(f"object {object_id} does not exist")
+    if found.map_id != found.the_map_id:
+        raise NotFoundError(f"object {object_id} is not an object of map {map_name!r}")
     info = ObjectInfo(
         id=found.id,
         map_id=found.map_id,
@@ -429,6 +444,7 @@ def get_where(session: Session, *, object_id: uuid.UUID) -> WhereInfo:
         room=_nearest_room(session, object_id),
         last_seen_sequence=found.sequence,
         last_seen_at=found.applied_at,
+        map_applied_sessions=found.applied_sessions,
     )
 
 

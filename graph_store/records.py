@@ -191,12 +191,14 @@ class ObjectInfo:
 
 @dataclass(frozen=True)
 class WhereInfo:
-    """Where an object is now: the object, the room it was last seen in, and when that sighting was applied."""
+    """Where an object is now: the object, the room it was last seen in, when that sighting was applied, and
+    how many sessions its map has applied (so how many came since)."""
 
     object: ObjectInfo
     room: SceneNodeRecord | None
     last_seen_sequence: int | None
     last_seen_at: datetime | None
+    map_applied_sessions: int
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import logging
 import os
+import uuid
 from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
 
 from graph_store import keys, maps
 from graph_store.keys import ApiKeyInfo
@@ -56,7 +58,23 @@ def ensure_admin_key(sessions: sessionmaker[Session], state_dir: Path) -> Path |
     return path
 
 
-def principal(request: Request) -> ApiKeyInfo | None:
+def _authenticate(sessions: sessionmaker[Session], token: str) -> ApiKeyInfo | None:
+    with sessions.begin() as db:
+        return keys.authenticate(db, token=token)
+
+
+def _find_map_id(sessions: sessionmaker[Session], name: str) -> uuid.UUID | None:
+    with sessions.begin() as db:
+        found = maps.find_map_by_name(db, name=name)
+    return None if found is None else found.id
+
+
+# The two checks below run before every secured route. They are ``async`` so that FastAPI runs them on the
+# event loop, and only their database work goes to a worker thread: a plain ``def`` dependency is a hop to a
+# worker thread each, which with auth off is all they would cost ("where is" at 200/s, benchmarks/api_load.py).
+
+
+async def principal(request: Request) -> ApiKeyInfo | None:
     """The key behind the request's bearer token; None when auth is off."""
     settings = request.app.state.settings
     if not settings.auth.enabled:
@@ -65,8 +83,7 @@ def principal(request: Request) -> ApiKeyInfo | None:
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token:
         raise _unauthorized("an API key is required: send 'Authorization: Bearer <token>'")
-    with request.app.state.resources.sessions.begin() as db:
-        key = keys.authenticate(db, token=token.strip())
+    key = await run_in_threadpool(_authenticate, request.app.state.resources.sessions, token.strip())
     if key is None:
         raise _unauthorized("the API key is unknown, revoked or expired")
     return key
@@ -75,7 +92,7 @@ def principal(request: Request) -> ApiKeyInfo | None:
 PrincipalDep = Annotated[ApiKeyInfo | None, Depends(principal)]
 
 
-def authorize(request: Request, key: PrincipalDep) -> ApiKeyInfo | None:
+async def authorize(request: Request, key: PrincipalDep) -> ApiKeyInfo | None:
     """Router-level check: role by HTTP method, map scope by the ``map_name`` path parameter."""
     if key is None:
         return None
@@ -86,9 +103,8 @@ def authorize(request: Request, key: PrincipalDep) -> ApiKeyInfo | None:
         raise Forbidden(f"a {key.role.value} key may not {request.method} here; it needs the {needed.value} role")
     map_name = request.path_params.get("map_name")
     if map_name is not None and key.map_id is not None:
-        with request.app.state.resources.sessions.begin() as db:
-            found = maps.find_map_by_name(db, name=map_name)
-        if found is None or found.id != key.map_id:
+        found = await run_in_threadpool(_find_map_id, request.app.state.resources.sessions, map_name)
+        if found != key.map_id:
             raise Forbidden(f"this key is scoped to map {key.map_name!r}, not {map_name!r}")
     return key
 

@@ -28,6 +28,8 @@ class Resources:
     embedded: EmbeddedPostgres | None
     ingestor: Ingestor
     training: TrainingJobs
+    # Statement-at-a-time sessions for hot read-only routes ("where is"): no BEGIN / COMMIT round trips.
+    reads: sessionmaker[Session]
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -54,7 +56,14 @@ class Resources:
         embedder = ViewEmbedder(settings.embedding_model, num_threads=settings.torch_threads)
         ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
-        return cls(engine=engine, sessions=sessions, embedded=embedded, ingestor=ingestor, training=training)
+        return cls(
+            engine=engine,
+            sessions=sessions,
+            embedded=embedded,
+            ingestor=ingestor,
+            training=training,
+            reads=database.make_read_sessionmaker(engine),
+        )
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""

@@ -29,7 +29,7 @@ from graph_store.attributes import add_attribute
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import ObjectStateDb, Provenance
 from graph_store.records import AttributeInfo, ObjectInfo
-from service.api.deps import MapDep, SessionDep, get_map_info, get_resources
+from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
@@ -109,15 +109,13 @@ def _in_room(db: SessionDep, object_id: uuid.UUID, room: str) -> bool:
 def where_is_object(map_name: str, object_id: uuid.UUID, request: Request) -> WhereRead:
     """Where the object is now: position, state, room, when it was last seen, how many sessions since."""
     # Planners ask this at a high rate (benchmarks/api_load.py), so it takes no dependencies of its own (FastAPI
-    # runs each plain-def one on a worker thread, and the hops cost more than the queries) and makes three
-    # round trips in one transaction.
-    with get_resources(request).sessions.begin() as db:
-        map_info = get_map_info(map_name, db)
-        where = queries.get_where(db, object_id=object_id)
-    if where.object.map_id != map_info.id:
-        raise NotFoundError(f"object {object_id} is not an object of map {map_info.name!r}")
+    # runs each plain-def one on a worker thread, and the hops cost more than the queries) and makes two
+    # statements outside a transaction (the numbers that must agree come from one of them).
+    with get_resources(request).reads() as db:
+        where = queries.get_where(db, map_name=map_name, object_id=object_id)
     room = where.room
-    since = map_info.applied_sessions - (where.last_seen_sequence or map_info.applied_sessions)
+    applied = where.map_applied_sessions
+    since = applied - (where.last_seen_sequence or applied)
     return WhereRead(
         object=object_read(where.object),
         room=RoomRead(symbol=room.symbol, semantic_label=room.semantic_label) if room else None,

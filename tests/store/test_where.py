@@ -13,9 +13,11 @@ from graph_store.records import EdgeRecord, ObservationRecord, SceneNodeRecord
 from matcher import ChangeSet, ClusterUpdate, NewObject
 
 
-def _applied_object(db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord]) -> uuid.UUID:
+def _applied_object(
+    db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord], map_name: str | None = None
+) -> uuid.UUID:
     """One object O(1) in a session with the given upper layers and edges, applied; returns its id."""
-    lab = maps.ensure_map(db, name=f"where-{uuid.uuid4().hex[:6]}", visual_threshold=0.5)
+    lab = maps.ensure_map(db, name=map_name or f"where-{uuid.uuid4().hex[:6]}", visual_threshold=0.5)
     info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
     observation = ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 2.0, 0.0))
     sessions.replace_observations(db, session_id=info.id, observations=[observation])
@@ -77,12 +79,24 @@ def test_find_room_no_rooms_none_and_unknown_object_404(db: Session) -> None:
 
 
 def test_get_where_applied_object_position_room_and_last_sighting(db: Session) -> None:
-    """get_where answers object, room and the last sighting's sequence and time in one record."""
-    object_id = _applied_object(db, [_room("R(1)", "lab")], [EdgeRecord("O(1)", "R(1)")])
-    where = queries.get_where(db, object_id=object_id)
+    """get_where answers object, room, the last sighting's sequence and time and the map's count in one record."""
+    name = f"where-{uuid.uuid4().hex[:6]}"
+    object_id = _applied_object(db, [_room("R(1)", "lab")], [EdgeRecord("O(1)", "R(1)")], map_name=name)
+    where = queries.get_where(db, map_name=name, object_id=object_id)
     assert where.object.id == object_id and where.object.position == (1.0, 2.0, 0.0)
     assert where.room is not None and where.room.semantic_label == "lab"
-    assert where.last_seen_sequence == 1 and where.last_seen_at is not None
+    assert where.last_seen_sequence == 1 and where.last_seen_at is not None and where.map_applied_sessions == 1
     assert where.object == queries.get_object(db, object_id=object_id)
-    with pytest.raises(NotFoundError):
-        queries.get_where(db, object_id=uuid.uuid4())
+
+
+def test_get_where_unknown_map_unknown_or_foreign_object_not_found(db: Session) -> None:
+    """A missing map, a missing object and another map's object are three distinct NotFound answers."""
+    name, other = f"where-{uuid.uuid4().hex[:6]}", f"other-{uuid.uuid4().hex[:6]}"
+    object_id = _applied_object(db, [], [], map_name=name)
+    maps.ensure_map(db, name=other, visual_threshold=0.5)
+    with pytest.raises(NotFoundError, match=r"map .* does not exist"):
+        queries.get_where(db, map_name="no-such-map", object_id=object_id)
+    with pytest.raises(NotFoundError, match=r"object .* does not exist"):
+        queries.get_where(db, map_name=name, object_id=uuid.uuid4())
+    with pytest.raises(NotFoundError, match="is not an object of map"):
+        queries.get_where(db, map_name=other, object_id=object_id)
