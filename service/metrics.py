@@ -7,10 +7,10 @@ stays bounded however many objects are asked about.
 from __future__ import annotations
 
 import time
-from collections.abc import Awaitable, Callable
 
-from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi import APIRouter, FastAPI, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram, generate_latest
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 
 class Metrics:
@@ -28,28 +28,51 @@ class Metrics:
             buckets=(0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 10),
             registry=self.registry,
         )
+        # Sessions streamed over zenoh count in react_stream_sessions_applied_total (service/stream.py).
         self.sessions_applied = Counter(
-            "react_sessions_applied_total", "sessions matched and applied", registry=self.registry
+            "react_sessions_applied_total", "sessions uploaded over HTTP, matched and applied", registry=self.registry
         )
-        self.messages_rejected = Counter(
-            "react_messages_rejected_total", "inbound messages refused as invalid", ["channel"], registry=self.registry
-        )
+
+
+class TimeRequests:
+    """Pure ASGI middleware timing each HTTP request by its route template.
+
+    Plain ASGI rather than ``BaseHTTPMiddleware``, which runs every request through an extra task and stream
+    and costs milliseconds on a small machine.
+    """
+
+    def __init__(self, app: ASGIApp, *, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        start = time.perf_counter()
+        status = 500
+
+        async def send_with_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_status)
+        finally:
+            # The router stores the matched route in the scope; unmatched paths share one label.
+            template = getattr(scope.get("route"), "path", "unmatched")
+            method = str(scope.get("method", ""))
+            self.metrics.latency.labels(method, template).observe(time.perf_counter() - start)
+            self.metrics.requests.labels(method, template, str(status)).inc()
 
 
 def install(app: FastAPI) -> Metrics:
     """Attach the instruments, the timing middleware and the ``/metrics`` route to ``app``."""
     metrics = Metrics()
     app.state.metrics = metrics
-
-    @app.middleware("http")
-    async def time_requests(request: Request, call_next: Callable[[Request], Awaitable[Response]]) -> Response:
-        start = time.perf_counter()
-        response = await call_next(request)
-        route = request.scope.get("route")
-        template = getattr(route, "path", "unmatched")
-        metrics.latency.labels(request.method, template).observe(time.perf_counter() - start)
-        metrics.requests.labels(request.method, template, str(response.status_code)).inc()
-        return response
+    app.add_middleware(TimeRequests, metrics=metrics)
 
     router = APIRouter(tags=["health"])
 
