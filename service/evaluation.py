@@ -13,7 +13,9 @@
    0..5 step 0.2 is ``--sweep-max 5 --sweep-step 0.2``), written as a Markdown table and a PNG like the
    paper's F1-against-γ figure;
 6. re-identification (paper Table III): session-2 nodes, labelled by object kind, every pair called "same
-   kind" when ``V <= γ`` at the one fixed γ of step 3. Session 2 is held out from ``train --scene``.
+   kind" when ``V <= γ`` at the one fixed γ of step 3. Session 2 is held out from ``train --scene``. Also
+   reported per class (only pairs of one semantic class, the only ones matching compares); the bar reads
+   the paper's all-pairs numbers.
 
 ``train`` fits the embedding model on identity folders, or on the object kinds of simulated scenes' session 1
 (standing in for a map's confirmed clusters, which is where the service will take them from).
@@ -279,6 +281,8 @@ class ReidSummary:
     views_per_second: float
     #: Scores at every γ of the sweep, in its order.
     sweep: tuple[ReidScores, ...] = ()
+    #: The same at γ counting only pairs of one semantic class (how matching uses V); the bar reads ``scores``.
+    per_class: ReidScores | None = None
 
     @property
     def meets_bar(self) -> bool:
@@ -296,11 +300,13 @@ def reid_summary(
     gamma: float,
     views_per_second: float,
     thresholds: Sequence[float] = (),
+    class_of: Mapping[str, str] | None = None,
 ) -> ReidSummary:
     """Table III protocol on already-computed node embeddings (``evaluate_reid`` minus its embedding step).
 
     ``kind_of`` maps each node symbol to its object kind (identical-looking objects share one). The cached
     embeddings are scored directly rather than through ``evaluate_reid``, which would embed every view again.
+    ``class_of`` (symbol -> semantic class) adds the per-class scores: only pairs within one class count.
     """
     from matcher.embedding import best_threshold, pairwise_distances, reid_scores
 
@@ -318,6 +324,9 @@ def reid_summary(
         other_kind_min=float(pair[~same].min()) if (~same).any() else None,
         views_per_second=views_per_second,
         sweep=tuple(reid_scores(emb, labels, float(t)) for t in thresholds),
+        per_class=None
+        if class_of is None
+        else reid_scores(emb, labels, gamma, groups=[class_of.get(s, "") for s in symbols]),
     )
 
 
@@ -387,6 +396,7 @@ class SceneEvaluation:
             "meets_bar": self.meets_bar,
             "reid": {
                 "at_gamma": asdict(self.reid.scores),
+                "per_class_at_gamma": None if self.reid.per_class is None else asdict(self.reid.per_class),
                 "best": asdict(self.reid.best),
                 "same_kind_max": self.reid.same_kind_max,
                 "other_kind_min": self.reid.other_kind_min,
@@ -438,9 +448,10 @@ def format_ranges(values: Sequence[float], grid: Sequence[float]) -> str:
 def format_summary(evaluations: Sequence[SceneEvaluation]) -> str:
     """One Markdown row per scene: re-id at γ, both methods' F1 (Matched/New/Absent) and ΣD, the bar."""
     lines = [
-        "| scene | γ | re-id P | re-id R | re-id F1 | REACT F1 M/N/A | REACT ΣD (m) | greedy F1 M/N/A | "
-        "greedy ΣD (m) | REACT inst. F1 M/N/A | V same kind ≤ | V other kinds ≥ | REACT F1=1 for γ in | bar |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | γ | re-id P | re-id R | re-id F1 | per-class re-id P/R/F1 | REACT F1 M/N/A | REACT ΣD (m) | "
+        "greedy F1 M/N/A | greedy ΣD (m) | REACT inst. F1 M/N/A | V same kind ≤ | V other kinds ≥ | "
+        "REACT F1=1 for γ in | bar |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def f1s(s: SessionScore) -> str:
@@ -450,14 +461,15 @@ def format_summary(evaluations: Sequence[SceneEvaluation]) -> str:
         return "-" if value is None else f"{value:.3f}"
 
     for e in evaluations:
-        react, greedy, reid = e.method("react"), e.method("greedy"), e.reid.scores
+        react, greedy, reid, per = e.method("react"), e.method("greedy"), e.reid.scores, e.reid.per_class
         grid = sorted({m.visual_threshold for m in e.sweep})
+        per_class = "-" if per is None else f"{per.precision:.3f}/{per.recall:.3f}/{per.f1:.3f}"
         lines.append(
             f"| {e.scene} | {e.visual_threshold:g} | {reid.precision:.3f} | {reid.recall:.3f} | {reid.f1:.3f} | "
-            f"{f1s(react.reference)} | {react.reference.total_travel_distance:.2f} | {f1s(greedy.reference)} | "
-            f"{greedy.reference.total_travel_distance:.2f} | {f1s(react.instance)} | {num(e.reid.same_kind_max)} | "
-            f"{num(e.reid.other_kind_min)} | {format_ranges(e.perfect_gammas('react'), grid)} | "
-            f"{'met' if e.meets_bar else 'missed'} |"
+            f"{per_class} | {f1s(react.reference)} | {react.reference.total_travel_distance:.2f} | "
+            f"{f1s(greedy.reference)} | {greedy.reference.total_travel_distance:.2f} | {f1s(react.instance)} | "
+            f"{num(e.reid.same_kind_max)} | {num(e.reid.other_kind_min)} | "
+            f"{format_ranges(e.perfect_gammas('react'), grid)} | {'met' if e.meets_bar else 'missed'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -505,7 +517,14 @@ def evaluate_scene(
     for gamma in tqdm(thresholds, desc=f"{spec.name}: γ sweep", unit="γ", disable=not progress, leave=False):
         sweep += score_methods(inputs, float(gamma))
     kind_of = {symbol: truth.instance_types[instance] for symbol, instance in truth.sessions[1].items()}
-    reid = reid_summary(embedded.sessions[1], kind_of, visual_threshold, embedded.views_per_second, thresholds)
+    reid = reid_summary(
+        embedded.sessions[1],
+        kind_of,
+        visual_threshold,
+        embedded.views_per_second,
+        thresholds,
+        class_of={obj.symbol: obj.semantic_label for obj in sessions[1].objects},
+    )
 
     directory = out / spec.name
     directory.mkdir(parents=True, exist_ok=True)

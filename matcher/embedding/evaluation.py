@@ -55,13 +55,22 @@ def pairwise_distances(embeddings: NDArray[np.floating]) -> NDArray[np.float64]:
     return out
 
 
-def _pairs(embeddings: NDArray[np.floating], labels: Sequence[str]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def _pairs(
+    embeddings: NDArray[np.floating], labels: Sequence[str], groups: Sequence[str] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     n = len(labels)
     if embeddings.ndim != 2 or embeddings.shape[0] != n:
         raise InvalidViewError(f"embeddings must have shape ({n}, d) for {n} labels, got {embeddings.shape}")
     iu = np.triu_indices(n, k=1)
     lab = np.asarray(labels)
-    return pairwise_distances(embeddings)[iu], lab[iu[0]] == lab[iu[1]]
+    dist, same = pairwise_distances(embeddings)[iu], lab[iu[0]] == lab[iu[1]]
+    if groups is None:
+        return dist, same
+    if len(groups) != n:
+        raise InvalidViewError(f"groups must name the group of each of the {n} nodes, got {len(groups)}")
+    grp = np.asarray(groups)
+    within = grp[iu[0]] == grp[iu[1]]
+    return dist[within], same[within]
 
 
 def _scores(threshold: float, dist: NDArray[np.float64], same: NDArray[np.bool_], n: int) -> ReidScores:
@@ -76,12 +85,20 @@ def _scores(threshold: float, dist: NDArray[np.float64], same: NDArray[np.bool_]
     return ReidScores(float(threshold), precision, recall, f1, tp, fp, fn, n, int(dist.size))
 
 
-def reid_scores(embeddings: NDArray[np.floating], labels: Sequence[str], threshold: float) -> ReidScores:
+def reid_scores(
+    embeddings: NDArray[np.floating],
+    labels: Sequence[str],
+    threshold: float,
+    *,
+    groups: Sequence[str] | None = None,
+) -> ReidScores:
     """Scores of calling every pair of rows with distance <= ``threshold`` the same identity.
 
-    ``embeddings`` (n, d) node embeddings, ``labels`` their n identity labels.
+    ``embeddings`` (n, d) node embeddings, ``labels`` their n identity labels. ``groups`` (n labels, e.g. the
+    nodes' semantic classes) counts only the pairs within one group, which is how matching uses ``V``: it
+    only ever compares nodes of one class. Without it every pair counts (the paper's protocol).
     """
-    dist, same = _pairs(embeddings, labels)
+    dist, same = _pairs(embeddings, labels, groups)
     return _scores(threshold, dist, same, len(labels))
 
 

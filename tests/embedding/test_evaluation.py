@@ -48,6 +48,18 @@ def test_reid_scores_label_count_mismatch_raises() -> None:
         reid_scores(np.zeros((3, 4)), ["a", "b"], 0.5)
 
 
+def test_reid_scores_groups_count_only_pairs_within_a_group() -> None:
+    """With groups, the cross-group false positive and the cross-group pairs drop out of the counts."""
+    emb = np.array([[0.0, 0.0], [0.2, 0.0], [0.1, 0.0], [5.0, 0.0]])
+    labels, groups = ["a", "a", "b", "c"], ["chair", "chair", "couch", "chair"]
+    everything = reid_scores(emb, labels, 0.5)
+    within = reid_scores(emb, labels, 0.5, groups=groups)
+    assert (everything.true_positives, everything.false_positives, everything.n_pairs) == (1, 2, 6)
+    assert (within.true_positives, within.false_positives, within.false_negatives, within.n_pairs) == (1, 0, 0, 3)
+    with pytest.raises(ValueError, match="groups"):
+        reid_scores(emb, labels, 0.5, groups=["chair"])
+
+
 class _Lookup:
     """A stand-in embedder: each view's rgb[0, 0, 0] picks a fixed vector."""
 

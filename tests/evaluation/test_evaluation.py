@@ -39,6 +39,8 @@ def test_evaluate_tiny_scene_default_gamma_react_f1_is_one(tiny_evaluation: Scen
     assert (react.matched.f1, react.new.f1, react.absent.f1) == (1.0, 1.0, 1.0)
     assert react.total_travel_distance > 0
     assert tiny_evaluation.reid.scores.n_nodes > 0
+    per_class = tiny_evaluation.reid.per_class
+    assert per_class is not None and per_class.n_pairs <= tiny_evaluation.reid.scores.n_pairs
 
 
 def test_evaluate_tiny_scene_sweep_table_has_gamma_grid(tiny_evaluation: SceneEvaluation) -> None:
