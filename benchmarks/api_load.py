@@ -429,6 +429,8 @@ def main(args: argparse.Namespace) -> None:
             seeded = seed(db, objects=args.objects, session_count=args.sessions, dim=args.dim, rng=rng)
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                 connection.execute(text("VACUUM ANALYZE"))
+                # Write the seeded pages out now, not in a checkpoint in the middle of the measured load.
+                connection.execute(text("CHECKPOINT"))
             print(
                 f"seeded {len(seeded.object_ids):,} objects over {args.sessions} sessions "
                 f"({seeded.rows:,} rows, dim {args.dim}) in {seeded.seconds:.1f} s"
