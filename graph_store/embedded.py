@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -38,6 +39,7 @@ class EmbeddedPostgres:
 
         self.state_dir.mkdir(parents=True, exist_ok=True)
         pgdata = self.state_dir / "pgdata"
+        _clear_stale_lock(pgdata)
         try:
             self._server = get_server(pgdata, cleanup_mode="delete" if self.delete_on_stop else "stop")
         except (subprocess.SubprocessError, OSError, AssertionError) as exc:
@@ -75,3 +77,49 @@ class EmbeddedPostgres:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.stop()
+
+
+def _clear_stale_lock(pgdata: Path, *, wait_s: float = 30.0) -> None:
+    """Remove the lock file a killed server left, so the next start recovers from the WAL instead of failing.
+
+    A postmaster killed with -9 can stay a zombie where nothing reaps it (PID 1 of many containers): both the
+    wheel and PostgreSQL itself then take the lock file's pid for a live server and refuse to start. The file is
+    removed only when its process is gone or a zombie and no orphaned backend still holds the old shared memory.
+    """
+    import psutil
+
+    lock = pgdata / "postmaster.pid"
+    try:
+        lines = lock.read_text().splitlines()
+        pid = int(lines[0])
+    except (OSError, ValueError, IndexError):
+        return
+    try:
+        if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+            return  # a live server: attach to it
+    except psutil.NoSuchProcess:
+        pass
+    shmid = lines[6].split()[-1] if len(lines) > 6 and lines[6].split() else None
+    deadline = time.monotonic() + wait_s
+    while shmid is not None and _shm_attachments(shmid) > 0 and time.monotonic() < deadline:
+        time.sleep(0.1)  # orphaned backends exit as soon as they notice their postmaster died
+    # The socket's lock file names the same dead pid (postmaster.pid: line 4 the port, line 5 the socket dir).
+    if len(lines) > 4 and lines[3].strip() and lines[4].strip():
+        (Path(lines[4].strip()) / f".s.PGSQL.{lines[3].strip()}.lock").unlink(missing_ok=True)
+    lock.unlink(missing_ok=True)
+    logger.warning(
+        "removed the lock file of a crashed PostgreSQL (pid %d) in %s; it will recover from its WAL", pid, pgdata
+    )
+
+
+def _shm_attachments(shmid: str) -> int:
+    """How many processes still attach the System V shared-memory segment ``shmid`` (0 if it is gone)."""
+    try:
+        rows = Path("/proc/sysvipc/shm").read_text().splitlines()[1:]
+    except OSError:
+        return 0
+    for row in rows:
+        fields = row.split()
+        if len(fields) > 6 and fields[1] == shmid:
+            return int(fields[6])
+    return 0
