@@ -1,0 +1,153 @@
+"""The product end to end: a real ``react-sg serve`` process, a simulated robot streaming over zenoh, planners.
+
+The service runs as its own process on its default embedded Postgres (state in a fresh directory), auth on with
+the admin key its first start mints. The simulated robot streams two sessions of a small generated room over
+real zenoh; the HTTP planner client then reads the change sets and asks where things are; the same two
+sessions uploaded over HTTP to another map give the same change sets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import pytest
+
+from clients.dump import write_dump
+from clients.planner import HttpPlanner
+from clients.publisher import PublishResult, publish_sessions
+from clients.sim.robot import RenderedSession, RobotSettings, render_session
+from clients.sim.scenes import scene_from_name
+from clients.wire import zenoh_config
+
+SCENE = "generated:objects=7,size=6x5,seed=5"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass(frozen=True)
+class Service:
+    """A running service process."""
+
+    url: str
+    zenoh_endpoint: str
+    token: str
+
+
+@pytest.fixture(scope="module")
+def service() -> Iterator[Service]:
+    """``python -m service.cli serve`` with its embedded database, HTTP and zenoh on free loopback ports."""
+    import tempfile
+
+    # Not under pytest's basetemp: the embedded server's own user must reach it (see tests/conftest.py).
+    state = Path(tempfile.mkdtemp(prefix="react-e2e-"))
+    port, zenoh_port = _free_port(), _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
+    env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{zenoh_port}"]'
+    command = [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--state-dir", str(state)]
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            assert process.poll() is None, "the service exited while starting"
+            try:
+                if httpx.get(f"{url}/health", timeout=2.0).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            time.sleep(0.2)
+        else:
+            raise AssertionError("the service did not become healthy in time")
+        token = (state / "admin.token").read_text().strip()
+        yield Service(url=url, zenoh_endpoint=f"tcp/127.0.0.1:{zenoh_port}", token=token)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.communicate(timeout=60)
+        import shutil
+
+        shutil.rmtree(state, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def rendered() -> list[RenderedSession]:
+    """Two sessions of a small generated room, rendered once."""
+    spec = scene_from_name(SCENE, sessions=2)
+    return [render_session(spec, i, RobotSettings(stop_spacing=1.5)) for i in range(2)]
+
+
+@pytest.fixture(scope="module")
+def streamed(service: Service, rendered: list[RenderedSession]) -> tuple[str, list[PublishResult]]:
+    """Both sessions streamed over zenoh by the simulated robot, on a map of their own."""
+    map_name = f"e2e-zenoh-{uuid.uuid4().hex[:6]}"
+    sessions = [dataclasses.replace(r.session, map_name=map_name) for r in rendered]
+    config = zenoh_config(connect=[service.zenoh_endpoint])
+    return map_name, publish_sessions(config, sessions, token=service.token, end_timeout_s=300)
+
+
+def _by_instance(change_set: object, rendered: list[RenderedSession], first_new: dict[str, str]) -> dict[str, set[str]]:
+    """A change set as instance keys: which physical objects it matched, lost and found."""
+    now = rendered[1].identities
+    matched = {now[m.observation] for m in change_set.matched}  # type: ignore[attr-defined]
+    absent = {first_new[str(a)] for a in change_set.absent}  # type: ignore[attr-defined]
+    new = {now[n.observation] for n in change_set.new}  # type: ignore[attr-defined]
+    return {"matched": matched, "absent": absent, "new": new}
+
+
+def test_streamed_sessions_change_set_and_where_is_match_ground_truth(
+    service: Service, streamed: tuple[str, list[PublishResult]], rendered: list[RenderedSession]
+) -> None:
+    """Over zenoh, session 2's matched / absent / new are the simulator's truth, and where-is agrees."""
+    map_name, results = streamed
+    first, second = results[0].final, results[1].final
+    assert first.final and second.final and not first.matched and len(first.new) == len(rendered[0].session.objects)
+    instance_of = {str(n.object_id): rendered[0].identities[n.observation] for n in first.new}
+    before, after = set(rendered[0].identities.values()), set(rendered[1].identities.values())
+    assert _by_instance(second, rendered, instance_of) == {
+        "matched": before & after,
+        "absent": before - after,
+        "new": after - before,
+    }
+    for match in second.matched:
+        assert instance_of[str(match.object_id)] == rendered[1].identities[match.observation]
+    with HttpPlanner(service.url, service.token) as planner:
+        moved = second.matched[0]
+        where = planner.where(map_name, moved.object_id)
+        position = next(o.position for o in rendered[1].session.objects if o.symbol == moved.observation)
+        assert where.object.state == "present" and where.object.position == pytest.approx(position.tolist())
+        assert [h.sequence for h in planner.history(map_name, moved.object_id)] == [1, 2]
+
+
+def test_http_upload_of_the_same_sessions_gives_the_same_change_sets(
+    service: Service, streamed: tuple[str, list[PublishResult]], rendered: list[RenderedSession], tmp_path: Path
+) -> None:
+    """Uploading the two sessions over HTTP gives what streaming them over zenoh gave (online = offline)."""
+    _, results = streamed
+    map_name = f"e2e-http-{uuid.uuid4().hex[:6]}"
+    with HttpPlanner(service.url, service.token) as planner:
+        uploaded = [
+            planner.upload(map_name, write_dump(dataclasses.replace(r.session, map_name=map_name), tmp_path / str(i)))
+            for i, r in enumerate(rendered)
+        ]
+    streamed_first = {str(n.object_id): rendered[0].identities[n.observation] for n in results[0].final.new}
+    uploaded_first = {str(n.object_id): rendered[0].identities[n.observation] for n in uploaded[0].new}
+    assert _by_instance(uploaded[1], rendered, uploaded_first) == _by_instance(
+        results[1].final, rendered, streamed_first
+    )
+    pairs = {(m.observation, uploaded_first[str(m.object_id)]) for m in uploaded[1].matched}
+    assert pairs == {(m.observation, streamed_first[str(m.object_id)]) for m in results[1].final.matched}
+    assert uploaded[1].total_travel_distance == pytest.approx(results[1].final.total_travel_distance)
