@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import uuid
 from datetime import datetime
-from typing import Any, Generic, Literal, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from clients.storable import storable_json
 
 T = TypeVar("T")
+
+#: A vector component as pgvector stores it (float32): larger magnitudes would become infinities.
+Float32 = Annotated[float, Field(ge=-3.4e38, le=3.4e38)]
 
 ObjectStateName = Literal["present", "absent", "unobserved"]
 ProvenanceName = Literal["measured", "transferred", "inherited"]
@@ -157,7 +160,7 @@ class AttributeCreate(Strict):
 
     key: str = Field(min_length=1, max_length=200)
     value: Any = None
-    vector: list[float] | None = Field(default=None, min_length=1, max_length=4096)
+    vector: list[Float32] | None = Field(default=None, min_length=1, max_length=4096)
     shared: bool = Field(default=False, description="attach to the object's cluster: members inherit it")
 
 
@@ -185,7 +188,7 @@ class ClusterRead(BaseModel):
 class SearchCreate(Strict):
     """A nearest-neighbour query: a visual embedding, or a named attribute vector."""
 
-    vector: list[float] = Field(min_length=1, max_length=4096)
+    vector: list[Float32] = Field(min_length=1, max_length=4096)
     k: int = Field(default=10, ge=1, le=1000)
     attribute: str | None = Field(default=None, description="attribute key; None searches visual embeddings")
 

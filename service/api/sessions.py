@@ -108,7 +108,7 @@ MAX_EXPANSION = 4
 
 
 def _too_large(detail: str) -> HTTPException:
-    return HTTPException(status_code=status.HTTP_413_REQUEST_ENTITY_TOO_LARGE, detail=detail)
+    return HTTPException(status_code=status.HTTP_413_CONTENT_TOO_LARGE, detail=detail)
 
 
 async def _read_body(request: Request, limit: int) -> bytes:
