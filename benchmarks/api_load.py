@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import os
 import shutil
 import signal
@@ -456,6 +457,11 @@ def main(args: argparse.Namespace) -> None:
             picks = rng.integers(len(seeded.object_ids), size=count + int(args.rate * args.warmup))
             paths = [f"/maps/{MAP_NAME}/objects/{seeded.object_ids[i]}" for i in picks]
             warm = int(args.rate * args.warmup)
+            # The seeding left millions of Python objects in this process; a full garbage collection of them in
+            # the middle of the load would stall the load generator (hundreds of ms) and be charged to the
+            # service. Freeze them out of the collector's view before measuring.
+            gc.collect()
+            gc.freeze()
             asyncio.run(open_loop(base, paths[:warm], rate=args.rate, concurrency=args.concurrency))
             server_cpu, client_cpu = _cpu_seconds(process.pid), time.process_time()
             latencies, statuses, wall = asyncio.run(
