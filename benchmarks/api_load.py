@@ -468,6 +468,10 @@ def main(args: argparse.Namespace) -> None:
                 open_loop(base, paths[warm:], rate=args.rate, concurrency=args.concurrency)
             )
             server_cpu = (_cpu_seconds(process.pid) - server_cpu) / count
+            # Where the time goes: the service's own histogram times each request from the moment it is read
+            # until its answer is sent, so a tail seen here but not there is queueing outside the handler.
+            with httpx.Client(base_url=base, timeout=10) as client:
+                server_slow = _server_share_over(client.get("/metrics").text, GOAL_P99_MS / 1e3)
             client_cpu = (time.process_time() - client_cpu) / count
     finally:
         if process is not None and process.poll() is None:
@@ -495,12 +499,26 @@ def main(args: argparse.Namespace) -> None:
         f"CPU per request: service {server_cpu * ms:.2f} ms, load generator {client_cpu * ms:.2f} ms "
         f"(HTTP stack: {_http_stack()})"
     )
+    print(f"service-side: {server_slow:.2%} of where-is requests took over {GOAL_P99_MS:.0f} ms inside the service")
     verdict = "meets" if p99 <= GOAL_P99_MS and errors == 0 else "MISSES"
     print(
         f"summary: where-is {len(seeded.object_ids):,} objects x {args.sessions} sessions at {achieved:.0f}/s "
         f"(asked {args.rate:.0f}/s): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({verdict} p99 <= {GOAL_P99_MS:.0f} ms), "
         f"{errors} errors; p50 {p50 / d50:.1f}x the graph store's direct {d50:.2f} ms"
     )
+
+
+def _server_share_over(metrics: str, seconds: float) -> float:
+    """Share of where-is requests the service's latency histogram puts above ``seconds``."""
+    route = 'route="/maps/{map_name}/objects/{object_id}"'
+    buckets: dict[float, float] = {}
+    for line in metrics.splitlines():
+        if line.startswith("react_http_request_seconds_bucket") and route in line and 'method="GET"' in line:
+            bound = line.split('le="', 1)[1].split('"', 1)[0]
+            buckets[float("inf") if bound == "+Inf" else float(bound)] = float(line.rsplit(" ", 1)[1])
+    total = buckets.get(float("inf"), 0.0)
+    within = max((count for bound, count in buckets.items() if bound <= seconds), default=0.0)
+    return 0.0 if total == 0 else 1.0 - within / total
 
 
 if __name__ == "__main__":
