@@ -9,18 +9,13 @@ sessions uploaded over HTTP to another map give the same change sets.
 from __future__ import annotations
 
 import dataclasses
-import os
-import signal
-import socket
-import subprocess
-import sys
-import time
+import shutil
+import tempfile
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
 import pytest
 
 from clients.dump import write_dump
@@ -29,14 +24,9 @@ from clients.publisher import PublishResult, publish_sessions
 from clients.sim.robot import RenderedSession, RobotSettings, render_session
 from clients.sim.scenes import scene_from_name
 from clients.wire import zenoh_config
+from tests.reliability.service_process import ServiceProcess, free_port
 
 SCENE = "generated:objects=7,size=6x5,seed=5"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass(frozen=True)
@@ -50,36 +40,16 @@ class Service:
 
 @pytest.fixture(scope="module")
 def service() -> Iterator[Service]:
-    """``python -m service.cli serve`` with its embedded database, HTTP and zenoh on free loopback ports."""
-    import tempfile
-
+    """``python -m service.cli serve`` with its embedded database and auth on, HTTP and zenoh on free ports."""
     # Not under pytest's basetemp: the embedded server's own user must reach it (see tests/conftest.py).
     state = Path(tempfile.mkdtemp(prefix="react-e2e-"))
-    port, zenoh_port = _free_port(), _free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
-    env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{zenoh_port}"]'
-    command = [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--state-dir", str(state)]
-    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    url = f"http://127.0.0.1:{port}"
+    process = ServiceProcess(state / "state", free_port(), environment={"REACT_AUTH__ENABLED": "true"})
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            assert process.poll() is None, "the service exited while starting"
-            try:
-                if httpx.get(f"{url}/health", timeout=2.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            time.sleep(0.2)
-        else:
-            raise AssertionError("the service did not become healthy in time")
-        token = (state / "admin.token").read_text().strip()
-        yield Service(url=url, zenoh_endpoint=f"tcp/127.0.0.1:{zenoh_port}", token=token)
+        process.start()
+        token = (process.state_dir / "admin.token").read_text().strip()
+        yield Service(url=process.url, zenoh_endpoint=process.zenoh_endpoint, token=token)
     finally:
-        process.send_signal(signal.SIGTERM)
-        process.communicate(timeout=60)
-        import shutil
-
+        process.stop()
         shutil.rmtree(state, ignore_errors=True)
 
 

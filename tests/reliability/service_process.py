@@ -12,7 +12,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,14 @@ class ServiceProcess:
     state_dir: Path
     port: int
     process: subprocess.Popen[bytes] | None = None
+    #: Environment on top of the defaults below (auth off, zenoh on a free port, one torch thread).
+    environment: dict[str, str] = field(default_factory=dict)
+    zenoh_port: int = field(default_factory=free_port)
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        """The zenoh endpoint the service listens on."""
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
 
     @property
     def url(self) -> str:
@@ -47,8 +55,9 @@ class ServiceProcess:
         """Start the process and wait (with a deadline) until /health answers 200."""
         env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
         env["REACT_AUTH__ENABLED"] = "false"
-        env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{free_port()}"]'
+        env["REACT_ZENOH__LISTEN"] = f'["{self.zenoh_endpoint}"]'
         env["REACT_TORCH_THREADS"] = "1"
+        env |= self.environment
         command = [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)]
         self.process = subprocess.Popen(
             [*command, "--state-dir", str(self.state_dir)],
