@@ -164,6 +164,9 @@ class MappingSession(Base):
     error: Mapped[str | None] = mapped_column(Text)
     # Region the robot covered, as a list of axis-aligned boxes; objects outside are "unobserved".
     covered_region: Mapped[list[Any] | None] = mapped_column(JSONB)
+    # Sequence number of the latest object-layer snapshot stored from a zenoh stream (0: none). Kept with the
+    # layer so that after a restart an end counts it, and an older snapshot replayed late is still ignored.
+    snapshot_sequence: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
 
 
 class Frame(Base):

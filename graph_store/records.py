@@ -60,6 +60,8 @@ class SessionInfo:
     parameters: Mapping[str, Any]
     covered_region: list[Any] | None
     error: str | None
+    #: The latest zenoh object-layer snapshot stored (0: none).
+    snapshot_sequence: int
 
 
 @dataclass(frozen=True)

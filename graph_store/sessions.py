@@ -56,6 +56,7 @@ def _session_info(row: MappingSession, robot: str) -> SessionInfo:
         parameters=dict(row.parameters),
         covered_region=row.covered_region,
         error=row.error,
+        snapshot_sequence=row.snapshot_sequence,
     )
 
 
@@ -160,6 +161,23 @@ def lock_session(session: Session, *, session_id: uuid.UUID) -> SessionInfo:
         raise NotFoundError(f"session {session_id} does not exist")
     robot = session.scalars(select(Robot.name).where(Robot.id == row.robot_id)).one()
     return _session_info(row, robot)
+
+
+def advance_snapshot_sequence(session: Session, *, session_id: uuid.UUID, sequence: int) -> bool:
+    """Record ``sequence`` as the open session's latest stored snapshot; False when it is not above the stored one.
+
+    Locks the session row (as ``lock_session``), so two copies of one snapshot, or a late older one, cannot both
+    win; the caller replaces the layer in the same transaction only when this returns True.
+    """
+    row = session.get(MappingSession, session_id, populate_existing=True, with_for_update={"key_share": True})
+    if row is None:
+        raise NotFoundError(f"session {session_id} does not exist")
+    _require_open(row)
+    if sequence <= row.snapshot_sequence:
+        return False
+    row.snapshot_sequence = sequence
+    session.flush()
+    return True
 
 
 def get_session(session: Session, *, session_id: uuid.UUID) -> SessionInfo:

@@ -111,11 +111,22 @@ class Ingestor:
         observations: Sequence[ObservationRecord],
         nodes: Sequence[SceneNodeRecord] = (),
         edges: Sequence[EdgeRecord] = (),
-    ) -> None:
-        """Persist the session's latest object layer and upper layers (unchanged views keep their embeddings)."""
+        *,
+        snapshot_sequence: int | None = None,
+    ) -> bool:
+        """Persist the session's latest object layer and upper layers (unchanged views keep their embeddings).
+
+        With ``snapshot_sequence`` (a zenoh snapshot's), the sequence is stored with the layer in its transaction,
+        and a snapshot not above the stored one changes nothing: returns False.
+        """
         with self._db.begin() as db:
+            if snapshot_sequence is not None and not sessions.advance_snapshot_sequence(
+                db, session_id=session_id, sequence=snapshot_sequence
+            ):
+                return False
             sessions.replace_observations(db, session_id=session_id, observations=observations)
             sessions.replace_graph(db, session_id=session_id, nodes=nodes, edges=edges)
+        return True
 
     def store(self, data: SessionData) -> uuid.UUID:
         """Persist everything of a whole session (idempotent; an applied session is left as it is)."""

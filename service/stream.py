@@ -364,10 +364,16 @@ class StreamWorker:
                 )
         if info.status is SessionStatus.FAILED:
             raise WireError(f"session {where.session!r} failed earlier: {info.error}", ErrorCode.SESSION_CLOSED)
-        state = _SessionState(id=info.id, map_id=info.map_id, closed=info.status is SessionStatus.APPLIED)
+        state = _SessionState(
+            id=info.id,
+            map_id=info.map_id,
+            closed=info.status is SessionStatus.APPLIED,
+            snapshot_stored=info.snapshot_sequence,
+            snapshot_handled=info.snapshot_sequence,
+        )
         if not state.closed:
-            # Frames stored before this process started (a restart) count toward the end barrier, so the robot
-            # need not resend them.
+            # Frames and the snapshot stored before this process started (a restart) count toward the end
+            # barrier, so the robot need not resend them.
             with self._db.begin() as db:
                 state.frames = sessions.list_frame_ids(db, session_id=info.id)
         with self._states_lock:
@@ -512,7 +518,11 @@ class StreamWorker:
             return
         try:
             observations, nodes, edges = snapshot_records(snapshot)
-            self._ingestor.replace_layers(state.id, observations, nodes, edges)
+            if not self._ingestor.replace_layers(
+                state.id, observations, nodes, edges, snapshot_sequence=snapshot.sequence
+            ):
+                self.stats.add("duplicates")  # another replica stored this one or a newer one first
+                return
             state.snapshot_stored = snapshot.sequence
             self.stats.add("snapshots_stored")
             with self._progress:

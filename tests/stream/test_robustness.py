@@ -133,6 +133,37 @@ def test_stream_restart_open_session_keeps_accepting(
     assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
 
 
+def test_stream_restart_stored_snapshot_counts_toward_end_and_late_older_one_ignored(
+    ingestor: Ingestor, engine: Engine, tiny_rendered: list[RenderedSession]
+) -> None:
+    """The snapshot sequence is stored with its layer: after a restart the end needs no resend of the snapshot,
+    and an older snapshot replayed late is still ignored."""
+    data = on_map(tiny_rendered[0].session, unique_map())
+    count = len(data.frames)
+    db = database.make_sessionmaker(engine)
+    first = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=1.0)
+    with (
+        StreamWorker(ingestor, db, first, auth=False) as before,
+        robot_on(wire.zenoh_config(connect=first.listen), data) as robot,
+    ):
+        robot.open()
+        robot.frames()
+        robot.snapshot(1, up_to_frame=2)
+        robot.snapshot(2)
+        wait_for(lambda: before.stats.snapshot()["snapshots_stored"] == 2 or None, what="both snapshots")
+    second = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=5.0)
+    with (
+        StreamWorker(ingestor, db, second, auth=False) as after,
+        robot_on(wire.zenoh_config(connect=second.listen), data) as robot,
+    ):
+        robot.snapshot(1, up_to_frame=2)  # replayed late, to the new process: must not shrink the layer back
+        wait_for(lambda: after.stats.snapshot()["duplicates"] == 1 or None, what="the late snapshot")
+        final = robot.end(frame_count=count, snapshot_sequence=2)
+        assert after.stats.snapshot()["snapshots_stored"] == 0
+    assert isinstance(final, wire.ChangeSetReply) and final.applied_now is True
+    assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
+
+
 def test_simulate_stream_prints_final_change_sets(
     worker: StreamWorker, zenoh_settings: ZenohSettings, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
