@@ -6,18 +6,20 @@ another user when we are root, and pytest resets that tree to mode 0700.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
-from sqlalchemy import text
+from sqlalchemy import Connection, text
 
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
@@ -40,6 +42,8 @@ class ServiceProcess:
     #: Environment on top of the defaults below (auth off, zenoh on a free port, one torch thread).
     environment: dict[str, str] = field(default_factory=dict)
     zenoh_port: int = field(default_factory=free_port)
+    #: Where the service's log goes (appended to across restarts); None discards it.
+    log_file: Path | None = None
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -59,12 +63,11 @@ class ServiceProcess:
         env["REACT_TORCH_THREADS"] = "1"
         env |= self.environment
         command = [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)]
-        self.process = subprocess.Popen(
-            [*command, "--state-dir", str(self.state_dir)],
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
+        with contextlib.ExitStack() as stack:
+            log = subprocess.DEVNULL if self.log_file is None else stack.enter_context(self.log_file.open("ab"))
+            self.process = subprocess.Popen(
+                [*command, "--state-dir", str(self.state_dir)], env=env, stdout=log, stderr=log
+            )
         deadline = time.monotonic() + deadline_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
@@ -102,15 +105,21 @@ class ServiceProcess:
         if (self.state_dir / "pgdata" / "postmaster.pid").exists():
             EmbeddedPostgres(self.state_dir).start().stop()
 
-    def sql(self, query: str, **params: Any) -> list[tuple[Any, ...]]:
-        """Rows of a read-only query on the service's embedded database (attaches to the running server)."""
+    @contextlib.contextmanager
+    def connection(self) -> Iterator[Connection]:
+        """A connection to the service's embedded database (attaches to the running server)."""
         server = EmbeddedPostgres(self.state_dir).start()
         engine = database.make_engine(server.url, pool_size=1)
         try:
             with engine.connect() as connection:
-                return [tuple(row) for row in connection.execute(text(query), params)]
+                yield connection
         finally:
             engine.dispose()
+
+    def sql(self, query: str, **params: Any) -> list[tuple[Any, ...]]:
+        """Rows of a read-only query on the service's embedded database."""
+        with self.connection() as connection:
+            return [tuple(row) for row in connection.execute(text(query), params)]
 
 
 #: Per session of a map: its status, its change set rows, and its position-history rows.
@@ -134,3 +143,27 @@ def partial_sessions(rows: list[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
         ):
             bad.append((external_id, status, sequence, change_sets, history))
     return bad
+
+
+def map_summary(url: str, map_name: str) -> list[Any]:
+    """What a map knows, independent of object ids: per applied session its verdicts, then objects by position.
+
+    Two maps built from the same sessions in the same order have equal summaries, however the sessions got
+    there (uploaded, streamed, resent after a crash).
+    """
+    sessions = httpx.get(f"{url}/maps/{map_name}/sessions").json()["data"]
+    out: list[Any] = []
+    for session in sorted(sessions, key=lambda s: s["sequence"]):
+        changes = httpx.get(f"{url}/maps/{map_name}/sessions/{session['id']}/changes").json()
+        out.append(
+            (
+                session["external_id"],
+                session["sequence"],
+                len(changes["matched"]),
+                len(changes["absent"]),
+                len(changes["new"]),
+            )
+        )
+    objects = httpx.get(f"{url}/maps/{map_name}/objects").json()["data"]
+    out += sorted((o["semantic_label"], o["state"], tuple(round(v, 6) for v in o["position"])) for o in objects)
+    return out

@@ -5,34 +5,17 @@ uninterrupted run's."""
 from __future__ import annotations
 
 import random
-import shutil
-import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 
-from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions
+from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, map_summary, partial_sessions
 from tests.reliability.sessions import tarball, tiny_session
 
 SESSIONS = 4
-
-
-@pytest.fixture
-def service() -> Iterator[ServiceProcess]:
-    """A service on a fresh state directory outside pytest's basetemp; stopped (database too) afterwards."""
-    root = Path(tempfile.mkdtemp(prefix="react-crash-"))
-    process = ServiceProcess(root / "state", free_port())
-    try:
-        yield process
-    finally:
-        process.stop()
-        process.shutdown_database()
-        shutil.rmtree(root, ignore_errors=True)
 
 
 def _bodies(map_name: str) -> list[bytes]:
@@ -51,26 +34,6 @@ def _upload_in_order(url: str, map_name: str, bodies: list[bytes], acked: dict[i
         if response.status_code != 201:
             return
         acked[index] = response.json()
-
-
-def _summary(url: str, map_name: str) -> list[Any]:
-    """What a map knows, independent of object ids: per applied session its verdicts, then objects by position."""
-    sessions = httpx.get(f"{url}/maps/{map_name}/sessions").json()["data"]
-    out: list[Any] = []
-    for session in sorted(sessions, key=lambda s: s["sequence"]):
-        changes = httpx.get(f"{url}/maps/{map_name}/sessions/{session['id']}/changes").json()
-        out.append(
-            (
-                session["external_id"],
-                session["sequence"],
-                len(changes["matched"]),
-                len(changes["absent"]),
-                len(changes["new"]),
-            )
-        )
-    objects = httpx.get(f"{url}/maps/{map_name}/objects").json()["data"]
-    out += sorted((o["semantic_label"], o["state"], tuple(round(v, 6) for v in o["position"])) for o in objects)
-    return out
 
 
 @pytest.mark.slow
@@ -100,7 +63,7 @@ def test_service_kill9_during_uploads_no_partial_no_loss_equals_uninterrupted(se
     assert sorted(acked) == list(range(SESSIONS))
     _upload_in_order(service.url, reference, _bodies(reference), {})
     assert not partial_sessions(service.sql(CONSISTENCY_SQL, name=map_name))
-    assert _summary(service.url, map_name) == _summary(service.url, reference)
+    assert map_summary(service.url, map_name) == map_summary(service.url, reference)
 
 
 @pytest.mark.slow
