@@ -12,6 +12,11 @@ that frame), the whole layer after the last frame, then the end-of-session query
 change set. Every message carries ``token`` (a robot key of this robot, or an admin key; None when the
 service runs without auth). Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and refusals
 of puts) that the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
+
+The end reply is the only acknowledgement, so the publisher rides out a service restart (a crash, a deploy)
+until it gets one: an end nobody answered is sent again once the service is back, and an end answered
+``incomplete`` or ``unknown_session`` (puts sent while the service was down go nowhere) makes it resend the
+session first.
 """
 
 from __future__ import annotations
@@ -46,6 +51,9 @@ from clients.wire import (
 from clients.zenoh_session import ZenohSessionOwner
 
 logger = logging.getLogger(__name__)
+
+#: End replies that mean the service lacks messages the robot sent (lost in a restart, say): resend them.
+_LOST = frozenset({ErrorCode.INCOMPLETE, ErrorCode.UNKNOWN_SESSION})
 
 
 class PublishError(ClientError):
@@ -93,14 +101,31 @@ def _wait_until(condition: Callable[[], bool], timeout_s: float, interval_s: flo
     return True
 
 
-def matching(publisher: zenoh.Publisher) -> bool:
-    """Whether a subscriber matches ``publisher``.
+def matching(entity: zenoh.Publisher | zenoh.Querier) -> bool:
+    """Whether a subscriber matches ``entity`` (a publisher), or a queryable (a querier).
 
     The zenoh 1.x stubs type ``matching_status`` as ``bool``, but at run time it is a ``MatchingStatus``
     object, which is always truthy; read its ``matching`` flag.
     """
-    status: object = publisher.matching_status
+    status: object = entity.matching_status
     return bool(getattr(status, "matching", status))
+
+
+class _Presence:
+    """Whether the service that answers a session's end went away, from its querier's matching listener."""
+
+    def __init__(self, listener: zenoh.MatchingListener[zenoh.Handler[zenoh.MatchingStatus]]) -> None:
+        self._listener = listener
+        #: Set by every outage seen; the caller clears it.
+        self.lost = False
+
+    def went_away(self) -> bool:
+        """Whether a notification since the last call said "no match" (drains the listener's channel)."""
+        went = False
+        while (status := self._listener.handler.try_recv()) is not None:
+            went = went or not status.matching
+        self.lost = self.lost or went
+        return went
 
 
 class RobotPublisher(ZenohSessionOwner):
@@ -128,9 +153,10 @@ class RobotPublisher(ZenohSessionOwner):
     def publish(self, data: SessionData, *, parameters: SessionParameters | None = None) -> PublishResult:
         """Stream a whole session as a live robot would and return its applied change set.
 
-        Raises :class:`PublishError` when no service listens, the service refuses the end, or no reply comes
-        within ``end_timeout_s``. Safe to call again for the same session: the service treats every message
-        idempotently and answers a repeated end with the stored change set.
+        Raises :class:`PublishError` when no service listens within ``match_timeout_s``, the service refuses
+        the end, or no change set comes within ``end_timeout_s`` of the first end (retries included). Safe to
+        call again for the same session: the service treats every message idempotently and answers a
+        repeated end with the stored change set.
         """
         session = self.session
         names = (data.map_name, data.robot, data.session_id)
@@ -150,28 +176,66 @@ class RobotPublisher(ZenohSessionOwner):
                 )
                 for part in ("open", "frames", "objects")
             }
+            # Only for its matching status: whether a service answers this session's end right now.
+            ender = stack.enter_context(session.declare_querier(self._keys.session(*names, "end")))
+            presence = _Presence(stack.enter_context(ender.declare_matching_listener(zenoh.handlers.FifoChannel(64))))
             # A put made before the service's subscription reached us would be dropped: wait for it.
-            if not _wait_until(lambda: all(matching(p) for p in publishers.values()), self._match_timeout_s):
+            if not _wait_until(lambda: self._service_up(publishers, ender), self._match_timeout_s):
                 raise PublishError(
                     f"no service subscribes to {self._keys.session(*names, 'open')} "
                     f"(waited {self._match_timeout_s:.0f} s): is it running and reachable?"
                 )
+            presence.went_away()
+            presence.lost = False  # the matching status so far is no outage of this session
             sequence = self._stream(data, parameters, publishers)
-            end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence, token=self._token)
-            try:
-                final = self._end(names, end)
-            except PublishError as exc:
-                if exc.reply is None or exc.reply.code is not ErrorCode.INCOMPLETE:
-                    raise
-                # Something was lost (or the service restarted mid-session): resend it all, once.
-                logger.warning("service reports an incomplete session (%s); resending it", exc.reply.detail)
-                sequence = self._stream(data, parameters, publishers, first_sequence=sequence + 1)
-                end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence, token=self._token)
-                final = self._end(names, end)
+            final = self._finish(data, parameters, publishers, ender, presence, sequence)
         provisional, refusals = collected.drain()
         return PublishResult(
             final=final, provisional=tuple(p for p in provisional if not p.final), refusals=tuple(refusals)
         )
+
+    @staticmethod
+    def _service_up(publishers: dict[str, zenoh.Publisher], ender: zenoh.Querier) -> bool:
+        return matching(ender) and all(matching(p) for p in publishers.values())
+
+    def _finish(
+        self,
+        data: SessionData,
+        parameters: SessionParameters | None,
+        publishers: dict[str, zenoh.Publisher],
+        ender: zenoh.Querier,
+        presence: _Presence,
+        sequence: int,
+    ) -> ChangeSetReply:
+        """End the session until the service answers with its change set, within ``end_timeout_s``.
+
+        No reply (the service is down, or went away while answering): wait until it is back, end again; the
+        service applies a session once and answers a repeated end with the stored change set. ``incomplete`` or
+        ``unknown_session`` (messages, even the opening, were lost): resend the session, end again. A resend
+        answered so again with no outage in between means the service refuses part of it, so that raises
+        instead of resending forever.
+        """
+        key = str(ender.key_expr)
+        deadline = time.monotonic() + self._end_timeout_s
+        may_resend = True
+        while True:
+            end = SessionEnd(frame_count=len(data.frames), snapshot_sequence=sequence, token=self._token)
+            answer = self._end(key, end, deadline - time.monotonic(), presence)
+            if presence.lost:
+                may_resend, presence.lost = True, False
+            if isinstance(answer, ChangeSetReply):
+                return answer
+            if answer is None:
+                left = deadline - time.monotonic()
+                if left <= 0 or not _wait_until(lambda: self._service_up(publishers, ender), left, 0.05):
+                    raise PublishError(f"no service answered {key} (waited up to {self._end_timeout_s:.0f} s)")
+                logger.warning("no service answered %s; it is back, ending again", key)
+                continue
+            if answer.code not in _LOST or not may_resend:
+                raise PublishError(f"the service refused the end of {key}: {answer.code}: {answer.detail}", answer)
+            logger.warning("the service lacks part of the session (%s: %s); resending it", answer.code, answer.detail)
+            sequence = self._stream(data, parameters, publishers, first_sequence=sequence + 1)
+            may_resend = False
 
     def _stream(
         self,
@@ -196,19 +260,33 @@ class RobotPublisher(ZenohSessionOwner):
         publishers["objects"].put(encode(object_layer_snapshot(data, sequence=sequence, token=token)))
         return sequence
 
-    def _end(self, names: tuple[str, str, str], end: SessionEnd) -> ChangeSetReply:
-        key = self._keys.session(*names, "end")
-        replies = self.session.get(key, payload=encode(end), timeout=self._end_timeout_s)
-        for reply in replies:
-            if reply.ok is not None:
-                answer = decode_session_reply(reply.ok.payload.to_bytes())
-            else:
-                assert reply.err is not None  # a reply is either ok or an error
-                answer = decode_session_reply(reply.err.payload.to_bytes())
-            if isinstance(answer, ErrorReply):
-                raise PublishError(f"the service refused the end of {key}: {answer.code}: {answer.detail}", answer)
-            return answer
-        raise PublishError(f"no service answered {key} (waited up to {self._end_timeout_s:.0f} s)")
+    def _end(
+        self, key: str, end: SessionEnd, timeout_s: float, presence: _Presence
+    ) -> ChangeSetReply | ErrorReply | None:
+        """The service's answer to one end query; None when no reply came (no service, or it went away).
+
+        The replies are polled rather than awaited: a query sent just as the service died (its matching status
+        not yet updated) may never be finalised by zenoh, so the query is cancelled once the service is seen
+        going away, instead of waiting out its whole timeout.
+        """
+        if timeout_s <= 0:
+            return None
+        presence.went_away()  # what it said before this query concerns earlier ones
+        cancel = zenoh.CancellationToken()
+        replies = self.session.get(key, payload=encode(end), timeout=timeout_s, cancellation_token=cancel)
+        while True:
+            try:
+                reply = replies.try_recv()
+            except zenoh.ZError:
+                return None  # finalised without a reply
+            if reply is not None:
+                sample = reply.ok if reply.ok is not None else reply.err
+                assert sample is not None  # a reply is either ok or an error
+                return decode_session_reply(sample.payload.to_bytes())
+            if presence.went_away():
+                cancel.cancel()  # type: ignore[no-untyped-call]  # the zenoh stub leaves out its "-> None"
+                return None
+            time.sleep(0.01)
 
     @staticmethod
     def _collect(handler: zenoh.Handler[zenoh.Sample], into: _Collected) -> None:
