@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from clients.dump import write_dump
 from clients.session import ObjectNode, SessionData
 from graph_store import database, maps, queries, sessions
-from graph_store.models import Robot, SessionStatus
+from graph_store.models import MappingSession, Robot, SessionStatus
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
 
@@ -132,7 +132,9 @@ def fingerprint(db: sessionmaker[Session], map_name: str) -> Any:
             )
             objects.append((obj.semantic_label, obj.state.value, _position(obj.position), history))
         clusters = sorted((c.semantic_label, len(c.member_ids)) for c in queries.list_clusters(s, map_id=found.id))
-        robots = s.scalars(select(Robot.name).order_by(Robot.name)).all()
+        # The robot rows behind the map's sessions (the table is shared by every map of the database).
+        mine = select(MappingSession.robot_id).where(MappingSession.map_id == found.id)
+        robots = s.scalars(select(Robot.name).where(Robot.id.in_(mine)).order_by(Robot.name)).all()
     return {
         "applied_sessions": found.applied_sessions,
         "order": order,
