@@ -1,11 +1,14 @@
 """Reliability soak: kill -9 the service N times during uploads, fuzz M inputs against the HTTP API and the wire
-decoders, run a short concurrent query load, and print one summary. Loopback only; every loop is bounded.
+decoders, run a short concurrent query load, stream sessions from several robots over zenoh into one map while
+planners ask where things are, and print one summary. Loopback only; every loop is bounded.
 
-    python -m benchmarks.reliability --kills 5 --fuzz 2000 --load-seconds 10
+    python -m benchmarks.reliability --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
 
 The service runs as a real ``react-sg serve`` process on an embedded Postgres in a fresh temporary directory
 (auth off). Sessions lost must be 0 and 500s must be 0; the baseline of the load figures is the same queries
-sent one at a time, measured in the same run.
+sent one at a time, measured in the same run. The robots' run (``tests/concurrency/fleet.py``) must end in the
+state of applying its sessions one by one in their applied order; its baseline is the same planners asking
+the same map for as long once the robots are done.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from typing import Any
 import httpx
 
 from clients import wire
+from tests.concurrency.fleet import PlannerLoad, by_transport, check_sequential, planning, run_fleet
+from tests.concurrency.scenario import robot_sessions
 from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions
 from tests.reliability.sessions import tarball, tiny_session
 
@@ -145,6 +150,45 @@ def load(url: str, seconds: float, workers: int) -> tuple[int, float, float, int
     return len(latencies), p(0.5), p(0.99), errors
 
 
+def _latencies(loads: list[PlannerLoad]) -> str:
+    merged = by_transport(loads)
+    return ", ".join(
+        f"{t} {len(m.latencies_ms)} (p50 {m.percentile(0.5):.1f} ms, p99 {m.percentile(0.99):.1f} ms)"
+        for t, m in sorted(merged.items())
+    )
+
+
+def fleet(
+    service: ServiceProcess, robots: int, per_robot: int, planners: int, rate_hz: float, seed: int
+) -> tuple[int, int, float, float, int, bool]:
+    """``robots`` robots stream ``per_robot`` sessions each over zenoh into one map while planners ask where-is.
+
+    Returns (sessions applied, where-is answered under load, their p99 ms, the idle baseline's p99 ms, errors,
+    whether the map equals the one-by-one replay in applied order).
+    """
+    sessions = robot_sessions("fleet", robots=robots, per_robot=per_robot, seed=seed)
+    run = run_fleet(
+        service.url, service.zenoh_endpoint, sessions, planners=planners, rate_hz=rate_hz, timeout_s=600, seed=seed
+    )
+    applied = sum(r.final.applied_now for mine in run.results for r in mine)
+    print(
+        f"fleet: {robots} robots x {per_robot} sessions over zenoh in {run.seconds:.1f} s, {applied} applied; "
+        f"where-is from {2 * planners} planners at {rate_hz:g}/s each: {_latencies(run.planners)}"
+    )
+    with planning(service.url, service.zenoh_endpoint, "fleet", planners=planners, rate_hz=rate_hz) as idle:
+        time.sleep(run.seconds)  # the baseline: the same planners for as long, the robots done
+    print(f"fleet baseline (no robots streaming): {_latencies(idle)}")
+    try:
+        check_sequential(service.database_url(), service.create_database("fleet_replay"), sessions)
+        sequential = True
+    except AssertionError as exc:
+        print(f"fleet: the map differs from the one-by-one replay: {exc}")
+        sequential = False
+    errors = sum(sum(load.errors.values()) for load in run.planners)
+    baseline_p99 = PlannerLoad("idle", [v for load in idle for v in load.latencies_ms]).percentile(0.99)
+    return applied, len(run.latencies_ms), run.percentile(0.99), baseline_p99, errors, sequential
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--kills", type=int, default=5)
@@ -152,6 +196,10 @@ def main() -> int:
     parser.add_argument("--fuzz", type=int, default=2000)
     parser.add_argument("--load-seconds", type=float, default=10.0)
     parser.add_argument("--workers", type=int, default=4)
+    parser.add_argument("--robots", type=int, default=4, help="robots streaming over zenoh at once")
+    parser.add_argument("--robot-sessions", type=int, default=25, help="sessions per robot")
+    parser.add_argument("--planners", type=int, default=3, help="where-is planners per transport (HTTP, zenoh)")
+    parser.add_argument("--rate", type=float, default=10.0, help="where-is requests per second of each planner")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     rng = random.Random(args.seed)
@@ -175,12 +223,18 @@ def main() -> int:
         print(f"load baseline (1 client): {base_served} requests, p50 {base_p50:.1f} ms, p99 {base_p99:.1f} ms")
         print(f"load ({args.workers} clients): {served} requests, p50 {p50:.1f} ms, p99 {p99:.1f} ms, 500s {load_500}")
         ratio = (served / args.load_seconds) / max(base_served / (args.load_seconds / 2), 1e-9)
+        applied, answered, fleet_p99, idle_p99, fleet_errors, sequential = fleet(
+            service, args.robots, args.robot_sessions, args.planners, args.rate, args.seed
+        )
         print(
             f"SUMMARY faults injected {faults}, sessions lost {lost}, partial change sets {partial}, inputs fuzzed "
             f"{fuzzed}, 500s {http_500 + load_500 + wire_bad}, requests under load {served} (p99 {p99:.1f} ms, "
-            f"throughput {ratio:.2f}x the 1-client baseline)"
+            f"throughput {ratio:.2f}x the 1-client baseline); zenoh: {args.robots} robots, {applied} sessions "
+            f"applied, {'equal to' if sequential else 'DIFFERENT from'} the one-by-one replay, where-is served "
+            f"under load {answered} (p99 {fleet_p99:.1f} ms, idle {idle_p99:.1f} ms), {fleet_errors} failed"
         )
-        return 0 if lost == partial == http_500 == load_500 == wire_bad == 0 else 1
+        ok = lost == partial == http_500 == load_500 == wire_bad == fleet_errors == 0
+        return 0 if ok and sequential and applied == args.robots * args.robot_sessions else 1
     finally:
         service.stop()
         service.shutdown_database()

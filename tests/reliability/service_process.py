@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from sqlalchemy import Connection, text
+from sqlalchemy import Connection, create_engine, make_url, text
 
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
@@ -105,11 +105,26 @@ class ServiceProcess:
         if (self.state_dir / "pgdata" / "postmaster.pid").exists():
             EmbeddedPostgres(self.state_dir).start().stop()
 
+    def database_url(self) -> str:
+        """URL of the service's database: ``REACT_DATABASE__URL`` when given, else its embedded server's."""
+        given = self.environment.get("REACT_DATABASE__URL")
+        return given or EmbeddedPostgres(self.state_dir).start().url  # start() attaches to a running server
+
+    def create_database(self, name: str) -> str:
+        """A new empty database ``name`` on the service's database server; returns its URL."""
+        url = database.driver_url(self.database_url())
+        admin = create_engine(url, isolation_level="AUTOCOMMIT")
+        try:
+            with admin.connect() as connection:
+                connection.execute(text(f'CREATE DATABASE "{name}"'))
+        finally:
+            admin.dispose()
+        return make_url(url).set(database=name).render_as_string(hide_password=False)
+
     @contextlib.contextmanager
     def connection(self) -> Iterator[Connection]:
-        """A connection to the service's embedded database (attaches to the running server)."""
-        server = EmbeddedPostgres(self.state_dir).start()
-        engine = database.make_engine(server.url, pool_size=1)
+        """A connection to the service's database."""
+        engine = database.make_engine(self.database_url(), pool_size=1)
         try:
             with engine.connect() as connection:
                 yield connection
