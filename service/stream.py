@@ -12,7 +12,8 @@ Threads, each draining its own zenoh ``FifoChannel`` (nothing runs in a zenoh ca
 - *end* — answers ``.../end`` queries: waits until the session's announced frames and snapshots are stored,
   applies it in one transaction (``Ingestor.finish``), replies with the final change set, publishes it on the
   change-set key and the object events on ``{prefix}/{map}/events``. A repeated end gets the stored result.
-- *where* — answers ``{prefix}/{map}/where/{object_id}`` and ``{prefix}/{map}/where?label=...`` queries.
+- *where* (a few threads on one channel) — answer ``{prefix}/{map}/where/{object_id}`` and
+  ``{prefix}/{map}/where?label=...`` queries, each on its own, so one slow answer does not hold up the rest.
 
 A bad message is logged, counted (:class:`StreamStats`), kept as a warning of its session (returned with the
 final change set) and answered: an error reply to a query, an :class:`~clients.wire.ErrorReply` on the
@@ -92,6 +93,10 @@ from service.stream_auth import StreamAuth
 logger = logging.getLogger(__name__)
 
 _JOIN_TIMEOUT_S = 10.0
+# Where-is queries come at planners' rates and each waits on a few database round trips. One thread answering
+# them in turn queued them up while four robots streamed (30 queries/s from three planners: p50 0.1-0.6 s; four
+# threads: about 30 ms, benchmarks/reliability.py), so a few drain the one channel (its receive is thread-safe).
+_WHERE_THREADS = 4
 _MAX_WARNINGS = 20
 T = TypeVar("T")
 
@@ -283,8 +288,11 @@ class StreamWorker:
         self._threads = [
             threading.Thread(target=self._drain, args=(inbound.handler, self._on_put), name="zenoh-intake"),
             threading.Thread(target=self._drain, args=(ends.handler, self._on_end), name="zenoh-end"),
-            threading.Thread(target=self._drain, args=(wheres.handler, self._on_where), name="zenoh-where"),
             threading.Thread(target=self._provisional_loop, name="zenoh-provisional"),
+        ]
+        self._threads += [
+            threading.Thread(target=self._drain, args=(wheres.handler, self._on_where), name=f"zenoh-where-{i}")
+            for i in range(_WHERE_THREADS)
         ]
         for thread in self._threads:
             thread.start()
