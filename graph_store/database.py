@@ -8,6 +8,7 @@ from pathlib import Path
 from alembic import command
 from alembic.config import Config
 from sqlalchemy import Engine, create_engine, text
+from sqlalchemy.ext.asyncio import AsyncEngine, AsyncSession, async_sessionmaker, create_async_engine
 from sqlalchemy.orm import Session, sessionmaker
 
 logger = logging.getLogger(__name__)
@@ -22,9 +23,15 @@ def driver_url(url: str) -> str:
     return url
 
 
-def make_engine(url: str, *, pool_size: int = 10) -> Engine:
-    """A pooled engine for ``url``."""
-    return create_engine(driver_url(url), pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=True)
+def make_engine(url: str, *, pool_size: int = 10, application_name: str = "react-sg") -> Engine:
+    """A pooled engine for ``url``; its connections show as ``application_name`` in ``pg_stat_activity``."""
+    return create_engine(
+        driver_url(url),
+        pool_size=pool_size,
+        max_overflow=pool_size,
+        pool_pre_ping=True,
+        connect_args={"application_name": application_name},
+    )
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
@@ -39,6 +46,28 @@ def make_read_sessionmaker(engine: Engine) -> sessionmaker[Session]:
     this way costs nothing extra. Never write through these (each statement would commit by itself).
     """
     return sessionmaker(engine.execution_options(isolation_level="AUTOCOMMIT"), expire_on_commit=False)
+
+
+def make_async_read_engine(url: str, *, pool_size: int = 10, application_name: str = "react-sg reads") -> AsyncEngine:
+    """An asyncio engine for read-only routes that run on the event loop; every statement stands alone.
+
+    At most ``pool_size`` connections and no overflow: requests beyond that wait for a connection on the event
+    loop, which costs nothing, instead of opening (and, after the burst, closing) a connection of their own.
+    No ping before each use (a round trip per request): a caller retries a read that finds its connection
+    dropped, and the pool then replaces every connection that predates the drop.
+    """
+    return create_async_engine(
+        driver_url(url),
+        pool_size=pool_size,
+        max_overflow=0,
+        isolation_level="AUTOCOMMIT",
+        connect_args={"application_name": application_name},
+    )
+
+
+def make_async_read_sessionmaker(engine: AsyncEngine) -> async_sessionmaker[AsyncSession]:
+    """Sessions on ``engine`` whose ``run_sync`` runs the (synchronous) repository functions on the event loop."""
+    return async_sessionmaker(engine, expire_on_commit=False)
 
 
 def alembic_config(url: str) -> Config:

@@ -7,7 +7,7 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import CompoundSelect, Select, bindparam, literal, select, text, union, union_all
+from sqlalchemy import Select, bindparam, literal, select, text, true, union, union_all
 from sqlalchemy.dialects.postgresql import distinct_on
 from sqlalchemy.orm import Session, defer
 
@@ -311,11 +311,12 @@ def list_change_sets(session: Session, *, map_id: uuid.UUID) -> list[ChangeSetIn
     return [_change_set_info(row) for row in rows]
 
 
-def _room_statement() -> CompoundSelect[Any]:
-    """One statement for the rooms around an object's latest sighting: (hop, room columns) rows.
+def _room_statement() -> Select[Any]:
+    """One statement for the room of an object's latest sighting: one row of room columns, or none.
 
     Hop 1: rooms joined to the observation directly; hop 2: rooms joined to a place (layer 3) it is joined
-    to. Only the handful of nodes around the object are read, never the session's whole graph (thousands of
+    to. A direct link wins, then the smallest symbol (in code-point order, whatever the database's collation).
+    Only the handful of nodes around the object are read, never the session's whole graph (thousands of
     edges), and the whole walk is one round trip: this is the heart of "where is". Bound parameter:
     ``object_id``.
     """
@@ -346,7 +347,7 @@ def _room_statement() -> CompoundSelect[Any]:
     )
     hop2 = adjacent("hop2", places)
     columns = (node.c.symbol, node.c.semantic_label, node.c.x, node.c.y, node.c.z, node.c.attributes)
-    return union_all(
+    rooms = union_all(
         *(
             select(literal(hop).label("hop"), *columns).where(
                 node.c.session_id == latest.c.session_id,
@@ -355,13 +356,16 @@ def _room_statement() -> CompoundSelect[Any]:
             )
             for hop, symbols in ((1, hop1), (2, hop2))
         )
-    )
+    ).subquery("rooms")
+    return select(*(rooms.c[c.name] for c in columns)).order_by(rooms.c.hop, rooms.c.symbol.collate("C")).limit(1)
 
 
 def _where_statement() -> Select[Any]:
-    """The map by name, with the object (any map's: the caller tells 404s apart) and its last sighting's place
-    in the map's order, as one row. Bound parameters: ``map_name``, ``object_id``."""
+    """The map by name, with the object (any map's: the caller tells 404s apart), its last sighting's place in
+    the map's order and the room it was in, as one row: "where is" is one round trip. Bound parameters:
+    ``map_name``, ``object_id``."""
     m, o, last_seen = Map.__table__, MapObjectRow.__table__, MappingSession.__table__
+    room = _room_statement().subquery("room")
     return (
         select(
             m.c.id.label("the_map_id"),
@@ -379,10 +383,12 @@ def _where_statement() -> Select[Any]:
             o.c.last_seen_session_id,
             last_seen.c.sequence,
             last_seen.c.applied_at,
+            *(column.label(f"room_{column.name}") for column in room.c),
         )
         .select_from(m)
         .outerjoin(o, o.c.id == bindparam("object_id"))
         .outerjoin(last_seen, last_seen.c.id == o.c.last_seen_session_id)
+        .outerjoin(room, true())
         .where(m.c.name == bindparam("map_name"))
     )
 
@@ -392,14 +398,15 @@ _ROOM = _room_statement()
 _WHERE = _where_statement()
 
 
-def _nearest_room(session: Session, object_id: uuid.UUID) -> SceneNodeRecord | None:
-    rows = session.execute(_ROOM, {"object_id": object_id}).all()
-    if not rows:
-        return None
-    _hop, symbol, label, x, y, z, attributes = min(rows, key=lambda r: (r[0], r[1]))
+def _room_record(symbol: str, label: str | None, x: float, y: float, z: float, attributes: Any) -> SceneNodeRecord:
     return SceneNodeRecord(
         layer=ROOM_LAYER, symbol=symbol, position=(x, y, z), semantic_label=label, attributes=dict(attributes)
     )
+
+
+def _nearest_room(session: Session, object_id: uuid.UUID) -> SceneNodeRecord | None:
+    row = session.execute(_ROOM, {"object_id": object_id}).one_or_none()
+    return None if row is None else _room_record(*row)
 
 
 def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | None:
@@ -415,7 +422,7 @@ def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | No
 
 
 def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> WhereInfo:
-    """Where the map's object is now, in two round trips: "where is X", asked at a high rate.
+    """Where the map's object is now, in one round trip: "where is X", asked at a high rate.
 
     Raises NotFoundError when the map does not exist, the object does not exist, or it is another map's. The
     map's count of applied sessions and the object's row come from one statement, so "sessions since seen" is
@@ -439,9 +446,19 @@ def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> Where
         first_session_id=found.first_session_id,
         last_seen_session_id=found.last_seen_session_id,
     )
+    room = None
+    if found.room_symbol is not None:
+        room = _room_record(
+            found.room_symbol,
+            found.room_semantic_label,
+            found.room_x,
+            found.room_y,
+            found.room_z,
+            found.room_attributes,
+        )
     return WhereInfo(
         object=info,
-        room=_nearest_room(session, object_id),
+        room=room,
         last_seen_sequence=found.sequence,
         last_seen_at=found.applied_at,
         map_applied_sessions=found.applied_sessions,

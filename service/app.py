@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -32,9 +33,14 @@ def create_app(settings: Settings) -> FastAPI:
                 registry=app.state.metrics.registry,
             ) as worker:
                 app.state.stream = worker
+                # Start-up left ~200,000 long-lived objects (torch, the app, SQLAlchemy's caches); a full
+                # collection walks them all, ~130 ms during which no request is answered. Nothing of it is
+                # garbage, so take it out of the collector's view (CPython's advice for forking servers too).
+                gc.collect()
+                gc.freeze()
                 yield
         finally:
-            app.state.resources.close()
+            await app.state.resources.aclose()
 
     app = FastAPI(
         title="REACT scene-graph service",

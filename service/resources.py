@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Concatenate, ParamSpec, TypeVar
 
 from sqlalchemy import Engine
+from sqlalchemy.exc import DBAPIError
+from sqlalchemy.ext.asyncio import AsyncEngine, AsyncSession, async_sessionmaker
 from sqlalchemy.orm import Session, sessionmaker
 from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]  # ships no type hints
 
@@ -18,6 +22,9 @@ from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
 
+P = ParamSpec("P")
+T = TypeVar("T")
+
 
 @dataclass
 class Resources:
@@ -28,8 +35,10 @@ class Resources:
     embedded: EmbeddedPostgres | None
     ingestor: Ingestor
     training: TrainingJobs
-    # Statement-at-a-time sessions for hot read-only routes ("where is"): no BEGIN / COMMIT round trips.
-    reads: sessionmaker[Session]
+    # Statement-at-a-time sessions on the event loop for the hot read-only route ("where is"): no worker
+    # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
+    read_engine: AsyncEngine
+    reads: async_sessionmaker[AsyncSession]
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -48,6 +57,7 @@ class Resources:
         try:
             database.upgrade(url)
             engine = database.make_engine(url, pool_size=settings.database.pool_size)
+            read_engine = database.make_async_read_engine(url, pool_size=settings.database.read_pool_size)
         except Exception:
             if embedded is not None:
                 embedded.stop()
@@ -62,8 +72,29 @@ class Resources:
             embedded=embedded,
             ingestor=ingestor,
             training=training,
-            reads=database.make_read_sessionmaker(engine),
+            read_engine=read_engine,
+            reads=database.make_async_read_sessionmaker(read_engine),
         )
+
+    async def read(self, query: Callable[Concatenate[Session, P], T], *args: P.args, **kwargs: P.kwargs) -> T:
+        """``query(session, ...)``, a read-only repository function, run on the event loop through ``reads``.
+
+        Tried twice when the first try finds its connection dropped (the database restarted since it was
+        opened): a read is safe to repeat, and the retry gets a fresh connection.
+        """
+        try:
+            async with self.reads() as db:
+                return await db.run_sync(query, *args, **kwargs)
+        except DBAPIError as exc:
+            if not exc.connection_invalidated:
+                raise
+        async with self.reads() as db:
+            return await db.run_sync(query, *args, **kwargs)
+
+    async def aclose(self) -> None:
+        """``close``, after the event-loop pool has closed its connections (it must, on its own loop)."""
+        await self.read_engine.dispose()
+        self.close()
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""

@@ -106,13 +106,13 @@ def _in_room(db: SessionDep, object_id: uuid.UUID, room: str) -> bool:
 
 
 @router.get("/objects/{object_id}", operation_id="where_is_object")
-def where_is_object(map_name: str, object_id: uuid.UUID, request: Request) -> WhereRead:
+async def where_is_object(map_name: str, object_id: uuid.UUID, request: Request) -> WhereRead:
     """Where the object is now: position, state, room, when it was last seen, how many sessions since."""
-    # Planners ask this at a high rate (benchmarks/api_load.py), so it takes no dependencies of its own (FastAPI
-    # runs each plain-def one on a worker thread, and the hops cost more than the queries) and makes two
-    # statements outside a transaction (the numbers that must agree come from one of them).
-    with get_resources(request).reads() as db:
-        where = queries.get_where(db, map_name=map_name, object_id=object_id)
+    # Planners ask this at a high rate (benchmarks/api_load.py), so it runs on the event loop end to end: no
+    # dependencies of its own and no worker thread (FastAPI runs each plain-def function on one, and under load
+    # the hand-offs between threads cost more than the queries), the repository function awaiting its one
+    # statement through the async pool, outside a transaction.
+    where = await get_resources(request).read(queries.get_where, map_name=map_name, object_id=object_id)
     room = where.room
     applied = where.map_applied_sessions
     since = applied - (where.last_seen_sequence or applied)

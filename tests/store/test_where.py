@@ -41,22 +41,40 @@ def _room(symbol: str, label: str) -> SceneNodeRecord:
     return SceneNodeRecord(layer=4, symbol=symbol, position=(0.0, 0.0, 0.0), semantic_label=label)
 
 
+def _room_both_ways(db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord]) -> SceneNodeRecord | None:
+    """find_room's answer, checked to be the room get_where (one joined statement) gives too."""
+    name = f"where-{uuid.uuid4().hex[:6]}"
+    object_id = _applied_object(db, nodes, edges, map_name=name)
+    room = queries.find_room(db, object_id=object_id)
+    assert queries.get_where(db, map_name=name, object_id=object_id).room == room
+    return room
+
+
 def test_find_room_direct_link_wins_over_a_place_link(db: Session) -> None:
     """A room joined to the object itself is preferred to one reached through a place, whichever way edges run."""
-    object_id = _applied_object(
+    room = _room_both_ways(
         db,
         [_place("P(1)"), _room("R(1)", "hall"), _room("R(2)", "kitchen")],
         [EdgeRecord("O(1)", "P(1)"), EdgeRecord("P(1)", "R(1)"), EdgeRecord("R(2)", "O(1)")],
     )
-    room = queries.find_room(db, object_id=object_id)
     assert room is not None and (room.symbol, room.semantic_label) == ("R(2)", "kitchen")
 
 
 def test_find_room_two_rooms_through_places_smallest_symbol(db: Session) -> None:
-    """With several rooms two hops away, the smallest symbol is the answer; a third hop is never taken."""
-    object_id = _applied_object(
+    """With several rooms two hops away, the smallest symbol (in code-point order: "R" before "r") is the answer;
+    a third hop is never taken."""
+    room = _room_both_ways(
         db,
-        [_place("P(1)"), _place("P(2)"), _place("P(3)"), _room("R(7)", "b"), _room("R(3)", "a"), _room("R(1)", "c")],
+        [
+            _place("P(1)"),
+            _place("P(2)"),
+            _place("P(3)"),
+            _place("P(4)"),
+            _room("R(7)", "b"),
+            _room("R(3)", "a"),
+            _room("R(1)", "c"),
+            _room("r(2)", "d"),
+        ],
         [
             EdgeRecord("O(1)", "P(1)"),
             EdgeRecord("P(2)", "O(1)"),
@@ -64,9 +82,10 @@ def test_find_room_two_rooms_through_places_smallest_symbol(db: Session) -> None
             EdgeRecord("R(3)", "P(2)"),
             EdgeRecord("P(2)", "P(3)"),
             EdgeRecord("P(3)", "R(1)"),
+            EdgeRecord("O(1)", "P(4)"),
+            EdgeRecord("P(4)", "r(2)"),
         ],
     )
-    room = queries.find_room(db, object_id=object_id)
     assert room is not None and room.symbol == "R(3)"
 
 
