@@ -24,7 +24,7 @@ class DatabaseSettings(BaseModel):
     url: str | None = Field(default=None, description="PostgreSQL URL; None starts the embedded server")
     pool_size: int = Field(default=10, ge=1, le=200)
     read_pool_size: int = Field(
-        default=4, ge=1, le=200, description="connections of the event-loop pool that answers \"where is\""
+        default=4, ge=1, le=200, description='connections of the event-loop pool that answers "where is"'
     )
 
 

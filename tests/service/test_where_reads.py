@@ -1,4 +1,4 @@
-""""Where is" runs on the event loop through its own pool, without a ping before each use: a connection the
+"""The "where is" route runs on the event loop through its own pool, without a ping before each use: a connection the
 database dropped in the meantime costs a retry, never an error."""
 
 from __future__ import annotations
