@@ -12,10 +12,13 @@ Then it starts ``react-sg serve`` (auth off, zenoh off) on loopback and drives
 ``GET /maps/{map}/objects/{id}`` for random objects from an open-loop schedule: request i is due at
 ``t0 + i / rate`` whatever happened before, latency is measured from that due time (so it includes any
 queueing in the client), and at most ``--concurrency`` requests are in flight. The baseline, measured in the
-same run, is the same query issued directly through the graph store in this process (the repository calls
-the route makes, one transaction each), one after the other.
+same run, is the same query issued directly through the graph store in this process (the repository call
+the route makes, one statement), one after the other.
 
-The machine is shared and has 2 cores, which the load generator, the service and PostgreSQL split.
+The machine is shared and has 2 cores, which the load generator, the service and PostgreSQL split. A 1 ms
+sleeper in its own process runs beside the measured load and reports how late it woke: when other work on
+the machine delays even it by more than the goal, the tail measured is the machine's as much as the
+service's, and the summary says so.
 
 Run: ``.venv/bin/python benchmarks/api_load.py [--objects 100000] [--sessions 100] [--rate 200] [--seconds 30]``
 """
@@ -370,6 +373,40 @@ async def open_loop(
     return latencies, statuses, wall
 
 
+# Sleeps 1 ms at a time and reports how late it woke: what any process on this machine suffered from others
+# (the machine is shared) during the measured load. The service cannot answer faster than the machine runs it.
+_STALL_PROBE = """
+import sys, time
+late, end = [], time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    t = time.perf_counter()
+    time.sleep(0.001)
+    late.append(time.perf_counter() - t - 0.001)
+late.sort()
+print(late[int(len(late) * 0.99)], late[-1], sum(x > 0.02 for x in late))
+"""
+
+
+@dataclass(frozen=True)
+class Stalls:
+    """How late an idle 1 ms sleeper woke during the load: its p99 and worst (s), and wake-ups over 20 ms."""
+
+    p99: float
+    worst: float
+    over_goal: int
+
+
+def start_stall_probe(seconds: float) -> subprocess.Popen[str]:
+    """The sleeper, in its own process (in ours it would measure the load generator's GIL, not the machine)."""
+    return subprocess.Popen([sys.executable, "-c", _STALL_PROBE, str(seconds)], stdout=subprocess.PIPE, text=True)
+
+
+def read_stall_probe(probe: subprocess.Popen[str]) -> Stalls:
+    out, _ = probe.communicate(timeout=60)
+    p99, worst, over = out.split()
+    return Stalls(float(p99), float(worst), int(over))
+
+
 def _cpu_seconds(pid: int) -> float:
     """User + system CPU seconds a process has used (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -463,16 +500,22 @@ def main(args: argparse.Namespace) -> None:
             gc.collect()
             gc.freeze()
             asyncio.run(open_loop(base, paths[:warm], rate=args.rate, concurrency=args.concurrency))
+            # Where the time goes: the service's own histogram times each request from the moment it is read
+            # until its answer is sent, so a tail seen here but not there is queueing outside the handler.
+            # Read before and after, so only the measured requests count.
+            with httpx.Client(base_url=base, timeout=10) as client:
+                before = _route_histogram(client.get("/metrics").text)
+            probe = start_stall_probe(args.seconds)
             server_cpu, client_cpu = _cpu_seconds(process.pid), time.process_time()
             latencies, statuses, wall = asyncio.run(
                 open_loop(base, paths[warm:], rate=args.rate, concurrency=args.concurrency)
             )
             server_cpu = (_cpu_seconds(process.pid) - server_cpu) / count
-            # Where the time goes: the service's own histogram times each request from the moment it is read
-            # until its answer is sent, so a tail seen here but not there is queueing outside the handler.
-            with httpx.Client(base_url=base, timeout=10) as client:
-                server_slow = _server_share_over(client.get("/metrics").text, GOAL_P99_MS / 1e3)
             client_cpu = (time.process_time() - client_cpu) / count
+            stalls = read_stall_probe(probe)
+            with httpx.Client(base_url=base, timeout=10) as client:
+                after = _route_histogram(client.get("/metrics").text)
+            server_slow = _share_over({b: after[b] - before.get(b, 0.0) for b in after}, GOAL_P99_MS / 1e3)
     finally:
         if process is not None and process.poll() is None:
             process.send_signal(signal.SIGTERM)
@@ -500,6 +543,11 @@ def main(args: argparse.Namespace) -> None:
         f"(HTTP stack: {_http_stack()})"
     )
     print(f"service-side: {server_slow:.2%} of where-is requests took over {GOAL_P99_MS:.0f} ms inside the service")
+    print(
+        f"machine: an idle 1 ms sleeper woke p99 {stalls.p99 * ms:.1f} ms late, worst {stalls.worst * ms:.1f} ms, "
+        f"{stalls.over_goal} times over {GOAL_P99_MS:.0f} ms"
+        + ("  (the machine was busy: figures above are not the service's alone)" if stalls.over_goal else "")
+    )
     verdict = "meets" if p99 <= GOAL_P99_MS and errors == 0 else "MISSES"
     print(
         f"summary: where-is {len(seeded.object_ids):,} objects x {args.sessions} sessions at {achieved:.0f}/s "
@@ -508,14 +556,19 @@ def main(args: argparse.Namespace) -> None:
     )
 
 
-def _server_share_over(metrics: str, seconds: float) -> float:
-    """Share of where-is requests the service's latency histogram puts above ``seconds``."""
+def _route_histogram(metrics: str) -> dict[float, float]:
+    """The service's cumulative latency buckets (upper bound in s -> count) for GET where-is."""
     route = 'route="/maps/{map_name}/objects/{object_id}"'
     buckets: dict[float, float] = {}
     for line in metrics.splitlines():
         if line.startswith("react_http_request_seconds_bucket") and route in line and 'method="GET"' in line:
             bound = line.split('le="', 1)[1].split('"', 1)[0]
             buckets[float("inf") if bound == "+Inf" else float(bound)] = float(line.rsplit(" ", 1)[1])
+    return buckets
+
+
+def _share_over(buckets: dict[float, float], seconds: float) -> float:
+    """Share of the requests in cumulative ``buckets`` above ``seconds``."""
     total = buckets.get(float("inf"), 0.0)
     within = max((count for bound, count in buckets.items() if bound <= seconds), default=0.0)
     return 0.0 if total == 0 else 1.0 - within / total
