@@ -26,6 +26,7 @@ Outputs are data (``var/eval`` by default, gitignored): regenerate them, never c
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -563,8 +564,30 @@ def evaluate_scene(
 # --- CLI: evaluate ------------------------------------------------------------------------------------------
 
 
-def _robot_settings(args: argparse.Namespace) -> RobotSettings:
-    return RobotSettings() if args.stop_spacing is None else RobotSettings(stop_spacing=args.stop_spacing)
+def robot_settings(args: argparse.Namespace) -> RobotSettings:
+    """The simulated robot of ``evaluate`` / ``train`` arguments: the defaults, with the camera size and stop
+    spacing given."""
+    default = RobotSettings()
+    width, height = args.resolution or (default.camera.width, default.camera.height)
+    # A view must cover the same share of the image at any resolution, not the same number of pixels.
+    share = width * height / (default.camera.width * default.camera.height)
+    return dataclasses.replace(
+        default,
+        camera=dataclasses.replace(default.camera, width=width, height=height),
+        stop_spacing=default.stop_spacing if args.stop_spacing is None else args.stop_spacing,
+        min_mask_pixels=round(default.min_mask_pixels * share),
+    )
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    width, _, height = text.partition("x")
+    try:
+        size = int(width), int(height)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT, e.g. 640x480") from None
+    if min(size) < 16 or max(size) > 4096:
+        raise argparse.ArgumentTypeError(f"{text!r}: each side must be 16..4096 pixels")
+    return size
 
 
 def _add_simulation_arguments(parser: argparse.ArgumentParser) -> None:
@@ -573,6 +596,9 @@ def _add_simulation_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--stop-spacing", type=float, default=None, help="metres between the simulated robot's stops (default 1.0)"
+    )
+    parser.add_argument(
+        "--resolution", type=_resolution, default=None, help="the simulated camera's WIDTHxHEIGHT (default 320x240)"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
@@ -626,7 +652,7 @@ def run(args: argparse.Namespace) -> int:
             thresholds=thresholds,
             out=args.out,
             sim_out=args.sim_out,
-            settings=_robot_settings(args),
+            settings=robot_settings(args),
             progress=not args.no_progress,
         )
         for spec in tqdm(specs, desc="scenes", unit="scene", disable=args.no_progress or len(specs) < 2)
@@ -719,7 +745,7 @@ def run_train(args: argparse.Namespace) -> int:
         config = TrainConfig.from_dict(options)
         data: Any = args.data
         if args.scene:
-            data = scene_identities(args.scene, sim_out=args.sim_out, settings=_robot_settings(args))
+            data = scene_identities(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
         checkpoint = train_model(config, data, progress=not args.no_progress)
     except (ClientError, TrainingDataError, ValueError) as exc:
         logger.error("%s", exc)

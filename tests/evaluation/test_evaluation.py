@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -10,7 +11,7 @@ import pytest
 
 from matcher import SWEEP_THRESHOLDS
 from service.cli import main
-from service.evaluation import SceneEvaluation, sweep_grid
+from service.evaluation import SceneEvaluation, add_arguments, robot_settings, sweep_grid
 from tests.evaluation.conftest import TINY_SCENE, TINY_STOP_SPACING
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -69,6 +70,20 @@ def test_evaluate_cli_rerun_uses_cache_and_paper_grid(
     assert "| generated |" in printed and tiny_evaluation.model_id in printed
     summary = json.loads((out / "generated" / "summary.json").read_text())
     assert [p["visual_threshold"] for p in summary["sweep"] if p["method"] == "react"] == list(SWEEP_THRESHOLDS)
+
+
+def test_resolution_flag_sizes_the_camera_and_keeps_the_smallest_view_share() -> None:
+    """640x480 renders four times the pixels, so a view needs four times the mask pixels; a bad size is refused."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    default = robot_settings(parser.parse_args(["flat"]))
+    settings = robot_settings(parser.parse_args(["flat", "--resolution", "640x480", "--stop-spacing", "0.5"]))
+    assert (settings.camera.width, settings.camera.height, settings.stop_spacing) == (640, 480, 0.5)
+    assert settings.min_mask_pixels == 4 * default.min_mask_pixels
+    assert settings.camera.vertical_fov_deg == default.camera.vertical_fov_deg
+    for bad in ("640", "640x", "axb", "8x8"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["flat", "--resolution", bad])
 
 
 def test_evaluate_cli_without_scene_exits_2() -> None:
