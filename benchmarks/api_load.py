@@ -13,7 +13,8 @@ Then it starts ``react-sg serve`` (auth off, zenoh off) on loopback and drives
 ``t0 + i / rate`` whatever happened before, latency is measured from that due time (so it includes any
 queueing in the client), and at most ``--concurrency`` requests are in flight. The baseline, measured in the
 same run, is the same query issued directly through the graph store in this process (the repository call
-the route makes, one statement), one after the other.
+the route makes, one statement), one after the other; the floor is the same open loop against a do-nothing
+HTTP server in its own process, which shows what the load generator and the machine add by themselves.
 
 The machine is shared and has 2 cores, which the load generator, the service and PostgreSQL split. A 1 ms
 sleeper in its own process runs beside the measured load and reports how late it woke: when other work on
@@ -387,6 +388,43 @@ print(late[int(len(late) * 0.99)], late[-1], sum(x > 0.02 for x in late))
 """
 
 
+# The floor: an HTTP/1.1 keep-alive server that answers every GET at once with a where-is-sized body, in its
+# own process. The same open loop against it measures what the load generator and the machine add by
+# themselves; the service cannot do better than that.
+_FLOOR_SERVER = """
+import asyncio, sys
+BODY = b'{"object": {}, "room": null}'.ljust(600)
+HEAD = b"HTTP/1.1 200 OK\\r\\ncontent-type: application/json\\r\\ncontent-length: %d\\r\\n\\r\\n" % len(BODY)
+async def serve(reader, writer):
+    while await reader.readline():
+        while (await reader.readline()) not in (b"\\r\\n", b""):
+            pass
+        writer.write(HEAD + BODY)
+    writer.close()
+async def main():
+    server = await asyncio.start_server(serve, "127.0.0.1", int(sys.argv[1]))
+    print("ready", flush=True)
+    async with server:
+        await server.serve_forever()
+asyncio.run(main())
+"""
+
+
+def floor_latencies(paths: Sequence[str], *, rate: float, concurrency: int) -> list[float]:
+    """The open loop's latencies against the do-nothing server (started and stopped here)."""
+    port = _free_port()
+    server = subprocess.Popen([sys.executable, "-c", _FLOOR_SERVER, str(port)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert server.stdout is not None and server.stdout.readline().strip() == "ready"
+        latencies, statuses, _ = asyncio.run(
+            open_loop(f"http://127.0.0.1:{port}", paths, rate=rate, concurrency=concurrency)
+        )
+    finally:
+        server.kill()
+        server.wait()
+    return [lat for lat, st in zip(latencies, statuses, strict=True) if st == 200]
+
+
 @dataclass(frozen=True)
 class Stalls:
     """How late an idle 1 ms sleeper woke during the load: its p99 and worst (s), and wake-ups over 20 ms."""
@@ -516,6 +554,7 @@ def main(args: argparse.Namespace) -> None:
             with httpx.Client(base_url=base, timeout=10) as client:
                 after = _route_histogram(client.get("/metrics").text)
             server_slow = _share_over({b: after[b] - before.get(b, 0.0) for b in after}, GOAL_P99_MS / 1e3)
+            floor = floor_latencies(paths[warm:], rate=args.rate, concurrency=args.concurrency)
     finally:
         if process is not None and process.poll() is None:
             process.send_signal(signal.SIGTERM)
@@ -542,6 +581,11 @@ def main(args: argparse.Namespace) -> None:
         f"CPU per request: service {server_cpu * ms:.2f} ms, load generator {client_cpu * ms:.2f} ms "
         f"(HTTP stack: {_http_stack()})"
     )
+    f50, f99, fmax = percentile(floor, 50) * ms, percentile(floor, 99) * ms, max(floor) * ms
+    print(
+        f"floor, same open loop against a do-nothing server: p50 {f50:.2f} ms  p99 {f99:.2f} ms  max {fmax:.1f} ms  "
+        f"(n={len(floor)})"
+    )
     print(f"service-side: {server_slow:.2%} of where-is requests took over {GOAL_P99_MS:.0f} ms inside the service")
     print(
         f"machine: an idle 1 ms sleeper woke p99 {stalls.p99 * ms:.1f} ms late, worst {stalls.worst * ms:.1f} ms, "
@@ -552,7 +596,8 @@ def main(args: argparse.Namespace) -> None:
     print(
         f"summary: where-is {len(seeded.object_ids):,} objects x {args.sessions} sessions at {achieved:.0f}/s "
         f"(asked {args.rate:.0f}/s): p50 {p50:.1f} ms, p99 {p99:.1f} ms ({verdict} p99 <= {GOAL_P99_MS:.0f} ms), "
-        f"{errors} errors; p50 {p50 / d50:.1f}x the graph store's direct {d50:.2f} ms"
+        f"{errors} errors; p50 {p50 / d50:.1f}x the graph store's direct {d50:.2f} ms; "
+        f"p99 {p99 / f99:.1f}x the do-nothing server's {f99:.1f} ms"
     )
 
 
