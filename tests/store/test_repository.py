@@ -380,7 +380,10 @@ def test_nearest_objects_query_uses_hnsw_index(db: Session) -> None:
     """EXPLAIN shows the per-dimension HNSW index answering the nearest-object query."""
     lab = _map(db)
     _objects_at(db, lab, [(1, 0, 0, 0), (0, 1, 0, 0)], "s1")
-    db.execute(text("SET LOCAL enable_seqscan = off"))  # a two-row table would otherwise be scanned
+    # On a two-row table the planner would rather scan, or read the map_id index and sort: leave it only
+    # the ordered index scan, which it can take only if the HNSW index fits the query's expression.
+    db.execute(text("SET LOCAL enable_seqscan = off"))
+    db.execute(text("SET LOCAL enable_sort = off"))
     distance, same_dim = queries.l2_distance_to(MapObjectRow.embedding, MapObjectRow.embedding_dim, _vector(0, 0, 0, 1))
     query = select(MapObjectRow.id).where(same_dim, MapObjectRow.map_id == lab.id).order_by(distance).limit(2)
     compiled = query.compile(db.get_bind(), compile_kwargs={"literal_binds": True})
