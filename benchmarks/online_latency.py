@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import gc
 import shutil
 import statistics
 import tempfile
@@ -141,6 +142,10 @@ def main(args: argparse.Namespace) -> None:
                     for i, r in enumerate(layer)
                 ]
 
+            # The service takes what start-up left (torch, the app, SQLAlchemy) out of the collector's view
+            # (service/app.py); without that, a full collection walks it all and adds ~90 ms to one cycle in ten.
+            gc.collect()
+            gc.freeze()
             stored, provisional, total = [], [], []
             for cycle in range(args.cycles + 3):
                 observations = snapshot(cycle)
@@ -195,10 +200,10 @@ def main(args: argparse.Namespace) -> None:
         f"matcher alone, default BLAS threads: median {ms(matcher_default_blas, 50):7.1f} ms  "
         f"p95 {ms(matcher_default_blas, 95):7.1f} ms"
     )
-    verdict = "meets" if ms(total, 50) <= GOAL_MS else "MISSES"
+    verdict = "meets" if ms(total, 95) <= GOAL_MS else "MISSES"
     print(
         f"summary: online snapshot -> provisional, {args.objects} objects x {args.views} views cached: "
-        f"median {ms(total, 50):.0f} ms, p95 {ms(total, 95):.0f} ms ({verdict} <= {GOAL_MS:.0f} ms); "
+        f"median {ms(total, 50):.0f} ms, p95 {ms(total, 95):.0f} ms (p95 {verdict} <= {GOAL_MS:.0f} ms); "
         f"{statistics.median(total) / statistics.median(matcher_alone):.0f}x the matcher alone "
         f"({ms(matcher_alone, 50):.1f} ms)"
     )
