@@ -1,8 +1,8 @@
 """The product end to end: a real ``react-sg serve`` process, a simulated robot streaming over zenoh, planners.
 
 The service runs as its own process on its default embedded Postgres (state in a fresh directory), auth on with
-the admin key its first start mints. The simulated robot streams two sessions of a small generated room over
-real zenoh; the HTTP planner client then reads the change sets and asks where things are; the same two
+the admin key its first start mints. The simulated robot streams the two sessions of the Flat replica over real
+zenoh; the HTTP planner client then reads the change sets and asks where things are; the same two
 sessions uploaded over HTTP to another map give the same change sets.
 """
 
@@ -26,7 +26,7 @@ from clients.sim.scenes import scene_from_name
 from clients.wire import zenoh_config
 from tests.reliability.service_process import ServiceProcess, free_port
 
-SCENE = "generated:objects=7,size=6x5,seed=5"
+SCENE = "flat"
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ def service() -> Iterator[Service]:
 
 @pytest.fixture(scope="module")
 def rendered() -> list[RenderedSession]:
-    """Two sessions of a small generated room, rendered once."""
+    """The Flat replica's two sessions, rendered once."""
     spec = scene_from_name(SCENE, sessions=2)
     return [render_session(spec, i, RobotSettings(stop_spacing=1.5)) for i in range(2)]
 
@@ -67,6 +67,11 @@ def streamed(service: Service, rendered: list[RenderedSession]) -> tuple[str, li
     sessions = [dataclasses.replace(r.session, map_name=map_name) for r in rendered]
     config = zenoh_config(connect=[service.zenoh_endpoint])
     return map_name, publish_sessions(config, sessions, token=service.token, end_timeout_s=300)
+
+
+def _kind(instance: str) -> str:
+    """The library kind of an instance key (``chair_1#02`` -> ``chair_1``)."""
+    return instance.split("#")[0]
 
 
 def _by_instance(change_set: object, rendered: list[RenderedSession], first_new: dict[str, str]) -> dict[str, set[str]]:
@@ -87,13 +92,16 @@ def test_streamed_sessions_change_set_and_where_is_match_ground_truth(
     assert first.final and second.final and not first.matched and len(first.new) == len(rendered[0].session.objects)
     instance_of = {str(n.object_id): rendered[0].identities[n.observation] for n in first.new}
     before, after = set(rendered[0].identities.values()), set(rendered[1].identities.values())
+    assert before & after and before - after and after - before  # the scene moves, removes and adds objects
     assert _by_instance(second, rendered, instance_of) == {
         "matched": before & after,
         "absent": before - after,
         "new": after - before,
     }
+    # Identical copies (flat's two chair_1) may trade places: looks cannot tell them apart and the assignment
+    # takes the shorter travel, which the paper's counting accepts. Every match must pair the same kind.
     for match in second.matched:
-        assert instance_of[str(match.object_id)] == rendered[1].identities[match.observation]
+        assert _kind(instance_of[str(match.object_id)]) == _kind(rendered[1].identities[match.observation])
     with HttpPlanner(service.url, service.token) as planner:
         moved = second.matched[0]
         where = planner.where(map_name, moved.object_id)
