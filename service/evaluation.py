@@ -673,21 +673,32 @@ def run(args: argparse.Namespace) -> int:
 # --- CLI: train ---------------------------------------------------------------------------------------------
 
 
-def scene_identities(
+def scene_nodes(
     names: Sequence[str], *, sim_out: Path = DEFAULT_SIM_OUT, settings: RobotSettings | None = None
-) -> dict[str, list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]]:
-    """Session-1 views of simulated scenes grouped by object kind (a stand-in for a map's confirmed clusters).
+) -> dict[str, list[list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]]]:
+    """Session-1 nodes of simulated scenes grouped by object kind (a stand-in for a map's confirmed clusters).
 
-    Kinds of the same name are one identity across scenes: they are the same model from the object library.
+    Each node is one physical object's views. Kinds of the same name are one identity across scenes: they
+    are the same model from the object library.
     """
-    identities: dict[str, list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]] = {}
+    nodes: dict[str, list[list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]]] = {}
     for name in names:
         scene = simulate_scene(scene_from_name(name), sim_out, settings or RobotSettings())
         first = scene.load_sessions()[0]
         truth = scene.ground_truth
         for symbol, views in _node_views(first).items():
-            identities.setdefault(truth.instance_types[truth.sessions[0][symbol]], []).extend(views)
-    return identities
+            nodes.setdefault(truth.instance_types[truth.sessions[0][symbol]], []).append(views)
+    return nodes
+
+
+def scene_identities(
+    names: Sequence[str], *, sim_out: Path = DEFAULT_SIM_OUT, settings: RobotSettings | None = None
+) -> dict[str, list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]]:
+    """Session-1 views of simulated scenes grouped by object kind: :func:`scene_nodes` without the nodes."""
+    return {
+        kind: [view for node in nodes for view in node]
+        for kind, nodes in scene_nodes(names, sim_out=sim_out, settings=settings).items()
+    }
 
 
 _TRAIN_FLAGS = {
@@ -699,6 +710,7 @@ _TRAIN_FLAGS = {
     "learning_rate": float,
     "identities_per_batch": int,
     "views_per_identity": int,
+    "augmented_copies": int,
     "seed": int,
     "device": str,
 }
@@ -721,6 +733,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(f"--{name.replace('_', '-')}", type=kind, default=None, help=f"training option {name}")
     parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     parser.add_argument("--freeze-backbone", action="store_true", default=None, help="train the head only")
+    parser.add_argument(
+        "--node-level",
+        action="store_true",
+        help="train the head on node embeddings (median of a view subset), backbone frozen; needs --scene",
+    )
     _add_simulation_arguments(parser)
 
 
@@ -728,7 +745,7 @@ def run_train(args: argparse.Namespace) -> int:
     """Train as ``args`` say and write the checkpoint; prints the selected epoch, val F1 and suggested γ."""
     import yaml
 
-    from matcher.embedding import TrainConfig, TrainingDataError, train_model
+    from matcher.embedding import TrainConfig, TrainingDataError, train_model, train_node_head
 
     options: dict[str, Any] = {}
     if args.config is not None:
@@ -743,10 +760,16 @@ def run_train(args: argparse.Namespace) -> int:
         options["num_threads"] = args.threads
     try:
         config = TrainConfig.from_dict(options)
-        data: Any = args.data
-        if args.scene:
-            data = scene_identities(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
-        checkpoint = train_model(config, data, progress=not args.no_progress)
+        if args.node_level:
+            if not args.scene:
+                raise ValueError("--node-level needs --scene: crop folders do not say which views are one node")
+            nodes = scene_nodes(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
+            checkpoint = train_node_head(config, nodes, progress=not args.no_progress)
+        else:
+            data: Any = args.data
+            if args.scene:
+                data = scene_identities(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
+            checkpoint = train_model(config, data, progress=not args.no_progress)
     except (ClientError, TrainingDataError, ValueError) as exc:
         logger.error("%s", exc)
         return 2

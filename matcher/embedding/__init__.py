@@ -4,7 +4,8 @@ Import it explicitly (``import matcher.embedding``); ``import matcher`` never lo
 
 - backbones by name: :data:`BACKBONES`, :func:`build_backbone`
 - preprocessing shared by training and inference: :func:`crop_view`, :func:`preprocess`
-- training: :class:`TrainConfig`, :func:`train_model` -> :class:`Checkpoint`
+- training: :class:`TrainConfig`, :func:`train_model` (views) or :func:`train_node_head` (node medians, frozen
+  backbone) -> :class:`Checkpoint`
 - inference: :func:`load_embedder` -> :class:`Embedder` (batched view and node embeddings)
 - re-identification evaluation (paper Table III): :func:`evaluate_reid`, :func:`reid_scores`
 """
@@ -39,6 +40,7 @@ from matcher.embedding.evaluation import (
     reid_scores,
 )
 from matcher.embedding.inference import Embedder, load_embedder, node_embedding, pretrained_checkpoint
+from matcher.embedding.node_training import IdentityNodes, train_node_head
 from matcher.embedding.preprocessing import DEFAULT_MARGIN, View, crop_view, normalize, preprocess
 from matcher.embedding.training import EpochStats, TrainConfig, train_model
 
@@ -55,6 +57,7 @@ __all__ = [
     "Embedder",
     "EmbeddingError",
     "EpochStats",
+    "IdentityNodes",
     "IdentityViews",
     "InvalidViewError",
     "ModelCard",
@@ -82,4 +85,5 @@ __all__ = [
     "reid_scores",
     "split_identities",
     "train_model",
+    "train_node_head",
 ]

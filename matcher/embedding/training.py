@@ -71,6 +71,8 @@ class TrainConfig:
     crop_margin: float = DEFAULT_MARGIN
     flip_probability: float = 0.5
     max_rotation_degrees: float = 10.0
+    # Node-level training (node_training.py) embeds each view once plain and this many times augmented.
+    augmented_copies: int = 2
     freeze_backbone: bool = False
     freeze_bn_stats: bool = True
     pretrained: bool = True
@@ -98,6 +100,8 @@ class TrainConfig:
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"{name} must be > 0, got {name}={value}")
+        if self.augmented_copies < 0:
+            raise ValueError(f"augmented_copies must be >= 0, got augmented_copies={self.augmented_copies}")
         if self.views_per_identity < 2:
             raise ValueError(f"views_per_identity must be >= 2, got views_per_identity={self.views_per_identity}")
         if not 0 <= self.val_fraction < 1:
@@ -130,7 +134,7 @@ class EpochStats:
 
 
 @contextmanager
-def _torch_state(seed: int, num_threads: int | None) -> Iterator[None]:
+def torch_state(seed: int, num_threads: int | None) -> Iterator[None]:
     # Training must not leak a seed or a thread count into the caller's process.
     previous_threads = torch.get_num_threads()
     with torch.random.fork_rng(devices=[]):
@@ -250,12 +254,22 @@ def triplet_objectives(margin: float) -> tuple[Any, Any]:
     return miner, losses.TripletMarginLoss(margin=margin, distance=distance)
 
 
-def _selection_key(stats: EpochStats) -> tuple[float, float, float]:
+def selection_key(stats: EpochStats) -> tuple[float, float, float]:
     if stats.val_f1 is None or stats.val_loss is None:
         return (0.0, 0.0, stats.epoch)  # no usable validation: later epochs win
     # F1 first; the all-triplet loss and then the gap between identities separate runs that are all at F1 1.
     gap = (stats.val_between or 0.0) - (stats.val_within or 0.0)
     return (stats.val_f1, -stats.val_loss, gap)
+
+
+def weights_origin(config: TrainConfig) -> str:
+    """Where a trained model's backbone weights came from, for its card."""
+    if config.backbone_weights is not None:
+        return f"file:{Path(config.backbone_weights).name}"
+    shipped = get_backbone_spec(config.backbone).shipped_weights
+    if config.pretrained and shipped is not None:
+        return f"imagenet:{shipped().name}"
+    return "random"
 
 
 def train_model(
@@ -281,7 +295,7 @@ def train_model(
     train_views, val_views = split_identities({k: data[k] for k in usable}, config.val_fraction, rng)
     spec = get_backbone_spec(config.backbone)
 
-    with _torch_state(config.seed, config.num_threads):
+    with torch_state(config.seed, config.num_threads):
         gen = torch.Generator().manual_seed(config.seed)
         train_x, train_y = _cache(train_views, usable, config)
         val_x, val_y = _cache(val_views, usable, config)
@@ -355,17 +369,11 @@ def train_model(
                 epoch, config.epochs, train_loss, stats.val_loss, stats.val_within, stats.val_between,
                 stats.val_f1,
             )
-            # Keep the best validation epoch (see _selection_key); without validation, the last epoch.
-            if _selection_key(stats) > _selection_key(selected):
+            # Keep the best validation epoch (see selection_key); without validation, the last epoch.
+            if selection_key(stats) > selection_key(selected):
                 selected = stats
                 best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
-    if config.backbone_weights is not None:
-        origin = f"file:{Path(config.backbone_weights).name}"
-    elif config.pretrained and spec.shipped_weights is not None:
-        origin = f"imagenet:{spec.shipped_weights().name}"
-    else:
-        origin = "random"
     card = ModelCard(
         backbone=config.backbone,
         input_size=config.input_size,
@@ -374,7 +382,7 @@ def train_model(
         normalization=spec.normalization,
         l2_normalize=True,
         crop_margin=config.crop_margin,
-        weights_origin=origin,
+        weights_origin=weights_origin(config),
         created_at=datetime.now(UTC).isoformat(timespec="seconds"),
         seed=config.seed,
         triplet_margin=config.margin,

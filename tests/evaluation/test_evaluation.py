@@ -104,3 +104,24 @@ def test_train_cli_tiny_scene_writes_checkpoint_with_suggested_gamma(
     assert card["training"]["selected_epoch"] in (0, 1)
     assert card["training"]["suggested_threshold"] > 0
     assert "suggested γ" in capsys.readouterr().out
+
+
+def test_train_cli_node_level_tiny_scene_writes_a_node_level_checkpoint(
+    eval_dirs: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """``react-sg train --node-level --scene`` trains the head on the scene's session-1 nodes, one per object."""
+    _, sim = eval_dirs
+    checkpoint = tmp_path / "node.pt"
+    argv = ["train", "--node-level", "--scene", TINY_SCENE, "--sim-out", str(sim)]
+    argv += ["--stop-spacing", str(TINY_STOP_SPACING), "--out", str(checkpoint), "--epochs", "1"]
+    argv += ["--input-size", "32", "--no-progress", "--threads", "2"]
+    assert main(argv) == 0
+    training = json.loads(checkpoint.with_name(checkpoint.name + ".json").read_text())["training"]
+    assert training["objective"] == "node" and training["nodes"] >= training["identities"] >= 2
+
+
+def test_train_cli_node_level_from_crop_folders_exits_2(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Crop folders do not say which views are one node: --node-level with --data is refused, saying why."""
+    (tmp_path / "a").mkdir()
+    assert main(["train", "--node-level", "--data", str(tmp_path), "--out", str(tmp_path / "m.pt")]) == 2
+    assert "--node-level needs --scene" in caplog.text
