@@ -711,6 +711,7 @@ _TRAIN_FLAGS = {
     "identities_per_batch": int,
     "views_per_identity": int,
     "augmented_copies": int,
+    "val_fraction": float,
     "seed": int,
     "device": str,
 }
