@@ -210,6 +210,18 @@ class TrainingCreate(Strict):
     input_size: int = Field(default=160, ge=32, le=512)
     embedding_dim: int = Field(default=128, ge=8, le=2000)
     seed: int = 0
+    val_fraction: float = Field(default=0.2, ge=0, lt=1, description="share of each identity's views held out")
+    objective: Literal["view", "node"] = Field(
+        default="view",
+        description="view: triplets of single views (the paper's); node: only a head, on the frozen backbone, "
+        "taught on node embeddings (medians of each object's views), which separates look-alike kinds better",
+    )
+    visual_threshold: float | None = Field(
+        default=None,
+        gt=0,
+        le=2,
+        description="γ the map switches to; default: the trained model's suggestion, else the map's current γ",
+    )
 
 
 class TrainingRead(BaseModel):

@@ -29,6 +29,7 @@ from service.views import ViewEmbedder, register_model
 logger = logging.getLogger(__name__)
 
 JobState = Literal["training", "embedding", "switching", "done", "failed"]
+Objective = Literal["view", "node"]
 MAX_VIEWS_PER_GROUP = 40
 
 
@@ -68,8 +69,21 @@ class TrainingJobs:
         with self._lock:
             self._jobs[map_id] = replace(self._jobs[map_id], **changes)
 
-    def start(self, map_id: uuid.UUID, groups: Sequence[Sequence[uuid.UUID]], options: dict[str, Any]) -> TrainingJob:
-        """Start training on ``groups`` (each a list of object ids of one identity); 409 while one runs."""
+    def start(
+        self,
+        map_id: uuid.UUID,
+        groups: Sequence[Sequence[uuid.UUID]],
+        options: dict[str, Any],
+        *,
+        objective: Objective = "view",
+        visual_threshold: float | None = None,
+    ) -> TrainingJob:
+        """Start training on ``groups`` (each a list of object ids of one identity); 409 while one runs.
+
+        ``objective`` "view" trains on single views (``train_model``), "node" a head on each object's view
+        medians (``train_node_head``). The map switches to ``visual_threshold`` when given, else to the
+        model's suggested γ, else keeps its γ.
+        """
         usable = [list(g) for g in groups if len(g) >= 1]
         if len(usable) < 2:
             raise InvalidDataError(f"training needs at least 2 identity groups, got {len(usable)}")
@@ -87,11 +101,14 @@ class TrainingJobs:
                 progress=0.0,
                 groups=len(usable),
                 started_at=datetime.now(UTC),
-                options=dict(options),
+                options={**options, "objective": objective},
             )
             self._jobs[map_id] = job
             thread = threading.Thread(
-                target=self._run, args=(map_id, usable, config), name=f"training-{map_id}", daemon=True
+                target=self._run,
+                args=(map_id, usable, config, objective, visual_threshold),
+                name=f"training-{map_id}",
+                daemon=True,
             )
             self._threads[map_id] = thread
         thread.start()
@@ -112,19 +129,40 @@ class TrainingJobs:
                 views.append((decode_image(image), view_mask(box, packed, width, height)))
         return views[:MAX_VIEWS_PER_GROUP]
 
-    def _run(self, map_id: uuid.UUID, groups: list[list[uuid.UUID]], config: Any) -> None:
+    def _run(
+        self,
+        map_id: uuid.UUID,
+        groups: list[list[uuid.UUID]],
+        config: Any,
+        objective: Objective,
+        visual_threshold: float | None,
+    ) -> None:
         try:
-            self._train_and_switch(map_id, groups, config)
+            self._train_and_switch(map_id, groups, config, objective, visual_threshold)
         except Exception as exc:  # a failed job must say why and leave the map as it was
             logger.exception("training job of map %s failed", map_id)
             self._set(map_id, state="failed", error=f"{type(exc).__name__}: {exc}", finished_at=datetime.now(UTC))
 
-    def _train_and_switch(self, map_id: uuid.UUID, groups: list[list[uuid.UUID]], config: Any) -> None:
-        from matcher.embedding import train_model
+    def _train_and_switch(
+        self,
+        map_id: uuid.UUID,
+        groups: list[list[uuid.UUID]],
+        config: Any,
+        objective: Objective,
+        visual_threshold: float | None,
+    ) -> None:
+        from matcher.embedding import train_model, train_node_head
 
         with self._db.begin() as db:
-            data = {f"group-{i}": self._views_of(db, group) for i, group in enumerate(groups)}
-        checkpoint = train_model(config, data, progress=False)
+            # Node-level training needs each object's views apart (a node each); view-level only the group's.
+            per_object = {f"group-{i}": [self._views_of(db, [o]) for o in group] for i, group in enumerate(groups)}
+        if objective == "node":
+            checkpoint = train_node_head(config, per_object, progress=False)
+        else:
+            views = {
+                name: [v for node in nodes for v in node][:MAX_VIEWS_PER_GROUP] for name, nodes in per_object.items()
+            }
+            checkpoint = train_model(config, views, progress=False)
         path = checkpoint.save(self._models_dir / str(map_id) / f"{checkpoint.model_id}.pt")
         self._set(map_id, state="embedding", progress=0.5, model_version=checkpoint.model_id)
 
@@ -150,7 +188,7 @@ class TrainingJobs:
                 self._set(map_id, progress=0.5 + 0.45 * (index + 1) / len(stored))
 
         suggested = (embedder.card.training or {}).get("suggested_threshold")
-        gamma = float(suggested) if suggested else current_gamma
+        gamma = visual_threshold or (float(suggested) if suggested else current_gamma)
         self._set(map_id, state="switching", progress=0.95)
         with self._db.begin() as db:
             reembed.switch_map_model(

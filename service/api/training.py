@@ -47,8 +47,12 @@ def start_training(body: TrainingCreate, map_info: MapDep, db: SessionDep, resou
         "input_size": body.input_size,
         "embedding_dim": body.embedding_dim,
         "seed": body.seed,
+        "val_fraction": body.val_fraction,
     }
-    return training_read(resources.training.start(map_info.id, groups, options))
+    job = resources.training.start(
+        map_info.id, groups, options, objective=body.objective, visual_threshold=body.visual_threshold
+    )
+    return training_read(job)
 
 
 @router.get("", operation_id="get_training")

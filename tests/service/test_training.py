@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import tarfile
 import uuid
 from collections.abc import Callable, Iterator
@@ -78,6 +79,30 @@ def test_training_job_switches_map_model_and_matching_continues(
         latest = queries.list_change_sets(db, map_id=map_id)[-1]
         model = maps.get_map(db, map_id=map_id).embedding_model
     assert model is not None and latest.embedding_model_id == model.id
+
+
+def test_node_level_training_job_trains_on_each_object_and_switches_to_the_given_gamma(
+    client: TestClient, rendered: list[RenderedSession], tmp_path: Path
+) -> None:
+    """``objective: node`` trains a head on the objects' view medians; the map takes the γ the request gave."""
+    name = f"node-{uuid.uuid4().hex[:6]}"
+    response = client.post(f"/maps/{name}/sessions", content=_tarball(rendered[0], tmp_path, "s0"))
+    assert response.status_code == 201, response.text
+    body = {"epochs": 1, "input_size": 64, "embedding_dim": 16, "objective": "node", "visual_threshold": 0.5}
+    assert client.post(f"/maps/{name}/training", json=body).status_code == 202
+    resources = client.app.state.resources  # type: ignore[attr-defined]
+    with resources.sessions.begin() as db:
+        map_id = maps.find_map_by_name(db, name=name).id
+    job = resources.training.wait(map_id, timeout=240)
+    assert job is not None and job.state == "done", job
+    after = client.get(f"/maps/{name}").json()
+    assert after["embedding_model"]["dim"] == 16 and after["visual_threshold"] == pytest.approx(0.5)
+    settings = client.app.state.settings  # type: ignore[attr-defined]
+    (card_path,) = (settings.state_dir / "models" / str(map_id)).glob("*.pt.json")
+    training = json.loads(card_path.read_text())["training"]
+    objects = client.get(f"/maps/{name}/objects").json()["count"]
+    assert training["objective"] == "node" and training["nodes"] <= objects
+    assert client.post(f"/maps/{name}/training", json={**body, "objective": "pairs"}).status_code == 422
 
 
 def test_training_with_fewer_than_two_groups_is_422(client: TestClient) -> None:
