@@ -102,13 +102,15 @@ def list_objects(
     as_of: datetime | None = None,
     as_of_session: uuid.UUID | None = None,
     region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+    room: str | None = None,
     limit: int | None = None,
     offset: int = 0,
 ) -> list[ObjectInfo]:
-    """Objects of a map, now or as of a time / an applied session, filtered by class, state and box region.
+    """Objects of a map, now or as of a time / an applied session, filtered by class, state, box region and room.
 
     As of a past moment, each object is where its latest history entry at or before that moment put it, and
-    objects first seen later do not exist yet.
+    objects first seen later do not exist yet. ``room`` (a room symbol or label) keeps the objects whose room
+    is that one where they were last seen (the room where-is gives).
     """
     if as_of is None and as_of_session is None:
         query: Select[Any] = select(MapObjectRow).where(MapObjectRow.map_id == map_id)
@@ -121,6 +123,8 @@ def list_objects(
         if region is not None:
             (x0, y0, z0), (x1, y1, z1) = region
             query = query.where(x.between(x0, x1), y.between(y0, y1), z.between(z0, z1))
+        if room is not None:
+            query = query.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
         query = query.offset(offset).limit(limit)
         return [_object_info(row) for row in session.scalars(query)]
     sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
@@ -144,6 +148,8 @@ def list_objects(
     if region is not None:
         (x0, y0, z0), (x1, y1, z1) = region
         past = past.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
+    if room is not None:
+        past = past.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
     past = past.offset(offset).limit(limit)
     last_seen = _last_seen_as_of(session, map_id, sequence)
     return [
@@ -160,6 +166,62 @@ def list_objects(
         )
         for row, state, px, py, pz, _ in session.execute(past)
     ]
+
+
+def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
+    """Ids of the map's objects whose room (as :func:`find_room` picks it) has ``room`` as symbol or label.
+
+    The same walk as the where-is room, for every object at once: each object's latest sighting, rooms one
+    hop away (a direct link) before rooms two hops away through a place, then the smallest symbol in
+    code-point order. One statement, however many objects the map holds. A place's rooms are found once per
+    place, not once per object on it: a place holds many objects, and walking out from each of them through
+    its place would visit all the others.
+    """
+    history, observation, objects = PositionHistory.__table__, Observation.__table__, MapObjectRow.__table__
+    edge, node = SceneEdge.__table__, SceneNode.__table__
+    room_node, place_node = node.alias("room_node"), node.alias("place_node")
+    latest = (
+        select(history.c.object_id, observation.c.session_id, observation.c.symbol)
+        .join(observation, observation.c.id == history.c.observation_id)
+        .join(objects, objects.c.id == history.c.object_id)
+        .where(objects.c.map_id == map_id)
+        .order_by(history.c.object_id, history.c.sequence.desc())
+        .ext(distinct_on(history.c.object_id))
+        .cte("latest")
+    )
+    # Edges are undirected: a neighbour may sit at either end.
+    ends = ((edge.c.source, edge.c.target), (edge.c.target, edge.c.source))
+    hop1 = union_all(
+        *(
+            select(latest.c.object_id, latest.c.session_id, there.label("symbol")).join(
+                edge, (edge.c.session_id == latest.c.session_id) & (here == latest.c.symbol)
+            )
+            for here, there in ends
+        )
+    ).cte("hop1")
+    place_rooms = union_all(
+        *(
+            select(edge.c.session_id, here.label("place"), room_node.c.symbol, room_node.c.semantic_label)
+            .join(place_node, (place_node.c.session_id == edge.c.session_id) & (place_node.c.symbol == here))
+            .join(room_node, (room_node.c.session_id == edge.c.session_id) & (room_node.c.symbol == there))
+            .where(place_node.c.layer == PLACE_LAYER, room_node.c.layer == ROOM_LAYER)
+            for here, there in ends
+        )
+    ).cte("place_rooms")
+    direct = select(hop1.c.object_id, literal(1).label("hop"), node.c.symbol, node.c.semantic_label).join(
+        node, (node.c.session_id == hop1.c.session_id) & (node.c.symbol == hop1.c.symbol) & (node.c.layer == ROOM_LAYER)
+    )
+    through_place = select(
+        hop1.c.object_id, literal(2).label("hop"), place_rooms.c.symbol, place_rooms.c.semantic_label
+    ).join(place_rooms, (place_rooms.c.session_id == hop1.c.session_id) & (place_rooms.c.place == hop1.c.symbol))
+    found = union_all(direct, through_place).subquery("found")
+    nearest = (
+        select(found.c.object_id, found.c.symbol, found.c.semantic_label)
+        .order_by(found.c.object_id, found.c.hop, found.c.symbol.collate("C"))
+        .ext(distinct_on(found.c.object_id))
+        .subquery("nearest")
+    )
+    return select(nearest.c.object_id).where((nearest.c.symbol == room) | (nearest.c.semantic_label == room))
 
 
 def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict[uuid.UUID, uuid.UUID]:

@@ -91,18 +91,12 @@ def list_objects(
         as_of=as_of,
         as_of_session=as_of_session,
         region=_region(region),
-        limit=None if room else limit,
-        offset=0 if room else offset,
+        room=room,
+        limit=limit,
+        offset=offset,
     )
-    if room is not None:
-        found = [o for o in found if _in_room(db, o.id, room)][offset : offset + limit]
     data = [object_read(o) for o in found]
     return ListRead(data=data, count=len(data))
-
-
-def _in_room(db: SessionDep, object_id: uuid.UUID, room: str) -> bool:
-    found = queries.find_room(db, object_id=object_id)
-    return found is not None and room in (found.symbol, found.semantic_label)
 
 
 @router.get("/objects/{object_id}", operation_id="where_is_object")

@@ -98,6 +98,9 @@ def test_where_history_attributes_follow_the_moved_object(
     position = next(o.position for o in rendered[1].session.objects if o.symbol == match_symbol)
     assert where["object"]["state"] == "present" and where["sessions_since_seen"] == 0
     assert where["object"]["position"] == pytest.approx(position.tolist())
+    in_room = client.get(f"/maps/{map_name}/objects", params={"room": where["room"]["symbol"]}).json()["data"]
+    assert object_id in {o["id"] for o in in_room}
+    assert client.get(f"/maps/{map_name}/objects", params={"room": "no such room"}).json()["count"] == 0
     history = client.get(f"/maps/{map_name}/objects/{object_id}/history").json()
     assert [h["sequence"] for h in history["data"]] == [1, 2]
     assert [h["observation"] for h in history["data"]] == [s1_symbol, match_symbol]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from datetime import UTC, datetime
 
 import pytest
 from sqlalchemy.orm import Session
@@ -42,11 +43,21 @@ def _room(symbol: str, label: str) -> SceneNodeRecord:
 
 
 def _room_both_ways(db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord]) -> SceneNodeRecord | None:
-    """find_room's answer, checked to be the room get_where (one joined statement) gives too."""
+    """find_room's answer, checked to be the room get_where (one joined statement) gives too, and the one room
+    whose symbol or label the object list's room filter (every object at once), now and as of now, keeps it for."""
     name = f"where-{uuid.uuid4().hex[:6]}"
     object_id = _applied_object(db, nodes, edges, map_name=name)
     room = queries.find_room(db, object_id=object_id)
     assert queries.get_where(db, map_name=name, object_id=object_id).room == room
+    map_id = maps.find_map_by_name(db, name=name).id
+    for node in nodes:
+        if node.layer != 4:
+            continue
+        expected = [object_id] if room is not None and node.symbol == room.symbol else []
+        for wanted in (node.symbol, node.semantic_label):
+            for as_of in (None, datetime.now(UTC)):
+                found = queries.list_objects(db, map_id=map_id, room=wanted, as_of=as_of)
+                assert [o.id for o in found] == expected, (wanted, as_of)
     return room
 
 
