@@ -55,6 +55,7 @@ STEPS_PER_EPOCH = 50
 # Nodes per step. Semi-hard mining finds the pairs that matter (two kinds that differ in a detail) only when
 # both are in the batch: on the replicas, steps of every node met the bar where 8 kinds x 4 nodes did not.
 NODES_PER_STEP = 128
+_MAX_VAL_LOSS_NODES = 192
 
 
 def _features(
@@ -158,7 +159,11 @@ def train_node_head(config: TrainConfig, data: IdentityNodes, *, progress: bool 
             dist, same = d[iu], val_labels[iu[0]] == val_labels[iu[1]]
             within = float(dist[same].mean()) if same.any() else None
             between = float(dist[~same].mean()) if (~same).any() else None
-            v_loss = float(loss_fn(emb.cpu(), torch.from_numpy(val_labels)))
+            # The all-triplet loss builds an n^3 index set: over a fixed sample beyond _MAX_VAL_LOSS_NODES nodes.
+            keep = np.arange(len(val_nodes))
+            if len(keep) > _MAX_VAL_LOSS_NODES:
+                keep = np.sort(np.random.default_rng(0).choice(len(keep), _MAX_VAL_LOSS_NODES, replace=False))
+            v_loss = float(loss_fn(emb.cpu()[torch.from_numpy(keep)], torch.from_numpy(val_labels[keep])))
             best = best_pair_threshold(dist, same, len(val_nodes)) if same.any() else None
             return replace(
                 stats,

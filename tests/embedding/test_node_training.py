@@ -14,6 +14,7 @@ from matcher.embedding import (
     TrainConfig,
     TrainingDataError,
     View,
+    node_training,
     pairwise_distances,
     pretrained_checkpoint,
     train_node_head,
@@ -102,3 +103,14 @@ def test_node_training_one_identity_raises(toy_nodes: dict[str, list[list[View]]
         train_node_head(TINY, {"h": toy_nodes["h"]}, progress=False)
     with pytest.raises(TrainingDataError, match="got 1 of 2"):
         train_node_head(TINY, {"h": toy_nodes["h"], "v": [[view] for view in toy_nodes["v"][0]]}, progress=False)
+
+
+def test_node_training_samples_steps_when_there_are_more_nodes_than_a_step_holds(
+    trained: Checkpoint, toy_nodes: dict[str, list[list[View]]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With fewer nodes a step than the data has, steps are weighted samples (another head than with every
+    node a step), and training still separates the kinds."""
+    monkeypatch.setattr(node_training, "NODES_PER_STEP", 3)
+    sampled = train_node_head(TINY, toy_nodes, progress=False)
+    assert not torch.equal(sampled.state_dict["head.weight"], trained.state_dict["head.weight"])
+    assert _fresh_margin(sampled) > 0
