@@ -22,7 +22,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, replace
-from datetime import UTC, datetime
 
 import numpy as np
 import torch
@@ -31,7 +30,7 @@ from tqdm import tqdm
 
 from matcher.embedding.augmentation import augment
 from matcher.embedding.backbones import build_backbone, get_backbone_spec
-from matcher.embedding.checkpoint import Checkpoint, ModelCard
+from matcher.embedding.checkpoint import Checkpoint
 from matcher.embedding.errors import TrainingDataError
 from matcher.embedding.evaluation import best_pair_threshold, pairwise_distances
 from matcher.embedding.model import EmbeddingNet
@@ -39,10 +38,12 @@ from matcher.embedding.preprocessing import View, crop_view
 from matcher.embedding.training import (
     EpochStats,
     TrainConfig,
+    log_epoch,
     selection_key,
     torch_state,
+    trained_card,
     triplet_objectives,
-    weights_origin,
+    triplet_step,
 )
 
 logger = logging.getLogger(__name__)
@@ -121,7 +122,6 @@ def train_node_head(config: TrainConfig, data: IdentityNodes, *, progress: bool 
         n_val = max(0, min(round(len(views) * config.val_fraction), len(views) - 2))
         split.append((order[n_val:], order[:n_val]))
     labels = np.array([label for label, _ in nodes])
-    spec = get_backbone_spec(config.backbone)
 
     with torch_state(config.seed, config.num_threads):
         gen = torch.Generator().manual_seed(config.seed)
@@ -207,52 +207,27 @@ def train_node_head(config: TrainConfig, data: IdentityNodes, *, progress: bool 
             triplets_seen: list[int] = []
             bar = tqdm(range(STEPS_PER_EPOCH), desc=f"epoch {epoch}/{config.epochs}", disable=not progress, leave=False)
             for _ in bar:
-                emb, batch_labels = batch()
-                triplets = miner(emb, batch_labels)
-                triplets_seen.append(len(triplets[0]))
-                if len(triplets[0]) == 0:
-                    continue  # nothing semi-hard in this batch
-                loss = loss_fn(emb, batch_labels, triplets)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                losses_seen.append(float(loss.detach()))
-                bar.set_postfix(loss=f"{losses_seen[-1]:.4f}", triplets=triplets_seen[-1])
+                mined, loss = triplet_step(*batch(), miner, loss_fn, optimizer)
+                triplets_seen.append(mined)
+                if loss is not None:
+                    losses_seen.append(loss)
+                    bar.set_postfix(loss=f"{loss:.4f}", triplets=mined)
             bar.close()
             train_loss = float(np.mean(losses_seen)) if losses_seen else 0.0
             stats = validated(
                 EpochStats(epoch, train_loss, float(np.mean(triplets_seen)), None, None, None, None, None)
             )
             history.append(stats)
-            logger.info(
-                "epoch %d/%d: train loss %.4f, val loss %s, within %s, between %s, F1 %s",
-                epoch,
-                config.epochs,
-                train_loss,
-                stats.val_loss,
-                stats.val_within,
-                stats.val_between,
-                stats.val_f1,
-            )
+            log_epoch(stats, config.epochs)
             if selection_key(stats) > selection_key(selected):
                 selected = stats
                 best_head = {k: v.detach().cpu().clone() for k, v in head.state_dict().items()}
 
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
     state.update({f"head.{k}": v for k, v in best_head.items()})
-    card = ModelCard(
-        backbone=config.backbone,
-        input_size=config.input_size,
-        embedding_dim=config.embedding_dim,
-        projection_head=True,
-        normalization=spec.normalization,
-        l2_normalize=True,
-        crop_margin=config.crop_margin,
-        weights_origin=weights_origin(config),
-        created_at=datetime.now(UTC).isoformat(timespec="seconds"),
-        seed=config.seed,
-        triplet_margin=config.margin,
-        training={
+    card = trained_card(
+        config,
+        {
             "objective": "node",
             "source": "memory",
             "identities": len(names),

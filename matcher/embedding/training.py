@@ -272,6 +272,46 @@ def weights_origin(config: TrainConfig) -> str:
     return "random"
 
 
+def triplet_step(
+    emb: torch.Tensor, labels: torch.Tensor, miner: Any, loss_fn: Any, optimizer: Any
+) -> tuple[int, float | None]:
+    """One optimiser step on a batch's semi-hard triplets: (triplets mined, loss, or None when there were none)."""
+    triplets = miner(emb, labels)
+    if len(triplets[0]) == 0:
+        return 0, None  # every triplet already satisfies the margin or is hard: nothing semi-hard to learn
+    loss = loss_fn(emb, labels, triplets)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return len(triplets[0]), float(loss.detach())
+
+
+def log_epoch(stats: EpochStats, epochs: int) -> None:
+    """One line per epoch: train loss and the validation figures."""
+    logger.info(
+        "epoch %d/%d: train loss %.4f, val loss %s, within %s, between %s, F1 %s",
+        stats.epoch, epochs, stats.train_loss, stats.val_loss, stats.val_within, stats.val_between, stats.val_f1,
+    )
+
+
+def trained_card(config: TrainConfig, training: dict[str, Any]) -> ModelCard:
+    """The model card of a model trained with ``config``; ``training`` summarises the run and its data."""
+    return ModelCard(
+        backbone=config.backbone,
+        input_size=config.input_size,
+        embedding_dim=config.embedding_dim,
+        projection_head=True,
+        normalization=get_backbone_spec(config.backbone).normalization,
+        l2_normalize=True,
+        crop_margin=config.crop_margin,
+        weights_origin=weights_origin(config),
+        created_at=datetime.now(UTC).isoformat(timespec="seconds"),
+        seed=config.seed,
+        triplet_margin=config.margin,
+        training=training,
+    )
+
+
 def train_model(
     config: TrainConfig, data: IdentityViews | Path | str, *, progress: bool = True
 ) -> Checkpoint:
@@ -347,46 +387,26 @@ def train_model(
                     flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
                 ).to(device)
                 labels = torch.from_numpy(train_y[idx]).to(device)
-                emb = model(_normalize(x, mean, std))
-                triplets = miner(emb, labels)
-                triplets_seen.append(len(triplets[0]))
-                if len(triplets[0]) == 0:
-                    continue  # every triplet already satisfies the margin or is hard: nothing semi-hard to learn
-                loss = loss_fn(emb, labels, triplets)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                losses_seen.append(float(loss.detach()))
-                bar.set_postfix(loss=f"{losses_seen[-1]:.4f}", triplets=triplets_seen[-1])
+                mined, loss = triplet_step(model(_normalize(x, mean, std)), labels, miner, loss_fn, optimizer)
+                triplets_seen.append(mined)
+                if loss is not None:
+                    losses_seen.append(loss)
+                    bar.set_postfix(loss=f"{loss:.4f}", triplets=mined)
             bar.close()
             train_loss = float(np.mean(losses_seen)) if losses_seen else 0.0
             stats = validated(
                 EpochStats(epoch, train_loss, float(np.mean(triplets_seen)), None, None, None, None, None)
             )
             history.append(stats)
-            logger.info(
-                "epoch %d/%d: train loss %.4f, val loss %s, within %s, between %s, F1 %s",
-                epoch, config.epochs, train_loss, stats.val_loss, stats.val_within, stats.val_between,
-                stats.val_f1,
-            )
+            log_epoch(stats, config.epochs)
             # Keep the best validation epoch (see selection_key); without validation, the last epoch.
             if selection_key(stats) > selection_key(selected):
                 selected = stats
                 best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
 
-    card = ModelCard(
-        backbone=config.backbone,
-        input_size=config.input_size,
-        embedding_dim=config.embedding_dim,
-        projection_head=True,
-        normalization=spec.normalization,
-        l2_normalize=True,
-        crop_margin=config.crop_margin,
-        weights_origin=weights_origin(config),
-        created_at=datetime.now(UTC).isoformat(timespec="seconds"),
-        seed=config.seed,
-        triplet_margin=config.margin,
-        training={
+    card = trained_card(
+        config,
+        {
             "source": source,
             "identities": len(usable),
             "train_views": len(train_y),
