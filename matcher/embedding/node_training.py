@@ -41,9 +41,9 @@ from matcher.embedding.training import (
     log_epoch,
     selection_key,
     torch_state,
+    train_epoch,
     trained_card,
     triplet_objectives,
-    triplet_step,
 )
 
 logger = logging.getLogger(__name__)
@@ -203,20 +203,16 @@ def train_node_head(config: TrainConfig, data: IdentityNodes, *, progress: bool 
         best_head = {k: v.detach().cpu().clone() for k, v in head.state_dict().items()}
         for epoch in range(1, config.epochs + 1):
             head.train()
-            losses_seen: list[float] = []
-            triplets_seen: list[int] = []
-            bar = tqdm(range(STEPS_PER_EPOCH), desc=f"epoch {epoch}/{config.epochs}", disable=not progress, leave=False)
-            for _ in bar:
-                mined, loss = triplet_step(*batch(), miner, loss_fn, optimizer)
-                triplets_seen.append(mined)
-                if loss is not None:
-                    losses_seen.append(loss)
-                    bar.set_postfix(loss=f"{loss:.4f}", triplets=mined)
-            bar.close()
-            train_loss = float(np.mean(losses_seen)) if losses_seen else 0.0
-            stats = validated(
-                EpochStats(epoch, train_loss, float(np.mean(triplets_seen)), None, None, None, None, None)
+            train_loss, mean_triplets = train_epoch(
+                (batch() for _ in range(STEPS_PER_EPOCH)),
+                STEPS_PER_EPOCH,
+                miner,
+                loss_fn,
+                optimizer,
+                desc=f"epoch {epoch}/{config.epochs}",
+                progress=progress,
             )
+            stats = validated(EpochStats(epoch, train_loss, mean_triplets, None, None, None, None, None))
             history.append(stats)
             log_epoch(stats, config.epochs)
             if selection_key(stats) > selection_key(selected):

@@ -286,6 +286,34 @@ def triplet_step(
     return len(triplets[0]), float(loss.detach())
 
 
+def train_epoch(
+    batches: Iterator[tuple[torch.Tensor, torch.Tensor]],
+    steps: int,
+    miner: Any,
+    loss_fn: Any,
+    optimizer: Any,
+    *,
+    desc: str,
+    progress: bool,
+) -> tuple[float, float]:
+    """One epoch of :func:`triplet_step` over ``steps`` (embeddings, labels) batches, with a progress bar.
+
+    Returns the mean loss over the steps that had triplets (0 if none had) and the mean triplets mined.
+    """
+    losses_seen: list[float] = []
+    triplets_seen: list[int] = []
+    bar = tqdm(batches, total=steps, desc=desc, disable=not progress, leave=False)
+    for emb, labels in bar:
+        mined, loss = triplet_step(emb, labels, miner, loss_fn, optimizer)
+        triplets_seen.append(mined)
+        if loss is not None:
+            losses_seen.append(loss)
+            bar.set_postfix(loss=f"{loss:.4f}", triplets=mined)
+    bar.close()
+    train_loss = float(np.mean(losses_seen)) if losses_seen else 0.0
+    return train_loss, float(np.mean(triplets_seen)) if triplets_seen else 0.0
+
+
 def log_epoch(stats: EpochStats, epochs: int) -> None:
     """One line per epoch: train loss and the validation figures."""
     logger.info(
@@ -370,6 +398,15 @@ def train_model(
             )
             return EpochStats(stats.epoch, stats.train_loss, stats.mean_triplets, v_loss, within, between, f1, thr)
 
+        def view_batches(batches: list[NDArray[np.int64]]) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+            for idx in batches:
+                # Augmented on the CPU with the seeded generator, whatever the device: same crops everywhere.
+                x = augment(
+                    _to_input(train_x[torch.from_numpy(idx)]), gen,
+                    flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
+                ).to(device)
+                yield model(_normalize(x, mean, std)), torch.from_numpy(train_y[idx]).to(device)
+
         # Epoch 0 is the untrained model: the baseline the run must beat, and kept if training only hurts.
         selected = validated(EpochStats(0, 0.0, 0.0, None, None, None, None, None))
         history: list[EpochStats] = [selected]
@@ -377,26 +414,11 @@ def train_model(
         for epoch in range(1, config.epochs + 1):
             _set_train_mode(model, config)
             batches = _batches(train_y, config, rng)
-            losses_seen: list[float] = []
-            triplets_seen: list[int] = []
-            bar = tqdm(batches, desc=f"epoch {epoch}/{config.epochs}", disable=not progress, leave=False)
-            for idx in bar:
-                # Augmented on the CPU with the seeded generator, whatever the device: same crops everywhere.
-                x = augment(
-                    _to_input(train_x[torch.from_numpy(idx)]), gen,
-                    flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
-                ).to(device)
-                labels = torch.from_numpy(train_y[idx]).to(device)
-                mined, loss = triplet_step(model(_normalize(x, mean, std)), labels, miner, loss_fn, optimizer)
-                triplets_seen.append(mined)
-                if loss is not None:
-                    losses_seen.append(loss)
-                    bar.set_postfix(loss=f"{loss:.4f}", triplets=mined)
-            bar.close()
-            train_loss = float(np.mean(losses_seen)) if losses_seen else 0.0
-            stats = validated(
-                EpochStats(epoch, train_loss, float(np.mean(triplets_seen)), None, None, None, None, None)
+            train_loss, mean_triplets = train_epoch(
+                view_batches(batches), len(batches), miner, loss_fn, optimizer,
+                desc=f"epoch {epoch}/{config.epochs}", progress=progress,
             )
+            stats = validated(EpochStats(epoch, train_loss, mean_triplets, None, None, None, None, None))
             history.append(stats)
             log_epoch(stats, config.epochs)
             # Keep the best validation epoch (see selection_key); without validation, the last epoch.
