@@ -49,6 +49,16 @@ class TrainingJob:
     options: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """What a job's thread is to do: train on ``groups`` with ``config`` and ``objective``, then switch γ."""
+
+    groups: list[list[uuid.UUID]]
+    config: Any  # matcher.embedding.TrainConfig: this module imports torch code only once a job runs
+    objective: Objective
+    visual_threshold: float | None
+
+
 class TrainingJobs:
     """At most one training job per map, each in its own thread."""
 
@@ -106,7 +116,7 @@ class TrainingJobs:
             self._jobs[map_id] = job
             thread = threading.Thread(
                 target=self._run,
-                args=(map_id, usable, config, objective, visual_threshold),
+                args=(map_id, _Plan(usable, config, objective, visual_threshold)),
                 name=f"training-{map_id}",
                 daemon=True,
             )
@@ -129,40 +139,26 @@ class TrainingJobs:
                 views.append((decode_image(image), view_mask(box, packed, width, height)))
         return views[:MAX_VIEWS_PER_GROUP]
 
-    def _run(
-        self,
-        map_id: uuid.UUID,
-        groups: list[list[uuid.UUID]],
-        config: Any,
-        objective: Objective,
-        visual_threshold: float | None,
-    ) -> None:
+    def _run(self, map_id: uuid.UUID, plan: _Plan) -> None:
         try:
-            self._train_and_switch(map_id, groups, config, objective, visual_threshold)
+            self._train_and_switch(map_id, plan)
         except Exception as exc:  # a failed job must say why and leave the map as it was
             logger.exception("training job of map %s failed", map_id)
             self._set(map_id, state="failed", error=f"{type(exc).__name__}: {exc}", finished_at=datetime.now(UTC))
 
-    def _train_and_switch(
-        self,
-        map_id: uuid.UUID,
-        groups: list[list[uuid.UUID]],
-        config: Any,
-        objective: Objective,
-        visual_threshold: float | None,
-    ) -> None:
+    def _train_and_switch(self, map_id: uuid.UUID, plan: _Plan) -> None:
         from matcher.embedding import train_model, train_node_head
 
         with self._db.begin() as db:
             # Node-level training needs each object's views apart (a node each); view-level only the group's.
-            per_object = {f"group-{i}": [self._views_of(db, [o]) for o in group] for i, group in enumerate(groups)}
-        if objective == "node":
-            checkpoint = train_node_head(config, per_object, progress=False)
+            per_object = {f"group-{i}": [self._views_of(db, [o]) for o in group] for i, group in enumerate(plan.groups)}
+        if plan.objective == "node":
+            checkpoint = train_node_head(plan.config, per_object, progress=False)
         else:
             views = {
                 name: [v for node in nodes for v in node][:MAX_VIEWS_PER_GROUP] for name, nodes in per_object.items()
             }
-            checkpoint = train_model(config, views, progress=False)
+            checkpoint = train_model(plan.config, views, progress=False)
         path = checkpoint.save(self._models_dir / str(map_id) / f"{checkpoint.model_id}.pt")
         self._set(map_id, state="embedding", progress=0.5, model_version=checkpoint.model_id)
 
@@ -188,7 +184,7 @@ class TrainingJobs:
                 self._set(map_id, progress=0.5 + 0.45 * (index + 1) / len(stored))
 
         suggested = (embedder.card.training or {}).get("suggested_threshold")
-        gamma = visual_threshold or (float(suggested) if suggested else current_gamma)
+        gamma = plan.visual_threshold or (float(suggested) if suggested else current_gamma)
         self._set(map_id, state="switching", progress=0.95)
         with self._db.begin() as db:
             reembed.switch_map_model(
