@@ -39,7 +39,9 @@ from matcher.embedding.training import (
     EpochStats,
     TrainConfig,
     log_epoch,
+    normalize_input,
     selection_key,
+    to_input,
     torch_state,
     train_epoch,
     trained_card,
@@ -78,7 +80,7 @@ def _features(
         for start in range(0, len(views), 32):
             chunk = views[start : start + 32]
             crops = np.stack([crop_view(rgb, mask, config.input_size, config.crop_margin) for rgb, mask in chunk])
-            x = torch.from_numpy(crops).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+            x = to_input(torch.from_numpy(crops))
             for copy in range(copies):
                 shown = (
                     x
@@ -87,7 +89,7 @@ def _features(
                         x, gen, flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees
                     )
                 )
-                out[start : start + len(chunk), copy] = model.backbone((shown - mean) / std)
+                out[start : start + len(chunk), copy] = model.backbone(normalize_input(shown, mean, std))
                 bar.update(len(chunk))
     return out
 

@@ -182,11 +182,13 @@ def _batches(labels: NDArray[np.int64], config: TrainConfig, rng: np.random.Gene
     return out
 
 
-def _to_input(crops: torch.Tensor) -> torch.Tensor:
+def to_input(crops: torch.Tensor) -> torch.Tensor:
+    """uint8 crops (n, s, s, 3) as float pixels (n, 3, s, s) in [0, 1], what augmentation works on."""
     return crops.permute(0, 3, 1, 2).to(torch.float32) / 255.0
 
 
-def _normalize(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+def normalize_input(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Pixels in [0, 1] normalised with the backbone's per-channel ``mean`` and ``std`` (1, 3, 1, 1)."""
     return (x - mean) / std
 
 
@@ -205,7 +207,7 @@ def _embed_eval(model: EmbeddingNet, crops: torch.Tensor, mean: torch.Tensor, st
     out = []
     with torch.inference_mode():
         for start in range(0, len(crops), 32):
-            x = _normalize(_to_input(crops[start : start + 32]).to(mean.device), mean, std)
+            x = normalize_input(to_input(crops[start : start + 32]).to(mean.device), mean, std)
             out.append(nn.functional.normalize(model(x), dim=1).cpu())
     return torch.cat(out) if out else torch.empty(0, model.embedding_dim)
 
@@ -402,10 +404,10 @@ def train_model(
             for idx in batches:
                 # Augmented on the CPU with the seeded generator, whatever the device: same crops everywhere.
                 x = augment(
-                    _to_input(train_x[torch.from_numpy(idx)]), gen,
+                    to_input(train_x[torch.from_numpy(idx)]), gen,
                     flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
                 ).to(device)
-                yield model(_normalize(x, mean, std)), torch.from_numpy(train_y[idx]).to(device)
+                yield model(normalize_input(x, mean, std)), torch.from_numpy(train_y[idx]).to(device)
 
         # Epoch 0 is the untrained model: the baseline the run must beat, and kept if training only hurts.
         selected = validated(EpochStats(0, 0.0, 0.0, None, None, None, None, None))
