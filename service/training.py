@@ -131,13 +131,18 @@ class TrainingJobs:
             thread.join(timeout)
         return self.status(map_id)
 
-    def _views_of(self, db: Session, object_ids: Sequence[uuid.UUID]) -> list[tuple[np.ndarray, np.ndarray]]:
-        views = []
+    def _views_of(
+        self, db: Session, object_ids: Sequence[uuid.UUID], limit: int = MAX_VIEWS_PER_GROUP
+    ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The first ``limit`` stored views of the objects, in their order, decoding no more than it keeps."""
+        views: list[tuple[np.ndarray, np.ndarray]] = []
         for object_id in object_ids:
-            for view_id in queries.list_object_views(db, object_id=object_id, limit=MAX_VIEWS_PER_GROUP):
+            for view_id in queries.list_object_views(db, object_id=object_id, limit=limit - len(views)):
                 image, width, height, box, packed = queries.get_view_pixels(db, view_id=view_id)
                 views.append((decode_image(image), view_mask(box, packed, width, height)))
-        return views[:MAX_VIEWS_PER_GROUP]
+            if len(views) == limit:
+                break
+        return views
 
     def _run(self, map_id: uuid.UUID, plan: _Plan) -> None:
         try:
@@ -149,15 +154,16 @@ class TrainingJobs:
     def _train_and_switch(self, map_id: uuid.UUID, plan: _Plan) -> None:
         from matcher.embedding import train_model, train_node_head
 
+        names = [f"group-{i}" for i in range(len(plan.groups))]
         with self._db.begin() as db:
             # Node-level training needs each object's views apart (a node each); view-level only the group's.
-            per_object = {f"group-{i}": [self._views_of(db, [o]) for o in group] for i, group in enumerate(plan.groups)}
+            if plan.objective == "node":
+                nodes = {name: [self._views_of(db, [o]) for o in g] for name, g in zip(names, plan.groups, strict=True)}
+            else:
+                views = {name: self._views_of(db, g) for name, g in zip(names, plan.groups, strict=True)}
         if plan.objective == "node":
-            checkpoint = train_node_head(plan.config, per_object, progress=False)
+            checkpoint = train_node_head(plan.config, nodes, progress=False)
         else:
-            views = {
-                name: [v for node in nodes for v in node][:MAX_VIEWS_PER_GROUP] for name, nodes in per_object.items()
-            }
             checkpoint = train_model(plan.config, views, progress=False)
         path = checkpoint.save(self._models_dir / str(map_id) / f"{checkpoint.model_id}.pt")
         self._set(map_id, state="embedding", progress=0.5, model_version=checkpoint.model_id)

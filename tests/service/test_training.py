@@ -37,6 +37,18 @@ def _tarball(session: RenderedSession, tmp: Path, external_id: str) -> bytes:
     return buffer.getvalue()
 
 
+def _train(client: TestClient, name: str, body: dict[str, object]) -> uuid.UUID:
+    """Start the map's training job with ``body``, wait for it and check it is done; returns the map's id."""
+    started = client.post(f"/maps/{name}/training", json=body)
+    assert started.status_code == 202, started.text
+    resources = client.app.state.resources  # type: ignore[attr-defined]
+    with resources.sessions.begin() as db:
+        map_id = maps.find_map_by_name(db, name=name).id
+    job = resources.training.wait(map_id, timeout=240)
+    assert job is not None and job.state == "done", job
+    return map_id
+
+
 @pytest.fixture
 def client(app_settings: Callable[..., Settings]) -> Iterator[TestClient]:
     """The app with auth off."""
@@ -55,13 +67,8 @@ def test_training_job_switches_map_model_and_matching_continues(
     before = client.get(f"/maps/{name}").json()["embedding_model"]
     assert client.get(f"/maps/{name}/training").status_code == 404
 
-    started = client.post(f"/maps/{name}/training", json={"epochs": 1, "input_size": 64, "embedding_dim": 16})
-    assert started.status_code == 202, started.text
+    map_id = _train(client, name, {"epochs": 1, "input_size": 64, "embedding_dim": 16})
     resources = client.app.state.resources  # type: ignore[attr-defined]
-    with resources.sessions.begin() as db:
-        map_id = maps.find_map_by_name(db, name=name).id
-    job = resources.training.wait(map_id, timeout=240)
-    assert job is not None and job.state == "done", job
     status = client.get(f"/maps/{name}/training").json()
     assert status["state"] == "done" and status["progress"] == 1.0
 
@@ -89,12 +96,7 @@ def test_node_level_training_job_trains_on_each_object_and_switches_to_the_given
     response = client.post(f"/maps/{name}/sessions", content=_tarball(rendered[0], tmp_path, "s0"))
     assert response.status_code == 201, response.text
     body = {"epochs": 1, "input_size": 64, "embedding_dim": 16, "objective": "node", "visual_threshold": 0.5}
-    assert client.post(f"/maps/{name}/training", json=body).status_code == 202
-    resources = client.app.state.resources  # type: ignore[attr-defined]
-    with resources.sessions.begin() as db:
-        map_id = maps.find_map_by_name(db, name=name).id
-    job = resources.training.wait(map_id, timeout=240)
-    assert job is not None and job.state == "done", job
+    map_id = _train(client, name, body)
     after = client.get(f"/maps/{name}").json()
     assert after["embedding_model"]["dim"] == 16 and after["visual_threshold"] == pytest.approx(0.5)
     settings = client.app.state.settings  # type: ignore[attr-defined]
