@@ -3,7 +3,7 @@
 A session is what one robot saw in one pass through one map: RGB frames with camera poses, the object layer
 of its scene graph (each object with its masks on those frames), the places / rooms / buildings layers with
 their edges, and optionally the region of the map it covered. The dump reader/writer (``clients.dump``), the
-Spark-DSG importer (``clients.spark_dsg``), the simulator (``clients.sim``) and later the robot publisher
+Spark-DSG importer (``clients.spark_dsg``), the simulator (``lab.sim``) and later the robot publisher
 and the service's ingestion all speak this model.
 
 Everything is a frozen dataclass over NumPy arrays. Construction validates shapes, dtypes, finiteness and

@@ -106,19 +106,19 @@ def _keys(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from clients.sim import cli as sim_cli
+    from lab.sim import cli as sim_cli
 
     return sim_cli.run(args)
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from service import evaluation
+    from lab import evaluation
 
     return evaluation.run(args)
 
 
 def _train(args: argparse.Namespace) -> int:
-    from service import evaluation
+    from lab import evaluation
 
     return evaluation.run_train(args)
 
@@ -157,13 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
     revoke.add_argument("prefix")
     keys.set_defaults(handler=_keys)
 
-    from clients.sim import cli as sim_cli
+    from lab.sim import cli as sim_cli
 
     simulate = commands.add_parser("simulate", help="render a simulated scene (the paper's four replicas or generated)")
     sim_cli.add_arguments(simulate)
     simulate.set_defaults(handler=_simulate)
 
-    from service import evaluation
+    from lab import evaluation
 
     evaluate = commands.add_parser("evaluate", help="paper metrics and γ sweep on a simulated scene (no database)")
     evaluation.add_arguments(evaluate)

@@ -21,9 +21,9 @@ import pytest
 from clients.dump import write_dump
 from clients.planner import HttpPlanner
 from clients.publisher import PublishResult, publish_sessions
-from clients.sim.robot import RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import scene_from_name
 from clients.wire import zenoh_config
+from lab.sim.robot import RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import scene_from_name
 from tests.reliability.service_process import ServiceProcess, free_port
 
 SCENE = "flat"

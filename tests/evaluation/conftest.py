@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from clients.sim.robot import RobotSettings
-from clients.sim.scenes import scene_from_name
-from service.evaluation import DEFAULT_SWEEP_MAX, DEFAULT_SWEEP_STEP, SceneEvaluation, evaluate_scene, sweep_grid
+from lab.evaluation import DEFAULT_SWEEP_MAX, DEFAULT_SWEEP_STEP, SceneEvaluation, evaluate_scene, sweep_grid
+from lab.sim.robot import RobotSettings
+from lab.sim.scenes import scene_from_name
 from service.settings import Settings
 
 TINY_SCENE = "generated:objects=7,size=6x5,seed=5"

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from lab.evaluation import SceneEvaluation, add_arguments, robot_settings, sweep_grid
 from matcher import SWEEP_THRESHOLDS
 from service.cli import main
-from service.evaluation import SceneEvaluation, add_arguments, robot_settings, sweep_grid
 from tests.evaluation.conftest import TINY_SCENE, TINY_STOP_SPACING
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

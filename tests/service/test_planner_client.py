@@ -14,10 +14,10 @@ from fastapi.testclient import TestClient
 from clients.dump import write_dump
 from clients.planner import HttpPlanner, PlannerError
 from clients.schemas import ChangeSetRead
-from clients.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import scene_from_name
 from graph_store import keys
 from graph_store.models import Role
+from lab.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import scene_from_name
 from service.app import create_app
 from service.settings import Settings
 

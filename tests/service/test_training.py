@@ -14,9 +14,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from clients.dump import write_dump
-from clients.sim.robot import RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import scene_from_name
 from graph_store import maps, queries
+from lab.sim.robot import RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import scene_from_name
 from service.app import create_app
 from service.settings import AuthSettings, Settings
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from clients.sim.robot import RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import SceneSpec, scene_from_name
+from lab.sim.robot import RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import SceneSpec, scene_from_name
 
 TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
 

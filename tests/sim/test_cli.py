@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from clients.dump import read_dump
-from clients.sim import cli
+from lab.sim import cli
 from tests.sim.conftest import TINY_SCENE
 
 

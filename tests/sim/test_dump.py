@@ -10,7 +10,7 @@ import pytest
 from clients.dump import GRAPH_FILE, INSTANCE_VIEWS_FILE, MAP_VIEWS_FILE, read_dump, write_dump
 from clients.errors import InvalidSessionError, UnsafePathError
 from clients.session import session_differences
-from clients.sim.robot import RenderedSession
+from lab.sim.robot import RenderedSession
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from clients.session import session_differences
-from clients.sim.library import object_type
-from clients.sim.robot import RenderedSession, RobotSettings, _World, project, render_session
-from clients.sim.scenes import SceneSpec
+from lab.sim.library import object_type
+from lab.sim.robot import RenderedSession, RobotSettings, _World, project, render_session
+from lab.sim.scenes import SceneSpec
 from matcher import CoveredRegion
 
 

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from clients.errors import SceneSpecError
-from clients.sim.ground_truth import GroundTruth, from_placements, reference_yaml, type_counts
-from clients.sim.scenes import REPLICAS, SceneSpec, parse_generator_spec, replica, scene_from_name
+from lab.sim.ground_truth import GroundTruth, from_placements, reference_yaml, type_counts
+from lab.sim.scenes import REPLICAS, SceneSpec, parse_generator_spec, replica, scene_from_name
 
 REFERENCE_GT = Path(__file__).resolve().parents[3] / "shared" / "data" / "react_gt"
 
@@ -150,7 +150,7 @@ def test_parse_generator_spec_flags_override() -> None:
 @pytest.mark.parametrize("name", REPLICAS)
 def test_replica_rendered_ground_truth_matches_table_one(name: str) -> None:
     """Rendered replicas see every object, so their ground truth keeps Table I's counts."""
-    from clients.sim.robot import render_session
+    from lab.sim.robot import render_session
 
     spec = replica(name)
     rendered = [render_session(spec, i) for i in (0, 1)]

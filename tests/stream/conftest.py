@@ -22,10 +22,10 @@ from sqlalchemy import Engine
 from clients import wire
 from clients.publisher import matching
 from clients.session import SessionData
-from clients.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import scene_from_name
 from clients.wire import SessionParameters, zenoh_config
 from graph_store import database
+from lab.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import scene_from_name
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

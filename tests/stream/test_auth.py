@@ -13,9 +13,9 @@ from sqlalchemy.orm import Session, sessionmaker
 from clients import wire
 from clients.planner import PlannerError, ZenohPlanner
 from clients.publisher import RobotPublisher
-from clients.sim.robot import RenderedSession
 from graph_store import database, keys, maps, sessions
 from graph_store.models import Role
+from lab.sim.robot import RenderedSession
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

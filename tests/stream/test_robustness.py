@@ -13,9 +13,9 @@ from sqlalchemy import Engine
 from clients import wire
 from clients.planner import PlannerError, ZenohPlanner
 from clients.publisher import PublishError, RobotPublisher
-from clients.sim import cli
-from clients.sim.robot import RenderedSession
 from graph_store import database
+from lab.sim import cli
+from lab.sim.robot import RenderedSession
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

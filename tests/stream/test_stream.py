@@ -19,10 +19,10 @@ from fastapi.testclient import TestClient
 
 from clients.planner import PlannerError, ZenohPlanner
 from clients.publisher import PublishResult, RobotPublisher
-from clients.sim.robot import RenderedSession
 from clients.wire import ChangeSetReply, ErrorCode, Keys, MapEvents, decode, zenoh_config
 from graph_store import keys
 from graph_store.models import Role
+from lab.sim.robot import RenderedSession
 from service.app import create_app
 from service.ingest import IngestOutcome
 from service.settings import DatabaseSettings, Settings, ZenohSettings

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from clients import wire
-from clients.sim.robot import RenderedSession
+from lab.sim.robot import RenderedSession
 from service.convert import graph_records, observation_records
 from service.stream import snapshot_records
 

@@ -18,8 +18,8 @@ import pytest
 import uvicorn
 
 from clients.dump import write_dump
-from clients.sim.robot import RenderedSession, RobotSettings, render_session
-from clients.sim.scenes import scene_from_name
+from lab.sim.robot import RenderedSession, RobotSettings, render_session
+from lab.sim.scenes import scene_from_name
 from service.app import create_app
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from clients.errors import SceneSpecError
-from clients.sim.library import object_type
+from lab.sim.library import object_type
 
 logger = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """``react-sg simulate SCENE --sessions N --out DIR [--seed S] [--contact-sheet PATH] [--stream ...]``.
 
 The service's CLI wires this in as a subcommand (``add_arguments`` then ``run``); ``python -m
-clients.sim.cli`` runs it alone. Progress goes through logging; the one-line summary is printed.
+lab.sim.cli`` runs it alone. Progress goes through logging; the one-line summary is printed.
 ``--stream`` then sends every session to a running service over zenoh, as a live robot would
 (``clients.publisher``), and prints each final change set's counts.
 """
@@ -19,10 +19,10 @@ from pathlib import Path
 
 from clients.errors import ClientError
 from clients.session import SessionData
-from clients.sim.contact_sheet import make_contact_sheet
-from clients.sim.output import DEFAULT_OUT, simulate_scene
-from clients.sim.robot import CameraSettings, RobotSettings
-from clients.sim.scenes import REPLICAS, scene_from_name
+from lab.sim.contact_sheet import make_contact_sheet
+from lab.sim.output import DEFAULT_OUT, simulate_scene
+from lab.sim.robot import CameraSettings, RobotSettings
+from lab.sim.scenes import REPLICAS, scene_from_name
 
 logger = logging.getLogger(__name__)
 

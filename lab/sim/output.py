@@ -4,7 +4,7 @@
 
     OUT/SCENE/
       session_1/ ... session_N/      dumps (see clients.dump)
-      ground_truth.json              instance identities per session (clients.sim.ground_truth)
+      ground_truth.json              instance identities per session (lab.sim.ground_truth)
       gt_SCENE.yml                   sessions 1 → 2 in the reference format; gt_SCENE_i_j.yml for later pairs
       cache_key.json                 what was rendered; a matching key skips rendering next time
 
@@ -24,9 +24,9 @@ import yaml
 
 from clients.dump import read_dump, write_dump
 from clients.session import SessionData
-from clients.sim.ground_truth import GroundTruth, from_placements, reference_yaml
-from clients.sim.robot import RobotSettings, render_session
-from clients.sim.scenes import SceneSpec
+from lab.sim.ground_truth import GroundTruth, from_placements, reference_yaml
+from lab.sim.robot import RobotSettings, render_session
+from lab.sim.scenes import SceneSpec
 
 logger = logging.getLogger(__name__)
 

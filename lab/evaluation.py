@@ -2,7 +2,7 @@
 
 ``evaluate`` runs what the service does to a map's first two sessions, in memory:
 
-1. simulate the scene (cached under ``--sim-out``, see :mod:`clients.sim.output`);
+1. simulate the scene (cached under ``--sim-out``, see :mod:`lab.sim.output`);
 2. embed every node of every session with the embedding model, node embedding = median of its views, as
    :mod:`service.views` does; node embeddings are cached under ``OUT/embeddings`` keyed by the model id
    (weights, input size, dimension) and the scene's render key, so a re-run skips the network entirely;
@@ -42,10 +42,10 @@ from tqdm import tqdm
 
 from clients.errors import ClientError
 from clients.session import SessionData, decode_symbol
-from clients.sim.output import DEFAULT_OUT as DEFAULT_SIM_OUT
-from clients.sim.output import SimulatedScene, cache_key, simulate_scene
-from clients.sim.robot import RobotSettings
-from clients.sim.scenes import REPLICAS, SceneSpec, scene_from_name
+from lab.sim.output import DEFAULT_OUT as DEFAULT_SIM_OUT
+from lab.sim.output import SimulatedScene, cache_key, simulate_scene
+from lab.sim.robot import RobotSettings
+from lab.sim.scenes import REPLICAS, SceneSpec, scene_from_name
 from matcher import (
     BoundingBox,
     ChangeSet,

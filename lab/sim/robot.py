@@ -40,8 +40,8 @@ from clients.session import (
     SessionData,
     View,
 )
-from clients.sim.library import ObjectType, object_type, texture_file
-from clients.sim.scenes import Placement, Room, SceneSpec
+from lab.sim.library import ObjectType, object_type, texture_file
+from lab.sim.scenes import Placement, Room, SceneSpec
 
 logger = logging.getLogger(__name__)
 
