@@ -7,6 +7,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
+from fastapi_offline import FastAPIOffline
 
 from service import __version__, boundary, metrics, problems, stream, viewer
 from service.api import evaluations, health, labels, maps, objects, sessions, training
@@ -42,7 +43,9 @@ def create_app(settings: Settings) -> FastAPI:
         finally:
             await app.state.resources.aclose()
 
-    app = FastAPI(
+    # /docs and /redoc with Swagger UI and ReDoc served by the service itself: a robot network often has no
+    # internet, and FastAPI's default pages load their scripts from a CDN.
+    app = FastAPIOffline(
         title="REACT scene-graph service",
         version=__version__,
         summary="Persistent 3D scene graphs that stay true as objects move.",
