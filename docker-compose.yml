@@ -1,12 +1,15 @@
 # Multi-machine deployment sketch (DESIGN.md §10): a pgvector-enabled Postgres, a zenoh router, the service.
 # Several service replicas may point at the same database: matching of one map is serialised by a row lock.
-# Not runnable on the development machines (no Docker engine there); `docker compose config` validates it.
+# Not runnable on the development machines (no Docker engine there), so it is untested here.
+# Set REACT_DB_PASSWORD (in the environment or a .env file beside this file): compose refuses to start without it.
+# The admin token: docker compose exec service cat /app/var/admin.token
 services:
   db:
     image: pgvector/pgvector:pg17
+    restart: unless-stopped
     environment:
       POSTGRES_USER: react
-      POSTGRES_PASSWORD: ${REACT_DB_PASSWORD:-change-me}
+      POSTGRES_PASSWORD: ${REACT_DB_PASSWORD:?set REACT_DB_PASSWORD}
       POSTGRES_DB: react_sg
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -18,19 +21,27 @@ services:
 
   zenoh:
     image: eclipse/zenoh:1.10.2   # keep in step with eclipse-zenoh in requirements.lock
-    command: ["--listen", "tcp/0.0.0.0:7447"]
+    restart: unless-stopped
+    # The REST plugin on the router's own loopback is only for the health check: it answers once zenohd runs.
+    command: ["--listen", "tcp/0.0.0.0:7447", "--rest-http-port", "127.0.0.1:8000"]
     ports:
       - "7447:7447"
+    healthcheck:
+      test: ["CMD-SHELL", "wget -q -O /dev/null http://127.0.0.1:8000/@/local/router || exit 1"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
 
   service:
     build: .
+    restart: unless-stopped
     depends_on:
       db:
         condition: service_healthy
       zenoh:
-        condition: service_started
+        condition: service_healthy
     environment:
-      REACT_DATABASE__URL: postgresql://react:${REACT_DB_PASSWORD:-change-me}@db:5432/react_sg
+      REACT_DATABASE__URL: postgresql://react:${REACT_DB_PASSWORD:?set REACT_DB_PASSWORD}@db:5432/react_sg
       REACT_STATE_DIR: /app/var
       REACT_ZENOH__MODE: client
       REACT_ZENOH__LISTEN: "[]"
