@@ -23,7 +23,7 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -359,6 +359,9 @@ class SessionData:
         return sum(len(obj.views) for obj in self.objects)
 
 
+NodeT = TypeVar("NodeT", "ObjectNode", "SceneNode")
+
+
 def _differ_arrays(a: NDArray[Any] | None, b: NDArray[Any] | None) -> bool:
     if a is None or b is None:
         return a is not b
@@ -376,8 +379,20 @@ def _node_differences(where: str, a: ObjectNode | SceneNode, b: ObjectNode | Sce
     return out
 
 
+def _by_symbol(nodes: Sequence[NodeT]) -> list[NodeT]:
+    return sorted(nodes, key=lambda node: node.symbol)
+
+
+def _edge_multiset(edges: Sequence[Edge]) -> list[tuple[tuple[str, str], float]]:
+    return sorted((tuple(sorted((e.source, e.target))), e.weight) for e in edges)  # type: ignore[misc]
+
+
 def session_differences(a: SessionData, b: SessionData) -> list[str]:
-    """Everything that differs between two sessions, compared by value (arrays exactly); empty when equal."""
+    """Everything that differs between two sessions, compared by value (arrays exactly); empty when equal.
+
+    Nodes are compared by symbol and edges as undirected ends with a weight, in any order: a graph's nodes and
+    edges are sets, and graph libraries (spark-dsg) store them in an order of their own.
+    """
     out: list[str] = []
     for name in ("map_name", "robot", "session_id", "started_at"):
         if getattr(a, name) != getattr(b, name):
@@ -392,10 +407,10 @@ def session_differences(a: SessionData, b: SessionData) -> list[str]:
                 out.append(f"frame {fa.id}: world_T_camera differs")
             if fa.intrinsics != fb.intrinsics or fa.stamp != fb.stamp:
                 out.append(f"frame {fa.id}: intrinsics or stamp differ")
-    if [o.symbol for o in a.objects] != [o.symbol for o in b.objects]:
+    if sorted(o.symbol for o in a.objects) != sorted(o.symbol for o in b.objects):
         out.append("object symbols differ")
     else:
-        for oa, ob in zip(a.objects, b.objects, strict=True):
+        for oa, ob in zip(_by_symbol(a.objects), _by_symbol(b.objects), strict=True):
             out += _node_differences(f"object {oa.symbol}", oa, ob)
             box_a = None if oa.bbox is None else (oa.bbox.min, oa.bbox.max)
             box_b = None if ob.bbox is None else (ob.bbox.min, ob.bbox.max)
@@ -410,12 +425,12 @@ def session_differences(a: SessionData, b: SessionData) -> list[str]:
     for layer in ("places", "rooms", "buildings"):
         nodes_a: Sequence[SceneNode] = getattr(a, layer)
         nodes_b: Sequence[SceneNode] = getattr(b, layer)
-        if [n.symbol for n in nodes_a] != [n.symbol for n in nodes_b]:
+        if sorted(n.symbol for n in nodes_a) != sorted(n.symbol for n in nodes_b):
             out.append(f"{layer} symbols differ")
         else:
-            for na, nb in zip(nodes_a, nodes_b, strict=True):
+            for na, nb in zip(_by_symbol(nodes_a), _by_symbol(nodes_b), strict=True):
                 out += _node_differences(f"{layer[:-1]} {na.symbol}", na, nb)
-    if a.edges != b.edges:
+    if _edge_multiset(a.edges) != _edge_multiset(b.edges):
         out.append("edges differ")
     region_a = None if a.covered_region is None else a.covered_region.polygon
     region_b = None if b.covered_region is None else b.covered_region.polygon

@@ -45,7 +45,7 @@ def test_dump_layout_relative_paths(dump_dir: Path) -> None:
         files += [m["file"] for m in entry["masks"]]
     assert all(not f.startswith("/") and (dump_dir / f).is_file() for f in files)
     graph = json.loads((dump_dir / GRAPH_FILE).read_text())
-    assert {"nodes", "edges", "layer_ids", "directed"} <= graph.keys()
+    assert {"SPARK_DSG_header", "nodes", "edges", "layer_keys", "directed"} <= graph.keys()  # written by spark-dsg
 
 
 @pytest.mark.parametrize("bad", ["../outside.png", "/etc/passwd", "map_views/../../x.png"])

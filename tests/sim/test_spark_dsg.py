@@ -8,13 +8,16 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from clients.errors import InvalidSessionError
 from clients.session import decode_symbol, encode_symbol, session_differences
 from clients.spark_dsg import read_spark_dsg, session_from_spark_dsg, session_to_spark_dsg
 
-APARTMENT = Path(__file__).resolve().parents[3] / "shared" / "data" / "spark_dsg" / "apartment_dsg.json"
+# ../shared beside the checkout (a worktree may sit one level deeper than the main checkout).
+SHARED = next(p / "shared" for p in Path(__file__).resolve().parents if (p / "shared" / "data").is_dir())
+APARTMENT = SHARED / "data" / "spark_dsg" / "apartment_dsg.json"
 WHEN = datetime(2025, 1, 1, tzinfo=UTC)
 
 
@@ -53,7 +56,9 @@ def test_spark_dsg_apartment_object_fields_match_raw(raw: dict[str, Any]) -> Non
         obj = session.object(decode_symbol(node["id"]))
         assert obj.symbol == node["attributes"]["name"]
         assert obj.position.tolist() == node["attributes"]["position"]
-        assert obj.bbox is not None and obj.bbox.min.tolist() == node["attributes"]["bounding_box"]["min"]
+        # spark-dsg keeps a box as centre and size in single precision: min comes back to within float32 rounding.
+        assert obj.bbox is not None
+        np.testing.assert_allclose(obj.bbox.min, node["attributes"]["bounding_box"]["min"], rtol=1e-6)
 
 
 def test_spark_dsg_label_names_applied() -> None:
