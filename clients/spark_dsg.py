@@ -212,7 +212,9 @@ def _labelspaces(
     def label(layer: int, value: int) -> str:
         if label_names is not None:
             return label_names.get(value, str(value))
-        return spaces[layer].get(value) or legacy.get(value, str(value))
+        if value in spaces[layer]:
+            return spaces[layer][value]
+        return legacy.get(value, str(value))
 
     return label
 
