@@ -37,6 +37,7 @@ from graph_store.records import (
     HistoryEntry,
     Neighbour,
     ObjectInfo,
+    ObjectRoom,
     SceneNodeRecord,
     WhereInfo,
 )
@@ -168,14 +169,18 @@ def list_objects(
     ]
 
 
-def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
-    """Ids of the map's objects whose room (as :func:`find_room` picks it) has ``room`` as symbol or label.
+_ROOM_COLUMNS = ("symbol", "semantic_label", "x", "y", "z", "attributes")
 
-    The same walk as the where-is room, for every object at once: each object's latest sighting, rooms one
-    hop away (a direct link) before rooms two hops away through a place, then the smallest symbol in
-    code-point order. One statement, however many objects the map holds. A place's rooms are found once per
-    place, not once per object on it: a place holds many objects, and walking out from each of them through
-    its place would visit all the others.
+
+def _object_rooms(map_id: uuid.UUID, sequence: int | None) -> Any:
+    """Subquery: each of the map's objects with the room of its latest sighting (up to ``sequence`` if given).
+
+    Columns ``object_id``, ``session_id`` (the sighting's session) and the room's ``_ROOM_COLUMNS``. The same walk
+    as the where-is room, for every object at once: each object's latest sighting, rooms one hop away (a direct
+    link) before rooms two hops away through a place, then the smallest symbol in code-point order. One
+    statement, however many objects the map holds. A place's rooms are found once per place, not once per
+    object on it: a place holds many objects, and walking out from each of them through its place would visit
+    all the others.
     """
     history, observation, objects = PositionHistory.__table__, Observation.__table__, MapObjectRow.__table__
     edge, node = SceneEdge.__table__, SceneNode.__table__
@@ -184,7 +189,7 @@ def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
         select(history.c.object_id, observation.c.session_id, observation.c.symbol)
         .join(observation, observation.c.id == history.c.observation_id)
         .join(objects, objects.c.id == history.c.object_id)
-        .where(objects.c.map_id == map_id)
+        .where(objects.c.map_id == map_id, true() if sequence is None else history.c.sequence <= sequence)
         .order_by(history.c.object_id, history.c.sequence.desc())
         .ext(distinct_on(history.c.object_id))
         .cte("latest")
@@ -201,27 +206,54 @@ def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
     ).cte("hop1")
     place_rooms = union_all(
         *(
-            select(edge.c.session_id, here.label("place"), room_node.c.symbol, room_node.c.semantic_label)
+            select(edge.c.session_id, here.label("place"), *(room_node.c[c] for c in _ROOM_COLUMNS))
             .join(place_node, (place_node.c.session_id == edge.c.session_id) & (place_node.c.symbol == here))
             .join(room_node, (room_node.c.session_id == edge.c.session_id) & (room_node.c.symbol == there))
             .where(place_node.c.layer == PLACE_LAYER, room_node.c.layer == ROOM_LAYER)
             for here, there in ends
         )
     ).cte("place_rooms")
-    direct = select(hop1.c.object_id, literal(1).label("hop"), node.c.symbol, node.c.semantic_label).join(
+    direct = select(
+        hop1.c.object_id, hop1.c.session_id, literal(1).label("hop"), *(node.c[c] for c in _ROOM_COLUMNS)
+    ).join(
         node, (node.c.session_id == hop1.c.session_id) & (node.c.symbol == hop1.c.symbol) & (node.c.layer == ROOM_LAYER)
     )
     through_place = select(
-        hop1.c.object_id, literal(2).label("hop"), place_rooms.c.symbol, place_rooms.c.semantic_label
+        hop1.c.object_id, hop1.c.session_id, literal(2).label("hop"), *(place_rooms.c[c] for c in _ROOM_COLUMNS)
     ).join(place_rooms, (place_rooms.c.session_id == hop1.c.session_id) & (place_rooms.c.place == hop1.c.symbol))
     found = union_all(direct, through_place).subquery("found")
-    nearest = (
-        select(found.c.object_id, found.c.symbol, found.c.semantic_label)
+    return (
+        select(found.c.object_id, found.c.session_id, *(found.c[c] for c in _ROOM_COLUMNS))
         .order_by(found.c.object_id, found.c.hop, found.c.symbol.collate("C"))
         .ext(distinct_on(found.c.object_id))
         .subquery("nearest")
     )
+
+
+def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
+    """Ids of the map's objects whose room (as :func:`find_room` picks it) has ``room`` as symbol or label."""
+    nearest = _object_rooms(map_id, None)
     return select(nearest.c.object_id).where((nearest.c.symbol == room) | (nearest.c.semantic_label == room))
+
+
+def list_object_rooms(
+    session: Session, *, map_id: uuid.UUID, as_of: datetime | None = None, as_of_session: uuid.UUID | None = None
+) -> dict[uuid.UUID, ObjectRoom]:
+    """The room each of the map's objects was in when last seen, now or as of a time / an applied session.
+
+    Objects whose sighting's session has no room for them are left out. One statement for the whole map.
+    """
+    sequence = None
+    if as_of is not None or as_of_session is not None:
+        sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
+    nearest = _object_rooms(map_id, sequence)
+    return {
+        row.object_id: ObjectRoom(
+            session_id=row.session_id,
+            room=_room_record(row.symbol, row.semantic_label, row.x, row.y, row.z, row.attributes),
+        )
+        for row in session.execute(select(nearest))
+    }
 
 
 def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict[uuid.UUID, uuid.UUID]:

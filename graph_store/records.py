@@ -192,6 +192,14 @@ class ObjectInfo:
 
 
 @dataclass(frozen=True)
+class ObjectRoom:
+    """The room an object was in when last seen, and the session whose graph has that room."""
+
+    session_id: uuid.UUID
+    room: SceneNodeRecord
+
+
+@dataclass(frozen=True)
 class WhereInfo:
     """Where an object is now: the object, the room it was last seen in, when that sighting was applied, and
     how many sessions its map has applied (so how many came since)."""

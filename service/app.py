@@ -9,7 +9,7 @@ from contextlib import asynccontextmanager
 from fastapi import Depends, FastAPI
 
 from service import __version__, boundary, metrics, problems, stream, viewer
-from service.api import evaluations, health, labels, maps, objects, sessions, training
+from service.api import evaluations, graphs, health, labels, maps, objects, sessions, training
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
 from service.settings import Settings
@@ -57,6 +57,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.include_router(maps.router, dependencies=secured)
     app.include_router(sessions.router, dependencies=secured)
     app.include_router(objects.router, dependencies=secured)
+    app.include_router(graphs.router, dependencies=secured)
     app.include_router(training.router, dependencies=secured)
     app.include_router(labels.router, dependencies=secured)
     app.include_router(evaluations.router, dependencies=secured)

@@ -8,7 +8,10 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from service.export import Format
 
 logger = logging.getLogger(__name__)
 
@@ -63,6 +66,88 @@ def _ingest(args: argparse.Namespace) -> int:
             )
     finally:
         resources.close()
+    return 0
+
+
+def _export_request(args: argparse.Namespace) -> tuple[Format, Any, str | None]:
+    """The export's format, ``--as-of`` time and ``--as-of-session``, checked before any database starts.
+
+    Raises ValueError with the one line to print.
+    """
+    from datetime import datetime
+
+    from service.export import FORMATS
+
+    if not args.map:
+        raise ValueError("--map: required (the map to export)")
+    if not args.out:
+        raise ValueError("--out: required (the file to write)")
+    if args.as_of is not None and args.as_of_session is not None:
+        raise ValueError("--as-of and --as-of-session: give one of them, not both")
+    out = Path(args.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise ValueError(f"--out {args.out}: needs a file in an existing directory")
+    chosen = args.format or ("sparkdsg" if out.suffix.lower() == ".sparkdsg" else "spark_dsg")
+    if chosen not in FORMATS:
+        raise ValueError(f"--format {chosen!r}: expected one of {', '.join(FORMATS)}")
+    # Checked just above: one of the formats.
+    chosen_format: Format = chosen
+    as_of = None
+    if args.as_of is not None:
+        try:
+            as_of = datetime.fromisoformat(args.as_of)
+        except ValueError:
+            raise ValueError(f"--as-of {args.as_of!r}: expected an ISO 8601 time, e.g. 2026-12-01T12:00:00Z") from None
+        if as_of.utcoffset() is None:
+            raise ValueError(f"--as-of {args.as_of!r}: give a time zone (e.g. Z or +01:00)")
+    return chosen_format, as_of, args.as_of_session
+
+
+def _session_of(db: Any, map_id: Any, given: str) -> Any:
+    """The id of the map's session ``given`` (its id, or the robot's session id); ValueError when none or several."""
+    import uuid
+
+    from graph_store import sessions
+
+    found = [
+        s for s in sessions.list_sessions(db, map_id=map_id) if str(s.id) == given.lower() or s.external_id == given
+    ]
+    if not found:
+        raise ValueError(f"--as-of-session {given!r}: no such session on this map")
+    if len(found) > 1:
+        robots = ", ".join(sorted(s.robot for s in found))
+        raise ValueError(f"--as-of-session {given!r}: sessions of several robots ({robots}) have it; give its id")
+    session_id: uuid.UUID = found[0].id
+    return session_id
+
+
+def _export(args: argparse.Namespace) -> int:
+    try:
+        chosen, as_of, session_given = _export_request(args)
+    except ValueError as exc:
+        print(f"react-sg export: {exc}", file=sys.stderr)
+        return 2
+    from graph_store import maps
+    from graph_store.errors import InvalidDataError, NotFoundError
+    from service.export import map_graph_bytes, map_snapshot
+    from service.resources import Resources
+
+    resources = Resources.open(_settings(args))
+    try:
+        with resources.sessions.begin() as db:
+            map_info = maps.find_map_by_name(db, name=args.map)
+            if map_info is None:
+                raise ValueError(f"--map {args.map!r}: no such map")
+            as_of_session = None if session_given is None else _session_of(db, map_info.id, session_given)
+            snapshot = map_snapshot(db, map_info=map_info, as_of=as_of, as_of_session=as_of_session)
+            body = map_graph_bytes(snapshot, chosen)
+    except (ValueError, NotFoundError, InvalidDataError) as exc:
+        print(f"react-sg export: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        resources.close()
+    Path(args.out).write_bytes(body)
+    print(f"{args.out}: map {args.map!r}, {len(snapshot.objects)} objects, {chosen}")
     return 0
 
 
@@ -142,6 +227,17 @@ def build_parser() -> argparse.ArgumentParser:
     ingest.add_argument("--map", default=None, help="map to apply them to (default: the name in each dump)")
     ingest.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
     ingest.set_defaults(handler=_ingest)
+
+    export = commands.add_parser("export", help="the map's objects (now or as of a session or time) as a graph file")
+    export.add_argument("--map", default=None, help="the map to export")
+    export.add_argument("--as-of-session", default=None, help="the map right after this session (id or session id)")
+    export.add_argument("--as-of", default=None, help="the map as it was at this ISO 8601 time (with a time zone)")
+    export.add_argument(
+        "--format", default=None, help="spark_dsg (JSON), sparkdsg (binary) or node_link (default: by --out's ending)"
+    )
+    export.add_argument("--out", default=None, help="file to write")
+    export.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
+    export.set_defaults(handler=_export)
 
     keys = commands.add_parser("keys", help="create, list and revoke API keys")
     keys.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")

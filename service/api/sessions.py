@@ -9,9 +9,8 @@ import tempfile
 import uuid
 import zlib
 from pathlib import Path, PurePosixPath
-from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, HTTPException, Request, Response, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -26,8 +25,9 @@ from graph_store.models import DecisionKindDb
 from graph_store.records import SessionInfo
 from matcher import ChangeSet
 from service.api.deps import MapDep, ResourcesDep, SessionDep
+from service.api.graphs import GRAPH_RESPONSES, graph_response
 from service.auth import AuthorizedDep, check_robot
-from service.export import node_link, spark_dsg
+from service.export import Format, session_graph_bytes
 from service.metrics import Metrics
 from service.resources import Resources
 
@@ -234,14 +234,17 @@ def get_session_changes(
     return provisional_change_set(session_id, resources.ingestor.provisional(session_id))
 
 
-@router.get("/{session_id}/graph", operation_id="export_session_graph")
+@router.get(
+    "/{session_id}/graph", operation_id="export_session_graph", response_class=Response, responses=GRAPH_RESPONSES
+)
 def export_session_graph(
     session_id: uuid.UUID,
     map_info: MapDep,
     db: SessionDep,
-    format: Literal["spark_dsg", "node_link"] = "spark_dsg",
-) -> dict[str, Any]:
-    """The session's whole scene graph as Spark-DSG JSON or networkx node-link JSON, with object identities."""
+    format: Format = "spark_dsg",
+) -> Response:
+    """The session's whole scene graph as Spark-DSG (JSON or binary) or networkx node-link JSON, with object
+    identities."""
     _session_of_map(db, map_info, session_id)
     graph = sessions.get_session_graph(db, session_id=session_id)
-    return spark_dsg(graph) if format == "spark_dsg" else node_link(graph)
+    return graph_response(session_graph_bytes(graph, format, session_id=session_id), format, f"session-{session_id}")
