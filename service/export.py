@@ -97,12 +97,6 @@ def session_graph_bytes(graph: SessionGraph, format: Format, *, session_id: uuid
     return dsg_bytes(session_to_dsg(data, node_metadata=identities, graph_metadata=about), SUFFIXES[format])
 
 
-def spark_dsg(graph: SessionGraph) -> dict[str, Any]:
-    """Spark-DSG JSON of a stored session graph, as spark-dsg writes it."""
-    document: dict[str, Any] = json.loads(session_graph_bytes(graph, "spark_dsg"))
-    return document
-
-
 def node_link(graph: SessionGraph) -> dict[str, Any]:
     """networkx node-link JSON (``networkx.node_link_graph(data, edges="links")`` reads it back)."""
     nodes: list[dict[str, Any]] = [

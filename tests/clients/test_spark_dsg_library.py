@@ -123,6 +123,19 @@ def test_read_spark_dsg_apartment_every_encoding_same_session(tmp_path: Path) ->
     assert "SPARK_DSG_header" in json.loads((tmp_path / "apt.json").read_text())
 
 
+def test_read_spark_dsg_old_react_export_keeps_attributes_and_labels(tmp_path: Path) -> None:
+    """Files this project wrote before spark-dsg (old encoding, react_attributes, metadata.labelspace) still read."""
+    document = json.loads(APARTMENT.read_text())
+    document["metadata"] = {"labelspace": {"5": "chair", "11": "picture", "16": "table"}}
+    first = next(n for n in document["nodes"] if n["attributes"]["type"] == "ObjectNodeAttributes")
+    first["attributes"]["react_attributes"] = {"object_id": "4b0e0b52-0000-0000-0000-000000000001", "seen": 3}
+    (tmp_path / "old.json").write_text(json.dumps(document))
+    session = read_spark_dsg(tmp_path / "old.json")
+    assert {o.semantic_label for o in session.objects} == {"chair", "picture", "table"}
+    symbol = f"O({first['id'] & ((1 << 56) - 1)})"
+    assert session.object(symbol).attributes == first["attributes"]["react_attributes"]
+
+
 def _our_session() -> SessionData:
     objects = tuple(
         ObjectNode(
