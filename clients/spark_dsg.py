@@ -74,7 +74,7 @@ _ATTRIBUTES_OF_LAYER: dict[int, Any] = {
     LAYER_BUILDINGS: spark_dsg.SemanticNodeAttributes,
 }
 _NO_LABEL = int(spark_dsg.SemanticNodeAttributes.NO_SEMANTIC_LABEL)
-_KEPT_TYPES = {"ObjectNodeAttributes", "KhronosObjectAttributes"}
+_OBJECT_TYPES = {"ObjectNodeAttributes", "KhronosObjectAttributes"}
 # Relative tolerance within which spark-dsg's single-precision box is "the same" as the exact one we stored.
 _BOX_RTOL, _BOX_ATOL = 1e-6, 1e-5
 
@@ -132,7 +132,7 @@ def _check_document(data: Mapping[str, Any], source: str) -> dict[int, dict[str,
         attributes = _expect(node.get("attributes"), dict, f"{where}.attributes")
         node_type = _expect(attributes.get("type"), str, f"{where}.attributes.type")
         partition = node.get("partition", 0)
-        if node_type in _KEPT_TYPES or (layer in _UPPER_LAYERS and partition == 0):
+        if node_type in _OBJECT_TYPES or (layer in _UPPER_LAYERS and partition == 0):
             position = _expect(attributes.get("position"), list, f"{where}.attributes.position")
             if len(position) != 3 or not all(finite_number(v) for v in position):
                 raise InvalidSessionError(
@@ -232,8 +232,10 @@ def _box(attributes: Any, react: Mapping[str, Any], where: str) -> BoundingBox |
             mine = None
         # The same box as the library's (up to its single precision): use our exact values. Anything else means
         # another tool changed the box after we wrote it, and the library's box wins.
-        if mine is not None and np.allclose(mine.min, low, _BOX_RTOL, _BOX_ATOL) and np.allclose(
-            mine.max, high, _BOX_RTOL, _BOX_ATOL
+        if (
+            mine is not None
+            and np.allclose(mine.min, low, _BOX_RTOL, _BOX_ATOL)
+            and np.allclose(mine.max, high, _BOX_RTOL, _BOX_ATOL)
         ):
             return mine
     try:
@@ -308,7 +310,7 @@ def _session_from_dsg(
         where = f"{source}: node {symbol}"
         attributes = node.attributes
         kind = type(attributes).__name__
-        is_object = kind in _KEPT_TYPES
+        is_object = kind in _OBJECT_TYPES
         if kind == "AgentNodeAttributes":
             tolerated.note("agent nodes dropped (an agent layer)", symbol)
             continue
@@ -446,8 +448,11 @@ def read_spark_dsg(
         "label_names": label_names,
     }
     if not content.lstrip().startswith(b"{"):  # JSON is an object; the binary encoding starts with its header
-        with _as_file(content, BINARY_SUFFIX) as copy:
-            graph = _load(copy, source)
+        if path.suffix.lower() == BINARY_SUFFIX:
+            graph = _load(path, source)
+        else:  # spark-dsg picks the encoding by the file's ending
+            with _as_file(content, BINARY_SUFFIX) as copy:
+                graph = _load(copy, source)
         return session_from_dsg(graph, source=source, **names)
     try:
         data = json.loads(content.decode("utf-8"))

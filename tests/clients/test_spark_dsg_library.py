@@ -28,7 +28,8 @@ def _hydra_like_graph() -> spark_dsg.DynamicSceneGraph:
     """A graph built with spark-dsg's own API the way Hydra fills one, with what real runs hold.
 
     Two objects: O(0) complete, O(1) with no bounding box and no semantic label. Three places whose edges weigh
-    -1.77, -0.2 and 0, a room, two agent poses in the agent partition of layer 2 joined to a place, a labelspace.
+    -1.77, -0.2 and 0, a room, two agent poses in the agent partition of layer 2 joined to a place, labelspaces and
+    a mesh.
     """
     graph = spark_dsg.DynamicSceneGraph()
     chair = spark_dsg.ObjectNodeAttributes()
@@ -62,6 +63,10 @@ def _hydra_like_graph() -> spark_dsg.DynamicSceneGraph:
         graph.insert_edge(_symbol("R", 0), _symbol("p", index))
     graph.set_labelspace(spark_dsg.Labelspace({5: "chair"}), 2, 0)
     graph.set_labelspace(spark_dsg.Labelspace({1: "kitchen"}), 4, 0)
+    mesh = spark_dsg.Mesh(False, False, False, False)
+    mesh.set_vertices(np.random.default_rng(0).random((6, 4)))  # rows x, y, z, r, g, b
+    mesh.set_faces(np.array([[0, 1, 2]], dtype=np.uint32).T)
+    graph.mesh = mesh
     return graph
 
 
@@ -69,14 +74,14 @@ def _hydra_like_graph() -> spark_dsg.DynamicSceneGraph:
 def hydra_file(request: pytest.FixtureRequest, tmp_path: Path) -> Path:
     """The Hydra-like graph saved by spark-dsg, as JSON and as binary."""
     path = tmp_path / f"dsg{request.param}"
-    _hydra_like_graph().save(str(path))
+    _hydra_like_graph().save(str(path), include_mesh=True)
     return path
 
 
 def test_read_spark_dsg_library_written_graph_imports_tolerating_hydra_output(
     hydra_file: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
-    """Negative and zero weights, agents and an object without box or label import, one warning per kind."""
+    """Negative and zero weights, agents, a mesh and an object without box or label import, one warning per kind."""
     with caplog.at_level(logging.WARNING, logger="clients.spark_dsg"):
         session = read_spark_dsg(hydra_file, started_at=WHEN)
     assert [o.symbol for o in session.objects] == ["O(0)", "O(1)"]
@@ -95,6 +100,7 @@ def test_read_spark_dsg_library_written_graph_imports_tolerating_hydra_output(
         ("edges with weight 0", 1),
         ("objects without a bounding box", 1),
         ("objects without a semantic label", 1),
+        ("mesh ignored", 1),
     ):
         found = [m for m in messages if kind in m]
         assert len(found) == 1, (kind, messages)
