@@ -182,11 +182,8 @@ def _graph_of_document(data: Mapping[str, Any], source: str) -> tuple[Any, dict[
         raise InvalidSessionError(f"{source}: not valid JSON (NaN or infinity)") from None
     except (TypeError, RecursionError) as exc:
         raise InvalidSessionError(f"{source}: not a JSON document: {exc}"[:300]) from exc
-    try:
-        content = text.encode("utf-8")
-    except UnicodeEncodeError as exc:  # a lone surrogate from a "\ud800" escape
-        raise InvalidSessionError(f"{source}: not valid Unicode text ({exc.reason})") from None
-    with _as_file(content, JSON_SUFFIX) as path:
+    # ASCII (json.dumps escapes the rest): a lone surrogate reaches the library as an escape it refuses.
+    with _as_file(text.encode("ascii"), JSON_SUFFIX) as path:
         return _load(path, source), legacy
 
 
