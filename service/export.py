@@ -8,7 +8,7 @@ formats what this project adds lives in each node's spark-dsg metadata under ``r
 
 The map export has one object node per object of the map (``O(0)``, ``O(1)``, ... in object-id order) with
 its identity, state, label, cluster and last position as of the moment asked for, and one room node per room
-those objects were last seen in, joined to its objects.
+(of one session's graph) those objects were last seen in, joined to its objects.
 """
 
 from __future__ import annotations

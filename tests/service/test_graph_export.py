@@ -45,10 +45,11 @@ def _session(session_id: str, positions: dict[int, tuple[float, float, float]], 
     return SessionData("m", "spot", session_id, start, objects=objects, places=places, rooms=rooms, edges=edges)
 
 
-# Session 1: a table and two chairs in the kitchen, one chair in the office. Session 2: the office chair is
-# gone, one kitchen chair has moved a little.
+# Session 1: a table and two chairs in the kitchen, one chair in the office. Session 2: the table and the
+# office chair are gone, one kitchen chair has moved a little. Now the table was last seen in session 1's
+# kitchen R(0), the chairs in session 2's R(0): two rooms of one symbol.
 FIRST = _session("s1", {0: (1.0, 1.0, 0.4), 1: (1.5, 0.5, 0.4), 2: (0.5, 1.5, 0.4), 3: (6.0, 1.2, 0.4)}, 0)
-SECOND = _session("s2", {0: (1.0, 1.0, 0.4), 1: (1.6, 0.6, 0.4), 2: (0.5, 1.5, 0.4)}, 1)
+SECOND = _session("s2", {1: (1.6, 0.6, 0.4), 2: (0.5, 1.5, 0.4)}, 1)
 
 
 def _tarball(session: SessionData, tmp: Path) -> bytes:
@@ -124,8 +125,8 @@ def test_map_graph_as_of_session_matches_objects_query_after_spark_dsg_resave(
             assert node.position.tolist() == pytest.approx(obj["position"])
             where = client.get(f"/maps/{map_name}/objects/{obj['id']}", headers=headers).json()
             assert node.attributes["room_label"] == where["room"]["semantic_label"]
-    states = sorted(o.attributes["state"] for o in exported.values())
-    assert states == ["absent", "present", "present", "present"]  # now: the office chair is gone
+    absent = sorted(o.semantic_label for o in exported.values() if o.attributes["state"] == "absent")
+    assert absent == ["chair", "table"]  # now: the office chair and the table are gone
 
 
 def test_map_graph_node_link_and_bad_requests(
@@ -136,9 +137,16 @@ def test_map_graph_node_link_and_bad_requests(
     graph = client.get(f"/maps/{map_name}/graph", params={"format": "node_link"}, headers=headers).json()
     objects = {n["id"]: n for n in graph["nodes"] if n["layer"] == 2}
     rooms = {n["id"]: n for n in graph["nodes"] if n["layer"] == 4}
-    assert len(objects) == 4 and {r["semantic_label"] for r in rooms.values()} == {"kitchen", "office"}
+    # Session 1's kitchen (the table's) and session 2's (the chairs') are two nodes, renumbered apart.
+    assert len(objects) == 4 and sorted(r["semantic_label"] for r in rooms.values()) == ["kitchen", "kitchen", "office"]
+    assert sorted((r["symbol"], r["session_id"]) for r in rooms.values()) == sorted(
+        [("R(0)", sessions[0]["id"]), ("R(0)", sessions[1]["id"]), ("R(1)", sessions[0]["id"])]
+    )
+    assert len(graph["links"]) == 4
     for link in graph["links"]:
         assert objects[link["target"]]["room"] == link["source"] and link["source"] in rooms
+        seen_in = objects[link["target"]]["last_seen_session_id"]
+        assert rooms[link["source"]]["session_id"] == seen_in
     both = client.get(
         f"/maps/{map_name}/graph",
         params={"as_of_session": sessions[0]["id"], "as_of": "2026-01-01T00:00:00Z"},
@@ -159,7 +167,7 @@ def test_session_graph_export_keeps_identities_after_spark_dsg_resave(
     client, map_name, headers, sessions = mapped
     changes = client.get(f"/maps/{map_name}/sessions/{sessions[1]['id']}/changes", headers=headers).json()
     matched = {m["observation"]: m["object_id"] for m in changes["matched"]}
-    assert len(matched) == 3
+    assert len(matched) == 2
     for format, suffix in (("spark_dsg", ".json"), ("sparkdsg", ".sparkdsg")):
         response = client.get(
             f"/maps/{map_name}/sessions/{sessions[1]['id']}/graph", params={"format": format}, headers=headers
