@@ -21,38 +21,35 @@ from __future__ import annotations
 import io
 import json
 import logging
-from collections.abc import Mapping
 from datetime import datetime
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from PIL import Image
 
-from clients.errors import InvalidSessionError, UnsafePathError
+from clients.errors import InvalidSessionError
+from clients.layout import (
+    GRAPH_FILE,
+    INSTANCE_VIEWS_FILE,
+    MAP_VIEWS_FILE,
+    expect_field,
+    read_instance_views,
+    read_map_views,
+    resolve_inside,
+)
 from clients.session import (
-    CameraIntrinsics,
     CoveredRegion,
-    Frame,
     SessionData,
-    View,
-    decode_symbol,
     encode_symbol,
 )
 from clients.spark_dsg import label_ids, session_from_spark_dsg, session_to_spark_dsg
-from clients.storable import storable_text
 
 logger = logging.getLogger(__name__)
 
 DUMP_FORMAT = "react-sg-session-dump"
 SCHEMA_VERSION = 1
 SESSION_FILE = "session.json"
-GRAPH_FILE = "backend/dsg.json"
-MAP_VIEWS_FILE = "map_views/map_views.json"
-INSTANCE_VIEWS_FILE = "instance_views/instance_views.json"
-#: Largest frame or mask a dump may hold (8192 × 8192): refused before decoding, so a small, highly compressed
-#: PNG cannot make the reader allocate gigabytes.
-MAX_IMAGE_PIXELS = 8192 * 8192
 
 
 def _png_bytes(image: Image.Image) -> bytes:
@@ -92,14 +89,16 @@ def write_dump(session: SessionData, directory: str | Path) -> Path:
     for frame in session.frames:
         rel = f"map_views/{frame.id:06d}.png"
         (root / rel).write_bytes(_png_bytes(Image.fromarray(frame.rgb, mode="RGB")))
-        k = frame.intrinsics
+        k, pose = frame.intrinsics, frame.world_T_camera
         map_views.append(
             {
                 "map_view_id": frame.id,
                 "file": rel,
-                "stamp": float(frame.stamp),
-                "world_T_camera": frame.world_T_camera.tolist(),
-                "intrinsics": {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+                "stamp": None if frame.stamp is None else float(frame.stamp),
+                "world_T_camera": None if pose is None else pose.tolist(),
+                "intrinsics": None
+                if k is None
+                else {"width": k.width, "height": k.height, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
             }
         )
     _write_json(root / MAP_VIEWS_FILE, map_views)
@@ -135,25 +134,8 @@ def write_dump(session: SessionData, directory: str | Path) -> Path:
     return root
 
 
-def _resolve(root: Path, rel: object, where: str) -> Path:
-    """``rel`` resolved inside ``root``; raises :class:`UnsafePathError` when it is absolute or escapes."""
-    if not isinstance(rel, str) or not rel:
-        raise InvalidSessionError(f"{where}: expected a relative file path, got {rel!r}")
-    try:
-        storable_text(rel, where, max_length=4096)  # NUL or a lone surrogate would fail inside the OS call
-    except InvalidSessionError as exc:
-        raise InvalidSessionError(f"{exc} (not a valid file path)") from None
-    posix = PurePosixPath(rel)
-    if posix.is_absolute() or Path(rel).is_absolute() or "\\" in rel or ".." in posix.parts:
-        raise UnsafePathError(f"{where}: path {rel!r} must be relative to the dump and stay inside it")
-    resolved = (root / posix).resolve()
-    if not resolved.is_relative_to(root):
-        raise UnsafePathError(f"{where}: path {rel!r} resolves to {resolved}, outside the dump {root}")
-    return resolved
-
-
 def _read_json(root: Path, rel: str) -> Any:
-    path = _resolve(root, rel, f"{root}")
+    path = resolve_inside(root, rel, f"{root}")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as exc:
@@ -161,102 +143,6 @@ def _read_json(root: Path, rel: str) -> Any:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         # RecursionError: JSON nested deeper than Python's parser goes.
         raise InvalidSessionError(f"{root / rel}: cannot read JSON: {exc}"[:500]) from exc
-
-
-def _read_png(path: Path, mode: str, where: str, size: tuple[int, int] | None = None) -> np.ndarray[Any, Any]:
-    """The PNG's pixels in ``mode``; with ``size`` (width, height) the image must have it, checked before decoding."""
-    try:
-        with Image.open(path) as image:
-            if image.format != "PNG":
-                raise InvalidSessionError(f"{where}: {path.name} is {image.format}, expected PNG")
-            if size is not None and image.size != size:
-                raise InvalidSessionError(
-                    f"{where}: {path.name} is {image.size[0]}×{image.size[1]}, expected {size[0]}×{size[1]}"
-                )
-            if image.size[0] * image.size[1] > MAX_IMAGE_PIXELS:
-                raise InvalidSessionError(f"{where}: {path.name} has more than {MAX_IMAGE_PIXELS} pixels")
-            return np.asarray(image.convert(mode))
-    except FileNotFoundError as exc:
-        raise InvalidSessionError(f"{where}: file {path} does not exist") from exc
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
-        # PIL reports corrupt data with any of these (SyntaxError: a broken PNG chunk).
-        if isinstance(exc, InvalidSessionError):
-            raise
-        raise InvalidSessionError(f"{where}: cannot read image {path}: {exc}") from exc
-
-
-def _field(entry: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
-    value = entry.get(key)
-    if not isinstance(value, kind) or isinstance(value, bool):
-        raise InvalidSessionError(f"{where}.{key}: expected {kind}, got {value!r}"[:300])
-    return value
-
-
-def _read_frames(root: Path) -> tuple[Frame, ...]:
-    source = str(root / MAP_VIEWS_FILE)
-    entries = _read_json(root, MAP_VIEWS_FILE)
-    if not isinstance(entries, list):
-        raise InvalidSessionError(f"{source}: expected a list of map views")
-    frames = []
-    for index, entry in enumerate(entries):
-        where = f"{source}: [{index}]"
-        if not isinstance(entry, dict):
-            raise InvalidSessionError(f"{where}: expected an object, got {entry!r}"[:300])
-        raw_k = _field(entry, "intrinsics", dict, where)
-        try:
-            intrinsics = CameraIntrinsics(**raw_k)
-            frame_id = _field(entry, "map_view_id", int, where)
-            path = _resolve(root, entry.get("file"), f"{where}.file")
-            rgb = _read_png(path, "RGB", f"{where}.file", (intrinsics.width, intrinsics.height))
-            frames.append(
-                Frame(
-                    id=frame_id,
-                    rgb=rgb.astype(np.uint8, copy=False),
-                    world_T_camera=np.asarray(_field(entry, "world_T_camera", list, where), dtype=np.float64),
-                    intrinsics=intrinsics,
-                    stamp=_field(entry, "stamp", (int, float), where),
-                )
-            )
-        except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond float64
-            if isinstance(exc, UnsafePathError):
-                raise
-            raise InvalidSessionError(f"{where}: {exc}") from exc
-    return tuple(frames)
-
-
-def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, ...]]:
-    source = str(root / INSTANCE_VIEWS_FILE)
-    entries = _read_json(root, INSTANCE_VIEWS_FILE)
-    if not isinstance(entries, list):
-        raise InvalidSessionError(f"{source}: expected a list of instances")
-    shapes = {frame.id: frame.rgb.shape[:2] for frame in frames}
-    views: dict[str, tuple[View, ...]] = {}
-    for index, entry in enumerate(entries):
-        where = f"{source}: [{index}]"
-        if not isinstance(entry, dict):
-            raise InvalidSessionError(f"{where}: expected an object, got {entry!r}"[:300])
-        try:
-            symbol = decode_symbol(_field(entry, "node_id", int, where))
-        except InvalidSessionError as exc:
-            raise InvalidSessionError(f"{where}.node_id: {exc}") from exc
-        node_views = []
-        for mask_index, mask_entry in enumerate(_field(entry, "masks", list, where)):
-            mwhere = f"{where}.masks[{mask_index}]"
-            if not isinstance(mask_entry, dict):
-                raise InvalidSessionError(f"{mwhere}: expected an object, got {mask_entry!r}"[:300])
-            frame_id = _field(mask_entry, "map_view_id", int, mwhere)
-            if frame_id not in shapes:
-                raise InvalidSessionError(f"{mwhere}.map_view_id: no map view {frame_id}")
-            height, width = shapes[frame_id]
-            path = _resolve(root, mask_entry.get("file"), f"{mwhere}.file")
-            mask = _read_png(path, "L", f"{mwhere}.file", (width, height)) > 0
-            if mask.shape != shapes[frame_id]:
-                raise InvalidSessionError(
-                    f"{mwhere}.file: mask is {mask.shape}, map view {frame_id} is {shapes[frame_id]}"
-                )
-            node_views.append(View(frame_id=frame_id, mask=mask))
-        views[symbol] = tuple(node_views)
-    return views
 
 
 def read_dump(directory: str | Path) -> SessionData:
@@ -274,7 +160,7 @@ def read_dump(directory: str | Path) -> SessionData:
             f"got {meta.get('format')!r} v{meta.get('schema_version')!r}"
         )
     try:
-        started_at = datetime.fromisoformat(_field(meta, "started_at", str, source))
+        started_at = datetime.fromisoformat(expect_field(meta, "started_at", str, source))
     except ValueError as exc:
         raise InvalidSessionError(f"{source}: started_at: {exc}") from exc
     region = meta.get("covered_region")
@@ -284,15 +170,15 @@ def read_dump(directory: str | Path) -> SessionData:
         if isinstance(exc, InvalidSessionError):
             raise
         raise InvalidSessionError(f"{source}: covered_region: {exc}") from exc
-    frames = _read_frames(root)
-    views = _read_views(root, frames)
+    frames = read_map_views(root, _read_json(root, MAP_VIEWS_FILE), str(root / MAP_VIEWS_FILE), strict=True)
+    views = read_instance_views(root, _read_json(root, INSTANCE_VIEWS_FILE), str(root / INSTANCE_VIEWS_FILE), frames)
     graph = _read_json(root, GRAPH_FILE)
     session = session_from_spark_dsg(
         graph,
         source=str(root / GRAPH_FILE),
-        map_name=_field(meta, "map_name", str, source),
-        robot=_field(meta, "robot", str, source),
-        session_id=_field(meta, "session_id", str, source),
+        map_name=expect_field(meta, "map_name", str, source),
+        robot=expect_field(meta, "robot", str, source),
+        session_id=expect_field(meta, "session_id", str, source),
         started_at=started_at,
         frames=frames,
         views=views,

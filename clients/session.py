@@ -123,28 +123,39 @@ class Frame:
     """One RGB image of the session (a *map view* in the paper).
 
     ``rgb`` has shape (H, W, 3), dtype uint8, with H × W equal to the intrinsics' size. ``world_T_camera``
-    (4, 4) is the camera pose (OpenCV camera axes). ``stamp`` is seconds since the session started.
+    (4, 4) is the camera pose (OpenCV camera axes). ``stamp`` is seconds since the session started. Pose,
+    intrinsics and stamp may be None (unknown): matching needs none of them, and the REACT reference layout
+    does not guarantee them.
     """
 
     id: int
     rgb: UInt8Array
-    world_T_camera: FloatArray
-    intrinsics: CameraIntrinsics
-    stamp: float
+    world_T_camera: FloatArray | None = None
+    intrinsics: CameraIntrinsics | None = None
+    stamp: float | None = None
 
     def __post_init__(self) -> None:
         where = f"frame {self.id!r}"
         if not isinstance(self.id, int) or isinstance(self.id, bool) or self.id < 0:
             raise InvalidSessionError(f"{where}: id must be a non-negative int")
-        shape = (self.intrinsics.height, self.intrinsics.width, 3)
-        if not isinstance(self.rgb, np.ndarray) or self.rgb.dtype != np.uint8 or self.rgb.shape != shape:
+        rgb_ok = isinstance(self.rgb, np.ndarray) and self.rgb.dtype == np.uint8
+        if self.intrinsics is not None:
+            shape: tuple[int, ...] = (self.intrinsics.height, self.intrinsics.width, 3)
+            rgb_ok = rgb_ok and self.rgb.shape == shape
+        else:
+            shape = (-1, -1, 3)
+            rgb_ok = rgb_ok and self.rgb.ndim == 3 and self.rgb.shape[2] == 3 and self.rgb.size > 0
+        if not rgb_ok:
             got = (getattr(self.rgb, "shape", None), getattr(self.rgb, "dtype", type(self.rgb)))
             raise InvalidSessionError(f"{where}.rgb: expected uint8 array of shape {shape}, got {got}")
-        pose = _float_array(self.world_T_camera, (4, 4), f"{where}.world_T_camera")
-        if not np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0]):
-            raise InvalidSessionError(f"{where}.world_T_camera: last row must be [0, 0, 0, 1], got {pose[3].tolist()}")
-        object.__setattr__(self, "world_T_camera", pose)
-        if not finite_number(self.stamp):
+        if self.world_T_camera is not None:
+            pose = _float_array(self.world_T_camera, (4, 4), f"{where}.world_T_camera")
+            if not np.allclose(pose[3], [0.0, 0.0, 0.0, 1.0]):
+                raise InvalidSessionError(
+                    f"{where}.world_T_camera: last row must be [0, 0, 0, 1], got {pose[3].tolist()}"
+                )
+            object.__setattr__(self, "world_T_camera", pose)
+        if self.stamp is not None and not finite_number(self.stamp):
             raise InvalidSessionError(f"{where}.stamp: expected a finite number, got {self.stamp!r}"[:300])
 
 

@@ -740,8 +740,8 @@ def frame_message(frame: Frame, *, token: str | None = None) -> FrameMessage:
         media_type="image/png",
         width=int(width),
         height=int(height),
-        stamp=float(frame.stamp),
-        camera_pose=tuple(float(v) for v in frame.world_T_camera.reshape(-1)),
+        stamp=None if frame.stamp is None else float(frame.stamp),
+        camera_pose=None if frame.world_T_camera is None else tuple(frame.world_T_camera.reshape(-1).tolist()),
         image=encode_png(frame.rgb),
         token=token,
     )

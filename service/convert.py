@@ -53,7 +53,7 @@ def frame_record(frame: Frame) -> FrameRecord:
         height=int(height),
         media_type="image/png",
         image=encode_png(frame.rgb),
-        camera_pose=tuple(float(v) for v in frame.world_T_camera.reshape(-1)),
+        camera_pose=None if frame.world_T_camera is None else tuple(frame.world_T_camera.reshape(-1).tolist()),
     )
 
 
