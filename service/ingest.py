@@ -128,8 +128,11 @@ class Ingestor:
             sessions.replace_graph(db, session_id=session_id, nodes=nodes, edges=edges)
         return True
 
-    def store(self, data: SessionData) -> uuid.UUID:
-        """Persist everything of a whole session (idempotent; an applied session is left as it is)."""
+    def store(self, data: SessionData, *, parameters: Mapping[str, Any] | None = None) -> uuid.UUID:
+        """Persist everything of a whole session (idempotent; an applied session is left as it is).
+
+        ``parameters`` override the map's matching parameters for this session (e.g. ``max_travel_distance``).
+        """
         info = self.open_session(
             map_name=data.map_name,
             robot=data.robot,
@@ -137,6 +140,7 @@ class Ingestor:
             started_at=data.started_at,
             with_images=bool(data.frames),
             covered_region=region_json(data.covered_region),
+            parameters=parameters,
         )
         if info.status is SessionStatus.OPEN:
             # One transaction, so a whole upload lands completely or not at all; the session's lock makes two
@@ -190,6 +194,6 @@ class Ingestor:
         )
         return IngestOutcome(session_id=session_id, applied_now=True, result=result)
 
-    def ingest(self, data: SessionData) -> IngestOutcome:
-        """Store, embed, match and apply a whole session."""
-        return self.finish(self.store(data))
+    def ingest(self, data: SessionData, *, parameters: Mapping[str, Any] | None = None) -> IngestOutcome:
+        """Store, embed, match and apply a whole session (``parameters``: see :meth:`store`)."""
+        return self.finish(self.store(data, parameters=parameters))

@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-import dataclasses
+import hashlib
 import io
 import tarfile
 import tempfile
 import uuid
 import zlib
 from pathlib import Path, PurePosixPath
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from clients.dump import read_dump
 from clients.errors import InvalidSessionError
+from clients.readers import find_session_root, read_session
 from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
 from clients.session import SessionData
 from clients.storable import storable_text
@@ -142,7 +142,7 @@ def _gunzip(archive: bytes, limit: int) -> bytes:
 
 
 def _extract(archive: bytes, into: Path, limit: int) -> Path:
-    """Unpack a (gzipped) tar of a session dump; members may not leave ``into``. Returns the dump's root."""
+    """Unpack a (gzipped) tar of a session folder; members may not leave ``into``. Returns the folder's root."""
     try:
         with tarfile.open(fileobj=io.BytesIO(_gunzip(archive, limit * MAX_EXPANSION)), mode="r:*") as tar:
             members = tar.getmembers()
@@ -158,10 +158,10 @@ def _extract(archive: bytes, into: Path, limit: int) -> Path:
             tar.extractall(into, members=members, filter="data")
     except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
         raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from exc
-    roots = [p.parent for p in into.rglob("session.json")]
-    if len(roots) != 1:
-        raise InvalidDataError(f"upload must contain exactly one session dump (session.json), found {len(roots)}")
-    return roots[0]
+    try:
+        return find_session_root(into)
+    except InvalidSessionError as exc:
+        raise InvalidDataError(f"upload: {exc}") from None
 
 
 @router.post(
@@ -171,32 +171,73 @@ def _extract(archive: bytes, into: Path, limit: int) -> Path:
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/gzip": {"schema": {"type": "string", "format": "binary"}}},
-            "description": "a tar (optionally gzipped) of one session dump directory (react-sg simulate output)",
+            "content": {
+                "application/gzip": {"schema": {"type": "string", "format": "binary"}},
+                "application/json": {"schema": {"type": "object"}},
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+            },
+            "description": "a tar (optionally gzipped) of one session folder (a session dump, as react-sg simulate "
+            "writes it, or a REACT reference folder), or a Spark-DSG graph file (JSON or binary)",
         }
     },
 )
-async def upload_session(map_name: str, request: Request, resources: ResourcesDep, key: AuthorizedDep) -> ChangeSetRead:
-    """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set."""
+async def upload_session(
+    map_name: str,
+    request: Request,
+    resources: ResourcesDep,
+    key: AuthorizedDep,
+    max_travel_distance: Annotated[
+        float | None, Query(gt=0, allow_inf_nan=False, description="metres; default: the map's gate")
+    ] = None,
+    robot: Annotated[str | None, Query(min_length=1, max_length=200, description="default: the upload's")] = None,
+    session: Annotated[
+        str | None, Query(min_length=1, max_length=200, description="session id; default: the upload's")
+    ] = None,
+) -> ChangeSetRead:
+    """Ingest a whole session and apply it; re-uploading an applied session returns its change set.
+
+    The body is a tar(.gz) of a session dump or of a REACT folder, or a Spark-DSG graph (told apart by content).
+    A graph names no session: its id defaults to a digest of the body, so a resent graph is the same session.
+    """
     try:
-        storable_text(map_name, "map name")
+        for value, what in ((map_name, "map name"), (robot, "robot"), (session, "session")):
+            if value is not None:
+                storable_text(value, what)
     except InvalidSessionError as exc:
         raise InvalidDataError(str(exc)) from None
     limit = request.app.state.settings.max_upload_bytes
     body = await _read_body(request, limit)
+    graph_suffix = _spark_dsg_suffix(body)
     with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
         try:
-            data = read_dump(_extract(body, Path(scratch), limit))
+            if graph_suffix is None:
+                root = _extract(body, Path(scratch), limit)
+            else:
+                root = Path(scratch) / f"upload{graph_suffix}"
+                root.write_bytes(body)
+                session = session or f"dsg-{hashlib.sha256(body).hexdigest()[:16]}"
+            data = read_session(root, map_name=map_name, robot=robot, session_id=session)
         except InvalidSessionError as exc:
-            raise InvalidDataError(f"session dump: {exc}") from exc
+            raise InvalidDataError(f"session upload: {exc}") from exc
     check_robot(key, data.robot)
+    parameters = {} if max_travel_distance is None else {"max_travel_distance": max_travel_distance}
     # Matching and embedding are CPU work: keep them off the event loop.
-    data = dataclasses.replace(data, map_name=map_name)
-    return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics)
+    return await run_in_threadpool(_ingest, resources, data, parameters, request.app.state.metrics)
 
 
-def _ingest(resources: Resources, data: SessionData, metrics: Metrics) -> ChangeSetRead:
-    outcome = resources.ingestor.ingest(data)
+def _spark_dsg_suffix(body: bytes) -> str | None:
+    """``.json`` or ``.sparkdsg`` when the body is a Spark-DSG graph rather than a tar; None otherwise."""
+    if body.startswith(b"\x1f\x8b") or body[257:262] == b"ustar":
+        return None  # gzip or tar
+    if body.lstrip()[:1] == b"{":
+        return ".json"
+    if b"SPARK_DSG" in body[:64]:
+        return ".sparkdsg"  # the binary encoding's header
+    return None  # neither: the tar reader says what is wrong
+
+
+def _ingest(resources: Resources, data: SessionData, parameters: dict[str, Any], metrics: Metrics) -> ChangeSetRead:
+    outcome = resources.ingestor.ingest(data, parameters=parameters)
     if outcome.applied_now:
         metrics.sessions_applied.inc()
     with resources.sessions.begin() as db:
