@@ -51,6 +51,9 @@ class MapCreate(Strict):
     name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9_.\-]+$")
     description: str = Field(default="", max_length=2000)
     visual_threshold: float | None = Field(default=None, gt=0, le=100, description="γ; default: the service's")
+    max_travel_distance: float | None = Field(
+        default=None, gt=0, description="metres; the default gate of its sessions; None: no gate"
+    )
 
 
 class ModelRead(BaseModel):
@@ -68,6 +71,7 @@ class MapRead(BaseModel):
     name: str
     description: str
     visual_threshold: float
+    max_travel_distance: float | None
     embedding_model: ModelRead | None
     applied_sessions: int
     created_at: datetime

@@ -30,6 +30,7 @@ def _map_info(session: Session, row: Map) -> MapInfo:
         embedding_model=_model_info(model) if model else None,
         applied_sessions=row.applied_sessions,
         created_at=row.created_at,
+        max_travel_distance=row.max_travel_distance,
     )
 
 
@@ -67,8 +68,9 @@ def add_map(
     visual_threshold: float,
     description: str = "",
     embedding_model_id: int | None = None,
+    max_travel_distance: float | None = None,
 ) -> MapInfo:
-    """Create a map; its name must be new."""
+    """Create a map; its name must be new. ``max_travel_distance`` is its sessions' default gate (None: none)."""
     if session.scalars(select(Map.id).where(Map.name == name)).first() is not None:
         raise ConflictError(f"a map named {name!r} already exists")
     if embedding_model_id is not None and session.get(EmbeddingModel, embedding_model_id) is None:
@@ -79,6 +81,7 @@ def add_map(
         visual_threshold=visual_threshold,
         embedding_model_id=embedding_model_id,
         applied_sessions=0,
+        max_travel_distance=max_travel_distance,
     )
     session.add(row)
     session.flush()

@@ -126,6 +126,8 @@ class Map(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     embedding_model_id: Mapped[int | None] = mapped_column(ForeignKey("embedding_model.id"))
     visual_threshold: Mapped[float] = mapped_column(Float)
+    # Default gate of the map's sessions (metres; None: no gate); a session's own value wins.
+    max_travel_distance: Mapped[float | None] = mapped_column(Float)
     # Count of applied sessions; the next applied change set gets sequence = this + 1.
     applied_sessions: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())

@@ -42,6 +42,8 @@ class MapInfo:
     embedding_model: ModelInfo | None
     applied_sessions: int
     created_at: datetime
+    #: Default maximum travel distance of its sessions (metres); None: no gate.
+    max_travel_distance: float | None = None
 
 
 @dataclass(frozen=True)

@@ -26,10 +26,13 @@ class SessionResult:
 
 
 def parameters_for(db: Session, session_id: uuid.UUID) -> MatchParameters:
-    """The map's γ, overridden by whatever the session was opened with."""
+    """The map's γ and maximum travel distance, overridden by whatever the session was opened with."""
     info = sessions.get_session(db, session_id=session_id)
     map_info = maps.get_map(db, map_id=info.map_id)
-    given: dict[str, Any] = {"visual_threshold": map_info.visual_threshold}
+    given: dict[str, Any] = {
+        "visual_threshold": map_info.visual_threshold,
+        "max_travel_distance": map_info.max_travel_distance,
+    }
     given.update(
         {k: v for k, v in info.parameters.items() if k in ("visual_threshold", "max_travel_distance", "planar")}
     )

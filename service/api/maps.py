@@ -21,6 +21,7 @@ def map_read(info: MapInfo) -> MapRead:
         name=info.name,
         description=info.description,
         visual_threshold=info.visual_threshold,
+        max_travel_distance=info.max_travel_distance,
         embedding_model=ModelRead(name=model.name, version=model.version, dim=model.dim) if model else None,
         applied_sessions=info.applied_sessions,
         created_at=info.created_at,
@@ -29,7 +30,10 @@ def map_read(info: MapInfo) -> MapRead:
 
 @router.post("", operation_id="create_map", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_admin)])
 def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapRead:
-    """Create a map; it uses the service's embedding model and, unless given, its default γ."""
+    """Create a map; it uses the service's embedding model and, unless given, its default γ.
+
+    ``max_travel_distance`` is the default gate of the map's sessions; a session's own value wins.
+    """
     model = resources.ingestor.register_model(db)
     info = maps.add_map(
         db,
@@ -37,6 +41,7 @@ def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapR
         description=body.description,
         visual_threshold=body.visual_threshold or resources.ingestor.default_visual_threshold,
         embedding_model_id=model.id,
+        max_travel_distance=body.max_travel_distance,
     )
     return map_read(info)
 
