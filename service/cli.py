@@ -63,14 +63,16 @@ def _session_parameters(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _ingest(args: argparse.Namespace) -> int:
+    # Every input is read before the database starts (or its modules load): a bad path costs no start-up and
+    # leaves nothing behind.
+    sessions = _read_sessions(args)
+    parameters = _session_parameters(args)
+
     from tqdm import tqdm
 
     from graph_store import queries
     from service.resources import Resources
 
-    # Every input is read before the database starts: a bad path costs no start-up and leaves nothing behind.
-    sessions = _read_sessions(args)
-    parameters = _session_parameters(args)
     resources = Resources.open(_settings(args))
     try:
         for data in tqdm(sessions, desc="sessions", unit="session", disable=len(sessions) < 2):
