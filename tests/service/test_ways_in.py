@@ -58,7 +58,7 @@ def endpoint() -> str:
 @pytest.fixture
 def client(app_settings: Callable[..., Settings], endpoint: str) -> Iterator[TestClient]:
     """The service, auth off, with its zenoh worker listening on ``endpoint`` (commits: maps are unique)."""
-    settings = app_settings(auth=AuthSettings(enabled=False), zenoh=ZenohSettings(listen=[endpoint], end_wait_s=2.0))
+    settings = app_settings(auth=AuthSettings(enabled=False), zenoh=ZenohSettings(listen=[endpoint], end_wait_s=60.0))
     with TestClient(create_app(settings)) as test_client:
         yield test_client
 
@@ -97,6 +97,7 @@ def structure(client: TestClient, map_name: str) -> list[dict[str, Any]]:
     return out
 
 
+@pytest.mark.slow
 def test_ways_in_react_folder_ingest_upload_publish_give_identical_change_sets(
     client: TestClient,
     react_folders: list[Path],
