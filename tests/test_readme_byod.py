@@ -27,7 +27,7 @@ from tests.reliability.service_process import ServiceProcess, free_port
 REPO = Path(__file__).resolve().parents[1]
 SECTION = "## Bring your own data"
 SCENE = "generated:objects=8,size=6x5,seed=5"
-_ASSIGNMENT = re.compile(r"^([A-Z][A-Z0-9_]*)=(\S+)(\s+#.*)?$")
+_ASSIGNMENT = re.compile(r"^([A-Z][A-Z0-9_]*)=(.+?)(\s+#.*)?$")
 
 
 def bash_blocks(readme: str) -> list[str]:
@@ -59,6 +59,8 @@ def test_readme_bash_blocks_found_and_substituted() -> None:
     script, names = substitute(blocks[0], {"SCANS": "/x y", "MAP": "m"})
     assert names[:2] == ["SCANS", "STATE"] and script.startswith("SCANS='/x y'\n")
     assert "MAP=m\n" in script and "react-sg ingest" in script
+    token_block = next(block for block in blocks if "TOKEN=$(cat var/admin.token)" in block)
+    assert "TOKEN=secret\n" in substitute(token_block, {"TOKEN": "secret"})[0]
 
 
 @pytest.fixture(scope="module")
