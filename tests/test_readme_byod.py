@@ -18,7 +18,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from sqlalchemy import Engine
 
+from graph_store import database, keys
+from graph_store.models import Role
 from lab.sim.react_layout import write_react_folder
 from lab.sim.robot import CameraSettings, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
@@ -78,7 +81,7 @@ def data(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def service(database_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServiceProcess]:
-    """``react-sg serve`` on the suite's database, auth on (its first start writes the admin token)."""
+    """``react-sg serve`` on the suite's database, auth on."""
     state = tmp_path_factory.mktemp("serve")
     process = ServiceProcess(
         state, free_port(), environment={"REACT_AUTH__ENABLED": "true", "REACT_DATABASE__URL": database_url}
@@ -89,13 +92,21 @@ def service(database_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iter
         process.stop()
 
 
+@pytest.fixture(scope="module")
+def admin_token(engine: Engine) -> str:
+    """An admin key of its own on the suite's database (the first admin key, and admin.token, may be another test's)."""
+    with database.make_sessionmaker(engine).begin() as db:
+        _, token = keys.add_api_key(db, name="readme-byod", role=Role.ADMIN)
+    return token
+
+
 @pytest.mark.slow
 def test_readme_bring_your_own_data_blocks_run(
-    data: dict[str, Path], service: ServiceProcess, database_url: str
+    data: dict[str, Path], service: ServiceProcess, admin_token: str, database_url: str
 ) -> None:
     """Every bash block of the section exits 0, the ingests say what they detected, no upload is refused."""
     suffix = uuid.uuid4().hex[:6]
-    token = (service.state_dir / "admin.token").read_text().strip()
+    token = admin_token
     values = {
         "SCANS": str(data["scans"]),
         "GRAPHS": str(data["graphs"]),
