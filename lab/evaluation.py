@@ -122,7 +122,23 @@ def embed_scene(
     progress: bool = True,
 ) -> SceneEmbeddings:
     """Node embeddings of every session, read from ``cache_dir`` when this model already embedded this render."""
-    path = cache_dir / scene.directory.name / f"{embedder.model_id}-{render_key[:16]}-v{EMBEDDING_CACHE_VERSION}.npz"
+    return embed_sessions(
+        scene.directory.name, sessions, embedder, key=render_key, cache_dir=cache_dir, progress=progress
+    )
+
+
+def embed_sessions(
+    name: str,
+    sessions: Sequence[SessionData],
+    embedder: Embedder,
+    *,
+    key: str,
+    cache_dir: Path,
+    progress: bool = True,
+) -> SceneEmbeddings:
+    """Node embeddings of every session, cached as ``cache_dir/name/MODEL-KEY.npz``: ``key`` must change
+    whenever the sessions' views do (a scene's render key, or :func:`sessions_key`)."""
+    path = cache_dir / name / f"{embedder.model_id}-{key[:16]}-v{EMBEDDING_CACHE_VERSION}.npz"
     if path.exists():
         with np.load(path) as stored:
             loaded = tuple(
@@ -130,14 +146,14 @@ def embed_scene(
                 for i in range(len(sessions))
             )
             n_views, rate = int(stored["n_views"]), float(stored["views_per_second"])
-        logger.info("%s: node embeddings cached in %s", scene.directory.name, path)
+        logger.info("%s: node embeddings cached in %s", name, path)
         return SceneEmbeddings(embedder.model_id, loaded, n_views, rate, from_cache=True)
 
     per_session = [_node_views(data) for data in sessions]
     n_views = sum(len(v) for nodes in per_session for v in nodes.values())
     out: list[dict[str, Float32Array]] = []
     started = time.perf_counter()
-    with tqdm(total=n_views, desc=f"{scene.directory.name}: embedding", unit="view", disable=not progress) as bar:
+    with tqdm(total=n_views, desc=f"{name}: embedding", unit="view", disable=not progress) as bar:
         for nodes in per_session:
             embedded: dict[str, Float32Array] = {}
             for symbol, views in nodes.items():
@@ -215,7 +231,8 @@ class MethodResult:
     new: int
     unobserved: int
     reference: SessionScore
-    instance: SessionScore
+    #: None when only cluster-level truth (a reference ``.yml``) was given.
+    instance: SessionScore | None
 
     @property
     def perfect(self) -> bool:
@@ -229,17 +246,21 @@ class MethodResult:
 
 
 @dataclass(frozen=True)
-class _SceneInputs:
+class PairInputs:
+    """What the matcher and the scores need of a session pair A → B: observations, B's covered region and
+    places, the cluster-level truth, and the instance-level truth when there is one."""
+
     old: list[Observation]
     new: list[Observation]
     region: Any
     travel: PlacesGraph | None
     truth: ReferenceGroundTruth
-    old_instances: Mapping[str, str]
-    new_instances: Mapping[str, str]
+    #: Observation id -> physical object key, for the instance-level score; None without instance truth.
+    old_instances: Mapping[str, str] | None
+    new_instances: Mapping[str, str] | None
 
 
-def _change_set(method: str, inputs: _SceneInputs, gamma: float) -> tuple[ChangeSet, MatchParameters, Any]:
+def _change_set(method: str, inputs: PairInputs, gamma: float) -> tuple[ChangeSet, MatchParameters, Any]:
     params = MatchParameters(visual_threshold=gamma)
     # Map objects are named by their session-1 symbols, which is what the reference truth speaks of.
     map_state = build_map_state(inputs.old, params)
@@ -248,14 +269,16 @@ def _change_set(method: str, inputs: _SceneInputs, gamma: float) -> tuple[Change
     return change_set, params, map_state
 
 
-def score_methods(inputs: _SceneInputs, gamma: float) -> list[MethodResult]:
+def score_methods(inputs: PairInputs, gamma: float) -> list[MethodResult]:
     """REACT and greedy at ``gamma``, each scored both ways."""
     results = []
     for method in METHODS:
         change_set, _, map_state = _change_set(method, inputs, gamma)
-        instance = score_instances(
-            change_set, map_state, observation_truth=inputs.new_instances, object_truth=inputs.old_instances
-        )
+        instance = None
+        if inputs.old_instances is not None and inputs.new_instances is not None:
+            instance = score_instances(
+                change_set, map_state, observation_truth=inputs.new_instances, object_truth=inputs.old_instances
+            )
         results.append(
             MethodResult(
                 method=method,
@@ -369,7 +392,9 @@ class SceneEvaluation:
     def to_json(self) -> dict[str, Any]:
         """A JSON-able summary (``summary.json`` of the scene)."""
 
-        def score(s: SessionScore) -> dict[str, Any]:
+        def score(s: SessionScore | None) -> dict[str, Any] | None:
+            if s is None:
+                return None
             return {
                 "f1_matched": s.matched.f1,
                 "f1_absent": s.absent.f1,
@@ -423,9 +448,10 @@ def format_sweep(results: Sequence[MethodResult], reid: Sequence[ReidScores] = (
     ]
     for m in sorted(results, key=lambda m: (METHODS.index(m.method), m.visual_threshold)):
         r, i, at = m.reference, m.instance, reid_at.get(m.visual_threshold)
+        inst = "- | - | -" if i is None else f"{i.matched.f1:.3f} | {i.absent.f1:.3f} | {i.new.f1:.3f}"
         lines.append(
             f"| {m.method} | {m.visual_threshold:g} | {r.matched.f1:.3f} | {r.absent.f1:.3f} | {r.new.f1:.3f} | "
-            f"{r.total_travel_distance:.2f} | {i.matched.f1:.3f} | {i.absent.f1:.3f} | {i.new.f1:.3f} | "
+            f"{r.total_travel_distance:.2f} | {inst} | "
             + ("- | - |" if at is None else f"{at.precision:.3f} | {at.recall:.3f} |")
         )
     return "\n".join(lines) + "\n"
@@ -455,8 +481,8 @@ def format_summary(evaluations: Sequence[SceneEvaluation]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
-    def f1s(s: SessionScore) -> str:
-        return f"{s.matched.f1:.2f}/{s.new.f1:.2f}/{s.absent.f1:.2f}"
+    def f1s(s: SessionScore | None) -> str:
+        return "-" if s is None else f"{s.matched.f1:.2f}/{s.new.f1:.2f}/{s.absent.f1:.2f}"
 
     def num(value: float | None) -> str:
         return "-" if value is None else f"{value:.3f}"
@@ -504,7 +530,7 @@ def evaluate_scene(
         progress=progress,
     )
     truth = scene.ground_truth
-    inputs = _SceneInputs(
+    inputs = PairInputs(
         old=session_observations(sessions[0], embedded.sessions[0]),
         new=session_observations(sessions[1], embedded.sessions[1]),
         region=matcher_region(region_json(sessions[1].covered_region)),
@@ -513,31 +539,63 @@ def evaluate_scene(
         old_instances=truth.sessions[0],
         new_instances=truth.sessions[1],
     )
+    kind_of = {symbol: truth.instance_types[instance] for symbol, instance in truth.sessions[1].items()}
+    return evaluate_inputs(
+        spec.name,
+        embedder.model_id,
+        inputs,
+        embedded,
+        kind_of=kind_of,
+        class_of={obj.symbol: obj.semantic_label for obj in sessions[1].objects},
+        visual_threshold=visual_threshold,
+        thresholds=thresholds,
+        out=out,
+        progress=progress,
+    )
+
+
+def evaluate_inputs(
+    name: str,
+    model_id: str,
+    inputs: PairInputs,
+    embedded: SceneEmbeddings,
+    *,
+    kind_of: Mapping[str, str],
+    class_of: Mapping[str, str],
+    visual_threshold: float,
+    thresholds: Sequence[float],
+    out: Path,
+    progress: bool = True,
+) -> SceneEvaluation:
+    """Score a session pair's matcher inputs at γ and over the sweep, re-id of session B's nodes by kind
+    (``kind_of``), and write ``out/NAME/sweep.md``, ``sweep.png`` and ``summary.json``.
+
+    What a simulated scene and a user's own two sessions share: the numbers come from here for both.
+    """
     methods = score_methods(inputs, visual_threshold)
     sweep: list[MethodResult] = []
-    for gamma in tqdm(thresholds, desc=f"{spec.name}: γ sweep", unit="γ", disable=not progress, leave=False):
+    for gamma in tqdm(thresholds, desc=f"{name}: γ sweep", unit="γ", disable=not progress, leave=False):
         sweep += score_methods(inputs, float(gamma))
-    kind_of = {symbol: truth.instance_types[instance] for symbol, instance in truth.sessions[1].items()}
     reid = reid_summary(
         embedded.sessions[1],
         kind_of,
         visual_threshold,
         embedded.views_per_second,
         thresholds,
-        class_of={obj.symbol: obj.semantic_label for obj in sessions[1].objects},
+        class_of=class_of,
     )
 
-    directory = out / spec.name
+    directory = out / name
     directory.mkdir(parents=True, exist_ok=True)
     table_path, plot_path = directory / "sweep.md", directory / "sweep.png"
     table_path.write_text(
-        f"# {spec.name}: F1 against γ (model {embedder.model_id})\n\n{format_sweep(sweep, reid.sweep)}",
+        f"# {name}: F1 against γ (model {model_id})\n\n{format_sweep(sweep, reid.sweep)}",
         encoding="utf-8",
     )
-    plot_sweep([m.point() for m in sweep], plot_path, title=f"{spec.name} ({embedder.model_id})")
+    plot_sweep([m.point() for m in sweep], plot_path, title=f"{name} ({model_id})")
     evaluation = SceneEvaluation(
-        scene=spec.name,
-        model_id=embedder.model_id,
+        scene=name,
+        model_id=model_id,
         visual_threshold=visual_threshold,
         reid=reid,
         methods=tuple(methods),
@@ -549,7 +607,7 @@ def evaluate_scene(
     react = evaluation.method("react")
     logger.info(
         "%s at γ=%g: re-id P %.3f R %.3f; REACT F1 M %.2f N %.2f A %.2f, ΣD %.2f m",
-        spec.name,
+        name,
         visual_threshold,
         reid.scores.precision,
         reid.scores.recall,
@@ -603,12 +661,29 @@ def _add_simulation_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _add_truth_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--gt",
+        type=Path,
+        action="append",
+        default=None,
+        metavar="FILE",
+        help=f"{what}: a reference .yml (pairs in order) or a react-sg-truth/1 .json, one per session pair "
+        "(repeatable)",
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``evaluate`` arguments to ``parser``."""
     parser.add_argument(
-        "scene", nargs="?", default=None, help=f"one of {', '.join(REPLICAS)}, or a 'generated:...' spec"
+        "scene",
+        nargs="*",
+        default=[],
+        metavar="SCENE | SESSION",
+        help=f"one of {', '.join(REPLICAS)} or a 'generated:...' spec; with --gt, two or more session dumps",
     )
     parser.add_argument("--all", action="store_true", help="evaluate all four replicas")
+    _add_truth_argument(parser, "the truth of the sessions (see docs/evaluation.md)")
     parser.add_argument("--gamma", type=float, default=None, help="γ for change sets and re-id (default: service's)")
     parser.add_argument(
         "--model", default=None, help="backbone name (ImageNet-only) or checkpoint path (default: service's)"
@@ -628,11 +703,18 @@ def run(args: argparse.Namespace) -> int:
     from matcher.embedding import load_embedder
     from service.settings import Settings
 
-    if args.all == (args.scene is not None):
+    if args.gt:
+        from lab.session_evaluation import run_sessions
+
+        return run_sessions(args)
+    if len(args.scene) > 1:
+        logger.error("evaluating sessions needs --gt FILE (the truth of each pair); a scene is named alone")
+        return 2
+    if args.all == bool(args.scene):
         logger.error("name one SCENE or pass --all")
         return 2
     try:
-        specs = [scene_from_name(name) for name in (REPLICAS if args.all else (args.scene,))]
+        specs = [scene_from_name(name) for name in (REPLICAS if args.all else args.scene)]
         thresholds = sweep_grid(args.sweep_max, args.sweep_step)
     except (ClientError, ValueError) as exc:
         logger.error("%s", exc)
@@ -720,7 +802,13 @@ _TRAIN_FLAGS = {
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``train`` arguments to ``parser``."""
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--data", type=Path, default=None, help="folder of identity sub-folders of crops")
+    source.add_argument(
+        "--data",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="a folder of identity sub-folders of crops; with --gt, two or more session dumps",
+    )
     source.add_argument(
         "--scene",
         action="append",
@@ -737,8 +825,10 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--node-level",
         action="store_true",
-        help="train the head on node embeddings (median of a view subset), backbone frozen; needs --scene",
+        help="train the head on node embeddings (median of a view subset), backbone frozen; needs --scene, "
+        "or --data SESSION... with --gt",
     )
+    _add_truth_argument(parser, "with --data SESSION...: the identities of the sessions' nodes")
     _add_simulation_arguments(parser)
 
 
@@ -761,14 +851,30 @@ def run_train(args: argparse.Namespace) -> int:
         options["num_threads"] = args.threads
     try:
         config = TrainConfig.from_dict(options)
+        nodes: dict[str, list[list[tuple[NDArray[np.uint8], NDArray[np.bool_]]]]] | None = None
+        if args.gt:
+            from lab.session_evaluation import training_nodes
+
+            if not args.data:
+                raise ValueError("--gt goes with --data SESSION SESSION...: the sessions it tells the identities of")
+            # Read and checked before any model loads: a bad path costs a second, not a backbone.
+            nodes = training_nodes(args.data, args.gt)
+        elif args.data and len(args.data) > 1:
+            raise ValueError("--data takes one folder of identity sub-folders, or sessions with --gt FILE")
+        elif args.data and args.node_level:
+            raise ValueError(
+                "--node-level needs --scene, or --data SESSION... with --gt TRUTH: crop folders do not say "
+                "which views are one node"
+            )
         if args.node_level:
-            if not args.scene:
-                raise ValueError("--node-level needs --scene: crop folders do not say which views are one node")
-            nodes = scene_nodes(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
+            if nodes is None:
+                nodes = scene_nodes(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
             checkpoint = train_node_head(config, nodes, progress=not args.no_progress)
         else:
-            data: Any = args.data
-            if args.scene:
+            data: Any = args.data[0] if args.data else None
+            if nodes is not None:
+                data = {kind: [view for node in group for view in node] for kind, group in nodes.items()}
+            elif args.scene:
                 data = scene_identities(args.scene, sim_out=args.sim_out, settings=robot_settings(args))
             checkpoint = train_model(config, data, progress=not args.no_progress)
     except (ClientError, TrainingDataError, ValueError) as exc:

@@ -10,6 +10,9 @@
 
 A ground-truth cluster is one object type (identical-looking objects); as in the reference files only types
 present in both sessions are listed, and node ids are the 64-bit Spark-DSG ids of the symbols.
+
+*Instance level between two sessions*, in the ``react-sg-truth/1`` JSON that ``react-sg evaluate A B --gt``
+reads (:class:`matcher.ground_truth.PairTruth`): pairs, absent and new node symbols, and each node's kind.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from clients.session import encode_symbol
+from matcher.ground_truth import PairTruth
 
 
 @dataclass(frozen=True)
@@ -60,6 +64,27 @@ def reference_yaml(truth: GroundTruth, a: int = 0, b: int = 1) -> dict[str, Any]
         if first and second:
             matches[len(matches)] = {0: sorted(first), 1: sorted(second)}
     return {"matches": matches, "num_nodes": {0: len(truth.sessions[a]), 1: len(truth.sessions[b])}}
+
+
+def pair_truth(truth: GroundTruth, a: int, b: int, session_ids: tuple[str, str]) -> PairTruth:
+    """Sessions ``a`` → ``b`` as an instance-level truth file (``react-sg-truth/1``), kinds included."""
+    node_of_a = {instance: symbol for symbol, instance in truth.sessions[a].items()}
+    pairs, new = [], []
+    for symbol, instance in sorted(truth.sessions[b].items(), key=lambda kv: encode_symbol(kv[0])):
+        if instance in node_of_a:
+            pairs.append((node_of_a[instance], symbol))
+        else:
+            new.append(symbol)
+    seen = set(truth.sessions[b].values())
+    absent = [s for s, i in sorted(truth.sessions[a].items(), key=lambda kv: encode_symbol(kv[0])) if i not in seen]
+    kinds = tuple({s: truth.instance_types[i] for s, i in truth.sessions[side].items()} for side in (a, b))
+    return PairTruth(
+        sessions=session_ids,
+        pairs=tuple(pairs),
+        absent=tuple(absent),
+        new=tuple(new),
+        kinds=(kinds[0], kinds[1]),
+    )
 
 
 def type_counts(truth: GroundTruth, a: int, b: int) -> dict[str, dict[str, int]]:

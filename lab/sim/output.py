@@ -6,6 +6,7 @@
       session_1/ ... session_N/      dumps (see clients.dump)
       ground_truth.json              instance identities per session (lab.sim.ground_truth)
       gt_SCENE.yml                   sessions 1 → 2 in the reference format; gt_SCENE_i_j.yml for later pairs
+      truth_i_j.json                 sessions i → j = i + 1 at instance level (react-sg-truth/1), kinds included
       cache_key.json                 what was rendered; a matching key skips rendering next time
 
 Data directories are outputs (``var/sim`` by default, gitignored), never committed.
@@ -22,9 +23,9 @@ from pathlib import Path
 
 import yaml
 
-from clients.dump import read_dump, write_dump
+from clients.dump import SESSION_FILE, read_dump, write_dump
 from clients.session import SessionData
-from lab.sim.ground_truth import GroundTruth, from_placements, reference_yaml
+from lab.sim.ground_truth import GroundTruth, from_placements, pair_truth, reference_yaml
 from lab.sim.robot import RobotSettings, render_session
 from lab.sim.scenes import SceneSpec
 
@@ -71,6 +72,8 @@ def simulate_scene(
     if not force and cached and json.loads(key_file.read_text()).get("key") == key:
         logger.info("%s: cached in %s", spec.name, directory)
         truth = GroundTruth.from_json(json.loads(truth_file.read_text()))
+        # Scenes cached before the instance-level truth files existed get them now (no rendering needed).
+        _write_pair_truths(directory, session_dirs, truth)
         return SimulatedScene(directory, session_dirs, truth, rendered=False)
     directory.mkdir(parents=True, exist_ok=True)
     key_file.unlink(missing_ok=True)  # a half-written directory must never look cached
@@ -87,5 +90,20 @@ def simulate_scene(
     for a in range(len(spec.sessions) - 1):
         name = f"gt_{spec.name}.yml" if a == 0 else f"gt_{spec.name}_{a + 1}_{a + 2}.yml"
         (directory / name).write_text(yaml.safe_dump(reference_yaml(truth, a, a + 1), default_flow_style=False))
+    _write_pair_truths(directory, session_dirs, truth)
     key_file.write_text(json.dumps({"key": key, "scene": spec.name, "seed": spec.seed}))
     return SimulatedScene(directory, session_dirs, truth, rendered=True)
+
+
+def pair_truth_path(directory: Path, a: int, b: int) -> Path:
+    """Where the instance-level truth of sessions ``a`` → ``b`` (0-based) of a simulated scene lies."""
+    return directory / f"truth_{a + 1}_{b + 1}.json"
+
+
+def _write_pair_truths(directory: Path, session_dirs: tuple[Path, ...], truth: GroundTruth) -> None:
+    ids = [json.loads((d / SESSION_FILE).read_text(encoding="utf-8"))["session_id"] for d in session_dirs]
+    for a in range(len(session_dirs) - 1):
+        data = pair_truth(truth, a, a + 1, (ids[a], ids[a + 1])).to_json()
+        # One field a line, each on one line: a pair per line would take four with indent.
+        text = "{\n" + ",\n".join(f" {json.dumps(k)}: {json.dumps(v)}" for k, v in data.items()) + "\n}\n"
+        pair_truth_path(directory, a, a + 1).write_text(text, encoding="utf-8")
