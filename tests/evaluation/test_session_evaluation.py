@@ -32,6 +32,12 @@ def _comparable(summary: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _builtin(evaluation: SceneEvaluation) -> dict[str, Any]:
+    """The scene evaluation's summary as its summary.json holds it (the file itself: a later test rewrites it)."""
+    summary: dict[str, Any] = json.loads(json.dumps(evaluation.to_json(), default=str))
+    return summary
+
+
 def _evaluate_sessions(scene: Path, out: Path, *truth: str) -> dict[str, Any]:
     argv = ["evaluate", str(scene / "session_1"), str(scene / "session_2"), "--out", str(out), "--no-progress"]
     for name in truth:
@@ -46,7 +52,7 @@ def test_evaluate_sessions_sim_dumps_and_truth_reproduce_scene_evaluation(
 ) -> None:
     """The simulator's dumps and truth file give the scene evaluation's numbers exactly (F1, ΣD, instance, re-id)."""
     scene = _scene_dir(eval_dirs)
-    builtin = json.loads((eval_dirs[0] / "generated" / "summary.json").read_text())
+    builtin = _builtin(tiny_evaluation)
     from_json = _evaluate_sessions(scene, tmp_path, "truth_1_2.json")
     assert _comparable(from_json) == _comparable(builtin)
     react = from_json["methods"][0]
@@ -61,7 +67,7 @@ def test_evaluate_sessions_reference_yml_gives_reference_counts_without_instance
 ) -> None:
     """The reference .yml alone reproduces the cluster-level scores and ΣD; with the .json too, everything."""
     scene = _scene_dir(eval_dirs)
-    builtin = json.loads((eval_dirs[0] / "generated" / "summary.json").read_text())
+    builtin = _builtin(tiny_evaluation)
     from_yml = _evaluate_sessions(scene, tmp_path, "gt_generated.yml")
     for ours, theirs in zip(from_yml["sweep"], builtin["sweep"], strict=True):
         assert ours["reference"] == theirs["reference"] and ours["instance"] is None
