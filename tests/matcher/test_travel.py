@@ -148,7 +148,9 @@ def _graphs(draw: st.DrawFn) -> PlacesGraph:
     return PlacesGraph.from_arrays(positions, np.asarray(edges, dtype=np.intp).reshape(-1, 2))
 
 
-_points: st.SearchStrategy[np.ndarray] = st.lists(st.tuples(*[st.floats(-8, 8)] * 3), min_size=1, max_size=6).map(np.asarray)
+_points: st.SearchStrategy[np.ndarray] = st.lists(st.tuples(*[st.floats(-8, 8)] * 3), min_size=1, max_size=6).map(
+    np.asarray
+)
 
 
 @settings(max_examples=80, deadline=None)
