@@ -20,6 +20,9 @@
 ``train`` fits the embedding model on identity folders, or on the object kinds of simulated scenes' session 1
 (standing in for a map's confirmed clusters, which is where the service will take them from).
 
+With ``--gt`` both commands take recorded sessions and truth files instead (:mod:`lab.session_evaluation`);
+steps 3-6 are :func:`evaluate_inputs`, shared by both, so a scene and its own dumps score the same.
+
 Outputs are data (``var/eval`` by default, gitignored): regenerate them, never commit them.
 """
 
