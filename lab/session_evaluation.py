@@ -192,15 +192,14 @@ def load_truths(paths: Sequence[Path], sessions: Sequence[SessionData]) -> list[
     out = []
     for pair in range(n_pairs):
         ids = f"{sessions[pair].session_id!r} → {sessions[pair + 1].session_id!r}"
-        if pair not in yml and pair not in json_truth:
-            raise EvaluationInputError(f"no truth file for sessions {ids} (pass --gt FILE for each pair)")
         instance = json_truth.get(pair)
         if pair in yml:
             reference, yml_kinds = yml[pair]
             kinds = instance.kind_of() if instance is not None and instance.kinds is not None else yml_kinds
-        else:
-            assert instance is not None
+        elif instance is not None:
             reference, kinds = instance.reference(), instance.kind_of()
+        else:
+            raise EvaluationInputError(f"no truth file for sessions {ids} (pass --gt FILE for each pair)")
         out.append(
             PairTruthSet(
                 reference=reference,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -97,7 +98,12 @@ def _bad_inputs(scene: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
     counts["num_nodes"][0] += 1
     wrong_count = tmp / "wrong_count.yml"
     wrong_count.write_text(yaml.safe_dump(counts))
+    third = tmp / "session_3"
+    shutil.copytree(scene / "session_2", third)
+    meta = json.loads((third / "session.json").read_text())
+    (third / "session.json").write_text(json.dumps({**meta, "session_id": "generated_3"}))
     return {
+        "pair without truth": ([s1, s2, str(third), "--gt", str(scene / "truth_1_2.json")], "no truth file for"),
         "no such session": ([s1, str(tmp / "nowhere"), "--gt", str(scene / "truth_1_2.json")], "not a directory"),
         "not a dump": ([s1, str(tmp), "--gt", str(scene / "truth_1_2.json")], "session.json"),
         "no such truth": ([s1, s2, "--gt", str(tmp / "none.json")], "no such file"),
@@ -112,7 +118,7 @@ def _bad_inputs(scene: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
 #: Run in a subprocess of their own: the real process's stderr and exit code.
 IN_SUBPROCESS = ("no such session", "not json", "count mismatch")
 #: The rest in this process (a subprocess costs seconds of imports on a busy machine).
-IN_PROCESS = ("not a dump", "no such truth", "other sessions", "node left out", "one session")
+IN_PROCESS = ("pair without truth", "not a dump", "no such truth", "other sessions", "node left out", "one session")
 
 
 @pytest.mark.parametrize("case", IN_SUBPROCESS)
