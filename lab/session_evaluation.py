@@ -33,8 +33,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from clients.dump import read_dump
 from clients.errors import ClientError
+from clients.readers import read_session
 from clients.session import SessionData, decode_symbol
 from lab.evaluation import (
     DEFAULT_EVAL_OUT,
@@ -70,9 +70,9 @@ class EvaluationInputError(ValueError):
 
 
 def _read_session(path: Path) -> SessionData:
-    """One recorded session. Today our own dump; the one place to point at a reader of more formats."""
+    """One recorded session in any format ``react-sg ingest`` takes (a dump, a REACT folder, a Spark-DSG file)."""
     try:
-        return read_dump(path)
+        return read_session(path)
     except (ClientError, OSError) as exc:
         raise EvaluationInputError(f"{path}: {exc}" if str(path) not in str(exc) else str(exc)) from None
 
