@@ -4,9 +4,10 @@ Torch lives only in ``matcher.embedding``; importing this package must not pull 
 networkx or PyYAML, which the few functions that need them import when called).
 
 Where things are: ``clustering`` (instance clusters), ``matching`` (a session against the map),
-``assignment`` (gated linear sum assignment), ``travel`` (D: Euclidean or places graph), ``greedy`` (the
-paper's baseline), ``map_update`` (apply a change set in memory), ``evaluation`` and ``ground_truth`` (the
-paper's metrics), ``synthetic`` (scenes with known truth), ``embeddings`` (median / weighted mean).
+``assignment`` (gated linear sum assignment), ``geometry`` (the size cue), ``travel`` (D: Euclidean or places
+graph), ``greedy`` (the paper's baseline), ``map_update`` (apply a change set in memory), ``evaluation``
+and ``ground_truth`` (the paper's metrics), ``synthetic`` (scenes with known truth), ``embeddings`` (median /
+weighted mean).
 """
 
 from matcher.assignment import assign_pairs
@@ -50,10 +51,12 @@ from matcher.types import (
     MapObject,
     MapState,
     Match,
+    MatchMethod,
     MatchParameters,
     NewObject,
     ObjectState,
     Observation,
+    bbox_extent,
 )
 
 __all__ = [
@@ -71,6 +74,7 @@ __all__ = [
     "MapObject",
     "MapState",
     "Match",
+    "MatchMethod",
     "MatchParameters",
     "MatcherError",
     "NewObject",
@@ -86,6 +90,7 @@ __all__ = [
     "TravelMetric",
     "apply_to_map_state",
     "assign_pairs",
+    "bbox_extent",
     "build_map_state",
     "cluster_embeddings",
     "cluster_observations",

@@ -27,6 +27,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from matcher.errors import InvalidInputError
+from matcher.geometry import size_groups
 from matcher.types import FloatArray, Observation
 from matcher.validation import IntArray, PreparedObservations, prepare_observations
 
@@ -259,31 +260,22 @@ class IndexCluster:
     view_count: int
 
 
-def cluster_prepared(prepared: PreparedObservations, visual_threshold: float) -> tuple[IndexCluster, ...]:
-    """Cluster validated, canonically ordered observations; sorted by class, then first member."""
+def cluster_prepared(
+    prepared: PreparedObservations, visual_threshold: float, *, size_tolerance: float | None = None
+) -> tuple[IndexCluster, ...]:
+    """Cluster validated, canonically ordered observations; sorted by class, then first member.
+
+    With ``size_tolerance`` (react-sg's size cue) each class's observations with embeddings are first split
+    into groups of compatible height (``matcher.geometry.size_groups``) and clustered group by group, so
+    objects of different sizes never share an instance cluster however alike they look. Observations
+    without an embedding form one cluster per class either way.
+    """
     groups: list[IndexCluster] = []
     for label, indices in prepared.by_class.items():
         with_embedding = [k for k in indices if prepared.embedding_row[k] >= 0]
         without = [k for k in indices if prepared.embedding_row[k] < 0]
-        if with_embedding:
-            members = np.asarray(with_embedding, dtype=np.intp)
-            rows = prepared.embedding_row[members]
-            # A class's embeddings are stacked contiguously (see prepare_observations): a view, not a copy.
-            vectors = prepared.embeddings[rows[0] : rows[-1] + 1]
-            weights = prepared.view_counts[members].astype(np.float64)
-            labels = cluster_embeddings(vectors, weights, visual_threshold)
-            order = np.argsort(labels, kind="stable")
-            bounds = np.flatnonzero(np.diff(labels[order])) + 1
-            for pick in np.split(order, bounds):
-                w = weights[pick]
-                groups.append(
-                    IndexCluster(
-                        semantic_label=label,
-                        members=tuple(members[pick].tolist()),
-                        embedding=(w @ vectors[pick]) / w.sum(),
-                        view_count=int(w.sum()),
-                    )
-                )
+        for part in _size_split(prepared, with_embedding, size_tolerance):
+            groups.extend(_cluster_looks(prepared, label, part, visual_threshold))
         if without:
             groups.append(
                 IndexCluster(
@@ -295,3 +287,42 @@ def cluster_prepared(prepared: PreparedObservations, visual_threshold: float) ->
             )
     groups.sort(key=lambda g: (g.semantic_label, g.members[0]))
     return tuple(groups)
+
+
+def _size_split(
+    prepared: PreparedObservations, indices: list[int], size_tolerance: float | None
+) -> list[list[int]]:
+    """``indices`` split by size when the cue is on and some observation has a box; else as one group."""
+    if size_tolerance is None or prepared.extents is None or len(indices) < 2:
+        return [indices] if indices else []
+    rows = np.asarray(indices, dtype=np.intp)
+    return [rows[part].tolist() for part in size_groups(prepared.extents[rows], size_tolerance)]
+
+
+def _cluster_looks(
+    prepared: PreparedObservations, label: str, indices: list[int], visual_threshold: float
+) -> list[IndexCluster]:
+    """The instance clusters of observations with embeddings of one class (or one size group of it)."""
+    members = np.asarray(indices, dtype=np.intp)
+    rows = prepared.embedding_row[members]
+    if rows[-1] - rows[0] + 1 == rows.size:
+        # A class's embeddings are stacked contiguously (see prepare_observations): a view, not a copy.
+        vectors = prepared.embeddings[rows[0] : rows[-1] + 1]
+    else:
+        vectors = prepared.embeddings[rows]
+    weights = prepared.view_counts[members].astype(np.float64)
+    labels = cluster_embeddings(vectors, weights, visual_threshold)
+    order = np.argsort(labels, kind="stable")
+    bounds = np.flatnonzero(np.diff(labels[order])) + 1
+    groups: list[IndexCluster] = []
+    for pick in np.split(order, bounds):
+        w = weights[pick]
+        groups.append(
+            IndexCluster(
+                semantic_label=label,
+                members=tuple(members[pick].tolist()),
+                embedding=(w @ vectors[pick]) / w.sum(),
+                view_count=int(w.sum()),
+            )
+        )
+    return groups

@@ -9,6 +9,7 @@ here; the reference gives 0 for it (it never occurs in the paper's four scenes).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -205,11 +206,7 @@ def sweep_visual_threshold(
     base = params or MatchParameters()
     points: list[SweepPoint] = []
     for gamma in thresholds:
-        run_params = MatchParameters(
-            visual_threshold=float(gamma),
-            max_travel_distance=base.max_travel_distance,
-            planar=base.planar,
-        )
+        run_params = dataclasses.replace(base, visual_threshold=float(gamma))
         map_state = build_map_state(reference_observations, run_params)
         for method in methods:
             change_set = match_with(method, session_observations, map_state, run_params)

@@ -21,6 +21,7 @@ from matcher.types import (
     MatchParameters,
     ObjectState,
     Observation,
+    bbox_extent,
 )
 
 _T = TypeVar("_T")
@@ -36,7 +37,7 @@ def apply_to_map_state(
 ) -> MapState:
     """The map after ``change_set`` (computed from ``observations`` against ``map_state``).
 
-    Matched objects move to the observation's position, take its embedding (when it has one) and view count,
+    Matched objects move to the observation's position, take its embedding and extent (when it has them) and view count,
     and become present; absent and unobserved objects change state and keep everything else. New objects get
     ids from ``new_object_id`` and new clusters from ``new_cluster_id``; by default ``object-<n>`` and
     ``cluster-<n>``, numbered on from the map's size, so replays are deterministic. Absorbed clusters
@@ -71,6 +72,7 @@ def apply_to_map_state(
             position=obs.position,
             embedding=obs.embedding if obs.embedding is not None else obj.embedding,
             view_count=obs.view_count,
+            extent=bbox_extent(obs.bbox) if obs.bbox is not None else obj.extent,
             state=ObjectState.PRESENT,
             cluster_id=cluster_of_obs.get(obs.id, absorbed.get(obj.cluster_id, obj.cluster_id)),
         )
@@ -93,6 +95,7 @@ def apply_to_map_state(
             state=ObjectState.PRESENT,
             embedding=obs.embedding,
             view_count=obs.view_count,
+            extent=bbox_extent(obs.bbox),
         )
     for object_id, obj in list(objects.items()):
         if obj.cluster_id in absorbed:

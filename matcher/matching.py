@@ -31,6 +31,7 @@ from scipy.sparse import csr_matrix
 
 from matcher.assignment import assign_pairs
 from matcher.clustering import IndexCluster, cluster_prepared, pairwise_distances
+from matcher.geometry import median_extent, size_differences
 from matcher.travel import EuclideanTravel, TravelMetric
 from matcher.types import (
     ChangeSet,
@@ -69,7 +70,7 @@ def match_session(
     prepared_map = prepare_map(map_state, dim=prepared.dim, dim_source=prepared.dim_source)
     metric = travel if travel is not None else EuclideanTravel(planar=params.planar)
     run = _Run(prepared, prepared_map, params, metric)
-    groups = cluster_prepared(prepared, params.visual_threshold)
+    groups = cluster_prepared(prepared, params.visual_threshold, size_tolerance=params.size_tolerance_in_use())
     run.match_clusters(groups)
     run.assign_within_clusters(groups)
     run.assign_by_class()
@@ -95,6 +96,13 @@ class _Run:
     # Map cluster index -> the map cluster it is merged into.
     merged_into: dict[int, int] = field(default_factory=dict)
     objects_of_cluster: list[list[int]] = field(init=False)
+    # react-sg audit, per observation: size difference to its object (or the nearest candidate when left
+    # new), the unmatched cost its assignment used, and the nearest candidate's travel distance (NaN: none).
+    size_difference: FloatArray = field(init=False)
+    unmatched_cost: FloatArray = field(init=False)
+    nearest_travel: FloatArray = field(init=False)
+    # Session clusters that had a map cluster within γ which only the size cue turned down.
+    size_blocked: set[int] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         n = len(self.obs.observations)
@@ -102,6 +110,9 @@ class _Run:
         self.travel_distance = np.full(n, np.nan)
         self.by_class_only = np.zeros(n, dtype=bool)
         self.taken = np.zeros(len(self.map.objects), dtype=bool)
+        self.size_difference = np.full(n, np.nan)
+        self.unmatched_cost = np.full(n, np.nan)
+        self.nearest_travel = np.full(n, np.nan)
         self.objects_of_cluster = [[] for _ in self.map.clusters]
         for i, c in enumerate(self.map.object_cluster.tolist()):
             self.objects_of_cluster[c].append(i)
@@ -135,7 +146,13 @@ class _Run:
             session_emb = np.stack([e for g in looked if (e := groups[g].embedding) is not None])
             map_emb = self.map.cluster_embeddings[self.map.cluster_row[visual]]
             v = pairwise_distances(session_emb, map_emb)
-            rows, cols = assign_pairs(v, v <= gamma)
+            within = v <= gamma
+            size_ok = self._cluster_sizes_compatible(groups, looked, visual)
+            if size_ok is not None:
+                blocked = (within & ~size_ok).any(axis=1)
+                self.size_blocked.update(looked[r] for r in np.flatnonzero(blocked).tolist())
+                within &= size_ok
+            rows, cols = assign_pairs(v, within)
             for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
                 self.partner[looked[r]] = (visual[c], float(v[r, c]))
             matched_cols = set(cols.tolist())
@@ -144,16 +161,31 @@ class _Run:
                 continue
             between: np.ndarray | None = None
             for c in range(len(visual)):
-                if c in matched_cols or not (v[:, c] <= gamma).any():
+                if c in matched_cols or not within[:, c].any():
                     continue
                 if between is None:
                     between = pairwise_distances(map_emb, map_emb)
                 best: tuple[float, int] | None = None
                 for r, partner_col in col_of_row.items():
-                    if v[r, c] <= gamma and between[partner_col, c] <= gamma:
+                    if within[r, c] and between[partner_col, c] <= gamma:
                         best = min(best, (float(v[r, c]), r)) if best else (float(v[r, c]), r)
                 if best is not None:
                     self.merged_into[visual[c]] = visual[col_of_row[best[1]]]
+
+    def _cluster_sizes_compatible(
+        self, groups: Sequence[IndexCluster], looked: list[int], visual: list[int]
+    ) -> np.ndarray | None:
+        """Which session cluster (rows) and map cluster (columns) pairs are of one size; None: cue off.
+
+        A cluster's size is the median extent of its members; a cluster whose members have no box matches any.
+        """
+        tolerance = self.params.size_tolerance_in_use()
+        if tolerance is None or self.obs.extents is None or self.map.extents is None:
+            return None
+        session = np.stack([median_extent(self.obs.extents[list(groups[g].members)]) for g in looked])
+        mapped = np.stack([median_extent(self.map.extents[self.objects_of_cluster[c]]) for c in visual])
+        compatible: np.ndarray = size_differences(session, mapped) <= tolerance
+        return compatible
 
     def assign_within_clusters(self, groups: Sequence[IndexCluster]) -> None:
         """Step 3: inside each matched cluster pair, minimum total travel distance."""
@@ -170,7 +202,7 @@ class _Run:
             if not cols_list:
                 continue
             cols = np.asarray(sorted(cols_list), dtype=np.intp)
-            self._assign(rows, cols, class_only=False)
+            self._assign(rows, cols, groups[g].semantic_label, class_only=False)
 
     def assign_by_class(self) -> None:
         """Step 4: what cannot be compared by looks is assigned by class and travel distance alone."""
@@ -186,21 +218,61 @@ class _Run:
             col_plain = self.map.cluster_row[self.map.object_cluster[cols]] < 0
             if not row_plain.any() and not col_plain.any():
                 continue
-            self._assign(rows, cols, class_only=True, allowed=row_plain[:, None] | col_plain[None, :])
+            self._assign(rows, cols, label, class_only=True, allowed=row_plain[:, None] | col_plain[None, :])
 
     def _assign(
-        self, rows: IntArray, cols: IntArray, *, class_only: bool, allowed: np.ndarray | None = None
+        self, rows: IntArray, cols: IntArray, label: str, *, class_only: bool, allowed: np.ndarray | None = None
     ) -> None:
         distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
         ok = self._gate(distances)
         if allowed is not None:
             ok &= allowed
-        r, c = assign_pairs(distances, ok)
+        if self.params.paper:
+            r, c = assign_pairs(distances, ok)
+        else:
+            r, c = self._assign_with_cues(rows, cols, label, distances, ok)
         k, i = rows[r], cols[c]
         self.matched_object[k] = i
         self.travel_distance[k] = distances[r, c]
         self.by_class_only[k] = class_only
         self.taken[i] = True
+
+    def _assign_with_cues(
+        self, rows: IntArray, cols: IntArray, label: str, distances: FloatArray, ok: np.ndarray
+    ) -> tuple[IntArray, IntArray]:
+        """react-sg's assignment: sizes must agree, and a pair must cost less than leaving both unmatched.
+
+        With an unmatched cost u per side, the least total of matched travel plus u per Absent object and u
+        per New observation equals a plain rectangular assignment on ``min(D, 2u)`` (forbidden pairs at 2u)
+        from which pairs at 2u are dropped: every full assignment has the same number of pairs, so capping
+        an entry at 2u is exactly the choice "match, or leave both for the dummies".
+        """
+        tolerance = self.params.size_tolerance_in_use()
+        sizes: FloatArray | None = None
+        if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
+            sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
+            ok = ok & (sizes <= tolerance)
+        cost = self.params.unmatched_cost_for(label)
+        if cost is None:
+            r, c = assign_pairs(distances, ok)
+        else:
+            limit = 2.0 * cost
+            ok = ok & (distances < limit)
+            r, c = assign_pairs(np.where(ok, distances, limit))
+            keep = ok[r, c]
+            r, c = r[keep], c[keep]
+            self.unmatched_cost[rows] = cost
+        if sizes is not None:
+            self.size_difference[rows[r]] = sizes[r, c]
+        left = np.ones(rows.size, dtype=bool)
+        left[r] = False
+        if left.any() and cols.size:
+            near = np.argmin(np.where(np.isfinite(distances[left]), distances[left], np.inf), axis=1)
+            picked = distances[left][np.arange(near.size), near]
+            self.nearest_travel[rows[left]] = picked
+            if sizes is not None:
+                self.size_difference[rows[left]] = sizes[left][np.arange(near.size), near]
+        return r, c
 
     def _final_cluster(self, c: int) -> int:
         return self.merged_into.get(c, c)
@@ -235,6 +307,10 @@ class _Run:
         class_only = self.by_class_only.tolist()
         looked = [g.embedding is not None for g in groups]
         reasons: dict[tuple[str, str], str] = {}
+        sizes = _optional(self.size_difference)
+        costs = _optional(self.unmatched_cost)
+        nearest = _optional(self.nearest_travel)
+        tolerance = self.params.size_tolerance_in_use()
 
         def reason_for(kind: str, subject: str) -> str:
             cached = reasons.get((kind, subject))
@@ -244,6 +320,10 @@ class _Run:
                     "class": "class and travel distance only (no embedding to compare)",
                     "joins": f"no free object of map cluster {subject} within reach; joins it",
                     "fresh": f"no map cluster of class {subject!r} within γ={gamma:g}",
+                    "fresh-size": f"map clusters of class {subject!r} within γ={gamma:g} differ in size",
+                    "joins-cost": f"joins map cluster {subject}: its nearest object is farther than an Absent "
+                    "and a New together cost",
+                    "joins-size": f"joins map cluster {subject}: its nearest object differs in size",
                 }[kind]
                 reasons[(kind, subject)] = cached
             return cached
@@ -261,18 +341,48 @@ class _Run:
                 matched.append(Match(observation.id, object_id, distance, visual))
                 reason = reason_for("class", "") if class_only[k] else reason_for("cluster", key)
                 decisions.append(
-                    Decision(DecisionKind.MATCHED, observation.id, object_id, visual, distance, distance, reason)
+                    Decision(
+                        DecisionKind.MATCHED,
+                        observation.id,
+                        object_id,
+                        visual,
+                        distance,
+                        distance,
+                        reason,
+                        size_difference=sizes[k],
+                        unmatched_cost=costs[k],
+                    )
                 )
             else:
+                near, cost, size = nearest[k], costs[k], sizes[k]
                 if partner is not None:
                     key = final_id[partner[0]]
-                    reason = reason_for("joins", key)
+                    if cost is not None and near is not None and near >= 2.0 * cost:
+                        reason = reason_for("joins-cost", key)
+                    elif tolerance is not None and size is not None and size > tolerance:
+                        reason = reason_for("joins-size", key)
+                    else:
+                        reason = reason_for("joins", key)
                 else:
                     key = new_keys[g]
-                    reason = reason_for("fresh", observation.semantic_label)
+                    kind = "fresh-size" if g in self.size_blocked else "fresh"
+                    reason = reason_for(kind, observation.semantic_label)
                     v = None
                 new.append(NewObject(observation.id, key))
-                decisions.append(Decision(DecisionKind.NEW, observation.id, None, v, None, None, reason))
+                decisions.append(
+                    Decision(
+                        DecisionKind.NEW,
+                        observation.id,
+                        None,
+                        v,
+                        None,
+                        None,
+                        reason,
+                        size_difference=size,
+                        unmatched_cost=cost,
+                        nearest_travel_distance=near,
+                    )
+                )
             members_of.setdefault(key, []).append(k)
             if v is not None and not class_only[k]:
                 visual_of_key.setdefault(key, v)
@@ -383,7 +493,13 @@ class _Run:
             if seen_possible and obj.state != ObjectState.ABSENT:
                 absent.append(obj.id)
                 decisions.append(
-                    Decision(DecisionKind.ABSENT, None, obj.id, reason="no observation matched it")
+                    Decision(
+                        DecisionKind.ABSENT,
+                        None,
+                        obj.id,
+                        reason="no observation matched it",
+                        unmatched_cost=self.params.unmatched_cost_for(obj.semantic_label),
+                    )
                 )
             elif not seen_possible and obj.state == ObjectState.PRESENT:
                 unobserved.append(obj.id)
@@ -391,3 +507,8 @@ class _Run:
                     Decision(DecisionKind.UNOBSERVED, None, obj.id, reason="outside the session's covered region")
                 )
         return tuple(absent), tuple(unobserved)
+
+
+def _optional(values: FloatArray) -> list[float | None]:
+    """Per-observation audit values as Python floats, None where NaN (not measured)."""
+    return [None if v != v else v for v in values.tolist()]

@@ -67,7 +67,8 @@ class MapObject:
     """One physical object of the map as it stands before a session is matched.
 
     ``position`` (3,) is the last known position; ``embedding`` (d,) the object's own node embedding from the
-    last session that saw it (None when it was never seen with images).
+    last session that saw it (None when it was never seen with images). ``extent`` (3,) is the side lengths of
+    its bounding box when last seen (None when no session gave one); react-sg compares sizes with it.
     """
 
     id: str
@@ -77,6 +78,15 @@ class MapObject:
     state: ObjectState = ObjectState.PRESENT
     embedding: FloatArray | None = None
     view_count: int = 1
+    extent: FloatArray | None = None
+
+
+def bbox_extent(box: BoundingBox | None) -> FloatArray | None:
+    """The (3,) side lengths of an axis-aligned box (None without one): what ``MapObject.extent`` keeps."""
+    if box is None:
+        return None
+    extent: FloatArray = np.asarray(box.max, dtype=np.float64) - np.asarray(box.min, dtype=np.float64)
+    return extent
 
 
 @dataclass(frozen=True)
@@ -149,6 +159,13 @@ def _inside_polygon(xy: FloatArray, polygon: FloatArray) -> NDArray[np.bool_]:
     return inside
 
 
+class MatchMethod(StrEnum):
+    """Which matcher runs: the paper's REACT exactly, or REACT with this project's extra cues."""
+
+    PAPER = "paper"
+    REACT_SG = "react-sg"
+
+
 @dataclass(frozen=True)
 class MatchParameters:
     """Tunable parameters of one matching run; recorded with the change set so a decision can be audited.
@@ -157,11 +174,26 @@ class MatchParameters:
     greedy baseline, two nodes) to count as the same kind of object. It depends on the embedding model: the
     paper used 1.0-2.5. ``max_travel_distance`` (metres) forbids any match that would have the object travel
     farther. ``planar`` measures Euclidean travel in the xy plane only (useful when z is noisy).
+
+    ``method`` picks the algorithm. ``"paper"`` is the paper's method exactly and ignores the two cues below.
+    ``"react-sg"`` (the default) adds them:
+
+    - ``unmatched_cost`` (metres, None: off): what leaving an object Absent costs, and likewise an observation
+      New, in the travel assignment (dummy rows and columns). A pair is kept only when its travel distance is
+      less than the two together, so a twin removed and another added far away is Absent + New, not one long
+      move. ``unmatched_cost_by_class`` overrides it per semantic class (pairs ``(label, metres)``).
+    - ``size_tolerance`` (relative, None: off): observations and objects whose bounding boxes differ by more
+      than this (height, and the yaw-invariant bounds on the footprint an axis-aligned box allows) are never
+      the same object, never one instance cluster, and session and map clusters of different sizes never match.
     """
 
     visual_threshold: float = 1.0
     max_travel_distance: float | None = None
     planar: bool = False
+    method: MatchMethod = MatchMethod.REACT_SG
+    unmatched_cost: float | None = 1.5
+    unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
+    size_tolerance: float | None = 0.2
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -172,6 +204,38 @@ class MatchParameters:
         gate = self.max_travel_distance
         if gate is not None and (not isinstance(gate, Real) or math.isnan(gate) or gate <= 0):
             raise InvalidInputError(f"max_travel_distance must be a number > 0 or None, got {gate!r}")
+        try:
+            object.__setattr__(self, "method", MatchMethod(self.method))
+        except ValueError:
+            choices = ", ".join(repr(m.value) for m in MatchMethod)
+            raise InvalidInputError(f"method must be one of {choices}, got {self.method!r}") from None
+        for name, cost in (("unmatched_cost", self.unmatched_cost), ("size_tolerance", self.size_tolerance)):
+            if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
+                raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")
+        for entry in self.unmatched_cost_by_class:
+            label, cost = entry if isinstance(entry, tuple) and len(entry) == 2 else (None, None)
+            if not isinstance(label, str) or not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0:
+                raise InvalidInputError(
+                    f"unmatched_cost_by_class entries must be (label, metres > 0), got {entry!r}"
+                )
+
+    @property
+    def paper(self) -> bool:
+        """True when the paper's method runs exactly, without this project's cues."""
+        return self.method == MatchMethod.PAPER
+
+    def unmatched_cost_for(self, semantic_label: str) -> float | None:
+        """The Absent (or New) cost of one class in react-sg mode; None when the cue is off or in paper mode."""
+        if self.paper:
+            return None
+        for label, cost in self.unmatched_cost_by_class:
+            if label == semantic_label:
+                return float(cost)
+        return None if self.unmatched_cost is None else float(self.unmatched_cost)
+
+    def size_tolerance_in_use(self) -> float | None:
+        """The size tolerance react-sg applies; None when the cue is off or in paper mode."""
+        return None if self.paper or self.size_tolerance is None else float(self.size_tolerance)
 
 
 @dataclass(frozen=True)
@@ -212,7 +276,13 @@ class ClusterUpdate:
 
 @dataclass(frozen=True)
 class Decision:
-    """One audited decision: what was decided for which observation/object, and the numbers behind it."""
+    """One audited decision: what was decided for which observation/object, and the numbers behind it.
+
+    The last three fields are react-sg's cues (None in paper mode, or where the cue had nothing to compare):
+    ``size_difference`` is the relative size mismatch between the observation and the object (matched) or the
+    nearest candidate turned down (new); ``unmatched_cost`` the Absent (or New) cost its assignment used; and
+    ``nearest_travel_distance`` how far the nearest free candidate object was for an observation left new.
+    """
 
     kind: DecisionKind
     observation_id: str | None
@@ -221,6 +291,9 @@ class Decision:
     travel_distance: float | None = None
     cost: float | None = None
     reason: str = ""
+    size_difference: float | None = None
+    unmatched_cost: float | None = None
+    nearest_travel_distance: float | None = None
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from matcher.errors import InvalidInputError
-from matcher.types import FloatArray, MapCluster, MapObject, MapState, Observation
+from matcher.types import BoundingBox, FloatArray, MapCluster, MapObject, MapState, Observation
 
 IntArray = NDArray[np.intp]
 
@@ -27,7 +27,8 @@ class PreparedObservations:
     ``positions`` (n, 3); ``embeddings`` (e, d) stacks the e observations that have one, class by class
     (each class a contiguous block), and ``embedding_row`` (n,) points into it (-1: no embedding).
     ``by_class`` maps each class (sorted) to its observation indices (ascending). ``dim`` is d, or None when
-    no observation has an embedding.
+    no observation has an embedding. ``extents`` (n, 3) holds each bounding box's side lengths (NaN rows
+    without a box); None when no observation has a box.
     """
 
     observations: tuple[Observation, ...]
@@ -38,6 +39,7 @@ class PreparedObservations:
     by_class: dict[str, list[int]]
     dim: int | None
     dim_source: str = ""
+    extents: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -46,7 +48,8 @@ class PreparedMap:
 
     ``positions`` (m, 3) of the objects; ``object_cluster`` (m,) indexes ``clusters``; ``cluster_embeddings``
     (c, d) stacks the clusters that have one and ``cluster_row`` (len(clusters),) points into it (-1: none).
-    ``objects_by_class`` maps each class to its object indices (ascending).
+    ``objects_by_class`` maps each class to its object indices (ascending). ``extents`` (m, 3) are the
+    objects' bounding-box sides (NaN rows when unknown); None when no object has one.
     """
 
     objects: tuple[MapObject, ...]
@@ -58,6 +61,7 @@ class PreparedMap:
     objects_by_class: dict[str, list[int]]
     clusters_by_class: dict[str, list[int]]
     dim: int | None
+    extents: FloatArray | None = None
 
 
 def _vector(value: object, field: str, ident: str, length: int | None, *, finite: bool = True) -> FloatArray:
@@ -103,11 +107,29 @@ def _check_dim(vec: FloatArray, field: str, ident: str, dim: int | None, source:
     return int(vec.shape[0])
 
 
+def _extent_of(obs: Observation, k: int) -> FloatArray | None:
+    """The side lengths (3,) of ``obs.bbox``, validated; None without a box."""
+    box = obs.bbox
+    if box is None:
+        return None
+    if not isinstance(box, BoundingBox):
+        raise InvalidInputError(f"observations[{k}].bbox (id {obs.id!r}) must be a BoundingBox, got {box!r}")
+    low = _vector(box.min, f"observations[{k}].bbox.min", obs.id, 3)
+    high = _vector(box.max, f"observations[{k}].bbox.max", obs.id, 3)
+    if np.any(high < low):
+        raise InvalidInputError(
+            f"observations[{k}].bbox (id {obs.id!r}): min {low.tolist()} exceeds max {high.tolist()}"
+        )
+    extent: FloatArray = high - low
+    return extent
+
+
 def prepare_observations(observations: Sequence[Observation]) -> PreparedObservations:
     """Validate one session's observations and sort them by id."""
     seen: dict[str, int] = {}
     positions: list[FloatArray] = []
     vectors: list[FloatArray | None] = []
+    extents: list[FloatArray | None] = []
     dim: int | None = None
     dim_source = ""
     for k, obs in enumerate(observations):
@@ -125,6 +147,7 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
             )
         positions.append(_vector(obs.position, f"observations[{k}].position", obs.id, 3, finite=False))
         _view_count(obs.view_count, f"observations[{k}].view_count", obs.id)
+        extents.append(_extent_of(obs, k))
         if obs.embedding is None:
             vectors.append(None)
             continue
@@ -165,7 +188,16 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
         by_class=by_class,
         dim=dim,
         dim_source=dim_source,
+        extents=_stack_extents([extents[k] for k in order]),
     )
+
+
+def _stack_extents(extents: Sequence[FloatArray | None]) -> FloatArray | None:
+    """(n, 3) side lengths with NaN rows for unknown ones; None when none is known (the cue has nothing)."""
+    if all(e is None for e in extents):
+        return None
+    nan = np.full(3, np.nan)
+    return np.array([nan if e is None else e for e in extents], dtype=np.float64).reshape(-1, 3)
 
 
 def prepare_map(
@@ -202,6 +234,7 @@ def prepare_map(
     obj_input = {id(o): k for k, o in enumerate(map_state.objects)}
     seen: set[str] = set()
     positions: list[FloatArray] = []
+    object_extents: list[FloatArray | None] = []
     object_cluster = np.empty(len(objects), dtype=np.intp)
     objects_by_class: dict[str, list[int]] = {}
     for i, obj in enumerate(objects):
@@ -222,6 +255,15 @@ def prepare_map(
         object_cluster[i] = c
         positions.append(_vector(obj.position, f"map_state.objects[{k}].position", obj.id, 3, finite=False))
         _view_count(obj.view_count, f"map_state.objects[{k}].view_count", obj.id)
+        if obj.extent is not None:
+            extent = _vector(obj.extent, f"map_state.objects[{k}].extent", obj.id, 3)
+            if np.any(extent < 0):
+                raise InvalidInputError(
+                    f"map_state.objects[{k}].extent (id {obj.id!r}) must be >= 0, got {extent.tolist()}"
+                )
+            object_extents.append(extent)
+        else:
+            object_extents.append(None)
         if obj.embedding is not None:
             field = f"map_state.objects[{k}].embedding"
             vec = _vector(obj.embedding, field, obj.id, None, finite=check_object_embeddings)
@@ -251,4 +293,5 @@ def prepare_map(
         objects_by_class=dict(sorted(objects_by_class.items())),
         clusters_by_class=dict(sorted(clusters_by_class.items())),
         dim=dim,
+        extents=_stack_extents(object_extents),
     )

@@ -17,6 +17,7 @@ from matcher import (
     DecisionKind,
     InvalidInputError,
     MapState,
+    MatchMethod,
     MatchParameters,
     ObjectState,
     PlacesGraph,
@@ -117,12 +118,12 @@ def test_match_session_random_scenes_one_to_one_and_complete(
     gate=st.one_of(st.none(), st.floats(1.0, 8.0)),
 )
 def test_match_session_identical_objects_minimum_total_travel(seed: int, n: int, m: int, gate: float | None) -> None:
-    """Within one cluster of identical objects, ΣD is the brute-force optimum (most pairs first)."""
+    """Paper mode: within one cluster of identical objects, ΣD is the brute-force optimum (most pairs first)."""
     rng = np.random.default_rng(seed)
     look = [1.0, 0.0]
     old = [obs(f"m{k}", "chair", [*rng.uniform(0, 10, 2), 0], look) for k in range(m)]
     new = [obs(f"o{k}", "chair", [*rng.uniform(0, 10, 2), 0], look) for k in range(n)]
-    params = MatchParameters(visual_threshold=0.5, max_travel_distance=gate)
+    params = MatchParameters(visual_threshold=0.5, max_travel_distance=gate, method=MatchMethod.PAPER)
     cs = match_session(new, build_map_state(old, params), params)
     cost = np.array([[np.linalg.norm(a.position - b.position) for b in old] for a in new]).reshape(n, m)
     allowed = cost <= gate if gate is not None else np.ones_like(cost, dtype=bool)
@@ -235,9 +236,11 @@ def test_match_session_places_graph_prefers_same_room() -> None:
     """Through a wall the nearer-looking chair is farther: the places graph picks the one in the same room."""
     map_state = build_map_state([obs("A", "chair", [2, 0, 0], [1, 0]), obs("B", "chair", [8.8, 0, 0], [1, 0])])
     session = [obs("x", "chair", [5.2, 0, 0], [1, 0])]
-    straight = match_session(session, map_state)
+    # An unmatched cost above the 18 m walk: this test is about the metric, not about react-sg's cost.
+    params = MatchParameters(unmatched_cost=20.0)
+    straight = match_session(session, map_state, params)
     places = PlacesGraph.from_arrays([[2, 0, 0], [2, 10, 0], [8, 10, 0], [8, 0, 0]], [(0, 1), (1, 2), (2, 3)])
-    walked = match_session(session, map_state, travel=places)
+    walked = match_session(session, map_state, params, travel=places)
     assert straight.matched[0].object_id == "A" and walked.matched[0].object_id == "B"
 
 
@@ -326,9 +329,15 @@ def test_match_session_unknown_cluster_reference_raises() -> None:
         ({"visual_threshold": float("inf")}, "visual_threshold"),
         ({"max_travel_distance": 0.0}, "max_travel_distance"),
         ({"max_travel_distance": float("nan")}, "max_travel_distance"),
+        ({"method": "greedy"}, "method"),
+        ({"unmatched_cost": 0.0}, "unmatched_cost"),
+        ({"unmatched_cost": float("inf")}, "unmatched_cost"),
+        ({"size_tolerance": -0.1}, "size_tolerance"),
+        ({"unmatched_cost_by_class": (("chair", -1.0),)}, "unmatched_cost_by_class"),
+        ({"unmatched_cost_by_class": ("chair",)}, "unmatched_cost_by_class"),
     ],
 )
-def test_match_parameters_bad_values_raise_naming_field(kwargs: dict[str, float], field: str) -> None:
+def test_match_parameters_bad_values_raise_naming_field(kwargs: dict[str, object], field: str) -> None:
     """NaN, inf and out-of-range parameters are refused naming the parameter."""
     with pytest.raises(InvalidInputError, match=field):
-        MatchParameters(**kwargs)
+        MatchParameters(**kwargs)  # type: ignore[arg-type]

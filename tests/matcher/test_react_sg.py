@@ -1,0 +1,282 @@
+"""react-sg's cues (Absent/New cost, size) against the paper's method: exactness of paper mode, each phenomenon.
+
+Paper mode is checked against ``paper_golden.json``, written from ``match_session`` before the cues existed.
+The phenomena of issue #13 are each one small hand-built scene: a variant appearing later, a twin removed and
+another added far away, an object that leaves and comes back, a region not covered.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from matcher_scenes import obs
+from paper_golden import (
+    GOLDEN,
+    PINNED_FIELDS,
+    GoldenScene,
+    decisions_digest,
+    digest,
+    golden_scenes,
+)
+
+from matcher import (
+    BoundingBox,
+    ChangeSet,
+    CoveredRegion,
+    DecisionKind,
+    InvalidInputError,
+    MapState,
+    MatchMethod,
+    MatchParameters,
+    Observation,
+    apply_to_map_state,
+    build_map_state,
+    match_session,
+)
+from matcher.geometry import size_differences, size_groups
+
+PAPER = MatchMethod.PAPER
+CHAIR = np.array([0.45, 0.45, 0.9])
+
+
+def _boxed(o: Observation, extent: np.ndarray = CHAIR) -> Observation:
+    """``o`` with an axis-aligned box of ``extent`` centred on its position."""
+    half = np.asarray(extent, dtype=np.float64) / 2.0
+    return dataclasses.replace(o, bbox=BoundingBox(o.position - half, o.position + half))
+
+
+def _run(scene: GoldenScene, **kwargs: object) -> ChangeSet:
+    params = MatchParameters(
+        visual_threshold=scene.visual_threshold,
+        max_travel_distance=scene.max_travel_distance,
+        **kwargs,  # type: ignore[arg-type]
+    )
+    return match_session(scene.session, scene.map_state, params, covered_region=scene.covered_region)
+
+
+def _with_sizes(scene: GoldenScene, rng: np.random.Generator) -> GoldenScene:
+    """The scene with random boxes on every observation and random extents on every map object."""
+    session = tuple(_boxed(o, rng.uniform(0.2, 2.0, 3)) for o in scene.session)
+    objects = tuple(dataclasses.replace(o, extent=rng.uniform(0.2, 2.0, 3)) for o in scene.map_state.objects)
+    return dataclasses.replace(scene, session=session, map_state=MapState(objects, scene.map_state.clusters))
+
+
+GOLDEN_SCENES = list(golden_scenes())
+PINNED = json.loads(GOLDEN.read_text())
+
+
+def test_golden_file_covers_every_scene() -> None:
+    """The golden file pins exactly the scenes the builder makes (none silently dropped)."""
+    assert sorted(PINNED) == sorted(s.name for s in GOLDEN_SCENES) and len(PINNED) == 38
+
+
+@pytest.mark.parametrize("scene", GOLDEN_SCENES, ids=lambda s: s.name)
+def test_match_session_paper_mode_reproduces_pinned_paper_method(scene: GoldenScene) -> None:
+    """Paper mode gives today's paper method bit for bit, boxes or not, and leaves the new audit fields empty."""
+    cs = _run(scene, method=PAPER)
+    assert digest(cs, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
+    assert decisions_digest(cs) == PINNED[scene.name]["decisions"]
+    sized = _run(_with_sizes(scene, np.random.default_rng(3)), method=PAPER)
+    assert digest(sized, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
+    audit = {(d.size_difference, d.unmatched_cost, d.nearest_travel_distance) for d in sized.decisions}
+    assert audit <= {(None, None, None)}
+
+
+@pytest.mark.parametrize("scene", GOLDEN_SCENES, ids=lambda s: s.name)
+def test_match_session_react_sg_cues_off_equals_paper(scene: GoldenScene) -> None:
+    """With both cues switched off, react-sg is the paper's method."""
+    cs = _run(_with_sizes(scene, np.random.default_rng(5)), unmatched_cost=None, size_tolerance=None)
+    assert digest(cs, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
+
+
+def test_match_session_default_differs_from_paper_only_beyond_unmatched_cost() -> None:
+    """Without boxes, the default equals paper mode wherever paper matched nothing as far as an Absent + New."""
+    limit = 2.0 * MatchParameters().unmatched_cost  # type: ignore[operator]
+    same = differ = 0
+    for scene in GOLDEN_SCENES:
+        paper = _run(scene, method=PAPER)
+        default = _run(scene)
+        if all(m.travel_distance < limit for m in paper.matched):
+            assert digest(default, PINNED_FIELDS) == digest(paper, PINNED_FIELDS), scene.name
+            same += 1
+        else:
+            assert all(m.travel_distance < limit for m in default.matched)
+            differ += digest(default, PINNED_FIELDS) != digest(paper, PINNED_FIELDS)
+    assert same >= 5 and differ >= 5
+
+
+def _brute_force_with_costs(cost: np.ndarray, unmatched: float) -> float:
+    """Least ΣD + unmatched × (rows left + columns left) over every partial one-to-one assignment."""
+    n, m = cost.shape
+    best = float(unmatched * (n + m))
+    for size in range(1, min(n, m) + 1):
+        for rows in itertools.combinations(range(n), size):
+            for cols in itertools.permutations(range(m), size):
+                total = float(sum(cost[r, c] for r, c in zip(rows, cols, strict=True)))
+                best = min(best, float(total + unmatched * (n + m - 2 * size)))
+    return best
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 5), m=st.integers(0, 5), u=st.floats(0.2, 6.0))
+def test_match_session_unmatched_cost_is_brute_force_optimum(seed: int, n: int, m: int, u: float) -> None:
+    """Among identical objects, react-sg minimises ΣD plus the cost of every Absent object and New observation."""
+    rng = np.random.default_rng(seed)
+    old = [obs(f"m{k}", "chair", [*rng.uniform(0, 10, 2), 0], [1, 0]) for k in range(m)]
+    new = [obs(f"o{k}", "chair", [*rng.uniform(0, 10, 2), 0], [1, 0]) for k in range(n)]
+    params = MatchParameters(visual_threshold=0.5, unmatched_cost=u)
+    cs = match_session(new, build_map_state(old, params), params)
+    cost = np.array([[np.linalg.norm(a.position - b.position) for b in old] for a in new]).reshape(n, m)
+    achieved = cs.total_travel_distance + u * (len(cs.new) + len(cs.absent))
+    assert achieved == pytest.approx(_brute_force_with_costs(cost, u))
+    # Every decision of an assignment records its cost; against an empty map nothing was assigned.
+    assert all(d.unmatched_cost == u for d in cs.decisions if m > 0 or d.kind == DecisionKind.ABSENT)
+
+
+def test_match_session_twin_removed_and_added_far_is_absent_and_new() -> None:
+    """One of three identical chairs removed and a twin added 5 m away: Absent + New, not a 5 m move."""
+    look = [1.0, 0.0]
+    map_state = build_map_state([obs(f"c{k}", "chair", [k * 1.0, 0, 0], look) for k in range(3)])
+    session = [obs("s0", "chair", [0.1, 0, 0], look), obs("s1", "chair", [1.1, 0, 0], look)]
+    session.append(obs("far", "chair", [2.0, 5.0, 0], look))
+    cs = match_session(session, map_state)
+    assert sorted((m.observation_id, m.object_id) for m in cs.matched) == [("s0", "c0"), ("s1", "c1")]
+    assert cs.absent == ("c2",) and [n.observation_id for n in cs.new] == ["far"]
+    (new_decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
+    assert new_decision.nearest_travel_distance == pytest.approx(5.0)
+    assert new_decision.unmatched_cost == 1.5 and "Absent" in new_decision.reason
+    paper = match_session(session, map_state, MatchParameters(method=PAPER))
+    assert ("far", "c2") in {(m.observation_id, m.object_id) for m in paper.matched}
+
+
+def test_match_session_unmatched_cost_by_class_overrides_default() -> None:
+    """A class allowed to travel far (journals between tables) keeps its long move."""
+    map_state = build_map_state([obs("j", "journal", [0, 0, 0.8], [0, 1])])
+    session = [obs("x", "journal", [6, 0, 0.8], [0, 1])]
+    assert match_session(session, map_state).matched == ()
+    params = MatchParameters(unmatched_cost_by_class=(("journal", 4.0),))
+    assert [m.object_id for m in match_session(session, map_state, params).matched] == ["j"]
+
+
+def test_match_session_larger_variant_appearing_later_is_new() -> None:
+    """A chair like the map's identical ones but 30 % taller appears in session 2: New, in a cluster of its own."""
+    look = [1.0, 0.0]
+    first = [_boxed(obs(f"c{k}", "chair", [k * 1.0, 0, 0], look)) for k in range(4)]
+    map_state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
+    taller = _boxed(obs("v", "chair", [4.0, 0, 0], [1.02, 0.0]), CHAIR * [1.0, 1.0, 1.3])
+    session = [_boxed(obs(f"s{k}", "chair", [k * 1.0, 0.05, 0], look)) for k in range(4)] + [taller]
+    cs = match_session(session, map_state, MatchParameters(visual_threshold=0.5))
+    assert len(cs.matched) == 4 and [n.observation_id for n in cs.new] == ["v"]
+    assert cs.new[0].cluster_key.startswith("new:")
+    (decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
+    assert "size" in decision.reason
+    paper = match_session(session, map_state, MatchParameters(visual_threshold=0.5, method=PAPER))
+    assert not paper.new[0].cluster_key.startswith("new:")  # the paper absorbs it into the chairs
+
+
+def test_match_session_turned_twin_same_size() -> None:
+    """An identical chair turned by 45° has a wider axis-aligned box but is still the same object."""
+    look = [1.0, 0.0]
+    first = [_boxed(obs("c", "chair", [0, 0, 0], look))]
+    map_state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
+    turned = _boxed(obs("s", "chair", [0.2, 0, 0], look), np.array([0.636, 0.636, 0.9]))
+    cs = match_session([turned], map_state)
+    assert [m.object_id for m in cs.matched] == ["object-0"]
+    assert cs.decisions[0].size_difference == 0.0
+
+
+def test_match_session_returning_object_gets_identity_back() -> None:
+    """An object absent in session 2 that comes back in session 3 is matched to its old identity."""
+    look_a, look_b = [1.0, 0.0], [0.0, 1.0]
+    first = [obs("a", "chair", [0, 0, 0], look_a), obs("b", "chair", [3, 0, 0], look_a)]
+    first.append(obs("t", "table", [5, 5, 0], look_b))
+    state = build_map_state(first)
+    second = [obs("a2", "chair", [0.1, 0, 0], look_a), obs("t2", "table", [5, 5, 0], look_b)]
+    cs2 = match_session(second, state)
+    assert cs2.absent == ("b",)
+    state = apply_to_map_state(state, second, cs2)
+    third = [*second, obs("b3", "chair", [3.8, 0.5, 0], look_a)]
+    third = [dataclasses.replace(o, id=o.id.replace("2", "3")) for o in third]
+    cs3 = match_session(third, state)
+    assert ("b3", "b") in {(m.observation_id, m.object_id) for m in cs3.matched} and cs3.new == ()
+
+
+def test_match_session_unobserved_is_not_absent_and_comes_back() -> None:
+    """Objects outside the covered region become unobserved, not absent, and match again when seen."""
+    look = [1.0, 0.0]
+    state = build_map_state([obs("in", "chair", [1, 1, 0], look), obs("out", "chair", [9, 9, 0], look)])
+    region = CoveredRegion(polygons=(np.array([[0.0, 0.0], [5.0, 0.0], [5.0, 5.0], [0.0, 5.0]]),))
+    second = [obs("in2", "chair", [1.2, 1, 0], look)]
+    cs = match_session(second, state, covered_region=region)
+    assert cs.absent == () and cs.unobserved == ("out",)
+    state = apply_to_map_state(state, second, cs)
+    third = [obs("in3", "chair", [1.2, 1, 0], look), obs("out3", "chair", [9, 9.2, 0], look)]
+    assert {m.object_id for m in match_session(third, state).matched} == {"in", "out"}
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 10), m=st.integers(0, 10))
+def test_match_session_react_sg_with_sizes_order_independent(seed: int, n: int, m: int) -> None:
+    """With boxes of two sizes and the Absent/New cost, shuffling the input never changes the change set."""
+    rng = np.random.default_rng(seed)
+
+    def chairs(prefix: str, count: int) -> list[Observation]:
+        return [
+            _boxed(
+                obs(f"{prefix}{k}", "chair", [*rng.uniform(0, 6, 2), 0], [float(rng.integers(0, 2)), 1.0]),
+                CHAIR * [1, 1, float(rng.choice([1.0, 1.4]))] * rng.uniform(0.97, 1.03),
+            )
+            for k in range(count)
+        ]
+
+    first = chairs("m", m)
+    state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
+    session = chairs("o", n)
+    expected = match_session(session, state)
+    shuffled = MapState(
+        objects=tuple(state.objects[k] for k in rng.permutation(len(state.objects))),
+        clusters=tuple(state.clusters[k] for k in rng.permutation(len(state.clusters))),
+    )
+    again = match_session([session[k] for k in rng.permutation(n)], shuffled)
+    assert digest(again, (*PINNED_FIELDS, "decisions")) == digest(expected, (*PINNED_FIELDS, "decisions"))
+
+
+def test_size_differences_yaw_invariant_and_height_sensitive() -> None:
+    """A turned box differs by nothing; a 30 % taller one by about 23 %; unknown extents by nothing."""
+    square = np.array([[0.45, 0.45, 0.9]])
+    turned = np.array([[0.636, 0.636, 0.9]])
+    taller = np.array([[0.45, 0.45, 1.17]])
+    assert size_differences(square, turned)[0, 0] == 0.0
+    assert size_differences(square, taller)[0, 0] == pytest.approx(0.27 / 1.17)
+    assert size_differences(square, np.full((1, 3), np.nan))[0, 0] == 0.0
+    assert size_differences(square, np.zeros((0, 3))).shape == (1, 0)
+
+
+def test_size_groups_split_by_height_whatever_the_order() -> None:
+    """Heights are cut where neighbours differ by more than the tolerance; row order does not matter."""
+    extents = np.array([[0.4, 0.4, 0.9], [0.4, 0.4, 1.3], [0.4, 0.4, 0.92], [np.nan] * 3, [0.4, 0.4, 1.28]])
+    assert size_groups(extents, 0.1) == [[0, 2], [1, 4], [3]]
+    order = [4, 3, 2, 1, 0]
+    regrouped = [sorted(order[i] for i in g) for g in size_groups(extents[order], 0.1)]
+    assert sorted(regrouped) == sorted([[0, 2], [1, 4], [3]])
+
+
+def test_match_session_bad_bbox_raises_naming_field() -> None:
+    """A box whose min exceeds its max is refused with the observation's index and id."""
+    bad = dataclasses.replace(obs("a", "chair", [0, 0, 0]), bbox=BoundingBox(np.ones(3), np.zeros(3)))
+    with pytest.raises(InvalidInputError, match=r"observations\[0\]\.bbox \(id 'a'\): min .* exceeds max"):
+        match_session([bad], MapState())
+
+
+def test_match_session_negative_extent_raises_naming_field() -> None:
+    """A map object with a negative extent is refused naming the field."""
+    state = build_map_state([obs("a", "chair", [0, 0, 0])])
+    broken = MapState((dataclasses.replace(state.objects[0], extent=np.array([-1.0, 1, 1])),), state.clusters)
+    with pytest.raises(InvalidInputError, match=r"map_state\.objects\[0\]\.extent \(id 'a'\) must be >= 0"):
+        match_session([], broken)
