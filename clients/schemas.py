@@ -88,19 +88,35 @@ class SessionRead(BaseModel):
 
 
 class MatchedRead(BaseModel):
-    """An object recognised again, maybe moved."""
+    """An object recognised again, maybe moved; the audit fields say why (None where a cue was not used).
+
+    ``size_difference`` is the relative size mismatch of the pair, ``unmatched_cost`` what an Absent (or a
+    New) would have cost in metres, ``reason`` the matcher's sentence.
+    """
 
     object_id: uuid.UUID
     observation: str
     travel_distance: float
     visual_distance: float | None
+    size_difference: float | None = None
+    unmatched_cost: float | None = None
+    reason: str | None = None
 
 
 class NewRead(BaseModel):
-    """An object seen for the first time."""
+    """An object seen for the first time, and why it was not matched (audit fields None where unused).
+
+    ``nearest_travel_distance`` is how far the nearest candidate object was, ``size_difference`` how much it
+    differed in size, ``unmatched_cost`` what a New cost in the assignment (metres).
+    """
 
     object_id: uuid.UUID | None
     observation: str
+    visual_distance: float | None = None
+    size_difference: float | None = None
+    unmatched_cost: float | None = None
+    nearest_travel_distance: float | None = None
+    reason: str | None = None
 
 
 class ChangeSetRead(BaseModel):

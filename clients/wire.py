@@ -200,6 +200,15 @@ class SessionParameters(_Strict):
     visual_threshold: float | None = Field(default=None, gt=0, description="γ")
     max_travel_distance: float | None = Field(default=None, gt=0, description="metres; None: no gate")
     planar: bool | None = Field(default=None, description="travel distance in the floor plane only")
+    method: Literal["paper", "react-sg"] | None = Field(
+        default=None, description="'paper': the paper's method exactly; 'react-sg' (default): with the extra cues"
+    )
+    unmatched_cost: float | None = Field(
+        default=None, gt=0, le=1e6, description="metres an Absent (or a New) costs in the travel assignment"
+    )
+    size_tolerance: float | None = Field(
+        default=None, gt=0, le=10, description="relative size difference above which two boxes are not one object"
+    )
 
 
 class SessionOpen(WireMessage):

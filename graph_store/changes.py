@@ -60,6 +60,7 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
                 # Objects of image-less sessions (plain Spark-DSG graphs) have no views; the matcher weighs
                 # every sighting at least once, as service.convert.matcher_observations does.
                 view_count=max(o.view_count, 1),
+                extent=None if o.extent is None else np.asarray(o.extent, dtype=np.float64),
             )
             for o in objects
         ),
@@ -73,6 +74,13 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
             for c in clusters
         ),
     )
+
+
+def _extent(obs: Observation) -> list[float] | None:
+    """An observation's bounding-box side lengths, as the object row keeps them (None without a box)."""
+    if obs.bbox_min is None or obs.bbox_max is None:
+        return None
+    return [float(high - low) for low, high in zip(obs.bbox_min, obs.bbox_max, strict=True)]
 
 
 def _uuid(value: str, what: str) -> uuid.UUID:
@@ -185,6 +193,7 @@ def apply_change_set(
         obj.x, obj.y, obj.z = obs.x, obs.y, obs.z
         obj.embedding, obj.embedding_dim = obs.embedding, obs.embedding_dim
         obj.view_count = obs.view_count
+        obj.extent = _extent(obs) or obj.extent
         obj.last_seen_session_id = session_id
         obj.updated_at = func.now()
         obs.object_id = obj.id
@@ -221,6 +230,7 @@ def apply_change_set(
             embedding=obs.embedding,
             embedding_dim=obs.embedding_dim,
             view_count=obs.view_count,
+            extent=_extent(obs),
             first_session_id=session_id,
             last_seen_session_id=session_id,
         )
@@ -264,6 +274,9 @@ def apply_change_set(
             "travel_distance": d.travel_distance,
             "cost": d.cost,
             "reason": d.reason,
+            "size_difference": d.size_difference,
+            "unmatched_cost": d.unmatched_cost,
+            "nearest_travel_distance": d.nearest_travel_distance,
         }
         for d in change_set.decisions
     ]

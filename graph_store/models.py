@@ -292,6 +292,8 @@ class MapObjectRow(Base):
     embedding: Mapped[Any | None] = mapped_column(Vector())
     embedding_dim: Mapped[int | None] = mapped_column(Integer)
     view_count: Mapped[int] = mapped_column(Integer, default=0)
+    # Side lengths (x, y, z) of the bounding box it was last seen with: react-sg's size cue compares them.
+    extent: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
     first_session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("session.id"))
     last_seen_session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("session.id"))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
@@ -374,6 +376,10 @@ class Decision(Base):
     travel_distance: Mapped[float | None] = mapped_column(Float)
     cost: Mapped[float | None] = mapped_column(Float)
     reason: Mapped[str] = mapped_column(Text, default="")
+    # react-sg's cues (NULL in paper mode or where nothing was compared): see matcher.Decision.
+    size_difference: Mapped[float | None] = mapped_column(Float)
+    unmatched_cost: Mapped[float | None] = mapped_column(Float)
+    nearest_travel_distance: Mapped[float | None] = mapped_column(Float)
 
 
 class ApiKey(Base):

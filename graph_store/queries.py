@@ -547,6 +547,9 @@ def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionI
             travel_distance=d.travel_distance,
             cost=d.cost,
             reason=d.reason,
+            size_difference=d.size_difference,
+            unmatched_cost=d.unmatched_cost,
+            nearest_travel_distance=d.nearest_travel_distance,
         )
         for d, symbol in rows
     ]

@@ -252,6 +252,9 @@ class DecisionInfo:
     travel_distance: float | None
     cost: float | None
     reason: str
+    size_difference: float | None = None
+    unmatched_cost: float | None = None
+    nearest_travel_distance: float | None = None
 
 
 @dataclass(frozen=True)

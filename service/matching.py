@@ -25,15 +25,37 @@ class SessionResult:
     applied: AppliedChangeSet | None
 
 
+#: Session parameters a robot may override (clients.wire.SessionParameters); everything else is the default.
+SESSION_PARAMETERS = (
+    "visual_threshold",
+    "max_travel_distance",
+    "planar",
+    "method",
+    "unmatched_cost",
+    "size_tolerance",
+)
+
+
 def parameters_for(db: Session, session_id: uuid.UUID) -> MatchParameters:
-    """The map's γ, overridden by whatever the session was opened with."""
+    """The map's γ and react-sg's default cues, overridden by whatever the session was opened with."""
     info = sessions.get_session(db, session_id=session_id)
     map_info = maps.get_map(db, map_id=info.map_id)
     given: dict[str, Any] = {"visual_threshold": map_info.visual_threshold}
-    given.update(
-        {k: v for k, v in info.parameters.items() if k in ("visual_threshold", "max_travel_distance", "planar")}
-    )
+    given.update({k: v for k, v in info.parameters.items() if k in SESSION_PARAMETERS})
     return MatchParameters(**given)
+
+
+def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
+    """The parameters a change set was computed with, as its row stores them (JSON)."""
+    return {
+        "visual_threshold": params.visual_threshold,
+        "max_travel_distance": params.max_travel_distance,
+        "planar": params.planar,
+        "method": params.method.value,
+        "unmatched_cost": params.unmatched_cost,
+        "unmatched_cost_by_class": [list(entry) for entry in params.unmatched_cost_by_class],
+        "size_tolerance": params.size_tolerance,
+    }
 
 
 def compute_change_set(db: Session, *, session_id: uuid.UUID) -> ChangeSet:
@@ -84,10 +106,6 @@ def apply_session(db: Session, *, session_id: uuid.UUID, model_id: int | None) -
         change_set=change_set,
         embedding_model_id=model_id,
         attributes=_measured_attributes(db, session_id),
-        parameters={
-            "visual_threshold": params.visual_threshold,
-            "max_travel_distance": params.max_travel_distance,
-            "planar": params.planar,
-        },
+        parameters=recorded_parameters(params),
     )
     return SessionResult(session_id=session_id, change_set=change_set, applied=applied)

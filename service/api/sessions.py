@@ -24,7 +24,7 @@ from graph_store import queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import DecisionKindDb
 from graph_store.records import SessionInfo
-from matcher import ChangeSet
+from matcher import ChangeSet, Decision, DecisionKind
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.auth import AuthorizedDep, check_robot
 from service.export import node_link, spark_dsg
@@ -64,13 +64,24 @@ def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
                 observation=d.observation_symbol or "",
                 travel_distance=d.travel_distance or 0.0,
                 visual_distance=d.visual_distance,
+                size_difference=d.size_difference,
+                unmatched_cost=d.unmatched_cost,
+                reason=d.reason,
             )
             for d in decisions
             if d.kind is DecisionKindDb.MATCHED and d.object_id is not None
         ],
         absent=[d.object_id for d in decisions if d.kind is DecisionKindDb.ABSENT and d.object_id is not None],
         new=[
-            NewRead(object_id=d.object_id, observation=d.observation_symbol or "")
+            NewRead(
+                object_id=d.object_id,
+                observation=d.observation_symbol or "",
+                visual_distance=d.visual_distance,
+                size_difference=d.size_difference,
+                unmatched_cost=d.unmatched_cost,
+                nearest_travel_distance=d.nearest_travel_distance,
+                reason=d.reason,
+            )
             for d in decisions
             if d.kind is DecisionKindDb.NEW
         ],
@@ -81,22 +92,44 @@ def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
 
 def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> ChangeSetRead:
     """A change set computed for an open session; new objects have no identity yet."""
-    return ChangeSetRead(
-        session_id=session_id,
-        provisional=True,
-        sequence=None,
-        visual_threshold=change_set.visual_threshold,
-        matched=[
+    audit = {d.observation_id: d for d in change_set.decisions if d.observation_id is not None}
+    empty = Decision(DecisionKind.NEW, None, None)
+    matched = []
+    for m in change_set.matched:
+        d = audit.get(m.observation_id, empty)
+        matched.append(
             MatchedRead(
                 object_id=uuid.UUID(m.object_id),
                 observation=m.observation_id,
                 travel_distance=m.travel_distance,
                 visual_distance=m.visual_distance,
+                size_difference=d.size_difference,
+                unmatched_cost=d.unmatched_cost,
+                reason=d.reason or None,
             )
-            for m in change_set.matched
-        ],
+        )
+    new = []
+    for n in change_set.new:
+        d = audit.get(n.observation_id, empty)
+        new.append(
+            NewRead(
+                object_id=None,
+                observation=n.observation_id,
+                visual_distance=d.visual_distance,
+                size_difference=d.size_difference,
+                unmatched_cost=d.unmatched_cost,
+                nearest_travel_distance=d.nearest_travel_distance,
+                reason=d.reason or None,
+            )
+        )
+    return ChangeSetRead(
+        session_id=session_id,
+        provisional=True,
+        sequence=None,
+        visual_threshold=change_set.visual_threshold,
+        matched=matched,
         absent=[uuid.UUID(a) for a in change_set.absent],
-        new=[NewRead(object_id=None, observation=n.observation_id) for n in change_set.new],
+        new=new,
         unobserved=[uuid.UUID(u) for u in change_set.unobserved],
         total_travel_distance=change_set.total_travel_distance,
     )

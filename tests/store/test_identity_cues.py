@@ -1,0 +1,71 @@
+"""react-sg's cues in the store: object extents kept from boxes, and every decision's audit numbers stored."""
+
+from __future__ import annotations
+
+import uuid
+
+import numpy as np
+import pytest
+from sqlalchemy.orm import Session
+
+from graph_store import changes, maps, queries, sessions
+from graph_store.models import DecisionKindDb
+from graph_store.records import ObservationRecord
+from matcher import BoundingBox, Observation, match_session
+
+CHAIR = (0.45, 0.45, 0.9)
+
+
+def _record(symbol: str, x: float, y: float = 0.0) -> ObservationRecord:
+    half = np.asarray(CHAIR) / 2
+    centre = np.array([x, y, 0.45])
+    low, high = centre - half, centre + half
+    return ObservationRecord(
+        symbol=symbol,
+        semantic_label="chair",
+        position=(x, y, 0.45),
+        bbox_min=(float(low[0]), float(low[1]), float(low[2])),
+        bbox_max=(float(high[0]), float(high[1]), float(high[2])),
+        embedding=np.array([1.0, 0, 0, 0], dtype=np.float32),
+        view_count=2,
+    )
+
+
+def _observations(records: list[ObservationRecord]) -> list[Observation]:
+    """The matcher's view of the records (what service.convert does, without importing the service)."""
+    return [
+        Observation(
+            id=r.symbol,
+            semantic_label=r.semantic_label,
+            position=np.asarray(r.position, dtype=np.float64),
+            embedding=np.asarray(r.embedding, dtype=np.float64),
+            view_count=r.view_count,
+            bbox=BoundingBox(np.asarray(r.bbox_min, dtype=np.float64), np.asarray(r.bbox_max, dtype=np.float64)),
+        )
+        for r in records
+    ]
+
+
+def _apply(db: Session, map_id: uuid.UUID, name: str, records: list[ObservationRecord]) -> uuid.UUID:
+    session_id = sessions.add_session(db, map_id=map_id, robot="spot", external_id=name).id
+    sessions.replace_observations(db, session_id=session_id, observations=records)
+    change_set = match_session(_observations(records), changes.get_map_state(db, map_id=map_id))
+    changes.apply_change_set(db, session_id=session_id, change_set=change_set)
+    return session_id
+
+
+def test_apply_change_set_react_sg_cues_stored_and_read_back(db: Session) -> None:
+    """Objects keep their box's extent; a twin added 5 m away is New with its cost and distance on record."""
+    model = maps.ensure_embedding_model(db, name="test-model", version="cues", dim=4)
+    lab = maps.add_map(db, name="cues", visual_threshold=0.5, embedding_model_id=model.id)
+    _apply(db, lab.id, "s1", [_record("O(1)", 0.0), _record("O(2)", 1.0), _record("O(3)", 2.0)])
+    state = changes.get_map_state(db, map_id=lab.id)
+    assert all(o.extent is not None and np.allclose(o.extent, CHAIR) for o in state.objects)
+
+    s2 = _apply(db, lab.id, "s2", [_record("O(1)", 0.1), _record("O(2)", 1.1), _record("O(7)", 2.0, 5.0)])
+    decisions = {d.kind: d for d in queries.list_decisions(db, session_id=s2)}
+    new, absent = decisions[DecisionKindDb.NEW], decisions[DecisionKindDb.ABSENT]
+    matched = decisions[DecisionKindDb.MATCHED]
+    assert new.observation_symbol == "O(7)" and new.nearest_travel_distance == pytest.approx(5.0)
+    assert new.unmatched_cost == absent.unmatched_cost == matched.unmatched_cost == 1.5
+    assert matched.size_difference == pytest.approx(0.0) and "Absent" in new.reason
