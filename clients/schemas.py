@@ -100,6 +100,7 @@ class MatchedRead(BaseModel):
     visual_distance: float | None
     size_difference: float | None = None
     unmatched_cost: float | None = None
+    novelty: float | None = None
     reason: str | None = None
 
 
@@ -107,7 +108,8 @@ class NewRead(BaseModel):
     """An object seen for the first time, and why it was not matched (audit fields None where unused).
 
     ``nearest_travel_distance`` is how far the nearest candidate object was, ``size_difference`` how much it
-    differed in size, ``unmatched_cost`` what a New cost in the assignment (metres).
+    differed in size, ``unmatched_cost`` what a New cost in the assignment (metres), ``novelty`` how far its
+    views stood out from its session cluster's (over the cluster's median; above the ratio: a variant).
     """
 
     object_id: uuid.UUID | None
@@ -116,6 +118,7 @@ class NewRead(BaseModel):
     size_difference: float | None = None
     unmatched_cost: float | None = None
     nearest_travel_distance: float | None = None
+    novelty: float | None = None
     reason: str | None = None
 
 

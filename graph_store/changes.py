@@ -277,6 +277,7 @@ def apply_change_set(
             "size_difference": d.size_difference,
             "unmatched_cost": d.unmatched_cost,
             "nearest_travel_distance": d.nearest_travel_distance,
+            "novelty": d.novelty,
         }
         for d in change_set.decisions
     ]

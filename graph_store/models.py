@@ -380,6 +380,7 @@ class Decision(Base):
     size_difference: Mapped[float | None] = mapped_column(Float)
     unmatched_cost: Mapped[float | None] = mapped_column(Float)
     nearest_travel_distance: Mapped[float | None] = mapped_column(Float)
+    novelty: Mapped[float | None] = mapped_column(Float)
 
 
 class ApiKey(Base):

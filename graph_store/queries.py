@@ -550,6 +550,7 @@ def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionI
             size_difference=d.size_difference,
             unmatched_cost=d.unmatched_cost,
             nearest_travel_distance=d.nearest_travel_distance,
+            novelty=d.novelty,
         )
         for d, symbol in rows
     ]

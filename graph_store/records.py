@@ -255,6 +255,7 @@ class DecisionInfo:
     size_difference: float | None = None
     unmatched_cost: float | None = None
     nearest_travel_distance: float | None = None
+    novelty: float | None = None
 
 
 @dataclass(frozen=True)

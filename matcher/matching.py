@@ -32,6 +32,7 @@ from scipy.sparse import csr_matrix
 from matcher.assignment import assign_pairs
 from matcher.clustering import IndexCluster, cluster_prepared, pairwise_distances
 from matcher.geometry import median_extent, size_differences
+from matcher.novelty import split_variants
 from matcher.travel import EuclideanTravel, TravelMetric
 from matcher.types import (
     ChangeSet,
@@ -71,6 +72,9 @@ def match_session(
     metric = travel if travel is not None else EuclideanTravel(planar=params.planar)
     run = _Run(prepared, prepared_map, params, metric)
     groups = cluster_prepared(prepared, params.visual_threshold, size_tolerance=params.size_tolerance_in_use())
+    novelty = params.novelty_ratio_in_use()
+    if novelty is not None:
+        groups, run.novelty = split_variants(groups, prepared, novelty)
     run.match_clusters(groups)
     run.assign_within_clusters(groups)
     run.assign_by_class()
@@ -101,6 +105,7 @@ class _Run:
     size_difference: FloatArray = field(init=False)
     unmatched_cost: FloatArray = field(init=False)
     nearest_travel: FloatArray = field(init=False)
+    novelty: FloatArray = field(init=False)
     # Session clusters that had a map cluster within γ which only the size cue turned down.
     size_blocked: set[int] = field(default_factory=set)
 
@@ -113,6 +118,7 @@ class _Run:
         self.size_difference = np.full(n, np.nan)
         self.unmatched_cost = np.full(n, np.nan)
         self.nearest_travel = np.full(n, np.nan)
+        self.novelty = np.full(n, np.nan)
         self.objects_of_cluster = [[] for _ in self.map.clusters]
         for i, c in enumerate(self.map.object_cluster.tolist()):
             self.objects_of_cluster[c].append(i)
@@ -310,7 +316,9 @@ class _Run:
         sizes = _optional(self.size_difference)
         costs = _optional(self.unmatched_cost)
         nearest = _optional(self.nearest_travel)
+        novelty = _optional(self.novelty)
         tolerance = self.params.size_tolerance_in_use()
+        novelty_ratio = self.params.novelty_ratio_in_use()
 
         def reason_for(kind: str, subject: str) -> str:
             cached = reasons.get((kind, subject))
@@ -324,6 +332,7 @@ class _Run:
                     "joins-cost": f"joins map cluster {subject}: its nearest object is farther than an Absent "
                     "and a New together cost",
                     "joins-size": f"joins map cluster {subject}: its nearest object differs in size",
+                    "variant": f"its views stand out from its session cluster's (a variant of class {subject!r})",
                 }[kind]
                 reasons[(kind, subject)] = cached
             return cached
@@ -351,6 +360,7 @@ class _Run:
                         reason,
                         size_difference=sizes[k],
                         unmatched_cost=costs[k],
+                        novelty=novelty[k],
                     )
                 )
             else:
@@ -366,6 +376,8 @@ class _Run:
                 else:
                     key = new_keys[g]
                     kind = "fresh-size" if g in self.size_blocked else "fresh"
+                    if novelty_ratio is not None and (novelty[k] or 0.0) > novelty_ratio:
+                        kind = "variant"
                     reason = reason_for(kind, observation.semantic_label)
                     v = None
                 new.append(NewObject(observation.id, key))
@@ -381,6 +393,7 @@ class _Run:
                         size_difference=size,
                         unmatched_cost=cost,
                         nearest_travel_distance=near,
+                        novelty=novelty[k],
                     )
                 )
             members_of.setdefault(key, []).append(k)

@@ -52,6 +52,7 @@ class Observation:
 
     ``position`` has shape (3,). ``embedding`` has shape (d,): the element-wise median of the node's view
     embeddings, or None for sessions without images (then only class and travel distance decide).
+    ``view_embeddings`` (k, d), optional, are the views themselves: react-sg's novelty cue compares them.
     """
 
     id: str
@@ -60,6 +61,7 @@ class Observation:
     embedding: FloatArray | None = None
     view_count: int = 1
     bbox: BoundingBox | None = None
+    view_embeddings: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,11 @@ class MatchParameters:
     - ``size_tolerance`` (relative, None: off): observations and objects whose bounding boxes differ by more
       than this (height, and the yaw-invariant bounds on the footprint an axis-aligned box allows) are never
       the same object, never one instance cluster, and session and map clusters of different sizes never match.
+    - ``novelty_ratio`` (None: off): inside a session cluster of at least three observations with view
+      embeddings, each member's *view novelty* is the median, over its views, of the distance to the nearest
+      view of any other member. Views of identical objects seen from one side are near duplicates, so this
+      ignores viewpoint, which node medians do not. A member whose novelty exceeds ``novelty_ratio`` times
+      the cluster's median novelty is a variant: it leaves the cluster and is matched on its own.
     """
 
     visual_threshold: float = 1.0
@@ -194,6 +201,7 @@ class MatchParameters:
     unmatched_cost: float | None = 1.5
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
     size_tolerance: float | None = 0.2
+    novelty_ratio: float | None = 1.6
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -209,7 +217,11 @@ class MatchParameters:
         except ValueError:
             choices = ", ".join(repr(m.value) for m in MatchMethod)
             raise InvalidInputError(f"method must be one of {choices}, got {self.method!r}") from None
-        for name, cost in (("unmatched_cost", self.unmatched_cost), ("size_tolerance", self.size_tolerance)):
+        for name, cost in (
+            ("unmatched_cost", self.unmatched_cost),
+            ("size_tolerance", self.size_tolerance),
+            ("novelty_ratio", self.novelty_ratio),
+        ):
             if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
                 raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")
         for entry in self.unmatched_cost_by_class:
@@ -218,6 +230,9 @@ class MatchParameters:
                 raise InvalidInputError(
                     f"unmatched_cost_by_class entries must be (label, metres > 0), got {entry!r}"
                 )
+        if self.novelty_ratio is not None and self.novelty_ratio <= 1:
+            # At or below 1 the median member itself would count as a variant.
+            raise InvalidInputError(f"novelty_ratio must be > 1 or None, got {self.novelty_ratio!r}")
 
     @property
     def paper(self) -> bool:
@@ -236,6 +251,10 @@ class MatchParameters:
     def size_tolerance_in_use(self) -> float | None:
         """The size tolerance react-sg applies; None when the cue is off or in paper mode."""
         return None if self.paper or self.size_tolerance is None else float(self.size_tolerance)
+
+    def novelty_ratio_in_use(self) -> float | None:
+        """The novelty ratio react-sg applies; None when the cue is off or in paper mode."""
+        return None if self.paper or self.novelty_ratio is None else float(self.novelty_ratio)
 
 
 @dataclass(frozen=True)
@@ -278,10 +297,11 @@ class ClusterUpdate:
 class Decision:
     """One audited decision: what was decided for which observation/object, and the numbers behind it.
 
-    The last three fields are react-sg's cues (None in paper mode, or where the cue had nothing to compare):
+    The last four fields are react-sg's cues (None in paper mode, or where the cue had nothing to compare):
     ``size_difference`` is the relative size mismatch between the observation and the object (matched) or the
-    nearest candidate turned down (new); ``unmatched_cost`` the Absent (or New) cost its assignment used; and
-    ``nearest_travel_distance`` how far the nearest free candidate object was for an observation left new.
+    nearest candidate turned down (new); ``unmatched_cost`` the Absent (or New) cost its assignment used;
+    ``nearest_travel_distance`` how far the nearest candidate object was for an observation left new; and
+    ``novelty`` the observation's view novelty over its session cluster's median (see ``MatchParameters``).
     """
 
     kind: DecisionKind
@@ -294,6 +314,7 @@ class Decision:
     size_difference: float | None = None
     unmatched_cost: float | None = None
     nearest_travel_distance: float | None = None
+    novelty: float | None = None
 
 
 @dataclass(frozen=True)

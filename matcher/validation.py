@@ -28,7 +28,8 @@ class PreparedObservations:
     (each class a contiguous block), and ``embedding_row`` (n,) points into it (-1: no embedding).
     ``by_class`` maps each class (sorted) to its observation indices (ascending). ``dim`` is d, or None when
     no observation has an embedding. ``extents`` (n, 3) holds each bounding box's side lengths (NaN rows
-    without a box); None when no observation has a box.
+    without a box); None when no observation has a box. ``views`` holds each observation's view embeddings
+    (k, d), None for those without; None when no observation has any.
     """
 
     observations: tuple[Observation, ...]
@@ -40,6 +41,7 @@ class PreparedObservations:
     dim: int | None
     dim_source: str = ""
     extents: FloatArray | None = None
+    views: tuple[FloatArray | None, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -124,12 +126,31 @@ def _extent_of(obs: Observation, k: int) -> FloatArray | None:
     return extent
 
 
+def _views_of(obs: Observation, k: int) -> FloatArray | None:
+    """``obs.view_embeddings`` as a finite (v >= 1, d) array matching the node embedding's d; None without."""
+    if obs.view_embeddings is None:
+        return None
+    field = f"observations[{k}].view_embeddings"
+    try:
+        stack = np.asarray(obs.view_embeddings, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{field} (id {obs.id!r}) is not numeric: {exc}") from None
+    d = None if obs.embedding is None else np.shape(obs.embedding)[-1]
+    if stack.ndim != 2 or stack.shape[0] == 0 or (d is not None and stack.shape[1] != d):
+        want = f"(v >= 1, {d})" if d is not None else "(v >= 1, d)"
+        raise InvalidInputError(f"{field} (id {obs.id!r}) must have shape {want}, got {stack.shape}")
+    if not np.isfinite(stack).all():
+        raise InvalidInputError(f"{field} (id {obs.id!r}) contains NaN or inf")
+    return stack
+
+
 def prepare_observations(observations: Sequence[Observation]) -> PreparedObservations:
     """Validate one session's observations and sort them by id."""
     seen: dict[str, int] = {}
     positions: list[FloatArray] = []
     vectors: list[FloatArray | None] = []
     extents: list[FloatArray | None] = []
+    views: list[FloatArray | None] = []
     dim: int | None = None
     dim_source = ""
     for k, obs in enumerate(observations):
@@ -148,6 +169,7 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
         positions.append(_vector(obs.position, f"observations[{k}].position", obs.id, 3, finite=False))
         _view_count(obs.view_count, f"observations[{k}].view_count", obs.id)
         extents.append(_extent_of(obs, k))
+        views.append(_views_of(obs, k))
         if obs.embedding is None:
             vectors.append(None)
             continue
@@ -189,6 +211,7 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
         dim=dim,
         dim_source=dim_source,
         extents=_stack_extents([extents[k] for k in order]),
+        views=None if all(v is None for v in views) else tuple(views[k] for k in order),
     )
 
 

@@ -1,4 +1,5 @@
-"""react-sg's identity cues: each decision's size difference, Absent/New cost and nearest candidate; object extents.
+"""react-sg's identity cues: each decision's size difference, Absent/New cost, nearest candidate and view novelty;
+object extents.
 
 Revision ID: 0005
 Revises: 0003
@@ -19,7 +20,7 @@ down_revision: str | None = "0003"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
-_DECISION_COLUMNS = ("size_difference", "unmatched_cost", "nearest_travel_distance")
+_DECISION_COLUMNS = ("size_difference", "unmatched_cost", "nearest_travel_distance", "novelty")
 
 
 def upgrade() -> None:

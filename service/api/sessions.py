@@ -66,6 +66,7 @@ def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
                 visual_distance=d.visual_distance,
                 size_difference=d.size_difference,
                 unmatched_cost=d.unmatched_cost,
+                novelty=d.novelty,
                 reason=d.reason,
             )
             for d in decisions
@@ -80,6 +81,7 @@ def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
                 size_difference=d.size_difference,
                 unmatched_cost=d.unmatched_cost,
                 nearest_travel_distance=d.nearest_travel_distance,
+                novelty=d.novelty,
                 reason=d.reason,
             )
             for d in decisions
@@ -105,6 +107,7 @@ def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> Chan
                 visual_distance=m.visual_distance,
                 size_difference=d.size_difference,
                 unmatched_cost=d.unmatched_cost,
+                novelty=d.novelty,
                 reason=d.reason or None,
             )
         )
@@ -119,6 +122,7 @@ def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> Chan
                 size_difference=d.size_difference,
                 unmatched_cost=d.unmatched_cost,
                 nearest_travel_distance=d.nearest_travel_distance,
+                novelty=d.novelty,
                 reason=d.reason or None,
             )
         )

@@ -61,8 +61,14 @@ def _run(scene: GoldenScene, **kwargs: object) -> ChangeSet:
 
 
 def _with_sizes(scene: GoldenScene, rng: np.random.Generator) -> GoldenScene:
-    """The scene with random boxes on every observation and random extents on every map object."""
-    session = tuple(_boxed(o, rng.uniform(0.2, 2.0, 3)) for o in scene.session)
+    """The scene with random boxes (and views) on every observation and random extents on every map object."""
+    session = tuple(
+        dataclasses.replace(
+            _boxed(o, rng.uniform(0.2, 2.0, 3)),
+            view_embeddings=None if o.embedding is None else o.embedding + rng.normal(size=(3, o.embedding.size)),
+        )
+        for o in scene.session
+    )
     objects = tuple(dataclasses.replace(o, extent=rng.uniform(0.2, 2.0, 3)) for o in scene.map_state.objects)
     return dataclasses.replace(scene, session=session, map_state=MapState(objects, scene.map_state.clusters))
 
@@ -84,14 +90,16 @@ def test_match_session_paper_mode_reproduces_pinned_paper_method(scene: GoldenSc
     assert decisions_digest(cs) == PINNED[scene.name]["decisions"]
     sized = _run(_with_sizes(scene, np.random.default_rng(3)), method=PAPER)
     assert digest(sized, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
-    audit = {(d.size_difference, d.unmatched_cost, d.nearest_travel_distance) for d in sized.decisions}
-    assert audit <= {(None, None, None)}
+    audit = {(d.size_difference, d.unmatched_cost, d.nearest_travel_distance, d.novelty) for d in sized.decisions}
+    assert audit <= {(None, None, None, None)}
 
 
 @pytest.mark.parametrize("scene", GOLDEN_SCENES, ids=lambda s: s.name)
 def test_match_session_react_sg_cues_off_equals_paper(scene: GoldenScene) -> None:
     """With both cues switched off, react-sg is the paper's method."""
-    cs = _run(_with_sizes(scene, np.random.default_rng(5)), unmatched_cost=None, size_tolerance=None)
+    cs = _run(
+        _with_sizes(scene, np.random.default_rng(5)), unmatched_cost=None, size_tolerance=None, novelty_ratio=None
+    )
     assert digest(cs, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
 
 
@@ -223,17 +231,18 @@ def test_match_session_unobserved_is_not_absent_and_comes_back() -> None:
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 10), m=st.integers(0, 10))
 def test_match_session_react_sg_with_sizes_order_independent(seed: int, n: int, m: int) -> None:
-    """With boxes of two sizes and the Absent/New cost, shuffling the input never changes the change set."""
+    """With boxes of two sizes, views and the Absent/New cost, shuffling the input never changes the change set."""
     rng = np.random.default_rng(seed)
 
+    def chair(ident: str) -> Observation:
+        look = np.array([float(rng.integers(0, 2)), 1.0])
+        views = look + rng.normal(size=(int(rng.integers(1, 4)), 2)) * float(rng.choice([0.01, 0.3]))
+        plain = obs(ident, "chair", [*rng.uniform(0, 6, 2), 0], np.median(views, axis=0))
+        sized = _boxed(plain, CHAIR * [1, 1, float(rng.choice([1.0, 1.4]))] * rng.uniform(0.97, 1.03))
+        return dataclasses.replace(sized, view_embeddings=views)
+
     def chairs(prefix: str, count: int) -> list[Observation]:
-        return [
-            _boxed(
-                obs(f"{prefix}{k}", "chair", [*rng.uniform(0, 6, 2), 0], [float(rng.integers(0, 2)), 1.0]),
-                CHAIR * [1, 1, float(rng.choice([1.0, 1.4]))] * rng.uniform(0.97, 1.03),
-            )
-            for k in range(count)
-        ]
+        return [chair(f"{prefix}{k}") for k in range(count)]
 
     first = chairs("m", m)
     state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
@@ -280,3 +289,42 @@ def test_match_session_negative_extent_raises_naming_field() -> None:
     broken = MapState((dataclasses.replace(state.objects[0], extent=np.array([-1.0, 1, 1])),), state.clusters)
     with pytest.raises(InvalidInputError, match=r"map_state\.objects\[0\]\.extent \(id 'a'\) must be >= 0"):
         match_session([], broken)
+
+
+def _viewed(ident: str, x: float, sides: tuple[int, ...], rng: np.random.Generator, offset: float = 0.0) -> Observation:
+    """A chair seen from ``sides`` (each side its own look, 1.41 apart); ``offset`` adds a part seen from all sides."""
+    views = np.array([np.eye(8)[side] + offset * np.eye(8)[6] + rng.normal(size=8) * 0.01 for side in sides])
+    return dataclasses.replace(
+        obs(ident, "chair", [x, 0, 0], np.median(views, axis=0), len(sides)), view_embeddings=views
+    )
+
+
+CHAIR_SIDES = ((0, 1), (2, 3), (1, 2), (0, 3), (0, 2))
+
+
+def test_match_session_same_size_variant_appearing_later_is_new() -> None:
+    """Identical chairs seen from different sides are farther apart by medians than a variant is; views tell."""
+    rng = np.random.default_rng(0)
+    first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
+    params = MatchParameters(visual_threshold=1.2)
+    map_state = build_map_state(first, params)
+    assert len(map_state.clusters) == 1
+    second = [_viewed(f"s{k}", 2.0 * k + 0.1, sides[::-1], rng) for k, sides in enumerate(CHAIR_SIDES)]
+    second.append(_viewed("v", 11.0, (1, 3), rng, offset=0.3))
+    cs = match_session(second, map_state, params)
+    assert sorted(m.observation_id for m in cs.matched) == [f"s{k}" for k in range(5)]
+    (new,) = cs.new
+    assert new.observation_id == "v" and new.cluster_key.startswith("new:")
+    (decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
+    assert decision.novelty is not None and decision.novelty > 1.6 and "variant" in decision.reason
+    assert all(d.novelty is not None and d.novelty < 1.6 for d in cs.decisions if d.kind == DecisionKind.MATCHED)
+    paper = match_session(second, map_state, dataclasses.replace(params, method=PAPER))
+    (paper_new,) = paper.new
+    assert paper_new.cluster_key == map_state.clusters[0].id  # the paper absorbs the variant into the chairs
+
+
+def test_match_session_view_embeddings_wrong_shape_raise_naming_field() -> None:
+    """View embeddings of another dimension than the node embedding are refused naming the field and id."""
+    bad = dataclasses.replace(obs("a", "chair", [0, 0, 0], [1.0, 0.0]), view_embeddings=np.ones((2, 3)))
+    with pytest.raises(InvalidInputError, match=r"observations\[0\]\.view_embeddings \(id 'a'\) must have shape"):
+        match_session([bad], MapState())
