@@ -209,6 +209,9 @@ class SessionParameters(_Strict):
     size_tolerance: float | None = Field(
         default=None, gt=0, le=10, description="relative size difference above which two boxes are not one object"
     )
+    novelty_ratio: float | None = Field(
+        default=None, gt=1, le=100, description="view novelty over its cluster's median above which it is a variant"
+    )
 
 
 class SessionOpen(WireMessage):

@@ -524,6 +524,28 @@ def get_session_graph(session: Session, *, session_id: uuid.UUID, with_views: bo
     )
 
 
+def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str, np.ndarray[Any, Any]]:
+    """Each observation's view embeddings (v, d) float32, by symbol, in view order; masks and images stay unread.
+
+    Only views embedded at the observation's own dimension count (the model that made its node embedding);
+    observations without such views are left out.
+    """
+    rows = session.execute(
+        select(Observation.symbol, View.embedding)
+        .join(View, View.observation_id == Observation.id)
+        .where(
+            Observation.session_id == session_id,
+            View.embedding.is_not(None),
+            View.embedding_dim == Observation.embedding_dim,
+        )
+        .order_by(Observation.symbol, View.id)
+    )
+    stacks: dict[str, list[np.ndarray[Any, Any]]] = {}
+    for symbol, embedding in rows:
+        stacks.setdefault(symbol, []).append(as_vector(embedding))
+    return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
+
+
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
     """One stored frame of a session (raises NotFoundError)."""
     row = session.scalars(

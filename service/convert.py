@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -118,8 +118,11 @@ def matcher_region(stored: list[Any] | None) -> CoveredRegion | None:
     return CoveredRegion(polygons=polygons, planar=True)
 
 
-def matcher_observations(records: Sequence[ObservationRecord]) -> list[Observation]:
-    """Stored observations as the matcher takes them."""
+def matcher_observations(
+    records: Sequence[ObservationRecord], views: Mapping[str, NDArray[Any]] | None = None
+) -> list[Observation]:
+    """Stored observations as the matcher takes them; ``views`` (symbol -> (v, d)) adds their view embeddings."""
+    views = views or {}
     return [
         Observation(
             id=r.symbol,
@@ -130,9 +133,17 @@ def matcher_observations(records: Sequence[ObservationRecord]) -> list[Observati
             bbox=BoundingBox(min=np.asarray(r.bbox_min, float), max=np.asarray(r.bbox_max, float))
             if r.bbox_min is not None and r.bbox_max is not None
             else None,
+            view_embeddings=_view_stack(views.get(r.symbol), r.embedding),
         )
         for r in records
     ]
+
+
+def _view_stack(stack: NDArray[Any] | None, embedding: Any) -> NDArray[np.float64] | None:
+    """A node's view embeddings as float64, when it has a node embedding they could be compared with."""
+    if stack is None or embedding is None:
+        return None
+    return np.asarray(stack, dtype=np.float64)
 
 
 def places_graph(graph: SessionGraph) -> PlacesGraph | None:

@@ -33,6 +33,7 @@ SESSION_PARAMETERS = (
     "method",
     "unmatched_cost",
     "size_tolerance",
+    "novelty_ratio",
 )
 
 
@@ -55,6 +56,7 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "unmatched_cost": params.unmatched_cost,
         "unmatched_cost_by_class": [list(entry) for entry in params.unmatched_cost_by_class],
         "size_tolerance": params.size_tolerance,
+        "novelty_ratio": params.novelty_ratio,
     }
 
 
@@ -63,10 +65,13 @@ def compute_change_set(db: Session, *, session_id: uuid.UUID) -> ChangeSet:
     info = sessions.get_session(db, session_id=session_id)
     # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
     graph = sessions.get_session_graph(db, session_id=session_id, with_views=False)
+    params = parameters_for(db, session_id)
+    # View embeddings only when the novelty cue will read them (their vectors alone, no masks or frames).
+    views = sessions.list_view_embeddings(db, session_id=session_id) if params.novelty_ratio_in_use() else None
     return match_session(
-        matcher_observations(graph.observations),
+        matcher_observations(graph.observations, views),
         changes.get_map_state(db, map_id=info.map_id),
-        parameters_for(db, session_id),
+        params,
         covered_region=matcher_region(info.covered_region),
         travel=places_graph(graph),
     )
