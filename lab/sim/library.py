@@ -355,7 +355,136 @@ def _catalog() -> dict[str, ObjectType]:
                 mount="top",
             )
         )
+    types += _identity_assets()
     return {t.name: t for t in types}
+
+
+#: Colours of the assets that the identity scene family draws from (DESIGN.md's replicas use their own).
+PALETTE: Mapping[str, RGBA] = {
+    "blue": (0.16, 0.3, 0.72, 1.0),
+    "red": (0.75, 0.12, 0.1, 1.0),
+    "green": (0.2, 0.6, 0.3, 1.0),
+    "grey": (0.5, 0.5, 0.52, 1.0),
+    "orange": (0.9, 0.5, 0.12, 1.0),
+    "teal": (0.1, 0.55, 0.55, 1.0),
+    "yellow": (0.9, 0.8, 0.2, 1.0),
+    "purple": (0.45, 0.2, 0.6, 1.0),
+}
+#: The contrasting colour of a variant's colour detail (a trim, a pad): white on dark colours, black on light.
+_DETAIL: Mapping[str, RGBA] = {
+    name: ((0.95, 0.95, 0.93, 1.0) if sum(rgba[:3]) < 1.5 else _BLACK) for name, rgba in PALETTE.items()
+}
+#: Chair designs of the identity family; each comes plain and as two near-identical variants.
+CHAIR_DESIGNS = ("dchair", "slat", "stool")
+#: Variant suffixes: a part added or removed (``part``) and a colour detail (``detail``).
+VARIANTS = ("part", "detail")
+MUG_COLOURS = ("red", "blue", "green", "yellow", "grey", "teal")
+DESK_COLOURS = ("grey", "blue", "green", "orange")
+
+
+def chair_type(design: str, colour: str, variant: str | None = None) -> str:
+    """Name of an identity-family chair: ``slat_teal``, or a variant of it, ``slat_teal_part``."""
+    return f"{design}_{colour}" if variant is None else f"{design}_{colour}_{variant}"
+
+
+def _dining_variant(colour: str, variant: str | None) -> tuple[Part, ...]:
+    """``_dining_chair`` in a palette colour; ``part`` adds armrests, ``detail`` a contrasting top rail."""
+    parts = list(_dining_chair(PALETTE[colour], armrests=variant == "part"))
+    if variant == "detail":
+        parts.append(_box((0.045, 0.45, 0.06), (-0.205, 0.0, 0.88), _DETAIL[colour]))
+    return tuple(parts)
+
+
+def _slat_chair(colour: str, variant: str | None) -> tuple[Part, ...]:
+    """A frame chair with three back slats; ``part`` has the middle slat missing, ``detail`` a seat pad."""
+    frame = PALETTE[colour]
+    parts = [
+        _box((0.44, 0.44, 0.04), (0.0, 0.0, 0.45), frame),
+        *_legs(0.19, 0.19, 0.43, 0.02, frame, round_legs=False),
+        _box((0.04, 0.04, 0.5), (-0.2, 0.2, 0.72), frame),
+        _box((0.04, 0.04, 0.5), (-0.2, -0.2, 0.72), frame),
+    ]
+    for k, z in enumerate((0.62, 0.76, 0.9)):
+        if variant == "part" and k == 1:
+            continue
+        parts.append(_box((0.03, 0.38, 0.07), (-0.2, 0.0, z), frame))
+    if variant == "detail":
+        parts.append(_box((0.36, 0.36, 0.02), (0.02, 0.0, 0.48), _DETAIL[colour]))
+    return tuple(parts)
+
+
+def _stool(colour: str, variant: str | None) -> tuple[Part, ...]:
+    """A round-seated stool; ``part`` adds a low backrest, ``detail`` a contrasting footrest bar."""
+    seat = PALETTE[colour]
+    parts = [_cyl(0.19, 0.05, (0.0, 0.0, 0.625), seat), *_legs(0.13, 0.13, 0.6, 0.016, _STEEL)]
+    parts.append(_box((0.3, 0.03, 0.03), (0.0, 0.13, 0.22), _STEEL))
+    parts.append(_box((0.3, 0.03, 0.03), (0.0, -0.13, 0.22), _DETAIL[colour] if variant == "detail" else _STEEL))
+    if variant == "part":
+        parts.append(_box((0.04, 0.3, 0.16), (-0.16, 0.0, 0.78), seat))
+    return tuple(parts)
+
+
+def _mug(colour: str, handle: bool) -> tuple[Part, ...]:
+    parts = [_cyl(0.06, 0.12, (0.0, 0.0, 0.06), PALETTE[colour])]
+    if handle:
+        parts.append(_box((0.05, 0.02, 0.07), (0.08, 0.0, 0.065), PALETTE[colour]))
+    return tuple(parts)
+
+
+def _identity_assets() -> list[ObjectType]:
+    """The assets of the identity scene family: palette chairs with variants, desks, mugs, books, plants."""
+    builders = {"dchair": _dining_variant, "slat": _slat_chair, "stool": _stool}
+    out = []
+    for design, build in builders.items():
+        for colour in PALETTE:
+            for variant in (None, *VARIANTS):
+                label = "stool" if design == "stool" else "chair"
+                out.append(ObjectType(chair_type(design, colour, variant), label, build(colour, variant)))
+    for colour in DESK_COLOURS:
+        out.append(
+            ObjectType(
+                f"desk_{colour}",
+                "table",
+                (
+                    _box((1.2, 0.7, 0.04), (0.0, 0.0, 0.74), PALETTE[colour]),
+                    *_legs(0.55, 0.3, 0.72, 0.025, _STEEL),
+                ),
+            )
+        )
+    for colour in MUG_COLOURS:
+        out.append(ObjectType(f"mug_{colour}", "mug", _mug(colour, handle=True), mount="top"))
+        out.append(ObjectType(f"cup_{colour}", "mug", _mug(colour, handle=False), mount="top"))
+    for k, colour in enumerate(("red", "blue", "green", "purple"), start=1):
+        out.append(
+            ObjectType(
+                f"book_{k}",
+                "book",
+                (
+                    _box((0.16, 0.24, 0.04), (0.0, 0.0, 0.02), PALETTE[colour]),
+                    _box((0.161, 0.05, 0.041), (0.0, 0.06, 0.02), (0.95, 0.95, 0.9, 1.0)),
+                ),
+                mount="top",
+            )
+        )
+    out.append(
+        ObjectType(
+            "plant_1",
+            "plant",
+            (
+                _cyl(0.08, 0.14, (0.0, 0.0, 0.07), (0.7, 0.35, 0.2, 1.0)),
+                _cyl(0.12, 0.18, (0.0, 0.0, 0.23), (0.15, 0.5, 0.2, 1.0), "fabric"),
+            ),
+            mount="top",
+        )
+    )
+    out.append(
+        ObjectType(
+            "bin_1",
+            "bin",
+            (_cyl(0.16, 0.4, (0.0, 0.0, 0.2), (0.3, 0.3, 0.32, 1.0)), _cyl(0.165, 0.03, (0.0, 0.0, 0.39), _BLACK)),
+        )
+    )
+    return out
 
 
 CATALOG: Mapping[str, ObjectType] = _catalog()

@@ -51,8 +51,11 @@ class SimulatedScene:
 
 def cache_key(spec: SceneSpec, settings: RobotSettings) -> str:
     """A digest of everything that decides the rendered pixels."""
+    described = asdict(spec)
+    if not spec.walks:  # scenes from before per-session walks keep their keys, and so their caches
+        del described["walks"]
     blob = json.dumps(
-        {"version": RENDER_VERSION, "spec": asdict(spec), "settings": asdict(settings)}, sort_keys=True, default=str
+        {"version": RENDER_VERSION, "spec": described, "settings": asdict(settings)}, sort_keys=True, default=str
     )
     return hashlib.sha256(blob.encode()).hexdigest()
 

@@ -42,6 +42,7 @@ from clients.session import (
 )
 from lab.sim.library import ObjectType, object_type, texture_file
 from lab.sim.scenes import Placement, Room, SceneSpec
+from matcher import CoveredRegion as MatcherRegion
 
 logger = logging.getLogger(__name__)
 
@@ -86,11 +87,13 @@ class RenderedSession:
     session: SessionData
     identities: dict[str, str]
     unseen: tuple[str, ...]
+    #: Instances outside a partial session's region: present, but the robot did not map them.
+    outside: tuple[str, ...] = ()
 
 
-def _stops(path: Sequence[tuple[float, float]], spacing: float) -> list[tuple[float, float]]:
-    """Points every ``spacing`` metres along the closed polyline ``path``."""
-    ring = [*path, path[0]]
+def _stops(path: Sequence[tuple[float, float]], spacing: float, closed: bool = True) -> list[tuple[float, float]]:
+    """Points every ``spacing`` metres along the polyline ``path`` (closed: back to its first point)."""
+    ring = [*path, path[0]] if closed else list(path)
     out: list[tuple[float, float]] = []
     carry = 0.0
     for (x0, y0), (x1, y1) in itertools.pairwise(ring):
@@ -100,6 +103,8 @@ def _stops(path: Sequence[tuple[float, float]], spacing: float) -> list[tuple[fl
             out.append((x0 + (x1 - x0) * t / length, y0 + (y1 - y0) * t / length))
             t += spacing
         carry = t - length
+    if not closed and path:
+        out.append(path[-1])
     return out
 
 
@@ -307,7 +312,14 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
     placements = spec.sessions[index]
     camera = settings.camera
     intrinsics = camera.intrinsics()
-    centre = (spec.room.width / 2, spec.room.depth / 2)
+    walk = spec.walk(index)
+    centre = walk.look_at or (spec.room.width / 2, spec.room.depth / 2)
+    region = None if walk.region is None else CoveredRegion(np.asarray(walk.region, dtype=np.float64))
+    mapped = [True] * len(placements)
+    if region is not None:
+        centres = [sum(object_type(p.type_name).world_box(p.x, p.y, p.z, p.yaw)) / 2 for p in placements]
+        in_region = MatcherRegion(polygons=(region.polygon,)).contains(np.array(centres).reshape(-1, 3))
+        mapped = in_region.tolist()
     frames: list[Frame] = []
     candidates: dict[int, list[View]] = {}
     first_seen: list[int] = []
@@ -315,7 +327,7 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
     with tempfile.TemporaryDirectory(prefix="react-sim-tex-") as texture_dir:
         world = _World(spec.room, placements, Path(texture_dir))
         try:
-            for stop in _stops(spec.path, settings.stop_spacing):
+            for stop in _stops(walk.path, settings.stop_spacing, walk.closed):
                 toward = math.atan2(centre[1] - stop[1], centre[0] - stop[0])
                 for heading in settings.headings_deg:
                     pose = camera_pose(
@@ -329,7 +341,7 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
                     seen_points.append(_floor_points(depth, pose, intrinsics))
                     present, counts = np.unique(object_ids[object_ids >= 0], return_counts=True)
                     for obj, count in zip(present.tolist(), counts.tolist(), strict=True):
-                        if count < settings.min_mask_pixels:
+                        if count < settings.min_mask_pixels or not mapped[obj]:
                             continue
                         if obj not in candidates:
                             candidates[obj] = []
@@ -348,7 +360,8 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
         views = _pick_views(candidates[obj], settings.max_views_per_object)
         objects.append(ObjectNode(symbol, kind.semantic_label, box.center, box, views))
         identities[symbol] = placement.instance
-    unseen = tuple(p.instance for i, p in enumerate(placements) if i not in candidates)
+    unseen = tuple(p.instance for i, p in enumerate(placements) if i not in candidates and mapped[i])
+    outside = tuple(p.instance for i, p in enumerate(placements) if not mapped[i])
     if unseen:
         logger.warning("%s session %d: the robot never saw %s", spec.name, index + 1, ", ".join(unseen))
     places, rooms, buildings, edges = _upper_layers(spec.room, placements, objects, settings.place_spacing)
@@ -365,7 +378,7 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
         rooms=tuple(rooms),
         buildings=tuple(buildings),
         edges=tuple(edges),
-        covered_region=CoveredRegion(_convex_hull(xy[inside])),
+        covered_region=region if region is not None else CoveredRegion(_convex_hull(xy[inside])),
     )
     logger.info(
         "%s session %d: %d frames, %d objects, %d views",
@@ -375,7 +388,7 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
         len(objects),
         session.view_count,
     )
-    return RenderedSession(session, identities, unseen)
+    return RenderedSession(session, identities, unseen, outside)
 
 
 def project(points: FloatArray, pose: FloatArray, intrinsics: CameraIntrinsics) -> FloatArray:

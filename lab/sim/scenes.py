@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from clients.errors import SceneSpecError
-from lab.sim.library import object_type
+from lab.sim.library import CHAIR_DESIGNS, DESK_COLOURS, MUG_COLOURS, PALETTE, chair_type, object_type
 
 logger = logging.getLogger(__name__)
 
@@ -64,16 +64,42 @@ class Room:
 
 
 @dataclass(frozen=True)
+class Walk:
+    """How the robot walks one session: waypoints (x, y), the point its cameras turn towards, what it maps.
+
+    ``closed`` paths return to their first waypoint. ``look_at`` defaults to the room's centre. ``region``, a
+    floor polygon ((x, y), ...), makes a partial session: the robot maps only objects whose centre lies inside
+    it and reports it as the session's covered region (else the region is what its cameras saw).
+    """
+
+    path: tuple[tuple[float, float], ...]
+    closed: bool = True
+    look_at: tuple[float, float] | None = None
+    region: tuple[tuple[float, float], ...] | None = None
+
+
+@dataclass(frozen=True)
 class SceneSpec:
-    """A simulated map: a room, the robot's closed path (waypoints (x, y)), and one layout per session."""
+    """A simulated map: a room, the robot's closed path (waypoints (x, y)), and one layout per session.
+
+    ``walks`` gives each session its own :class:`Walk`; empty (the replicas, the furnished generator), every
+    session walks ``path`` looking at the room's centre.
+    """
 
     name: str
     room: Room
     path: tuple[tuple[float, float], ...]
     sessions: tuple[tuple[Placement, ...], ...]
     seed: int
+    walks: tuple[Walk, ...] = ()
+
+    def walk(self, index: int) -> Walk:
+        """The walk of session ``index`` (0-based)."""
+        return self.walks[index] if self.walks else Walk(self.path)
 
     def __post_init__(self) -> None:
+        if self.walks and len(self.walks) != len(self.sessions):
+            raise SceneSpecError(f"scene {self.name}: {len(self.walks)} walks for {len(self.sessions)} sessions")
         for index, session in enumerate(self.sessions):
             keys = [p.instance for p in session]
             if len(set(keys)) != len(keys):
@@ -171,8 +197,18 @@ _MOVE_SCALE = {
     "journal": (0.08, 0.5),
     "laptop": (0.06, 0.3),
     "coffee_machine": (0.05, 0.2),
+    "stool": (0.3, 0.6),
+    "mug": (0.06, 0.8),
+    "book": (0.06, 0.4),
+    "plant": (0.04, 0.3),
+    "bin": (0.2, 0.3),
 }
-_TABLE_LOCAL = {"table_1": (0.55, 0.28), "table_2": (0.25, 0.25), "table_3": (0.3, 0.15)}
+_TABLE_LOCAL = {
+    "table_1": (0.55, 0.28),
+    "table_2": (0.25, 0.25),
+    "table_3": (0.3, 0.15),
+    **{f"desk_{colour}": (0.45, 0.22) for colour in DESK_COLOURS},
+}
 
 
 def _jitter(layout: _Layout, rng: np.random.Generator, keep_still: frozenset[str] = frozenset()) -> None:
@@ -474,24 +510,34 @@ def evolve(
     return nxt
 
 
+#: The generator families: ``furnished`` (random furniture, random changes) and ``identity`` (the identity
+#: phenomena of :func:`identity_scene`).
+FAMILIES = ("furnished", "identity")
+
+
 @dataclass(frozen=True)
 class GeneratorSpec:
-    """Parameters of a generated scene: ``objects`` in session 1, ``sessions`` in all, room size, seed."""
+    """Parameters of a generated scene: ``objects`` in session 1, ``sessions`` in all, room size, seed.
+
+    A room size of None is the family's default: 10 × 8 m when furnished, drawn from the seed for identity.
+    """
 
     objects: int = 30
     sessions: int = 3
-    width: float = 10.0
-    depth: float = 8.0
+    width: float | None = None
+    depth: float | None = None
     seed: int = 0
     p_remove: float = 0.1
     additions: float = 2.0
+    family: str = "furnished"
 
 
 def parse_generator_spec(text: str, *, sessions: int | None = None, seed: int | None = None) -> GeneratorSpec:
-    """Parse ``generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2]``; CLI flags override."""
+    """Parse ``generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2,family=identity]``; CLI flags
+    override."""
     if text != "generated" and not text.startswith("generated:"):
         raise SceneSpecError(f"scene {text!r}: expected one of {', '.join(REPLICAS)} or 'generated[:key=value,...]'")
-    fields: dict[str, float | int] = {}
+    fields: dict[str, float | int | str] = {}
     body = text.partition(":")[2]
     for item in filter(None, body.split(",")):
         key, sep, value = item.partition("=")
@@ -505,6 +551,10 @@ def parse_generator_spec(text: str, *, sessions: int | None = None, seed: int | 
                 fields[key] = int(value)
             elif key in ("p_remove", "additions"):
                 fields[key] = float(value)
+            elif key == "family":
+                if value not in FAMILIES:
+                    raise ValueError(f"family must be one of {', '.join(FAMILIES)}")
+                fields[key] = value
             else:
                 raise ValueError("unknown key")
         except ValueError as exc:
@@ -513,15 +563,17 @@ def parse_generator_spec(text: str, *, sessions: int | None = None, seed: int | 
     spec = replace(
         spec, sessions=spec.sessions if sessions is None else sessions, seed=spec.seed if seed is None else seed
     )
-    if spec.objects < 1 or spec.sessions < 1 or spec.width < 4 or spec.depth < 4:
+    if spec.objects < 1 or spec.sessions < 1 or (spec.width or 10.0) < 4 or (spec.depth or 8.0) < 4:
         raise SceneSpecError(f"scene spec {text!r}: needs objects ≥ 1, sessions ≥ 1 and a room of at least 4×4 m")
     return spec
 
 
 def generate(spec: GeneratorSpec, *, name: str = "generated") -> SceneSpec:
     """A random furnished room with ``spec.objects`` objects in session 1 and random changes afterwards."""
+    if spec.family == "identity":
+        return identity_scene(spec, name=None if name == "generated" else name)
     rng = np.random.default_rng(spec.seed)
-    room = Room(spec.width, spec.depth)
+    room = Room(spec.width or 10.0, spec.depth or 8.0)
     first = _Layout()
     margin = PATH_INSET + 0.2  # floor objects keep clear of the robot's path ring
     target = spec.objects
@@ -559,3 +611,300 @@ def scene_from_name(text: str, *, sessions: int = 2, seed: int | None = None) ->
     if text in _BUILDERS:
         return replica(text, sessions=sessions, seed=seed)
     return generate(parse_generator_spec(text, sessions=sessions, seed=seed))
+
+
+# -- the identity family ----------------------------------------------------------------------------------------
+
+#: Floor objects of the identity family keep this far from the walls: clear of every walk's path ring.
+IDENTITY_MARGIN = 1.6
+_WALL_COLOURS = ((0.86, 0.84, 0.78, 1.0), (0.78, 0.84, 0.88, 1.0), (0.9, 0.86, 0.8, 1.0), (0.8, 0.8, 0.8, 1.0))
+_FLOOR_COLOURS = ((0.55, 0.52, 0.47, 1.0), (0.42, 0.36, 0.3, 1.0), (0.6, 0.6, 0.62, 1.0), (0.5, 0.45, 0.52, 1.0))
+#: Seats round each chair table, table frame (x along the long side).
+_SEATS = {
+    "table_1": (*_LONG_SIDES, (-1.0, 0.0), (1.0, 0.0)),
+    "table_2": ((0.8, 0.0), (-0.8, 0.0), (0.0, 0.8), (0.0, -0.8)),
+    **{f"desk_{c}": ((-0.3, 0.65), (0.3, 0.65), (-0.3, -0.65), (0.3, -0.65)) for c in DESK_COLOURS},
+}
+_UNIQUE_FLOOR = ("lamp_1", "bin_1", "chair_2", "chair_4", "chair_5")
+
+
+@dataclass(frozen=True)
+class IdentityPlan:
+    """Which instances of an identity scene carry which phenomenon (all instance keys; None: not in it).
+
+    Kept so that tests and the benchmark can name what each session is meant to exercise.
+    """
+
+    main_type: str
+    variants: tuple[str, ...]
+    swapped: tuple[tuple[str, str], ...]
+    twin_removed: str
+    twin_added: str
+    leaver: str
+    moved_between_tables: tuple[str, ...]
+    partial_session: int | None
+
+
+def _spot(
+    layout: _Layout,
+    room: Room,
+    rng: np.random.Generator,
+    radius: float,
+    *,
+    margin: float = IDENTITY_MARGIN,
+    away: tuple[float, float, float] | None = None,
+    within: tuple[float, float, float, float] | None = None,
+) -> tuple[float, float] | None:
+    """A free floor point for a footprint of ``radius``: inside the margin, clear of floor objects.
+
+    ``away`` = (x, y, d) keeps it at least d from (x, y); ``within`` = (x0, y0, x1, y1) keeps it in a box.
+    """
+    x0, y0, x1, y1 = within or (0.0, 0.0, room.width, room.depth)
+    low_x, low_y = max(margin, x0) + radius, max(margin, y0) + radius
+    high_x, high_y = min(room.width - margin, x1) - radius, min(room.depth - margin, y1) - radius
+    if low_x >= high_x or low_y >= high_y:
+        return None
+    floor = [p for p in layout.items.values() if p.on is None and object_type(p.type_name).mount == "floor"]
+    for _ in range(200):
+        x, y = float(rng.uniform(low_x, high_x)), float(rng.uniform(low_y, high_y))
+        if away is not None and math.hypot(x - away[0], y - away[1]) < away[2]:
+            continue
+        if all(math.hypot(x - p.x, y - p.y) > radius + object_type(p.type_name).footprint_radius for p in floor):
+            return x, y
+    return None
+
+
+def _walk_ring(room: Room, inset: float, rng: np.random.Generator) -> Walk:
+    """A closed ring ``inset`` inside the walls, in a random direction from a random corner."""
+    ring = list(perimeter_path(room, inset))
+    if rng.random() < 0.5:
+        ring.reverse()
+    start = int(rng.integers(len(ring)))
+    look = (room.width / 2 + rng.uniform(-0.5, 0.5), room.depth / 2 + rng.uniform(-0.4, 0.4))
+    return Walk(tuple(ring[start:] + ring[:start]), look_at=(round(look[0], 3), round(look[1], 3)))
+
+
+def _partial_walk(room: Room, side: str, fraction: float) -> tuple[Walk, tuple[float, float, float, float]]:
+    """An open walk along the walls of one part of the room (``fraction`` of it on ``side``), mapping that part."""
+    w, d, i = room.width, room.depth, PATH_INSET
+    if side == "west":
+        box = (0.0, 0.0, round(fraction * w, 2), d)
+        path = ((box[2] - 0.3, i), (i, i), (i, d - i), (box[2] - 0.3, d - i))
+    elif side == "east":
+        box = (round((1 - fraction) * w, 2), 0.0, w, d)
+        path = ((box[0] + 0.3, d - i), (w - i, d - i), (w - i, i), (box[0] + 0.3, i))
+    elif side == "south":
+        box = (0.0, 0.0, w, round(fraction * d, 2))
+        path = ((w - i, box[3] - 0.3), (w - i, i), (i, i), (i, box[3] - 0.3))
+    else:
+        box = (0.0, round((1 - fraction) * d, 2), w, d)
+        path = ((i, box[1] + 0.3), (i, d - i), (w - i, d - i), (w - i, box[1] + 0.3))
+    x0, y0, x1, y1 = box
+    region = ((x0, y0), (x1, y0), (x1, y1), (x0, y1))
+    return Walk(path, closed=False, look_at=((x0 + x1) / 2, (y0 + y1) / 2), region=region), box
+
+
+def _move_to_table(layout: _Layout, rng: np.random.Generator, instance: str, tables: Sequence[str]) -> bool:
+    """Put a small object onto another table than the one it stands on; False when there is none."""
+    placement = layout.items[instance]
+    others = [t for t in tables if t != placement.on and t in layout.items]
+    if not others:
+        return False
+    target = others[int(rng.integers(len(others)))]
+    half = _TABLE_LOCAL[layout.items[target].type_name]
+    layout.items[instance] = replace(placement, on=target)
+    layout.local[instance] = (
+        float(rng.uniform(-half[0], half[0])),
+        float(rng.uniform(-half[1], half[1])),
+        float(rng.uniform(-3, 3)),
+    )
+    return True
+
+
+def _add_at(layout: _Layout, type_name: str, spot: tuple[float, float] | None, rng: np.random.Generator) -> str:
+    if spot is None:
+        raise SceneSpecError(f"identity scene: no free floor spot left for {type_name}")
+    return layout.add(type_name, spot[0], spot[1], float(rng.uniform(-math.pi, math.pi)))
+
+
+def identity_plan(spec: GeneratorSpec) -> IdentityPlan:
+    """The phenomena of the identity scene of ``spec`` (see :func:`identity_scene`)."""
+    return _identity(spec, None)[1]
+
+
+def identity_scene(spec: GeneratorSpec, *, name: str | None = None) -> SceneSpec:
+    """A scene made to test object identities over sessions, from assets, colours and room drawn from the seed.
+
+    Session 1: chair tables of one *main* chair type (several identical chairs), a pair of another chair
+    type, one unique floor object, small objects (identical mugs, a book, a plant) on tables, pictures.
+    Session 2: two main chairs swap places; one main chair is removed and an identical one added elsewhere;
+    the unique object leaves; a small object moves to another table; a near-identical variant of the main
+    chair (a part added or removed) appears; a book is removed and a cup (a mug without handle) appears.
+    Session 3: the unique object comes back elsewhere; a second variant (a colour detail) appears; another
+    small object changes tables; two more main chairs swap. Every other session, drawn from the seed, the
+    robot walks only one part of the room in session 3 and maps that part alone (its covered region).
+    Every walk has its own inset, direction, start and gaze. Sessions after 3 evolve at random.
+    """
+    return _identity(spec, name)[0]
+
+
+def _identity(spec: GeneratorSpec, name: str | None) -> tuple[SceneSpec, IdentityPlan]:
+    rng = np.random.default_rng([spec.seed, 1013])  # a stream of its own: seed k is not furnished seed k
+    width = spec.width if spec.width is not None else round(float(rng.uniform(8.0, 12.0)), 1)
+    depth = spec.depth if spec.depth is not None else round(float(rng.uniform(6.5, 9.5)), 1)
+    room = Room(
+        width,
+        depth,
+        wall_rgba=_WALL_COLOURS[int(rng.integers(len(_WALL_COLOURS)))],
+        floor_rgba=_FLOOR_COLOURS[int(rng.integers(len(_FLOOR_COLOURS)))],
+    )
+    colours = sorted(PALETTE)
+    design = CHAIR_DESIGNS[int(rng.integers(len(CHAIR_DESIGNS)))]
+    colour = colours[int(rng.integers(len(colours)))]
+    main = chair_type(design, colour)
+    other_design = CHAIR_DESIGNS[int(rng.integers(len(CHAIR_DESIGNS)))]
+    other_colour = colours[int(rng.integers(len(colours)))]
+    if (other_design, other_colour) == (design, colour):
+        other_colour = colours[(colours.index(colour) + 1) % len(colours)]
+    other = chair_type(other_design, other_colour)
+    target = int(np.clip(spec.objects, 12, 30))
+
+    s1 = _Layout()
+    chair_tables = [f"desk_{c}" for c in DESK_COLOURS] + ["table_1", "table_2"]
+    n_tables = int(np.clip(round(target / 8), 2, 4))
+    tables: list[str] = []
+    for k in range(n_tables):
+        kind = "table_3" if k == n_tables - 1 and n_tables > 2 else chair_tables[int(rng.integers(len(chair_tables)))]
+        reach = object_type(kind).footprint_radius + (0.75 if kind != "table_3" else 0.1)
+        spot = _spot(s1, room, rng, reach, margin=IDENTITY_MARGIN - 0.4)
+        if spot is None:
+            continue
+        yaw = float(rng.choice([0.0, math.pi / 2])) + float(rng.uniform(-0.1, 0.1))
+        tables.append(s1.add(kind, spot[0], spot[1], yaw))
+        # Chairs stand round the table: reserve the ring by a stand-in radius as later spots are drawn.
+    if len(tables) < 2:
+        raise SceneSpecError(f"identity scene seed {spec.seed}: room {width}×{depth} m holds fewer than 2 tables")
+    n_small = int(np.clip(round(target * 0.2), 3, 6))
+    n_main = int(np.clip(round(target * 0.4), 5, 12))
+    seats = [(t, seat) for t in tables if s1.items[t].type_name in _SEATS for seat in _SEATS[s1.items[t].type_name]]
+    order = rng.permutation(len(seats))
+    chosen = [seats[i] for i in order[: n_main + 2]]
+    mains: list[str] = []
+    others: list[str] = []
+    for k, (table, seat) in enumerate(chosen):
+        kind = other if k >= n_main else main
+        (mains if kind == main else others).extend(s1.around_table(kind, table, [seat]))
+    while len(others) < 2:  # too few seats: the pair of the other type stands free
+        others.append(_add_at(s1, other, _spot(s1, room, rng, 0.35), rng))
+    unique = _UNIQUE_FLOOR[int(rng.integers(len(_UNIQUE_FLOOR)))]
+    leaver = _add_at(s1, unique, _spot(s1, room, rng, object_type(unique).footprint_radius), rng)
+    mug = f"mug_{MUG_COLOURS[int(rng.integers(len(MUG_COLOURS)))]}"
+    smalls = [mug, mug, f"book_{int(rng.integers(1, 5))}", "plant_1", mug, "book_1"][:n_small]
+    small_keys = []
+    for k, kind in enumerate(smalls):
+        table = tables[k % len(tables)]
+        half = _TABLE_LOCAL[s1.items[table].type_name]
+        small_keys.append(
+            s1.on(kind, table, rng.uniform(-half[0], half[0]), rng.uniform(-half[1], half[1]), rng.uniform(-3, 3))
+        )
+    sides = ["south", "north", "west", "east"]
+    while len(s1.items) < target:
+        if rng.random() < 0.5:
+            side = sides[int(rng.integers(4))]
+            length = room.width if side in ("south", "north") else room.depth
+            s1.wall(f"picture_{int(rng.integers(1, 6))}", room, side, rng.uniform(0.8, length - 0.8))
+            continue
+        kind = ("lamp_1", "bin_1", main)[int(rng.integers(3))]
+        spot = _spot(s1, room, rng, object_type(kind).footprint_radius)
+        if spot is None:
+            side = sides[int(rng.integers(4))]
+            length = room.width if side in ("south", "north") else room.depth
+            s1.wall(f"picture_{int(rng.integers(1, 6))}", room, side, rng.uniform(0.8, length - 0.8))
+        else:
+            key = _add_at(s1, kind, spot, rng)
+            if kind == main:
+                mains.append(key)
+
+    # Session 2.
+    s2 = _copy(s1)
+    _jitter(s2, rng, keep_still=frozenset(tables))
+    pick = [mains[i] for i in rng.permutation(len(mains))]
+    swap_1 = (pick[0], pick[1])
+    _swap(s2, *swap_1)
+    removed_twin = pick[2]
+    gone = s2.items[removed_twin]
+    _remove(s2, removed_twin)
+    twin_added = _add_at(s2, main, _spot(s2, room, rng, 0.35, away=(gone.x, gone.y, 2.5)), rng)
+    left = s2.items[leaver]
+    _remove(s2, leaver)
+    moved = [small_keys[0]]
+    _move_to_table(s2, rng, small_keys[0], tables)
+    variant_1 = _add_at(s2, chair_type(design, colour, "part"), _spot(s2, room, rng, 0.35), rng)
+    book = next((k for k in small_keys if s2.items[k].type_name.startswith("book_")), None)
+    if book is not None:
+        _remove(s2, book)
+    s2.on(f"cup_{mug.partition('_')[2]}", tables[-1], 0.05, -0.05, 0.4)
+
+    # Session 3.
+    layouts = [s1, s2]
+    walks = [Walk(perimeter_path(room, PATH_INSET)), _walk_ring(room, round(float(rng.uniform(0.9, 1.3)), 2), rng)]
+    partial: int | None = None
+    variant_2 = ""
+    swap_2: tuple[str, str] | None = None
+    if spec.sessions >= 3:
+        s3 = _copy(s2)
+        _jitter(s3, rng, keep_still=frozenset(tables))
+        box: tuple[float, float, float, float] | None = None
+        if rng.random() < 0.5:
+            side = sides[int(rng.integers(4))]
+            walk, box = _partial_walk(room, side, round(float(rng.uniform(0.55, 0.7)), 2))
+            partial = 2
+        else:
+            walk = _walk_ring(room, round(float(rng.uniform(0.9, 1.3)), 2), rng)
+        inner = None if box is None else (box[0] + 0.3, box[1] + 0.3, box[2] - 0.3, box[3] - 0.3)
+        radius = object_type(left.type_name).footprint_radius
+        spot = _spot(s3, room, rng, radius, away=(left.x, left.y, 1.5), within=inner)
+        spot = spot or _spot(s3, room, rng, radius, within=inner) or _spot(s3, room, rng, radius)
+        if spot is None:
+            raise SceneSpecError(f"identity scene seed {spec.seed}: no spot for {leaver} to come back to")
+        s3.items[leaver] = replace(left, x=spot[0], y=spot[1], yaw=float(rng.uniform(-math.pi, math.pi)))
+        variant_2 = _add_at(
+            s3,
+            chair_type(design, colour, "detail"),
+            _spot(s3, room, rng, 0.35, within=inner) or _spot(s3, room, rng, 0.35),
+            rng,
+        )
+        second = next((k for k in small_keys[1:] if k in s3.items), None)
+        if second is not None and _move_to_table(s3, rng, second, tables):
+            moved.append(second)
+        still = [k for k in pick[3:] if k in s3.items]
+        if len(still) >= 2:
+            swap_2 = (still[0], still[1])
+            _swap(s3, *swap_2)
+        layouts.append(s3)
+        walks.append(walk)
+    while len(layouts) < spec.sessions:
+        layouts.append(
+            evolve(layouts[-1], rng, room=room, removed=_removed(layouts), additions=1.0, margin=IDENTITY_MARGIN)
+        )
+        walks.append(_walk_ring(room, round(float(rng.uniform(0.9, 1.3)), 2), rng))
+    layouts, walks = layouts[: spec.sessions], walks[: spec.sessions]
+    scene = SceneSpec(
+        name or f"identity_{spec.seed:03d}",
+        room,
+        perimeter_path(room, PATH_INSET),
+        tuple(layout.resolved() for layout in layouts),
+        spec.seed,
+        walks=tuple(walks),
+    )
+    plan = IdentityPlan(
+        main_type=main,
+        variants=tuple(v for v in (variant_1, variant_2) if v),
+        swapped=tuple(s for s in (swap_1, swap_2) if s is not None),
+        twin_removed=removed_twin,
+        twin_added=twin_added,
+        leaver=leaver,
+        moved_between_tables=tuple(moved),
+        partial_session=partial,
+    )
+    return scene, plan
