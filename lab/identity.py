@@ -1,0 +1,719 @@
+"""The held-out identity benchmark: scenes of the identity family, run through what the service does, scored.
+
+Seeds are fixed here, before any tuning: :data:`TUNING_SEEDS` are for choosing anything, :data:`HELDOUT_SEEDS`
+only for reporting. A scene of the family (``lab.sim.scenes.identity_scene``) has three sessions with
+near-identical variants appearing late, twins removed and added elsewhere, swaps of identical objects, an
+object that leaves and comes back elsewhere, small objects changing tables and, in about half the scenes, a
+last session that maps only part of the room.
+
+What runs, per scene and per method, is what the service does to a map's sessions: every view embedded with
+one model (cached per render and model), node embedding = median of its views, session 1 matched against an
+empty map (all New) and applied with ``matcher.apply_to_map_state``, then session 2 against that map, applied,
+then session 3. A *method* is a name and a function from one session's :class:`SessionInput` (per-view
+embeddings and camera poses included) and the :class:`MapSoFar` to a change set, so a new matcher plugs in
+without touching the scoring. The paper's method (:func:`paper_method`) is the baseline.
+
+Scoring, per session against the map before it (``score_session``):
+
+* *type level* with the reference evaluator's counting (``matcher.score_reference``): map objects in play
+  (not already absent, inside the covered region, or seen again) against the session's nodes, clustered by
+  object type; ``F1_all`` pools Matched, New and Absent;
+* *instance level*: a pair is right when the map object is the same physical object as the node. A pair
+  between two truly identical objects that are both in the room is a swap no observer can tell: it is left
+  out of pair accuracy and counted apart. A pair across types, to a removed object, or of a new object counts
+  as wrong, and so does a true pair left unmatched. Absent is scored on objects inside the covered region
+  only (outside it the session cannot know); an object that is still in the room but unmapped, marked absent,
+  is wrong;
+* ΣD against the true ΣD (each object's last sighting to its node, straight line).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from clients.session import SessionData
+from lab.evaluation import session_places
+from lab.sim.output import SimulatedScene, cache_key, simulate_scene
+from lab.sim.robot import RobotSettings
+from lab.sim.scenes import GeneratorSpec, SceneSpec, identity_scene
+from matcher import (
+    BoundingBox,
+    ChangeSet,
+    CoveredRegion,
+    MapState,
+    MatchParameters,
+    ObjectState,
+    Observation,
+    PlacesGraph,
+    ReferenceGroundTruth,
+    SessionScore,
+    SetScore,
+    apply_to_map_state,
+    match_session,
+    median_embedding,
+    score_reference,
+)
+from service.convert import matcher_region, region_json
+
+if TYPE_CHECKING:
+    from matcher.embedding import Embedder
+
+logger = logging.getLogger(__name__)
+
+Float32Array = NDArray[np.float32]
+
+#: Seeds for choosing anything (thresholds, weights, designs). Fixed before any tuning.
+TUNING_SEEDS = range(0, 100)
+#: Seeds whose scenes are only ever reported on. Fixed before any tuning; disjoint from TUNING_SEEDS.
+HELDOUT_SEEDS = range(1000, 1100)
+SETS: Mapping[str, range] = {"tuning": TUNING_SEEDS, "heldout": HELDOUT_SEEDS}
+DEFAULT_SCENES = 20
+#: Objects in session 1 of each benchmark scene, and sessions per scene.
+SCENE_OBJECTS = 20
+SCENE_SESSIONS = 3
+#: γ of the paper baseline: the service's default γ of new maps when this benchmark was written (0.38). Kept
+#: here as a constant so the baseline does not drift when the service's default changes.
+PAPER_GAMMA = 0.38
+#: The fixed γ grid: 0 to 0.8 in steps of 0.02 (41 values; node distances of L2-normalised views lie in [0, 2]).
+GAMMA_GRID: tuple[float, ...] = tuple(round(0.02 * k, 2) for k in range(41))
+#: The issue's goals on the held-out set.
+GOAL_PAIR_ACCURACY = 0.98
+GOAL_NEW_F1 = 0.95
+GOAL_ABSENT_F1 = 0.95
+GOAL_F1_ALL = 0.99
+#: Bump when view embeddings are computed or stored differently.
+VIEW_CACHE_VERSION = 1
+
+
+def scene_spec(seed: int) -> SceneSpec:
+    """The benchmark scene of ``seed``: the identity family, :data:`SCENE_OBJECTS` objects, 3 sessions."""
+    return identity_scene(GeneratorSpec(objects=SCENE_OBJECTS, sessions=SCENE_SESSIONS, seed=seed, family="identity"))
+
+
+def seeds_of(set_name: str, scenes: int) -> list[int]:
+    """The first ``scenes`` seeds of ``tuning`` or ``heldout``."""
+    if set_name not in SETS:
+        raise ValueError(f"set must be one of {', '.join(SETS)}, got {set_name!r}")
+    seeds = SETS[set_name]
+    if not 1 <= scenes <= len(seeds):
+        raise ValueError(f"scenes must be 1..{len(seeds)}, got {scenes}")
+    return list(seeds[:scenes])
+
+
+# --- what a method sees ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SessionInput:
+    """One session as the service holds it once embedded.
+
+    ``data`` has the frames (camera poses ``world_T_camera``, intrinsics) and the object layer (bounding boxes,
+    views). ``observations`` are what the service hands the matcher: node embedding = median of the views.
+    ``view_embeddings[symbol]`` is (v, d) float32, one row per view of the node that has pixels, in the node's
+    view order; ``view_frames[symbol]`` the frame id of each row.
+    """
+
+    index: int
+    data: SessionData
+    observations: tuple[Observation, ...]
+    view_embeddings: Mapping[str, Float32Array]
+    view_frames: Mapping[str, tuple[int, ...]]
+    covered_region: CoveredRegion | None
+    travel: PlacesGraph | None
+
+
+@dataclass(frozen=True)
+class MapSoFar:
+    """The map before a session: its state, and every earlier session with its change set.
+
+    ``sightings[object_id]`` lists ``(session index, symbol)`` of every node the map took for that object,
+    oldest first, so a method can reach any object's earlier views and poses.
+    """
+
+    state: MapState
+    sessions: tuple[SessionInput, ...] = ()
+    change_sets: tuple[ChangeSet, ...] = ()
+    sightings: Mapping[str, tuple[tuple[int, str], ...]] = field(default_factory=dict)
+
+
+MatchFunction = Callable[[SessionInput, MapSoFar], ChangeSet]
+
+
+@dataclass(frozen=True)
+class Method:
+    """A matcher under test: a name, its match function, and (optionally) the same method at any γ for the sweep."""
+
+    name: str
+    match: MatchFunction
+    at_gamma: Callable[[float], MatchFunction] | None = None
+
+
+def _paper_match(gamma: float) -> MatchFunction:
+    params = MatchParameters(visual_threshold=gamma)
+
+    def match(session: SessionInput, so_far: MapSoFar) -> ChangeSet:
+        # Straight-line travel (no places graph); the covered region is passed, as the service passes it.
+        return match_session(session.observations, so_far.state, params, covered_region=session.covered_region)
+
+    return match
+
+
+def paper_method(gamma: float = PAPER_GAMMA) -> Method:
+    """The paper's REACT: median of views, fixed γ, straight-line travel (``matcher.match_session``)."""
+    return Method("paper", _paper_match(gamma), at_gamma=_paper_match)
+
+
+#: The methods the benchmark runs, by name; the first is the baseline. Add a matcher here to benchmark it.
+METHODS: dict[str, Callable[[], Method]] = {"paper": paper_method}
+BASELINE = "paper"
+
+
+# --- scenes: render, embed, load -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SceneTruth:
+    """Ground truth of a scene: per session which node is which instance, and which instances are in the room.
+
+    ``present[i]`` holds every instance placed in session ``i``, mapped or not (outside a partial session's
+    region, or never seen well enough); ``types`` gives each instance's type (identical objects share one).
+    """
+
+    scene: str
+    identities: tuple[Mapping[str, str], ...]
+    present: tuple[frozenset[str], ...]
+    types: Mapping[str, str]
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """A benchmark scene ready to match: its sessions as the service holds them, and its truth."""
+
+    seed: int
+    name: str
+    sessions: tuple[SessionInput, ...]
+    truth: SceneTruth
+    views_embedded: int
+    embed_seconds: float
+
+
+def _usable_views(data: SessionData) -> dict[str, list[int]]:
+    """Per node, the indices of its views that have pixels (the ones the service embeds)."""
+    return {obj.symbol: [i for i, v in enumerate(obj.views) if v.pixel_count > 0] for obj in data.objects}
+
+
+def embed_views_cached(
+    scene: SimulatedScene,
+    sessions: Sequence[SessionData],
+    embedder: Embedder,
+    *,
+    render_key: str,
+    cache_dir: Path,
+) -> tuple[list[dict[str, Float32Array]], int, float]:
+    """Every usable view of every session embedded once, read back from ``cache_dir`` on a re-run.
+
+    Returns per session ``symbol -> (v, d)``, the number of views embedded now (0 when cached) and the seconds
+    it took.
+    """
+    path = cache_dir / scene.directory.name / f"{embedder.model_id}-{render_key[:16]}-views-v{VIEW_CACHE_VERSION}.npz"
+    if path.exists():
+        with np.load(path) as stored:
+            out = []
+            for i in range(len(sessions)):
+                symbols, rows = stored[f"s{i}_symbols"].tolist(), stored[f"s{i}_emb"]
+                grouped: dict[str, list[Float32Array]] = {}
+                for symbol, row in zip(symbols, rows, strict=True):
+                    grouped.setdefault(symbol, []).append(row)
+                out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
+        return out, 0, 0.0
+    started = time.perf_counter()
+    out, arrays, count = [], {}, 0
+    for i, data in enumerate(sessions):
+        frames = {frame.id: frame.rgb for frame in data.frames}
+        symbols: list[str] = []
+        crops = []
+        for obj in data.objects:
+            for k in _usable_views(data)[obj.symbol]:
+                view = obj.views[k]
+                symbols.append(obj.symbol)
+                crops.append((frames[view.frame_id], view.mask))
+        vectors = embedder.embed_views(crops) if crops else np.empty((0, embedder.dim), dtype=np.float32)
+        count += len(crops)
+        arrays[f"s{i}_symbols"] = np.array(symbols, dtype=str)
+        arrays[f"s{i}_emb"] = vectors
+        grouped = {}
+        for symbol, row in zip(symbols, vectors, strict=True):
+            grouped.setdefault(symbol, []).append(row)
+        out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial.npz")
+    np.savez(partial, **arrays)
+    partial.replace(path)  # a run killed mid-write must not leave a cache that looks complete
+    return out, count, time.perf_counter() - started
+
+
+def session_input(index: int, data: SessionData, views: Mapping[str, Float32Array]) -> SessionInput:
+    """A session as the service holds it once embedded: node embedding = median of its view embeddings."""
+    observations = []
+    usable = _usable_views(data)
+    for obj in data.objects:
+        stack = views.get(obj.symbol)
+        # The service stores node embeddings as float32 and the matcher reads them back as float64.
+        embedding = None if stack is None else median_embedding(stack).astype(np.float32).astype(np.float64)
+        observations.append(
+            Observation(
+                id=obj.symbol,
+                semantic_label=obj.semantic_label,
+                position=np.asarray(obj.position, dtype=np.float64),
+                embedding=embedding,
+                view_count=max(1, len(usable[obj.symbol])),
+                bbox=None if obj.bbox is None else BoundingBox(min=obj.bbox.min, max=obj.bbox.max),
+            )
+        )
+    frames = {obj.symbol: tuple(obj.views[k].frame_id for k in usable[obj.symbol]) for obj in data.objects}
+    return SessionInput(
+        index=index,
+        data=data,
+        observations=tuple(observations),
+        view_embeddings=dict(views),
+        view_frames=frames,
+        covered_region=matcher_region(region_json(data.covered_region)),
+        travel=session_places(data),
+    )
+
+
+def prepare_scene(
+    seed: int,
+    embedder: Embedder,
+    *,
+    sim_out: Path,
+    cache_dir: Path,
+    settings: RobotSettings | None = None,
+) -> PreparedScene:
+    """Render (cached), embed every view (cached) and load the benchmark scene of ``seed``."""
+    settings = settings or RobotSettings()
+    spec = scene_spec(seed)
+    scene = simulate_scene(spec, sim_out, settings)
+    data = scene.load_sessions()
+    views, count, seconds = embed_views_cached(
+        scene, data, embedder, render_key=cache_key(spec, settings), cache_dir=cache_dir
+    )
+    truth = SceneTruth(
+        scene=spec.name,
+        identities=tuple(dict(s) for s in scene.ground_truth.sessions),
+        present=tuple(frozenset(p.instance for p in session) for session in spec.sessions),
+        types={p.instance: p.type_name for session in spec.sessions for p in session},
+    )
+    return PreparedScene(
+        seed=seed,
+        name=spec.name,
+        sessions=tuple(session_input(i, d, v) for i, (d, v) in enumerate(zip(data, views, strict=True))),
+        truth=truth,
+        views_embedded=count,
+        embed_seconds=seconds,
+    )
+
+
+# --- scoring ------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WrongPair:
+    """A match that names the wrong physical object (or a true pair the method left unmatched)."""
+
+    scene: str
+    session: int
+    observation: str
+    instance: str
+    object_id: str | None
+    object_instance: str | None
+    kind: str
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    """One session's change set against the map before it, scored both ways."""
+
+    scene: str
+    session: int
+    reference: SessionScore
+    instance: SessionScore
+    pairs_right: int
+    pairs_counted: int
+    identical_swaps: int
+    wrong: tuple[WrongPair, ...]
+    travel: float
+    true_travel: float
+
+    @property
+    def f1_all(self) -> float:
+        """Reference-counted F1 of Matched, New and Absent pooled."""
+        return self.reference.overall.f1
+
+
+def score_session(
+    change_set: ChangeSet,
+    map_before: MapState,
+    object_identity: Mapping[str, str],
+    session: SessionInput,
+    truth: SceneTruth,
+    *,
+    last_seen: Mapping[str, NDArray[np.float64]],
+) -> SessionResult:
+    """Score one session's change set (see the module docstring for what counts as right).
+
+    ``object_identity`` gives each map object's instance (the instance whose node created it); ``last_seen``
+    each instance's position at its latest sighting before this session (the true ΣD's starting points).
+    """
+    s = session.index
+    seen = truth.identities[s]
+    present = truth.present[s]
+    positions = {o.id: o.position for o in session.observations}
+    objects = {o.id: o for o in map_before.objects}
+    objects_of: dict[str, list[str]] = {}
+    for object_id in sorted(objects):
+        objects_of.setdefault(object_identity[object_id], []).append(object_id)
+    matched = {m.observation_id: m.object_id for m in change_set.matched}
+    new_ids = {n.observation_id for n in change_set.new}
+
+    right = counted = swaps = 0
+    wrong: list[WrongPair] = []
+    excluded: set[str] = set()  # observations in an identical swap
+    true_pairs = predicted_wrong = 0
+    for symbol in sorted(seen):
+        instance = seen[symbol]
+        has_object = instance in objects_of
+        true_pairs += has_object
+        target = matched.get(symbol)
+        if target is None:
+            if has_object:
+                counted += 1
+                wrong.append(WrongPair(truth.scene, s + 1, symbol, instance, None, None, "true pair left unmatched"))
+            continue
+        target_instance = object_identity[target]
+        if target_instance == instance:
+            right += 1
+            counted += 1
+            continue
+        same_type = truth.types[target_instance] == truth.types[instance]
+        if same_type and target_instance in present:
+            swaps += 1
+            excluded.add(symbol)
+            continue
+        counted += 1
+        predicted_wrong += 1
+        if not same_type:
+            kind = "across types"
+        elif not has_object:
+            kind = "new object matched to a removed twin"
+        else:
+            kind = "to a removed object"
+        wrong.append(WrongPair(truth.scene, s + 1, symbol, instance, target, target_instance, kind))
+
+    matched_right_instances = {seen[o] for o, t in matched.items() if object_identity[t] == seen[o]}
+    matched_objects = set(matched.values())
+    region = session.covered_region
+    true_absent: set[str] = set()
+    absent_excluded: set[str] = set()
+    for object_id, obj in objects.items():
+        if obj.state == ObjectState.ABSENT:
+            continue
+        instance = object_identity[object_id]
+        if instance in matched_right_instances and object_id not in matched_objects:
+            absent_excluded.add(object_id)  # a duplicate of an object found again
+        elif instance not in present and region is not None and not region.contains(obj.position[None, :])[0]:
+            absent_excluded.add(object_id)  # removed, but where this session could not see
+        elif instance not in present:
+            true_absent.add(object_id)
+    predicted_absent = set(change_set.absent) - absent_excluded
+    true_new = {o for o, k in seen.items() if k not in objects_of} - excluded
+    instance_score = SessionScore(
+        matched=SetScore(right, predicted_wrong, true_pairs - right - sum(seen[o] in objects_of for o in excluded)),
+        absent=_set_score(predicted_absent, true_absent),
+        new=_set_score(new_ids - excluded, true_new),
+        total_travel_distance=change_set.total_travel_distance,
+    )
+
+    # Type level, reference counting: the map objects in play against the session's nodes, by type.
+    in_play = {
+        object_id
+        for object_id, obj in objects.items()
+        if (obj.state != ObjectState.ABSENT and (region is None or region.contains(obj.position[None, :])[0]))
+        or object_identity[object_id] in set(seen.values())
+        or object_id in matched_objects
+    }
+    clusters: dict[str, tuple[list[str], list[str]]] = {}
+    for object_id in sorted(in_play):
+        clusters.setdefault(truth.types[object_identity[object_id]], ([], []))[0].append(object_id)
+    for symbol in sorted(seen):
+        clusters.setdefault(truth.types[seen[symbol]], ([], []))[1].append(symbol)
+    reference_truth = ReferenceGroundTruth(
+        clusters={k: (tuple(old), tuple(new)) for k, (old, new) in sorted(clusters.items()) if old and new},
+        old_num_nodes=len(in_play),
+        new_num_nodes=len(seen),
+    )
+    outside_claims = [a for a in change_set.absent if a not in in_play]
+    reference = score_reference(
+        replace(change_set, absent=tuple(a for a in change_set.absent if a in in_play)), reference_truth
+    )
+    # An absence claimed outside what the session covered, of an object still in the room, is wrong.
+    extra_fp = sum(1 for a in outside_claims if object_identity[a] in present)
+    reference = replace(reference, absent=reference.absent + SetScore(0, extra_fp, 0))
+
+    true_travel = 0.0
+    for symbol, instance in seen.items():
+        if instance in objects_of and instance in last_seen:
+            true_travel += float(np.linalg.norm(positions[symbol] - last_seen[instance]))
+    return SessionResult(
+        scene=truth.scene,
+        session=s + 1,
+        reference=reference,
+        instance=instance_score,
+        pairs_right=right,
+        pairs_counted=counted,
+        identical_swaps=swaps,
+        wrong=tuple(wrong),
+        travel=change_set.total_travel_distance,
+        true_travel=true_travel,
+    )
+
+
+def _set_score(predicted: set[str], truth: set[str]) -> SetScore:
+    hits = len(predicted & truth)
+    return SetScore(tp=hits, fp=len(predicted) - hits, fn=len(truth) - hits)
+
+
+# --- the scene loop -----------------------------------------------------------------------------------------
+
+
+def new_object_id(session_index: int) -> Callable[[Observation], str]:
+    """How the benchmark names objects a session creates: ``s<session>:<symbol>`` (1-based session)."""
+    return lambda obs: f"s{session_index + 1}:{obs.id}"
+
+
+def run_scene(scene: PreparedScene, match: MatchFunction) -> list[SessionResult]:
+    """Chain every session of ``scene`` through ``match`` and the in-memory map update; score sessions 2.. ."""
+    so_far = MapSoFar(MapState())
+    identity: dict[str, str] = {}
+    last_seen: dict[str, NDArray[np.float64]] = {}
+    results = []
+    for session in scene.sessions:
+        change_set = match(session, so_far)
+        if session.index > 0:
+            results.append(score_session(change_set, so_far.state, identity, session, scene.truth, last_seen=last_seen))
+        seen = scene.truth.identities[session.index]
+        name = new_object_id(session.index)
+        by_id = {o.id: o for o in session.observations}
+        sightings = {k: list(v) for k, v in so_far.sightings.items()}
+        for item in change_set.new:
+            object_id = name(by_id[item.observation_id])
+            identity[object_id] = seen[item.observation_id]
+            sightings[object_id] = [(session.index, item.observation_id)]
+        for m in change_set.matched:
+            sightings.setdefault(m.object_id, []).append((session.index, m.observation_id))
+        for symbol, instance in seen.items():
+            last_seen[instance] = by_id[symbol].position
+        state = apply_to_map_state(so_far.state, session.observations, change_set, new_object_id=name)
+        so_far = MapSoFar(
+            state,
+            (*so_far.sessions, session),
+            (*so_far.change_sets, change_set),
+            {k: tuple(v) for k, v in sightings.items()},
+        )
+    return results
+
+
+# --- the report ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MethodReport:
+    """One method over the whole set: pooled scores, per-scene pair accuracy, the sweep, wrong pairs."""
+
+    name: str
+    results: tuple[SessionResult, ...]
+    #: γ of the grid at which every scored session of a scene has F1_all = 1, per scene (None: no sweep).
+    perfect_gammas: Mapping[str, tuple[float, ...]] | None
+    seconds: float
+
+    def pooled(self, level: str) -> SessionScore:
+        """``reference`` or ``instance`` scores summed over every scored session."""
+        scores = [getattr(r, level) for r in self.results]
+        total = SessionScore(SetScore(0, 0, 0), SetScore(0, 0, 0), SetScore(0, 0, 0), 0.0)
+        for s in scores:
+            total = SessionScore(
+                total.matched + s.matched,
+                total.absent + s.absent,
+                total.new + s.new,
+                total.total_travel_distance + s.total_travel_distance,
+            )
+        return total
+
+    def scene_pair_accuracy(self) -> dict[str, float]:
+        """Pair accuracy per scene, pooled over its sessions (1 where nothing was to be paired)."""
+        right: Counter[str] = Counter()
+        counted: Counter[str] = Counter()
+        for r in self.results:
+            right[r.scene] += r.pairs_right
+            counted[r.scene] += r.pairs_counted
+        return {scene: right[scene] / counted[scene] if counted[scene] else 1.0 for scene in sorted(counted)}
+
+    @property
+    def mean_pair_accuracy(self) -> float:
+        """Mean over scenes of :meth:`scene_pair_accuracy`."""
+        values = list(self.scene_pair_accuracy().values())
+        return float(np.mean(values)) if values else math.nan
+
+    @property
+    def pooled_pair_accuracy(self) -> float:
+        """Right pairs over counted pairs, all scenes together."""
+        counted = sum(r.pairs_counted for r in self.results)
+        return sum(r.pairs_right for r in self.results) / counted if counted else math.nan
+
+    @property
+    def wrong(self) -> tuple[WrongPair, ...]:
+        """Every wrong pair and missed true pair."""
+        return tuple(w for r in self.results for w in r.wrong)
+
+    @property
+    def wrong_pairs(self) -> int:
+        """Matches naming the wrong object (missed true pairs not included)."""
+        return sum(1 for w in self.wrong if w.object_id is not None)
+
+    @property
+    def identical_swaps(self) -> int:
+        """Pairs between truly identical objects both in the room: left out of pair accuracy."""
+        return sum(r.identical_swaps for r in self.results)
+
+    @property
+    def travel(self) -> tuple[float, float]:
+        """(ΣD of the method, true ΣD), metres, over every scored session."""
+        return sum(r.travel for r in self.results), sum(r.true_travel for r in self.results)
+
+    def goals(self) -> list[tuple[str, float, float, bool]]:
+        """(goal, measured, bar, met) for each of the issue's goals."""
+        inst, ref = self.pooled("instance"), self.pooled("reference")
+        rows = [
+            ("mean pair accuracy", self.mean_pair_accuracy, GOAL_PAIR_ACCURACY),
+            ("New F1 (instance)", inst.new.f1, GOAL_NEW_F1),
+            ("Absent F1 (instance)", inst.absent.f1, GOAL_ABSENT_F1),
+            ("F1_all (reference counting)", ref.overall.f1, GOAL_F1_ALL),
+        ]
+        return [(name, value, bar, value >= bar) for name, value, bar in rows]
+
+
+def sweep_scene(scene: PreparedScene, at_gamma: Callable[[float], MatchFunction]) -> tuple[float, ...]:
+    """The γ of :data:`GAMMA_GRID` at which every scored session of ``scene`` has F1_all = 1."""
+    return tuple(gamma for gamma in GAMMA_GRID if all(r.f1_all == 1.0 for r in run_scene(scene, at_gamma(gamma))))
+
+
+def run_benchmark(
+    scenes: Sequence[PreparedScene], methods: Sequence[Method], *, sweep: bool = True
+) -> list[MethodReport]:
+    """Every method on every scene (and over the γ grid when the method offers one)."""
+    reports = []
+    for method in methods:
+        started = time.perf_counter()
+        results = [r for scene in scenes for r in run_scene(scene, method.match)]
+        seconds = time.perf_counter() - started
+        perfect = None
+        if sweep and method.at_gamma is not None:
+            perfect = {scene.name: sweep_scene(scene, method.at_gamma) for scene in scenes}
+        reports.append(MethodReport(method.name, tuple(results), perfect, seconds))
+    return reports
+
+
+def _ratio(value: float, baseline: float) -> str:
+    if baseline == 0 or math.isnan(baseline) or math.isnan(value):
+        return "-"
+    return f"{value / baseline:.2f}×"
+
+
+def format_report(reports: Sequence[MethodReport], *, set_name: str, scene_count: int, wrong_limit: int = 20) -> str:
+    """The benchmark's tables, goals with verdicts and wrong pairs, as Markdown-ish text."""
+    lines = [
+        f"identity benchmark: {set_name} set, {scene_count} scenes × {SCENE_SESSIONS} sessions "
+        f"({sum(len(r.results) for r in reports[:1])} scored sessions per method)",
+        "",
+        "| method | F1 M/N/A (ref.) | F1_all (ref.) | F1 M/N/A (inst.) | pair acc. mean / pooled | wrong pairs "
+        "| missed pairs | identical swaps | New P/R (inst.) | Absent P/R (inst.) | ΣD / true ΣD (m) "
+        "| γ with F1_all = 1 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for report in reports:
+        ref, inst = report.pooled("reference"), report.pooled("instance")
+        travel, true_travel = report.travel
+        missed = sum(1 for w in report.wrong if w.object_id is None)
+        if report.perfect_gammas is None:
+            gammas = "-"
+        else:
+            per_scene = [len(v) for v in report.perfect_gammas.values()]
+            everywhere = set(GAMMA_GRID).intersection(*report.perfect_gammas.values()) if per_scene else set()
+            gammas = (
+                f"{len(everywhere)}/{len(GAMMA_GRID)} on every scene; per scene mean {np.mean(per_scene):.1f}, "
+                f"{sum(1 for n in per_scene if n == 0)} scenes with none"
+            )
+        lines.append(
+            f"| {report.name} | {ref.matched.f1:.3f}/{ref.new.f1:.3f}/{ref.absent.f1:.3f} | {ref.overall.f1:.3f} | "
+            f"{inst.matched.f1:.3f}/{inst.new.f1:.3f}/{inst.absent.f1:.3f} | "
+            f"{report.mean_pair_accuracy:.3f} / {report.pooled_pair_accuracy:.3f} | {report.wrong_pairs} | {missed} | "
+            f"{report.identical_swaps} | {inst.new.precision:.3f}/{inst.new.recall:.3f} | "
+            f"{inst.absent.precision:.3f}/{inst.absent.recall:.3f} | {travel:.1f} / {true_travel:.1f} | {gammas} |"
+        )
+    baseline = reports[0]
+    lines += ["", f"goals on the {set_name} set (baseline: {baseline.name}):"]
+    for report in reports:
+        for (goal, value, bar, met), (_, base, _, _) in zip(report.goals(), baseline.goals(), strict=True):
+            ratio = "" if report is baseline else f", error {_ratio(1 - value, 1 - base)} the baseline's"
+            lines.append(f"  {report.name}: {goal} {value:.3f} (goal ≥ {bar}): {'met' if met else 'missed'}{ratio}")
+    for report in reports:
+        wrong = report.wrong
+        kinds = Counter(w.kind for w in wrong)
+        lines += ["", f"{report.name}: {len(wrong)} wrong or missed pairs ({dict(sorted(kinds.items()))})"]
+        for w in wrong[:wrong_limit]:
+            target = "nothing" if w.object_id is None else f"{w.object_id} ({w.object_instance})"
+            lines.append(f"  {w.scene} session {w.session}: {w.observation} ({w.instance}) -> {target}: {w.kind}")
+        if len(wrong) > wrong_limit:
+            lines.append(f"  ... {len(wrong) - wrong_limit} more")
+    return "\n".join(lines) + "\n"
+
+
+def summary_line(reports: Sequence[MethodReport], *, set_name: str) -> str:
+    """One line: each method's goals met, and the best method's pair accuracy against the baseline's."""
+    parts = []
+    for report in reports:
+        goals = report.goals()
+        parts.append(
+            f"{report.name} {sum(g[3] for g in goals)}/{len(goals)} goals "
+            f"(pair acc. {report.mean_pair_accuracy:.3f}, F1_all {report.pooled('reference').overall.f1:.3f})"
+        )
+    verdict = "met" if any(all(g[3] for g in r.goals()) for r in reports) else "missed"
+    return f"SUMMARY identity {set_name}: {'; '.join(parts)}: goal {verdict}"
+
+
+def describe(reports: Sequence[MethodReport]) -> dict[str, Any]:
+    """A JSON-compatible summary of the reports."""
+    out: dict[str, Any] = {}
+    for report in reports:
+        ref, inst = report.pooled("reference"), report.pooled("instance")
+        out[report.name] = {
+            "reference_f1": [ref.matched.f1, ref.new.f1, ref.absent.f1],
+            "f1_all": ref.overall.f1,
+            "instance_f1": [inst.matched.f1, inst.new.f1, inst.absent.f1],
+            "mean_pair_accuracy": report.mean_pair_accuracy,
+            "wrong_pairs": report.wrong_pairs,
+            "identical_swaps": report.identical_swaps,
+            "travel": list(report.travel),
+            "goals": {g[0]: g[3] for g in report.goals()},
+        }
+    return out
