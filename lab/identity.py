@@ -51,6 +51,7 @@ from matcher import (
     ChangeSet,
     CoveredRegion,
     MapState,
+    MatchMethod,
     MatchParameters,
     ObjectState,
     Observation,
@@ -159,7 +160,7 @@ class Method:
 
 
 def _paper_match(gamma: float) -> MatchFunction:
-    params = MatchParameters(visual_threshold=gamma)
+    params = MatchParameters(visual_threshold=gamma, method=MatchMethod.PAPER)
 
     def match(session: SessionInput, so_far: MapSoFar) -> ChangeSet:
         # Straight-line travel (no places graph); the covered region is passed, as the service passes it.
@@ -173,8 +174,37 @@ def paper_method(gamma: float = PAPER_GAMMA) -> Method:
     return Method("paper", _paper_match(gamma), at_gamma=_paper_match)
 
 
+def with_views(session: SessionInput) -> list[Observation]:
+    """The session's observations with their view embeddings, as the service hands them to react-sg."""
+    out = []
+    for o in session.observations:
+        stack = session.view_embeddings.get(o.id)
+        views = None if stack is None or o.embedding is None else np.asarray(stack, dtype=np.float64)
+        out.append(replace(o, view_embeddings=views))
+    return out
+
+
+def _react_sg_match(params: MatchParameters) -> MatchFunction:
+    def match(session: SessionInput, so_far: MapSoFar) -> ChangeSet:
+        return match_session(with_views(session), so_far.state, params, covered_region=session.covered_region)
+
+    return match
+
+
+def react_sg_method(params: MatchParameters | None = None) -> Method:
+    """react-sg at the service's defaults: ``MatchParameters()``'s cues at the γ of new maps (service settings)."""
+    from service.settings import Settings
+
+    base = params or MatchParameters(visual_threshold=Settings().default_visual_threshold)
+    return Method(
+        "react-sg default",
+        _react_sg_match(base),
+        at_gamma=lambda gamma: _react_sg_match(replace(base, visual_threshold=gamma)),
+    )
+
+
 #: The methods the benchmark runs, by name; the first is the baseline. Add a matcher here to benchmark it.
-METHODS: dict[str, Callable[[], Method]] = {"paper": paper_method}
+METHODS: dict[str, Callable[[], Method]] = {"paper": paper_method, "react-sg default": react_sg_method}
 BASELINE = "paper"
 
 

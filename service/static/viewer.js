@@ -319,11 +319,11 @@ function renderClusterLegend(scene) {
 
 // ---------------------------------------------------------------- change-set panel
 
-function objectLink(id, extra = "") {
+function objectLink(id, extra = "", title = "") {
   const obj = state.objects.get(id);
   const label = obj ? obj.label : "object";
   const cluster = obj && state.clusters.get(obj.cluster);
-  return h("li", { class: "object-link", dataset: { objectId: id }, onclick: () => selectObject(id) },
+  return h("li", { class: "object-link", dataset: { objectId: id }, title: title || null, onclick: () => selectObject(id) },
     h("span", { class: "swatch", style: `background:${cluster ? cluster.color : "#868e96"}` }),
     h("span", {}, label), h("span", { class: "muted mono" }, ` ${short(id)}`), extra ? h("span", { class: "right" }, extra) : null);
 }
@@ -351,12 +351,25 @@ function renderChanges(focus, previous) {
       c.unobserved.length ? card("unobserved", c.unobserved.length, "unobserved") : null,
       card("total travel ΣD", metres(c.total_travel_distance), "travel")),
     section("Moved (travel · straight shift)", moved.map((m) => objectLink(m.object_id,
-      `${metres(m.travel_distance)} · ${metres(state.objects.get(m.object_id)?.shift || 0)}`)), "moved"),
-    section("New", c.new.filter((n) => n.object_id).map((n) => objectLink(n.object_id, n.observation)), "new"),
+      `${metres(m.travel_distance)} · ${metres(state.objects.get(m.object_id)?.shift || 0)}`, auditText(m).full)), "moved"),
+    section("New", c.new.filter((n) => n.object_id).map((n) => {
+      const audit = auditText(n);
+      return objectLink(n.object_id, [n.observation, audit.short].filter(Boolean).join(" · "), audit.full);
+    }), "new"),
     section("Absent", c.absent.map((id) => objectLink(id)), "absent"),
     c.unobserved.length ? section("Unobserved (outside the covered region)", c.unobserved.map((id) => objectLink(id)), "unobserved") : null,
     section("Matched, stayed put", still.map((m) => objectLink(m.object_id, metres(m.travel_distance))), "matched", true),
   );
+}
+
+// The matcher's audit of one decision, short: the cues react-sg used (none in paper mode), and its reason.
+function auditText(d) {
+  const cues = [];
+  if (d.nearest_travel_distance != null) cues.push(`nearest ${metres(d.nearest_travel_distance)}`);
+  if (d.unmatched_cost != null) cues.push(`absent/new cost ${metres(d.unmatched_cost)}`);
+  if (d.size_difference != null && d.size_difference > 0) cues.push(`size ±${Math.round(100 * d.size_difference)} %`);
+  if (d.novelty != null) cues.push(`view novelty ×${d.novelty.toFixed(2)}`);
+  return { short: cues.slice(0, 2).join(" · "), full: [d.reason, ...cues].filter(Boolean).join("\n") };
 }
 
 function section(title, items, kind, collapsed = false) {
