@@ -178,7 +178,7 @@ class MatchParameters:
     farther. ``planar`` measures Euclidean travel in the xy plane only (useful when z is noisy).
 
     ``method`` picks the algorithm. ``"paper"`` is the paper's method exactly and ignores the two cues below.
-    ``"react-sg"`` (the default) adds them:
+    ``"react-sg"`` (the default) adds those that are switched on (by default only the size cue):
 
     - ``unmatched_cost`` (metres, None: off): what leaving an object Absent costs, and likewise an observation
       New, in the travel assignment (dummy rows and columns). A pair is kept only when its travel distance is
@@ -198,10 +198,12 @@ class MatchParameters:
     max_travel_distance: float | None = None
     planar: bool = False
     method: MatchMethod = MatchMethod.REACT_SG
-    unmatched_cost: float | None = 1.5
+    # Off by default: measured on the identity benchmark's tuning scenes and the replicas (docs/evaluation.md),
+    # an Absent/New cost and view novelty did not help at any value tried; the size cue did no harm and stays.
+    unmatched_cost: float | None = None
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
     size_tolerance: float | None = 0.2
-    novelty_ratio: float | None = 1.6
+    novelty_ratio: float | None = None
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core

@@ -103,19 +103,25 @@ def test_match_session_react_sg_cues_off_equals_paper(scene: GoldenScene) -> Non
     assert digest(cs, PINNED_FIELDS) == PINNED[scene.name]["change_set"]
 
 
-def test_match_session_default_differs_from_paper_only_beyond_unmatched_cost() -> None:
-    """Without boxes, the default equals paper mode wherever paper matched nothing as far as an Absent + New."""
-    limit = 2.0 * MatchParameters().unmatched_cost  # type: ignore[operator]
+def test_match_session_default_equals_paper_without_boxes() -> None:
+    """The default's only cue is size: on scenes without boxes it is the paper's method exactly."""
+    for scene in GOLDEN_SCENES:
+        assert digest(_run(scene), PINNED_FIELDS) == PINNED[scene.name]["change_set"], scene.name
+
+
+def test_match_session_unmatched_cost_differs_from_paper_only_beyond_it() -> None:
+    """With an Absent/New cost u, the result is the paper's wherever paper matched nothing as far as 2u."""
+    cost = 1.5
     same = differ = 0
     for scene in GOLDEN_SCENES:
         paper = _run(scene, method=PAPER)
-        default = _run(scene)
-        if all(m.travel_distance < limit for m in paper.matched):
-            assert digest(default, PINNED_FIELDS) == digest(paper, PINNED_FIELDS), scene.name
+        costed = _run(scene, unmatched_cost=cost)
+        if all(m.travel_distance < 2 * cost for m in paper.matched):
+            assert digest(costed, PINNED_FIELDS) == digest(paper, PINNED_FIELDS), scene.name
             same += 1
         else:
-            assert all(m.travel_distance < limit for m in default.matched)
-            differ += digest(default, PINNED_FIELDS) != digest(paper, PINNED_FIELDS)
+            assert all(m.travel_distance < 2 * cost for m in costed.matched)
+            differ += digest(costed, PINNED_FIELDS) != digest(paper, PINNED_FIELDS)
     assert same >= 5 and differ >= 5
 
 
@@ -153,7 +159,7 @@ def test_match_session_twin_removed_and_added_far_is_absent_and_new() -> None:
     map_state = build_map_state([obs(f"c{k}", "chair", [k * 1.0, 0, 0], look) for k in range(3)])
     session = [obs("s0", "chair", [0.1, 0, 0], look), obs("s1", "chair", [1.1, 0, 0], look)]
     session.append(obs("far", "chair", [2.0, 5.0, 0], look))
-    cs = match_session(session, map_state)
+    cs = match_session(session, map_state, MatchParameters(unmatched_cost=1.5))
     assert sorted((m.observation_id, m.object_id) for m in cs.matched) == [("s0", "c0"), ("s1", "c1")]
     assert cs.absent == ("c2",) and [n.observation_id for n in cs.new] == ["far"]
     (new_decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
@@ -167,8 +173,8 @@ def test_match_session_unmatched_cost_by_class_overrides_default() -> None:
     """A class allowed to travel far (journals between tables) keeps its long move."""
     map_state = build_map_state([obs("j", "journal", [0, 0, 0.8], [0, 1])])
     session = [obs("x", "journal", [6, 0, 0.8], [0, 1])]
-    assert match_session(session, map_state).matched == ()
-    params = MatchParameters(unmatched_cost_by_class=(("journal", 4.0),))
+    assert match_session(session, map_state, MatchParameters(unmatched_cost=1.5)).matched == ()
+    params = MatchParameters(unmatched_cost=1.5, unmatched_cost_by_class=(("journal", 4.0),))
     assert [m.object_id for m in match_session(session, map_state, params).matched] == ["j"]
 
 
@@ -247,12 +253,13 @@ def test_match_session_react_sg_with_sizes_order_independent(seed: int, n: int, 
     first = chairs("m", m)
     state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
     session = chairs("o", n)
-    expected = match_session(session, state)
+    params = MatchParameters(unmatched_cost=1.5, novelty_ratio=1.6)
+    expected = match_session(session, state, params)
     shuffled = MapState(
         objects=tuple(state.objects[k] for k in rng.permutation(len(state.objects))),
         clusters=tuple(state.clusters[k] for k in rng.permutation(len(state.clusters))),
     )
-    again = match_session([session[k] for k in rng.permutation(n)], shuffled)
+    again = match_session([session[k] for k in rng.permutation(n)], shuffled, params)
     assert digest(again, (*PINNED_FIELDS, "decisions")) == digest(expected, (*PINNED_FIELDS, "decisions"))
 
 
@@ -306,7 +313,7 @@ def test_match_session_same_size_variant_appearing_later_is_new() -> None:
     """Identical chairs seen from different sides are farther apart by medians than a variant is; views tell."""
     rng = np.random.default_rng(0)
     first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
-    params = MatchParameters(visual_threshold=1.2)
+    params = MatchParameters(visual_threshold=1.2, novelty_ratio=1.6)
     map_state = build_map_state(first, params)
     assert len(map_state.clusters) == 1
     second = [_viewed(f"s{k}", 2.0 * k + 0.1, sides[::-1], rng) for k, sides in enumerate(CHAIR_SIDES)]

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 from graph_store import changes, maps, queries, sessions
 from graph_store.models import DecisionKindDb
 from graph_store.records import ObservationRecord
-from matcher import BoundingBox, Observation, match_session
+from matcher import BoundingBox, MatchParameters, Observation, match_session
 
 CHAIR = (0.45, 0.45, 0.9)
 
@@ -49,7 +49,8 @@ def _observations(records: list[ObservationRecord]) -> list[Observation]:
 def _apply(db: Session, map_id: uuid.UUID, name: str, records: list[ObservationRecord]) -> uuid.UUID:
     session_id = sessions.add_session(db, map_id=map_id, robot="spot", external_id=name).id
     sessions.replace_observations(db, session_id=session_id, observations=records)
-    change_set = match_session(_observations(records), changes.get_map_state(db, map_id=map_id))
+    params = MatchParameters(unmatched_cost=1.5)  # the cost is off by default; this test is about its record
+    change_set = match_session(_observations(records), changes.get_map_state(db, map_id=map_id), params)
     changes.apply_change_set(db, session_id=session_id, change_set=change_set)
     return session_id
 
