@@ -28,7 +28,7 @@ from graph_store.records import (
     SceneNodeRecord,
     SessionInfo,
 )
-from matcher import ChangeSet
+from matcher import ChangeSet, MatchParameters
 from service.convert import frame_record, graph_records, observation_records, region_json
 from service.matching import SessionResult, apply_session, compute_change_set
 from service.views import ViewEmbedder
@@ -48,10 +48,19 @@ class IngestOutcome:
 class Ingestor:
     """Turns arriving session data into applied change sets."""
 
-    def __init__(self, db: sessionmaker[Session], embedder: ViewEmbedder, *, default_visual_threshold: float) -> None:
+    def __init__(
+        self,
+        db: sessionmaker[Session],
+        embedder: ViewEmbedder,
+        *,
+        default_visual_threshold: float,
+        matching: MatchParameters | None = None,
+    ) -> None:
         self._db = db
         self._embedder = embedder
         self._default_gamma = default_visual_threshold
+        # Method and cues of sessions that do not choose their own (γ comes from each map).
+        self._matching = matching or MatchParameters()
 
     @property
     def default_visual_threshold(self) -> float:
@@ -154,7 +163,7 @@ class Ingestor:
         """Embed what is pending and match the open session against the map, writing no change set."""
         self.embed(session_id)
         with self._db.begin() as db:
-            return compute_change_set(db, session_id=session_id)
+            return compute_change_set(db, session_id=session_id, defaults=self._matching)
 
     def embed(self, session_id: uuid.UUID) -> int | None:
         """Embed the session's pending views with its map's model; returns that model's id (None: no model)."""
@@ -180,7 +189,7 @@ class Ingestor:
             maps.lock_map(db, map_id=info.map_id)
             if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
                 return IngestOutcome(session_id=session_id, applied_now=False, result=None)
-            result = apply_session(db, session_id=session_id, model_id=model_id)
+            result = apply_session(db, session_id=session_id, model_id=model_id, defaults=self._matching)
         logger.info(
             "session %s applied: %d matched, %d absent, %d new",
             session_id,

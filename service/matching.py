@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import uuid
 from dataclasses import dataclass
 from typing import Any
@@ -37,13 +38,13 @@ SESSION_PARAMETERS = (
 )
 
 
-def parameters_for(db: Session, session_id: uuid.UUID) -> MatchParameters:
-    """The map's γ and react-sg's default cues, overridden by whatever the session was opened with."""
+def parameters_for(db: Session, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> MatchParameters:
+    """The map's γ on ``defaults`` (the service's matching settings), overridden by what the session was opened with."""
     info = sessions.get_session(db, session_id=session_id)
     map_info = maps.get_map(db, map_id=info.map_id)
     given: dict[str, Any] = {"visual_threshold": map_info.visual_threshold}
     given.update({k: v for k, v in info.parameters.items() if k in SESSION_PARAMETERS})
-    return MatchParameters(**given)
+    return dataclasses.replace(defaults or MatchParameters(), **given)
 
 
 def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
@@ -60,12 +61,12 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
     }
 
 
-def compute_change_set(db: Session, *, session_id: uuid.UUID) -> ChangeSet:
+def compute_change_set(db: Session, *, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> ChangeSet:
     """Match the session, as stored now, against the map as it stands now (nothing is written)."""
     info = sessions.get_session(db, session_id=session_id)
     # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
     graph = sessions.get_session_graph(db, session_id=session_id, with_views=False)
-    params = parameters_for(db, session_id)
+    params = parameters_for(db, session_id, defaults)
     # View embeddings only when the novelty cue will read them (their vectors alone, no masks or frames).
     views = sessions.list_view_embeddings(db, session_id=session_id) if params.novelty_ratio_in_use() else None
     return match_session(
@@ -95,7 +96,9 @@ def _measured_attributes(db: Session, session_id: uuid.UUID) -> list[AttributeWr
     return writes
 
 
-def apply_session(db: Session, *, session_id: uuid.UUID, model_id: int | None) -> SessionResult:
+def apply_session(
+    db: Session, *, session_id: uuid.UUID, model_id: int | None, defaults: MatchParameters | None = None
+) -> SessionResult:
     """Match and apply an open session in the caller's transaction, holding its map's lock throughout.
 
     Sessions of one map are thereby applied one at a time, each against the state the previous one left, even
@@ -103,8 +106,8 @@ def apply_session(db: Session, *, session_id: uuid.UUID, model_id: int | None) -
     """
     info = sessions.get_session(db, session_id=session_id)
     maps.lock_map(db, map_id=info.map_id)
-    change_set = compute_change_set(db, session_id=session_id)
-    params = parameters_for(db, session_id)
+    change_set = compute_change_set(db, session_id=session_id, defaults=defaults)
+    params = parameters_for(db, session_id, defaults)
     applied = changes.apply_change_set(
         db,
         session_id=session_id,

@@ -64,7 +64,12 @@ class Resources:
             raise
         sessions = database.make_sessionmaker(engine)
         embedder = ViewEmbedder(settings.embedding_model, num_threads=settings.torch_threads)
-        ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
+        ingestor = Ingestor(
+            sessions,
+            embedder,
+            default_visual_threshold=settings.default_visual_threshold,
+            matching=settings.matching.parameters(),
+        )
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
         return cls(
             engine=engine,

@@ -13,6 +13,7 @@ from pydantic import BaseModel, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from clients.wire import zenoh_config
+from matcher import MatchMethod, MatchParameters
 
 if TYPE_CHECKING:
     import zenoh
@@ -56,6 +57,28 @@ class ZenohSettings(BaseModel):
         )
 
 
+class MatchingSettings(BaseModel):
+    """How sessions are matched when they do not say (``matcher.MatchParameters``; docs/evaluation.md).
+
+    The defaults are react-sg's: the size cue on, the Absent/New cost and view novelty off, as measured on the
+    identity benchmark's tuning scenes. ``method="paper"`` runs the paper's REACT exactly.
+    """
+
+    method: Literal["paper", "react-sg"] = "react-sg"
+    size_tolerance: float | None = Field(default=0.2, gt=0, le=10, description="relative; None: no size cue")
+    unmatched_cost: float | None = Field(default=None, gt=0, description="metres per Absent or New; None: off")
+    novelty_ratio: float | None = Field(default=None, gt=1, description="view novelty ratio; None: off")
+
+    def parameters(self) -> MatchParameters:
+        """These defaults as matcher parameters (γ comes from each map)."""
+        return MatchParameters(
+            method=MatchMethod(self.method),
+            size_tolerance=self.size_tolerance,
+            unmatched_cost=self.unmatched_cost,
+            novelty_ratio=self.novelty_ratio,
+        )
+
+
 class AuthSettings(BaseModel):
     """API keys (see service/auth.py)."""
 
@@ -79,5 +102,6 @@ class Settings(BaseSettings):
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
     database: DatabaseSettings = DatabaseSettings()
+    matching: MatchingSettings = MatchingSettings()
     auth: AuthSettings = AuthSettings()
     zenoh: ZenohSettings = ZenohSettings()

@@ -1,0 +1,40 @@
+"""The service's matching defaults: settings pick the method and cues, maps give γ, sessions may override."""
+
+from __future__ import annotations
+
+import pytest
+from sqlalchemy.orm import Session
+
+from graph_store import maps, sessions
+from matcher import MatchMethod
+from service.matching import parameters_for, recorded_parameters
+from service.settings import MatchingSettings, Settings
+
+
+def test_settings_matching_defaults_are_react_sg_with_size_cue() -> None:
+    """A new service matches with react-sg: the size cue on, the other cues off."""
+    params = Settings().matching.parameters()
+    assert params.method is MatchMethod.REACT_SG
+    assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (0.2, None, None)
+
+
+def test_settings_matching_from_environment_selects_paper(monkeypatch: pytest.MonkeyPatch) -> None:
+    """REACT_MATCHING__METHOD=paper runs the paper's method service-wide."""
+    monkeypatch.setenv("REACT_MATCHING__METHOD", "paper")
+    assert Settings().matching.parameters().paper
+
+
+def test_parameters_for_map_gamma_on_defaults_session_overrides(db: Session) -> None:
+    """γ comes from the map, method and cues from the defaults, and a session's own parameters win."""
+    model = maps.ensure_embedding_model(db, name="test-model", version="settings", dim=4)
+    lab = maps.add_map(db, name="settings-lab", visual_threshold=0.41, embedding_model_id=model.id)
+    plain = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    defaults = MatchingSettings(unmatched_cost=2.0).parameters()
+    params = parameters_for(db, plain.id, defaults)
+    assert (params.visual_threshold, params.unmatched_cost, params.method) == (0.41, 2.0, MatchMethod.REACT_SG)
+    chosen = sessions.add_session(
+        db, map_id=lab.id, robot="spot", external_id="s2", parameters={"method": "paper", "unmatched_cost": 3.0}
+    )
+    overridden = parameters_for(db, chosen.id, defaults)
+    assert overridden.paper and overridden.unmatched_cost == 3.0
+    assert recorded_parameters(overridden)["method"] == "paper"
