@@ -212,6 +212,14 @@ def _usable_views(data: SessionData) -> dict[str, list[int]]:
     return {obj.symbol: [i for i, v in enumerate(obj.views) if v.pixel_count > 0] for obj in data.objects}
 
 
+def _grouped(symbols: Sequence[str], rows: NDArray[Any]) -> dict[str, Float32Array]:
+    """Rows of view embeddings grouped by node symbol, in order: symbol -> (v, d) float32."""
+    grouped: dict[str, list[NDArray[Any]]] = {}
+    for symbol, row in zip(symbols, rows, strict=True):
+        grouped.setdefault(symbol, []).append(row)
+    return {symbol: np.stack(r).astype(np.float32) for symbol, r in grouped.items()}
+
+
 def embed_views_cached(
     scene: SimulatedScene,
     sessions: Sequence[SessionData],
@@ -228,16 +236,12 @@ def embed_views_cached(
     path = cache_dir / scene.directory.name / f"{embedder.model_id}-{render_key[:16]}-views-v{VIEW_CACHE_VERSION}.npz"
     if path.exists():
         with np.load(path) as stored:
-            out = []
-            for i in range(len(sessions)):
-                symbols, rows = stored[f"s{i}_symbols"].tolist(), stored[f"s{i}_emb"]
-                grouped: dict[str, list[Float32Array]] = {}
-                for symbol, row in zip(symbols, rows, strict=True):
-                    grouped.setdefault(symbol, []).append(row)
-                out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
-        return out, 0, 0.0
+            cached = [_grouped(stored[f"s{i}_symbols"].tolist(), stored[f"s{i}_emb"]) for i in range(len(sessions))]
+        return cached, 0, 0.0
     started = time.perf_counter()
-    out, arrays, count = [], {}, 0
+    out: list[dict[str, Float32Array]] = []
+    arrays: dict[str, Any] = {}
+    count = 0
     for i, data in enumerate(sessions):
         frames = {frame.id: frame.rgb for frame in data.frames}
         symbols: list[str] = []
@@ -251,10 +255,7 @@ def embed_views_cached(
         count += len(crops)
         arrays[f"s{i}_symbols"] = np.array(symbols, dtype=str)
         arrays[f"s{i}_emb"] = vectors
-        grouped = {}
-        for symbol, row in zip(symbols, vectors, strict=True):
-            grouped.setdefault(symbol, []).append(row)
-        out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
+        out.append(_grouped(symbols, vectors))
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial.npz")
     np.savez(partial, **arrays)
