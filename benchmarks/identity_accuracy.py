@@ -28,9 +28,10 @@ from lab.identity import (
     DEFAULT_SCENES,
     METHODS,
     SETS,
+    PreparedScene,
     describe,
     format_report,
-    prepare_scene,
+    prepare_scenes,
     run_benchmark,
     seeds_of,
     summary_line,
@@ -52,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--sim-out", type=Path, default=Path("var/sim/identity"), help="render cache")
     parser.add_argument("--cache", type=Path, default=Path("var/eval/identity"), help="view-embedding cache")
-    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (per worker)")
+    parser.add_argument("--jobs", type=int, default=1, help="worker processes rendering and embedding scenes")
     parser.add_argument("--no-sweep", action="store_true", help="skip the γ grid")
     parser.add_argument("--json", type=Path, default=None, help="also write the summary as JSON here")
     parser.add_argument("--wrong", type=int, default=20, help="wrong pairs to list per method (default 20)")
@@ -64,22 +66,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"identity_accuracy: {exc}", file=sys.stderr)
         return 2
 
-    from matcher.embedding import load_embedder
     from service.settings import Settings
 
     service = Settings()
-    embedder = load_embedder(args.model or service.embedding_model, num_threads=args.threads or service.torch_threads)
+    model = args.model or service.embedding_model
     started = time.perf_counter()
-    scenes = []
-    for k, seed in enumerate(seeds, start=1):
-        t0 = time.perf_counter()
-        scene = prepare_scene(seed, embedder, sim_out=args.sim_out, cache_dir=args.cache)
-        scenes.append(scene)
+
+    def ready(k: int, scene: PreparedScene, seconds: float) -> None:
         print(
             f"[{k}/{len(seeds)}] {scene.name}: {[len(s.observations) for s in scene.sessions]} nodes, "
-            f"{scene.views_embedded} views embedded, {time.perf_counter() - t0:.1f} s",
+            f"{scene.views_embedded} views embedded ({scene.embed_seconds:.1f} s); {seconds:.0f} s so far",
             flush=True,
         )
+
+    scenes = prepare_scenes(
+        seeds,
+        model,
+        sim_out=args.sim_out,
+        cache_dir=args.cache,
+        jobs=args.jobs,
+        num_threads=args.threads or service.torch_threads,
+        on_ready=ready,
+    )
     prepared = time.perf_counter() - started
     names = [BASELINE, *[m for m in (args.method or METHODS) if m != BASELINE]]
     reports = run_benchmark(scenes, [METHODS[name]() for name in names], sweep=not args.no_sweep)
@@ -87,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     print(format_report(reports, set_name=args.set_name, scene_count=len(scenes), wrong_limit=args.wrong), end="")
     matching = time.perf_counter() - started - prepared
     print(
-        f"\nmodel {embedder.model_id}; scenes rendered/embedded or read from cache in {prepared:.1f} s, "
-        f"matching, sweep and scoring {matching:.1f} s"
+        f"\nmodel {scenes[0].model_id if scenes else model}; {len(scenes)} scenes rendered and embedded, or read "
+        f"from cache, in {prepared:.1f} s; matching, sweep and scoring {matching:.1f} s"
     )
     if args.json is not None:
         args.json.write_text(json.dumps(describe(reports), indent=1) + "\n", encoding="utf-8")

@@ -205,6 +205,7 @@ class PreparedScene:
     truth: SceneTruth
     views_embedded: int
     embed_seconds: float
+    model_id: str = ""
 
 
 def _usable_views(data: SessionData) -> dict[str, list[int]]:
@@ -322,7 +323,61 @@ def prepare_scene(
         truth=truth,
         views_embedded=count,
         embed_seconds=seconds,
+        model_id=embedder.model_id,
     )
+
+
+_worker_embedder: Embedder | None = None
+
+
+def _init_worker(model: str, num_threads: int) -> None:
+    global _worker_embedder  # one model per worker process, loaded once by the pool's initializer
+    from matcher.embedding import load_embedder
+
+    _worker_embedder = load_embedder(model, num_threads=num_threads)
+
+
+def _prepare_in_worker(job: tuple[int, Path, Path]) -> PreparedScene:
+    seed, sim_out, cache_dir = job
+    if _worker_embedder is None:
+        raise RuntimeError("worker started without its embedding model")
+    return prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir)
+
+
+def prepare_scenes(
+    seeds: Sequence[int],
+    model: str,
+    *,
+    sim_out: Path,
+    cache_dir: Path,
+    jobs: int = 1,
+    num_threads: int | None = None,
+    on_ready: Callable[[int, PreparedScene, float], None] | None = None,
+) -> list[PreparedScene]:
+    """:func:`prepare_scene` for every seed, in ``jobs`` worker processes (renders are single-threaded).
+
+    ``on_ready(k, scene, seconds)`` is called as each scene is ready, in seed order.
+    """
+    started = time.perf_counter()
+    out: list[PreparedScene] = []
+    if jobs <= 1:
+        from matcher.embedding import load_embedder
+
+        embedder = load_embedder(model, num_threads=num_threads)
+        for seed in seeds:
+            out.append(prepare_scene(seed, embedder, sim_out=sim_out, cache_dir=cache_dir))
+            if on_ready is not None:
+                on_ready(len(out), out[-1], time.perf_counter() - started)
+        return out
+    from multiprocessing import get_context
+
+    # Spawned, not forked: torch's thread pools do not survive a fork.
+    with get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(model, num_threads or 1)) as pool:
+        for scene in pool.imap(_prepare_in_worker, [(seed, sim_out, cache_dir) for seed in seeds]):
+            out.append(scene)
+            if on_ready is not None:
+                on_ready(len(out), scene, time.perf_counter() - started)
+    return out
 
 
 # --- scoring ------------------------------------------------------------------------------------------------
