@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``simulate`` arguments to ``parser``."""
     parser.add_argument(
         "scene",
-        help=f"one of {', '.join(REPLICAS)}, or 'generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2]'",
+        help=f"one of {', '.join(REPLICAS)}, or 'generated[:objects=40,size=10x8,seed=3,p_remove=0.1,additions=2]' "
+        "('family=identity' for the identity scene family)",
     )
     parser.add_argument("--sessions", type=int, default=2, help="number of sessions (default 2, as in the paper)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"data directory (default {DEFAULT_OUT})")

@@ -10,6 +10,12 @@ same new and absent objects in session 2. Every other object moves by a small, r
 beds and pictures least), a few identical instances swap places, and objects standing on a table move with it.
 Session 3 onwards (``sessions > 2``) evolves by :func:`evolve` with seeded random moves, additions, removals
 and returns.
+
+The generator has two families: ``furnished`` (:func:`generate`, random furniture and random changes) and
+``identity`` (:func:`identity_scene`, ``generated:family=identity,seed=N``): scenes built to test object
+identities, with near-identical variants that appear late, twins removed and added elsewhere, swaps, an object
+that leaves and returns elsewhere, small objects changing tables and partial walks (a :class:`Walk` per
+session, whose ``region`` is the session's covered region).
 """
 
 from __future__ import annotations
