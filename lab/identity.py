@@ -235,11 +235,20 @@ class PreparedScene:
     truth: SceneTruth
     views_embedded: int
     embed_seconds: float
+    model_id: str = ""
 
 
 def _usable_views(data: SessionData) -> dict[str, list[int]]:
     """Per node, the indices of its views that have pixels (the ones the service embeds)."""
     return {obj.symbol: [i for i, v in enumerate(obj.views) if v.pixel_count > 0] for obj in data.objects}
+
+
+def _grouped(symbols: Sequence[str], rows: NDArray[Any]) -> dict[str, Float32Array]:
+    """Rows of view embeddings grouped by node symbol, in order: symbol -> (v, d) float32."""
+    grouped: dict[str, list[NDArray[Any]]] = {}
+    for symbol, row in zip(symbols, rows, strict=True):
+        grouped.setdefault(symbol, []).append(row)
+    return {symbol: np.stack(r).astype(np.float32) for symbol, r in grouped.items()}
 
 
 def embed_views_cached(
@@ -258,16 +267,12 @@ def embed_views_cached(
     path = cache_dir / scene.directory.name / f"{embedder.model_id}-{render_key[:16]}-views-v{VIEW_CACHE_VERSION}.npz"
     if path.exists():
         with np.load(path) as stored:
-            out = []
-            for i in range(len(sessions)):
-                symbols, rows = stored[f"s{i}_symbols"].tolist(), stored[f"s{i}_emb"]
-                grouped: dict[str, list[Float32Array]] = {}
-                for symbol, row in zip(symbols, rows, strict=True):
-                    grouped.setdefault(symbol, []).append(row)
-                out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
-        return out, 0, 0.0
+            cached = [_grouped(stored[f"s{i}_symbols"].tolist(), stored[f"s{i}_emb"]) for i in range(len(sessions))]
+        return cached, 0, 0.0
     started = time.perf_counter()
-    out, arrays, count = [], {}, 0
+    out: list[dict[str, Float32Array]] = []
+    arrays: dict[str, Any] = {}
+    count = 0
     for i, data in enumerate(sessions):
         frames = {frame.id: frame.rgb for frame in data.frames}
         symbols: list[str] = []
@@ -281,10 +286,7 @@ def embed_views_cached(
         count += len(crops)
         arrays[f"s{i}_symbols"] = np.array(symbols, dtype=str)
         arrays[f"s{i}_emb"] = vectors
-        grouped = {}
-        for symbol, row in zip(symbols, vectors, strict=True):
-            grouped.setdefault(symbol, []).append(row)
-        out.append({s: np.stack(r).astype(np.float32) for s, r in grouped.items()})
+        out.append(_grouped(symbols, vectors))
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial.npz")
     np.savez(partial, **arrays)
@@ -351,7 +353,61 @@ def prepare_scene(
         truth=truth,
         views_embedded=count,
         embed_seconds=seconds,
+        model_id=embedder.model_id,
     )
+
+
+_worker_embedder: Embedder | None = None
+
+
+def _init_worker(model: str, num_threads: int) -> None:
+    global _worker_embedder  # one model per worker process, loaded once by the pool's initializer
+    from matcher.embedding import load_embedder
+
+    _worker_embedder = load_embedder(model, num_threads=num_threads)
+
+
+def _prepare_in_worker(job: tuple[int, Path, Path]) -> PreparedScene:
+    seed, sim_out, cache_dir = job
+    if _worker_embedder is None:
+        raise RuntimeError("worker started without its embedding model")
+    return prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir)
+
+
+def prepare_scenes(
+    seeds: Sequence[int],
+    model: str,
+    *,
+    sim_out: Path,
+    cache_dir: Path,
+    jobs: int = 1,
+    num_threads: int | None = None,
+    on_ready: Callable[[int, PreparedScene, float], None] | None = None,
+) -> list[PreparedScene]:
+    """:func:`prepare_scene` for every seed, in ``jobs`` worker processes (renders are single-threaded).
+
+    ``on_ready(k, scene, seconds)`` is called as each scene is ready, in seed order.
+    """
+    started = time.perf_counter()
+    out: list[PreparedScene] = []
+    if jobs <= 1:
+        from matcher.embedding import load_embedder
+
+        embedder = load_embedder(model, num_threads=num_threads)
+        for seed in seeds:
+            out.append(prepare_scene(seed, embedder, sim_out=sim_out, cache_dir=cache_dir))
+            if on_ready is not None:
+                on_ready(len(out), out[-1], time.perf_counter() - started)
+        return out
+    from multiprocessing import get_context
+
+    # Spawned, not forked: torch's thread pools do not survive a fork.
+    with get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(model, num_threads or 1)) as pool:
+        for scene in pool.imap(_prepare_in_worker, [(seed, sim_out, cache_dir) for seed in seeds]):
+            out.append(scene)
+            if on_ready is not None:
+                on_ready(len(out), scene, time.perf_counter() - started)
+    return out
 
 
 # --- scoring ------------------------------------------------------------------------------------------------
