@@ -178,7 +178,9 @@ class MatchParameters:
     farther. ``planar`` measures Euclidean travel in the xy plane only (useful when z is noisy).
 
     ``method`` picks the algorithm. ``"paper"`` is the paper's method exactly and ignores the two cues below.
-    ``"react-sg"`` (the default) adds those that are switched on (by default only the size cue):
+    ``"react-sg"`` (the default) adds those that are switched on (by default none: none of them helped on the
+    held-out identity benchmark yet, and a size gate risks splitting one object whose boxes a robot saw from
+    different sides; docs/evaluation.md):
 
     - ``unmatched_cost`` (metres, None: off): what leaving an object Absent costs, and likewise an observation
       New, in the travel assignment (dummy rows and columns). A pair is kept only when its travel distance is
@@ -202,7 +204,7 @@ class MatchParameters:
     # an Absent/New cost and view novelty did not help at any value tried; the size cue did no harm and stays.
     unmatched_cost: float | None = None
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
-    size_tolerance: float | None = 0.2
+    size_tolerance: float | None = None
     novelty_ratio: float | None = None
 
     def __post_init__(self) -> None:

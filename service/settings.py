@@ -60,12 +60,14 @@ class ZenohSettings(BaseModel):
 class MatchingSettings(BaseModel):
     """How sessions are matched when they do not say (``matcher.MatchParameters``; docs/evaluation.md).
 
-    The defaults are react-sg's: the size cue on, the Absent/New cost and view novelty off, as measured on the
-    identity benchmark's tuning scenes. ``method="paper"`` runs the paper's REACT exactly.
+    The defaults are react-sg's with every cue off: on the identity benchmark's tuning scenes the size cue
+    changed nothing and the Absent/New cost and view novelty made things worse (docs/evaluation.md), and a size
+    gate could split one object whose boxes were seen from different sides. ``method="paper"`` runs the
+    paper's REACT exactly.
     """
 
     method: Literal["paper", "react-sg"] = "react-sg"
-    size_tolerance: float | None = Field(default=0.2, gt=0, le=10, description="relative; None: no size cue")
+    size_tolerance: float | None = Field(default=None, gt=0, le=10, description="relative; None: no size cue")
     unmatched_cost: float | None = Field(default=None, gt=0, description="metres per Absent or New; None: off")
     novelty_ratio: float | None = Field(default=None, gt=1, description="view novelty ratio; None: off")
 

@@ -179,13 +179,13 @@ def test_match_session_unmatched_cost_by_class_overrides_default() -> None:
 
 
 def test_match_session_larger_variant_appearing_later_is_new() -> None:
-    """A chair like the map's identical ones but 30 % taller appears in session 2: New, in a cluster of its own."""
+    """With the size cue on, a chair like the map's identical ones but 30 % taller is New, in a cluster of its own."""
     look = [1.0, 0.0]
     first = [_boxed(obs(f"c{k}", "chair", [k * 1.0, 0, 0], look)) for k in range(4)]
     map_state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
     taller = _boxed(obs("v", "chair", [4.0, 0, 0], [1.02, 0.0]), CHAIR * [1.0, 1.0, 1.3])
     session = [_boxed(obs(f"s{k}", "chair", [k * 1.0, 0.05, 0], look)) for k in range(4)] + [taller]
-    cs = match_session(session, map_state, MatchParameters(visual_threshold=0.5))
+    cs = match_session(session, map_state, MatchParameters(visual_threshold=0.5, size_tolerance=0.2))
     assert len(cs.matched) == 4 and [n.observation_id for n in cs.new] == ["v"]
     assert cs.new[0].cluster_key.startswith("new:")
     (decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
@@ -200,7 +200,7 @@ def test_match_session_turned_twin_same_size() -> None:
     first = [_boxed(obs("c", "chair", [0, 0, 0], look))]
     map_state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
     turned = _boxed(obs("s", "chair", [0.2, 0, 0], look), np.array([0.636, 0.636, 0.9]))
-    cs = match_session([turned], map_state)
+    cs = match_session([turned], map_state, MatchParameters(size_tolerance=0.2))
     assert [m.object_id for m in cs.matched] == ["object-0"]
     assert cs.decisions[0].size_difference == 0.0
 

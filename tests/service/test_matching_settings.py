@@ -11,11 +11,11 @@ from service.matching import parameters_for, recorded_parameters
 from service.settings import MatchingSettings, Settings
 
 
-def test_settings_matching_defaults_are_react_sg_with_size_cue() -> None:
-    """A new service matches with react-sg: the size cue on, the other cues off."""
+def test_settings_matching_defaults_are_react_sg_with_every_cue_off() -> None:
+    """A new service matches with react-sg, no cue switched on (none helped on the tuning scenes yet)."""
     params = Settings().matching.parameters()
     assert params.method is MatchMethod.REACT_SG
-    assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (0.2, None, None)
+    assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (None, None, None)
 
 
 def test_settings_matching_from_environment_selects_paper(monkeypatch: pytest.MonkeyPatch) -> None:
