@@ -44,6 +44,7 @@ from clients.wire import (
     decode_session_reply,
     encode,
     encode_frame,
+    encode_snapshot,
     frame_message,
     object_layer_snapshot,
     session_open,
@@ -255,9 +256,11 @@ class RobotPublisher(ZenohSessionOwner):
             if index % self._snapshot_every == 0 and index < len(data.frames):
                 sequence += 1
                 snapshot = object_layer_snapshot(data, sequence=sequence, up_to_frame=frame.id, token=token)
-                publishers["objects"].put(encode(snapshot))
+                body, credentials = encode_snapshot(snapshot)
+                publishers["objects"].put(body, attachment=credentials)
         sequence += 1
-        publishers["objects"].put(encode(object_layer_snapshot(data, sequence=sequence, token=token)))
+        body, credentials = encode_snapshot(object_layer_snapshot(data, sequence=sequence, token=token))
+        publishers["objects"].put(body, attachment=credentials)
         return sequence
 
     def _end(

@@ -111,6 +111,7 @@ class ErrorCode(StrEnum):
     NOT_FOUND = "not_found"
     UNAUTHORIZED = "unauthorized"
     FORBIDDEN = "forbidden"
+    OVERLOADED = "overloaded"
     INTERNAL = "internal"
 
 
@@ -525,9 +526,31 @@ def decode(model: type[M], payload: bytes, *, limit: int = MAX_MESSAGE_BYTES) ->
         raise _describe(exc, what) from None
 
 
-def decode_snapshot(payload: bytes) -> ObjectLayerSnapshot:
-    """Parse an object-layer snapshot (larger limit than other messages)."""
-    return decode(ObjectLayerSnapshot, payload, limit=MAX_SNAPSHOT_BYTES)
+def decode_snapshot(payload: bytes, attachment: bytes | None = None) -> ObjectLayerSnapshot:
+    """Parse an object-layer snapshot (larger limit than other messages), its token from ``attachment`` if given."""
+    snapshot = decode(ObjectLayerSnapshot, payload, limit=MAX_SNAPSHOT_BYTES)
+    if attachment is None:
+        return snapshot
+    return snapshot.model_copy(update={"token": decode_credentials(attachment, "ObjectLayerSnapshot").token})
+
+
+def encode_snapshot(snapshot: ObjectLayerSnapshot) -> tuple[bytes, bytes]:
+    """``(payload, attachment)`` of a snapshot sample: the layer's JSON without the token, and its Credentials.
+
+    The token travels in the attachment so that a service checks the sender before it reads a body of up to
+    :data:`MAX_SNAPSHOT_BYTES`.
+    """
+    return snapshot.model_dump_json(exclude={"token"}).encode(), encode(Credentials(token=snapshot.token))
+
+
+def decode_credentials(attachment: bytes | None, what: str) -> Credentials:
+    """The :class:`Credentials` a sample carries as its attachment (``what`` names the message); raises WireError."""
+    if attachment is None:
+        raise WireError(
+            f"{what}: the sender's token must travel as the sample's attachment (Credentials JSON), and there is none",
+            ErrorCode.UNAUTHORIZED,
+        )
+    return decode(Credentials, attachment)
 
 
 def encode_frame(message: FrameMessage) -> tuple[bytes, bytes]:
@@ -684,11 +707,19 @@ def zenoh_config(
     connect: Sequence[str] = (),
     multicast_scouting: bool = False,
     config_file: str | None = None,
+    user: str | None = None,
+    password: str | None = None,
+    credentials_file: str | None = None,
+    max_message_bytes: int | None = None,
 ) -> zenoh.Config:
     """The one zenoh config builder: a config file (or zenoh's defaults), then these settings on top.
 
     Multicast scouting is off unless asked for: on a robot network it finds peers nobody configured, and in
-    tests it lets parallel runs see each other.
+    tests it lets parallel runs see each other. ``user`` and ``password`` are this peer's zenoh credentials
+    (``transport/auth/usrpwd``); ``credentials_file`` is the dictionary (``user:password`` lines) of who may
+    connect to it, so a peer that has one refuses every session without credentials in it: such a peer
+    receives nothing. ``max_message_bytes`` caps one message as zenoh receives it (``transport/link/rx``).
+    None leaves the file's (or zenoh's) value.
     """
     import zenoh
 
@@ -697,6 +728,15 @@ def zenoh_config(
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast_scouting))
+    if (user is None) != (password is None):
+        raise ClientError("zenoh credentials need both a user and a password")
+    if user is not None:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    if credentials_file is not None:
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(credentials_file))
+    if max_message_bytes is not None:
+        config.insert_json5("transport/link/rx/max_message_size", json.dumps(max_message_bytes))
     return config
 
 

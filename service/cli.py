@@ -30,10 +30,12 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _settings(args: argparse.Namespace) -> Any:
+def _settings(args: argparse.Namespace, *, preload_model: bool = True) -> Any:
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": getattr(args, "state_dir", None)}
+    if not preload_model:
+        given["preload_model"] = False  # a command that never embeds must not wait for torch
     return Settings(**{key: value for key, value in given.items() if value is not None})
 
 
@@ -73,7 +75,7 @@ def _keys(args: argparse.Namespace) -> int:
     from graph_store.models import Role
     from service.resources import Resources
 
-    resources = Resources.open(_settings(args))
+    resources = Resources.open(_settings(args, preload_model=False))
     try:
         with resources.sessions.begin() as db:
             if args.action == "create":

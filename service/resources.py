@@ -35,6 +35,7 @@ class Resources:
     embedded: EmbeddedPostgres | None
     ingestor: Ingestor
     training: TrainingJobs
+    embedder: ViewEmbedder
     # Statement-at-a-time sessions on the event loop for the hot read-only route ("where is"): no worker
     # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
     read_engine: AsyncEngine
@@ -64,6 +65,8 @@ class Resources:
             raise
         sessions = database.make_sessionmaker(engine)
         embedder = ViewEmbedder(settings.embedding_model, num_threads=settings.torch_threads)
+        if settings.preload_model:
+            embedder.preload()
         ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
         return cls(
@@ -72,6 +75,7 @@ class Resources:
             embedded=embedded,
             ingestor=ingestor,
             training=training,
+            embedder=embedder,
             read_engine=read_engine,
             reads=database.make_async_read_sessionmaker(read_engine),
         )
@@ -98,6 +102,7 @@ class Resources:
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""
+        self.embedder.join()
         self.engine.dispose()
         if self.embedded is not None:
             self.embedded.stop()

@@ -9,10 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from clients.wire import zenoh_config
+from clients.wire import MAX_MESSAGE_BYTES, MAX_SNAPSHOT_BYTES, zenoh_config
 
 if TYPE_CHECKING:
     import zenoh
@@ -37,8 +37,29 @@ class ZenohSettings(BaseModel):
     connect: list[str] = Field(default_factory=list, description="endpoints (routers, peers) to connect to")
     multicast_scouting: bool = Field(default=False, description="find peers by UDP multicast")
     config_file: Path | None = Field(default=None, description="a zenoh JSON5 config these settings amend")
+    user: str | None = Field(default=None, description="the service's zenoh user (transport/auth/usrpwd)")
+    password: SecretStr | None = Field(default=None, description="the service's zenoh password")
+    credentials_file: Path | None = Field(
+        default=None,
+        description="zenoh's dictionary of who may connect (user:password lines); peers not in it receive nothing",
+    )
+    max_message_bytes: int = Field(
+        default=MAX_SNAPSHOT_BYTES + MAX_MESSAGE_BYTES,
+        ge=MAX_MESSAGE_BYTES,
+        description="largest zenoh message received; zenoh drops bigger ones before the service sees them",
+    )
     prefix: str = Field(default="react", pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$", description="key prefix")
     channel_capacity: int = Field(default=256, ge=1, description="samples queued before zenoh applies back-pressure")
+    intake_threads: int = Field(default=2, ge=1, le=64, description="threads storing admitted messages, robot by robot")
+    robot_queue_messages: int = Field(
+        default=1024, ge=1, description="admitted messages of one robot waiting to be stored; more are refused"
+    )
+    robot_queue_bytes: int = Field(
+        default=256 * 1024 * 1024, ge=1, description="bytes of one robot's waiting messages; more are refused"
+    )
+    queue_bytes: int = Field(
+        default=1024 * 1024 * 1024, ge=1, description="bytes of every robot's waiting messages together"
+    )
     end_wait_s: float = Field(default=10.0, gt=0, description="how long an end waits for its session's last messages")
     min_move_distance: float = Field(default=0.1, ge=0, description="metres a matched object must travel to be 'moved'")
     token_cache_s: float = Field(
@@ -53,6 +74,10 @@ class ZenohSettings(BaseModel):
             connect=self.connect,
             multicast_scouting=self.multicast_scouting,
             config_file=None if self.config_file is None else str(self.config_file),
+            user=self.user,
+            password=None if self.password is None else self.password.get_secret_value(),
+            credentials_file=None if self.credentials_file is None else str(self.credentials_file),
+            max_message_bytes=self.max_message_bytes,
         )
 
 
@@ -77,6 +102,9 @@ class Settings(BaseSettings):
     default_visual_threshold: float = Field(default=0.38, gt=0, description="γ of new maps")
     embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
+    preload_model: bool = Field(
+        default=True, description="load the default embedding model in the background at start-up"
+    )
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
     database: DatabaseSettings = DatabaseSettings()
     auth: AuthSettings = AuthSettings()

@@ -2,14 +2,21 @@
 
 Threads, each draining its own zenoh ``FifoChannel`` (nothing runs in a zenoh callback):
 
-- *intake* — every put on ``{prefix}/*/sessions/*/*/*`` in arrival order: opens sessions, stores frames and
-  object-layer snapshots as they arrive (so a restart loses nothing; an open session in the database keeps
-  accepting messages after one), then marks the session for a provisional run. One thread keeps a robot's
-  frames ahead of the snapshot that references them: zenoh delivers one peer's puts in order.
+- *gate* — every put on ``{prefix}/*/sessions/*/*/*`` in arrival order, checked only for what is cheap: the
+  key, the sender's token (from the open message, a frame's header or a snapshot's attachment: never from a
+  body of megabytes) and the sizes. A refused put costs no decoding; an admitted one goes to its robot's lane
+  (:mod:`service.lanes`, bounded by count and bytes; a full lane refuses with ``overloaded``).
+- *intake* (``intake_threads``) — the lanes, robot by robot, each robot's messages in arrival order: opens
+  sessions, stores frames and object-layer snapshots as they arrive (so a restart loses nothing; an open
+  session in the database keeps accepting messages after one), then marks the session for a provisional run.
+  One robot's lane is handled by one thread at a time, which keeps its frames ahead of the snapshot that
+  references them (zenoh delivers one peer's puts in order); a robot whose messages are slow holds up only
+  its own lane.
 - *provisional* — re-runs matching on each marked session and publishes the provisional change set on
   ``{prefix}/{map}/changes/{robot}/{session}``. Snapshots queued while a run is going coalesce into one run
   on the latest stored layer.
-- *end* — answers ``.../end`` queries: waits until the session's announced frames and snapshots are stored,
+- *end* — answers ``.../end`` queries: waits until the session's announced frames and snapshots are stored
+  (for as long as messages of the session are still queued or being stored, then ``end_wait_s`` more),
   applies it in one transaction (``Ingestor.finish``), replies with the final change set, publishes it on the
   change-set key and the object events on ``{prefix}/{map}/events``. A repeated end gets the stored result.
 - *where* (a few threads on one channel) — answer ``{prefix}/{map}/where/{object_id}`` and
@@ -19,9 +26,12 @@ A bad message is logged, counted (:class:`StreamStats`), kept as a warning of it
 final change set) and answered: an error reply to a query, an :class:`~clients.wire.ErrorReply` on the
 session's change-set key for a put. No message stops a worker.
 
-With auth on, every message's token is checked (:mod:`service.stream_auth`) before anything of it is stored
-or looked up; a refused message changes nothing and is not kept as a warning of the session it names (its
-sender may not be that session's robot). :class:`StreamCollector` exports the counters to Prometheus.
+With auth on, every message's token is checked (:mod:`service.stream_auth`) before anything of it is decoded,
+stored or looked up; a refused message changes nothing, is not kept as a warning of the session it names and
+is not published on its change-set key (its sender may not be that session's robot): a refused query is
+answered to its querier only, a refused put is logged and counted. An unexpected failure is logged with an
+incident id and answered ``internal`` with that id only, never the exception's text (it may quote SQL).
+:class:`StreamCollector` exports the counters to Prometheus.
 """
 
 from __future__ import annotations
@@ -47,10 +57,14 @@ from sqlalchemy.orm import Session, sessionmaker
 from clients.errors import InvalidSessionError
 from clients.session import CoveredRegion as SessionRegion
 from clients.wire import (
+    MAX_IMAGE_BYTES,
+    MAX_MESSAGE_BYTES,
+    MAX_SNAPSHOT_BYTES,
     ChangeSetReply,
     Credentials,
     ErrorCode,
     ErrorReply,
+    FrameHeader,
     Keys,
     MapEvents,
     MatchedEntry,
@@ -66,6 +80,7 @@ from clients.wire import (
     WhereReply,
     WireError,
     decode,
+    decode_credentials,
     decode_frame_header,
     decode_snapshot,
     encode,
@@ -87,6 +102,7 @@ from graph_store.records import (
 from matcher import ChangeSet
 from service.convert import region_json
 from service.ingest import Ingestor, IngestOutcome
+from service.lanes import Lanes
 from service.settings import ZenohSettings
 from service.stream_auth import StreamAuth
 
@@ -98,7 +114,13 @@ _JOIN_TIMEOUT_S = 10.0
 # threads: about 30 ms, benchmarks/reliability.py), so a few drain the one channel (its receive is thread-safe).
 _WHERE_THREADS = 4
 _MAX_WARNINGS = 20
+#: Refusals that are never published on a session's change-set key: their sender may not be its robot.
+_AUTH_CODES = frozenset({ErrorCode.UNAUTHORIZED, ErrorCode.FORBIDDEN})
+#: The most a message of each part may weigh (payload; a frame's header and a snapshot's credentials travel in
+#: the attachment, at most MAX_MESSAGE_BYTES).
+_PART_LIMITS = {"open": MAX_MESSAGE_BYTES, "frames": MAX_IMAGE_BYTES, "objects": MAX_SNAPSHOT_BYTES}
 T = TypeVar("T")
+SessionName = tuple[str, str, str]
 
 
 @dataclass
@@ -184,6 +206,16 @@ class _SessionState:
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
 
+@dataclass(frozen=True)
+class _Admitted:
+    """A put the gate let through: its key, its size in bytes, and what the intake does with it."""
+
+    key: str
+    where: SessionKey
+    size: int
+    handle: Callable[[], None]
+
+
 def snapshot_records(
     snapshot: ObjectLayerSnapshot,
 ) -> tuple[list[ObservationRecord], list[SceneNodeRecord], list[EdgeRecord]]:
@@ -253,11 +285,21 @@ class StreamWorker:
         # Woken when a session's progress moves (end barrier) or a provisional run is wanted.
         self._progress = threading.Condition()
         self._dirty: dict[uuid.UUID, tuple[SessionKey, int]] = {}
+        # Admitted messages per session not yet handled (queued in a lane or being stored), under _progress:
+        # an end waits while its session has some, however long storing them takes (the first open of a map
+        # waits for the embedding model, say).
+        self._pending: collections.Counter[SessionName] = collections.Counter()
+        self._lanes: Lanes[tuple[str, str], _Admitted] = self._new_lanes()
         self._stopping = threading.Event()
         self._stack: contextlib.ExitStack | None = None
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
+
+    @property
+    def settings(self) -> ZenohSettings:
+        """The zenoh settings the worker runs with."""
+        return self._settings
 
     # ------------------------------------------------------------------------------------- lifecycle
 
@@ -285,8 +327,13 @@ class StreamWorker:
         self._stack, self._session = stack, session
         self._entities = [inbound, ends, wheres]
         self._stopping.clear()
+        self._lanes = self._new_lanes()
         self._threads = [
-            threading.Thread(target=self._drain, args=(inbound.handler, self._on_put), name="zenoh-intake"),
+            threading.Thread(target=self._drain, args=(inbound.handler, self._admit), name="zenoh-gate"),
+            *(
+                threading.Thread(target=self._intake_loop, name=f"zenoh-intake-{i}")
+                for i in range(self._settings.intake_threads)
+            ),
             threading.Thread(target=self._drain, args=(ends.handler, self._on_end), name="zenoh-end"),
             threading.Thread(target=self._provisional_loop, name="zenoh-provisional"),
         ]
@@ -312,9 +359,11 @@ class StreamWorker:
         self._stopping.set()
         with self._progress:
             self._progress.notify_all()
-        # Undeclaring closes each FifoChannel, which ends the thread draining it.
+        # Undeclaring closes each FifoChannel, which ends the thread draining it; closed lanes end the intake
+        # threads once they have stored what was admitted.
         for entity in self._entities:
             entity.undeclare()
+        self._lanes.close()
         for thread in self._threads:
             thread.join(_JOIN_TIMEOUT_S)
             if thread.is_alive():
@@ -333,15 +382,33 @@ class StreamWorker:
                 handle(item)
             except Exception:
                 # Handlers answer what they expect; this is the last line that keeps the thread alive.
-                logger.exception("zenoh worker: unexpected error handling a message")
-                self.stats.count("refused", ErrorCode.INTERNAL)
+                self._internal("handling a message")
+
+    def _new_lanes(self) -> Lanes[tuple[str, str], _Admitted]:
+        return Lanes(
+            max_messages=self._settings.robot_queue_messages,
+            max_bytes=self._settings.robot_queue_bytes,
+            total_bytes=self._settings.queue_bytes,
+        )
 
     # ------------------------------------------------------------------------------------- helpers
 
-    def _put(self, key: str, payload: bytes) -> None:
+    def _put(
+        self, key: str, payload: bytes, congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK
+    ) -> None:
         assert self._session is not None
         # Change sets and events must reach their subscribers: never let zenoh drop them under load.
-        self._session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._session.put(key, payload, congestion_control=congestion)
+
+    def _internal(self, what: str) -> str:
+        """Log the exception being handled with a new incident id; returns the detail to answer (the id only).
+
+        The exception's text stays in the log: a driver's message may quote SQL, table names or paths.
+        """
+        incident = uuid.uuid4().hex[:12]
+        logger.exception("zenoh worker: incident %s: unexpected error %s", incident, what)
+        self.stats.count("refused", ErrorCode.INTERNAL)
+        return f"internal error (incident {incident}); the service's log has the details"
 
     def _state(self, where: SessionKey, *, open_message: SessionOpen | None = None) -> _SessionState | None:
         """This process's state of the session, from memory or the database; None: it was applied already.
@@ -409,21 +476,33 @@ class StreamWorker:
             parameters=message.parameters.model_dump(exclude_none=True),
         )
 
-    def _refuse(self, key: str, where: SessionKey | None, code: ErrorCode, detail: str) -> ErrorReply:
+    def _refuse(
+        self,
+        key: str,
+        where: SessionKey | None,
+        code: ErrorCode,
+        detail: str,
+        *,
+        counted: bool = True,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+    ) -> ErrorReply:
         """Log, count and remember a refusal; publish it on the session's change-set key when there is one.
 
-        Auth refusals are not remembered: whoever sent them may not be the session's robot.
+        Auth refusals are neither remembered nor published: whoever sent them may not be the session's robot,
+        and a stranger must not make the service talk on a robot's keys (a query's refusal goes to its querier).
+        ``counted=False``: the caller counted it already (an internal error).
         """
         logger.warning("refused %s: %s: %s", key, code.value, detail)
-        self.stats.count("refused", code)
+        if counted:
+            self.stats.count("refused", code)
         reply = ErrorReply(code=code, detail=detail, key=key)
-        if where is not None:
+        if where is not None and code not in _AUTH_CODES:
             with self._states_lock:
                 state = self._states.get((where.map, where.robot, where.session))
-            if state is not None and code not in (ErrorCode.UNAUTHORIZED, ErrorCode.FORBIDDEN):
+            if state is not None:
                 state.warnings.append(f"{key}: {code.value}: {detail}")
             with contextlib.suppress(WireError):
-                self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
+                self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply), congestion)
         return reply
 
     def _notify(self) -> None:
@@ -437,36 +516,101 @@ class StreamWorker:
 
     # ------------------------------------------------------------------------------------- intake
 
-    def _on_put(self, sample: zenoh.Sample) -> None:
+    def _admit(self, sample: zenoh.Sample) -> None:
+        """The gate: check a put's key, sender and size without decoding its body, then queue it on its lane."""
         key = str(sample.key_expr)
         where: SessionKey | None = None
         try:
             where = self._keys.parse_session(key)
             self.stats.count("received", where.part)
-            payload = sample.payload.to_bytes()
-            if where.part == "open":
-                self._handle_open(where, decode(SessionOpen, payload))
-            elif where.part == "frames":
-                attachment = None if sample.attachment is None else sample.attachment.to_bytes()
-                self._handle_frame(where, payload, attachment)
-            elif where.part == "objects":
-                snapshot = decode_snapshot(payload)
-                self._check_writer(where, snapshot.token)
-                self._handle_snapshot(where, snapshot)
-            else:
-                raise WireError("end of session is a query (get) answered with the change set, not a put")
+            admitted = self._screen(key, where, sample)
         except WireError as exc:
-            self._refuse(key, where, exc.code, str(exc))
-        except StoreError as exc:
-            self._refuse(key, where, _store_error_code(exc), str(exc))
+            # Published without blocking: the gate must not wait on anybody's subscriber.
+            self._refuse(key, where, exc.code, str(exc), congestion=zenoh.CongestionControl.DROP)
+            return
+        name = (where.map, where.robot, where.session)
+        with self._progress:
+            self._pending[name] += 1
+        full = self._lanes.offer((where.map, where.robot), admitted, admitted.size)
+        if full is not None:
+            self._settle(name)
+            detail = f"dropped, not stored: {full}; send it again (an end answers incomplete until it is stored)"
+            self._refuse(key, where, ErrorCode.OVERLOADED, detail, congestion=zenoh.CongestionControl.DROP)
 
-    def _handle_open(self, where: SessionKey, message: SessionOpen) -> None:
+    def _screen(self, key: str, where: SessionKey, sample: zenoh.Sample) -> _Admitted:
+        """What the intake will do with an admitted put; raises WireError for a refusal (nothing decoded)."""
+        size = len(sample.payload) + (0 if sample.attachment is None else len(sample.attachment))
+        if where.part == "end":
+            raise WireError("end of session is a query (get) answered with the change set, not a put")
+        limit = _PART_LIMITS[where.part]
+        what = {"open": "SessionOpen", "frames": "FrameMessage", "objects": "ObjectLayerSnapshot"}[where.part]
+        attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+        if where.part == "open":
+            # The only message whose token is in its body: small (MAX_MESSAGE_BYTES), so it is decoded here.
+            if len(sample.payload) > limit:
+                raise WireError(f"{what}: payload of {len(sample.payload)} bytes exceeds the limit of {limit}")
+            message = decode(SessionOpen, sample.payload.to_bytes(), limit=limit)
+            self._check_open(where, message)
+            return _Admitted(key, where, size, lambda: self._handle_open(where, message))
+        if where.part == "frames":
+            try:
+                header = decode_frame_header(attachment)
+            except WireError as exc:
+                if self._auth is not None:
+                    raise  # an unreadable header has no token: a stranger's garbage must not touch the barrier
+                # Without auth the bad frame is the robot's own: it counts toward its end barrier.
+                bad_header = exc
+                return _Admitted(key, where, 0, lambda: self._refused_frame(where, bad_header))
+            self._check_writer(where, header.token)
+            if len(sample.payload) > limit:
+                # The robot's own frame (its token passed): it counts toward its end barrier, its bytes are not kept.
+                too_big = WireError(f"{what}.image: {len(sample.payload)} bytes exceeds the limit of {limit}")
+                return _Admitted(key, where, 0, lambda: self._refused_frame(where, too_big))
+            return _Admitted(key, where, size, lambda: self._handle_frame(where, header, sample.payload))
+        if self._auth is not None:
+            self._check_writer(where, decode_credentials(attachment, what).token)
+        if len(sample.payload) > limit:
+            raise WireError(f"{what}: payload of {len(sample.payload)} bytes exceeds the limit of {limit}")
+        return _Admitted(key, where, size, lambda: self._decode_and_store(where, sample.payload))
+
+    def _decode_and_store(self, where: SessionKey, payload: zenoh.ZBytes) -> None:
+        self._handle_snapshot(where, decode_snapshot(payload.to_bytes()))
+
+    def _intake_loop(self) -> None:
+        """Handle admitted messages, lane by lane, until the lanes close."""
+        while (taken := self._lanes.take()) is not None:
+            lane, admitted, size = taken
+            where = admitted.where
+            try:
+                admitted.handle()
+            except WireError as exc:
+                self._refuse(admitted.key, where, exc.code, str(exc))
+            except StoreError as exc:
+                self._refuse(admitted.key, where, _store_error_code(exc), str(exc))
+            except Exception:
+                detail = self._internal(f"storing {admitted.key}")
+                self._refuse(admitted.key, where, ErrorCode.INTERNAL, detail, counted=False)
+            finally:
+                self._lanes.done(lane, size)
+                self._settle((where.map, where.robot, where.session))
+
+    def _settle(self, name: SessionName) -> None:
+        """One admitted message of the session is handled (or was not queued after all)."""
+        with self._progress:
+            self._pending[name] -= 1
+            if self._pending[name] <= 0:
+                del self._pending[name]
+            self._progress.notify_all()
+
+    def _check_open(self, where: SessionKey, message: SessionOpen) -> None:
         for field_name, in_key in (("map", where.map), ("robot", where.robot), ("session", where.session)):
             if getattr(message, field_name) != in_key:
                 raise WireError(
                     f"SessionOpen.{field_name}: {getattr(message, field_name)!r} differs from the key's {in_key!r}"
                 )
         self._check_writer(where, message.token)
+
+    def _handle_open(self, where: SessionKey, message: SessionOpen) -> None:
         state = self._state(where, open_message=message)
         self._notify()
         if state is None:
@@ -475,22 +619,13 @@ class StreamWorker:
         else:
             logger.info("session %s/%s/%s open as %s", where.map, where.robot, where.session, state.id)
 
-    def _handle_frame(self, where: SessionKey, payload: bytes, attachment: bytes | None) -> None:
-        try:
-            header = decode_frame_header(attachment)
-        except WireError:
-            if self._auth is None:
-                # Without auth the bad frame is the robot's own: count it toward its end barrier. With auth, an
-                # unreadable header has no token, and a stranger's garbage must not satisfy the barrier.
-                self._count_refused_frame(where)
-            raise
-        self._check_writer(where, header.token)
+    def _handle_frame(self, where: SessionKey, header: FrameHeader, payload: zenoh.ZBytes) -> None:
         state = self._state(where)
         if state is None:
             self.stats.add("duplicates")
             return
         try:
-            message = frame_with_image(header, payload)
+            message = frame_with_image(header, payload.to_bytes())
         except WireError:
             self._count_refused_frame(where)
             raise
@@ -508,6 +643,10 @@ class StreamWorker:
         with self._progress:
             state.frames.add(message.frame)
             self._progress.notify_all()
+
+    def _refused_frame(self, where: SessionKey, exc: WireError) -> None:
+        self._count_refused_frame(where)
+        raise exc
 
     def _count_refused_frame(self, where: SessionKey) -> None:
         try:
@@ -554,13 +693,14 @@ class StreamWorker:
             for session_id, (where, sequence) in batch.items():
                 try:
                     self._run_provisional(session_id, where, sequence)
-                except Exception as exc:
-                    logger.exception("provisional run of %s failed", session_id)
+                except Exception:
+                    detail = self._internal(f"in the provisional run of {session_id}")
                     self._refuse(
                         self._keys.session(where.map, where.robot, where.session, "objects"),
                         where,
                         ErrorCode.INTERNAL,
-                        f"provisional matching failed: {type(exc).__name__}: {exc}",
+                        f"provisional matching failed: {detail}",
+                        counted=False,
                     )
 
     def _run_provisional(self, session_id: uuid.UUID, where: SessionKey, sequence: int) -> None:
@@ -649,12 +789,11 @@ class StreamWorker:
             except StoreError as exc:
                 query.reply_err(encode(self._refuse(key, where, _store_error_code(exc), str(exc))))
                 return
-            except Exception as exc:
+            except Exception:
                 # The session stays open: a transient failure (database, model) must not lose it; the robot
                 # may end again.
-                logger.exception("end of %s failed", key)
-                detail = f"applying the session failed: {type(exc).__name__}: {exc}"
-                query.reply_err(encode(self._refuse(key, where, ErrorCode.INTERNAL, detail)))
+                detail = self._internal(f"applying the session of {key}")
+                query.reply_err(encode(self._refuse(key, where, ErrorCode.INTERNAL, detail, counted=False)))
                 return
             # Published before replying, so a robot that got its reply knows its change-set subscribers have it.
             self._put(self._keys.changes(where.map, where.robot, where.session), encode(reply))
@@ -669,7 +808,7 @@ class StreamWorker:
             with self._states_lock:
                 known = self._states[name]
             return self._stored_reply(where, known.id), None
-        self._await_progress(state, end)
+        self._await_progress(state, end, where)
         with state.lock:
             with self._db.begin() as db:
                 before = {o.id: o for o in queries.list_objects(db, map_id=state.map_id)}
@@ -687,33 +826,63 @@ class StreamWorker:
         return reply, self._events(where, reply, before)
 
     def _arrived_state(self, where: SessionKey) -> _SessionState | None:
-        """The session's state, waiting up to ``end_wait_s`` for an opening still queued behind other puts."""
-        deadline = time.monotonic() + self._settings.end_wait_s
-        while True:
-            try:
-                return self._state(where)
-            except WireError as exc:
-                left = deadline - time.monotonic()
-                if exc.code is not ErrorCode.UNKNOWN_SESSION or left <= 0:
-                    raise
-            with self._progress:
-                self._progress.wait(min(left, 0.2))
+        """The session's state, waiting for an opening still queued or being stored (see :meth:`_wait_idle`)."""
+        refusal: list[WireError] = []
 
-    def _await_progress(self, state: _SessionState, end: SessionEnd) -> None:
-        """Wait until what the robot says it sent has been handled; raise ``incomplete`` at the deadline."""
+        def arrived() -> bool:
+            try:
+                found.append(self._state(where))
+            except WireError as exc:
+                if exc.code is not ErrorCode.UNKNOWN_SESSION:
+                    raise
+                refusal[:] = [exc]
+                return False
+            return True
+
+        found: list[_SessionState | None] = []
+        if not self._wait_idle(where, arrived, locked=False):
+            raise refusal[0]
+        return found[0]
+
+    def _await_progress(self, state: _SessionState, end: SessionEnd, where: SessionKey) -> None:
+        """Wait until what the robot says it sent has been handled; raise ``incomplete`` when it never comes."""
 
         def complete() -> bool:
             frames = len(state.frames) + state.frames_refused
             return frames >= end.frame_count and state.snapshot_handled >= end.snapshot_sequence
 
-        with self._progress:
-            if self._progress.wait_for(complete, timeout=self._settings.end_wait_s):
-                return
+        if self._wait_idle(where, complete, locked=True):
+            return
         raise WireError(
             f"received {len(state.frames)} of {end.frame_count} frames and snapshot {state.snapshot_handled} of "
-            f"{end.snapshot_sequence} within {self._settings.end_wait_s:.0f} s: resend them, then end again",
+            f"{end.snapshot_sequence}, and nothing more came within {self._settings.end_wait_s:.0f} s: resend "
+            f"them, then end again",
             ErrorCode.INCOMPLETE,
         )
+
+    def _wait_idle(self, where: SessionKey, ready: Callable[[], bool], *, locked: bool) -> bool:
+        """Wait until ``ready()``; False once the session has been idle for ``end_wait_s``.
+
+        Idle: none of the session's messages is queued in a lane or being stored. While some are, the wait goes
+        on however long they take (a map's first open waits for the embedding model, a busy database is slow):
+        they are what the end waits for. ``locked``: ``ready`` reads only memory and may run under the lock
+        (else it may query the database, and runs outside it, once per wake-up).
+        """
+        name = (where.map, where.robot, where.session)
+        idle_since = time.monotonic()
+        while True:
+            if not locked and ready():
+                return True
+            with self._progress:
+                if locked and ready():
+                    return True
+                now = time.monotonic()
+                if self._pending[name] > 0:
+                    idle_since = now
+                left = self._settings.end_wait_s - (now - idle_since)
+                if left <= 0 or self._stopping.is_set():
+                    return False
+                self._progress.wait(min(left, 0.2))
 
     def _stored_reply(self, where: SessionKey, session_id: uuid.UUID) -> ChangeSetReply:
         """The final change set of a session applied earlier, rebuilt from its audit record."""
@@ -823,10 +992,9 @@ class StreamWorker:
             except StoreError as exc:
                 query.reply_err(encode(self._refuse(key, None, _store_error_code(exc), str(exc))))
                 return
-            except Exception as exc:
-                logger.exception("where query %s failed", key)
-                detail = f"{type(exc).__name__}: {exc}"
-                query.reply_err(encode(self._refuse(key, None, ErrorCode.INTERNAL, detail)))
+            except Exception:
+                detail = self._internal(f"answering {key}")
+                query.reply_err(encode(self._refuse(key, None, ErrorCode.INTERNAL, detail, counted=False)))
                 return
             query.reply(query.key_expr, encode(reply))
 

@@ -1,7 +1,8 @@
 """Embedding a session's views: each view once per model, batched; node embedding = median of its views.
 
-The model loads lazily, on the first session with images, so a service that only ever sees image-less
-sessions (plain Spark-DSG graphs) never imports torch.
+The default model loads in the background at start-up (:meth:`ViewEmbedder.preload`, setting
+``preload_model``), so that the first session with images does not wait for torch inside a request or the
+zenoh intake; without it the model loads lazily, on the first session with images.
 """
 
 from __future__ import annotations
@@ -39,6 +40,25 @@ class ViewEmbedder:
         self._batch_size = batch_size
         self._loaded: dict[str, Embedder] = {}
         self._lock = threading.Lock()
+        self._preloading: threading.Thread | None = None
+
+    def preload(self) -> threading.Thread:
+        """Start loading the default model in a background thread (a failure is logged; use loads it again)."""
+
+        def load() -> None:
+            try:
+                self.load(self._default)
+            except Exception:
+                logger.exception("loading the embedding model %s in the background failed", self._default)
+
+        self._preloading = threading.Thread(target=load, name="model-preload")
+        self._preloading.start()
+        return self._preloading
+
+    def join(self, timeout_s: float | None = None) -> None:
+        """Wait for a :meth:`preload` to finish (a clean shutdown must not exit under torch's import)."""
+        if self._preloading is not None:
+            self._preloading.join(timeout_s)
 
     def load(self, source: str) -> Embedder:
         """The model from a backbone name or checkpoint path (loaded once per process; thread-safe)."""

@@ -18,6 +18,7 @@ from typing import TypeVar
 import pytest
 import zenoh
 from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
 
 from clients import wire
 from clients.publisher import matching
@@ -25,7 +26,8 @@ from clients.session import SessionData
 from clients.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
 from clients.sim.scenes import scene_from_name
 from clients.wire import SessionParameters, zenoh_config
-from graph_store import database
+from graph_store import database, keys
+from graph_store.models import Role
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
@@ -38,6 +40,8 @@ GAMMA = 0.6
 PARAMETERS = SessionParameters(visual_threshold=GAMMA)
 BLOCK = zenoh.CongestionControl.BLOCK
 KEYS = wire.Keys()
+#: The token cache of the auth-on worker (``secured``): short, so that revocations show within a test.
+TOKEN_CACHE_S = 0.3
 T = TypeVar("T")
 
 
@@ -106,6 +110,35 @@ def worker(ingestor: Ingestor, engine: Engine, zenoh_settings: ZenohSettings) ->
 
 
 @pytest.fixture
+def sessionmaker_(engine: Engine) -> sessionmaker[Session]:
+    """Committing sessions on the suite's database (keys and maps must be visible to the worker)."""
+    return database.make_sessionmaker(engine)
+
+
+@pytest.fixture
+def secured(ingestor: Ingestor, sessionmaker_: sessionmaker[Session]) -> Iterator[StreamWorker]:
+    """A running worker with auth on and a short token cache."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=2.0, token_cache_s=TOKEN_CACHE_S)
+    with StreamWorker(ingestor, sessionmaker_, settings, auth=True) as worker:
+        yield worker
+
+
+@pytest.fixture
+def mint(sessionmaker_: sessionmaker[Session], ingestor: Ingestor) -> Callable[..., str]:
+    """Create an API key (committed) and return its token: ``mint(Role.ROBOT, robot="a", map_name="m")``."""
+
+    def create(role: Role, *, robot: str | None = None, map_name: str | None = None, **extra: object) -> str:
+        with sessionmaker_.begin() as db:
+            map_id = None
+            if map_name is not None:
+                map_id = ingestor.ensure_map(db, map_name, with_images=True).id
+            _, token = keys.add_api_key(db, name=f"test-{role.value}", role=role, map_id=map_id, robot=robot, **extra)  # type: ignore[arg-type]
+            return token
+
+    return create
+
+
+@pytest.fixture
 def client_config(zenoh_settings: ZenohSettings) -> Callable[[], zenoh.Config]:
     """A factory of client configs connecting to the worker (a fresh object per session: open consumes it)."""
     return lambda: zenoh_config(connect=zenoh_settings.listen)
@@ -143,7 +176,7 @@ class Robot:
     def snapshot(self, sequence: int, up_to_frame: int | None = None) -> None:
         """Send an object-layer snapshot."""
         snapshot = wire.object_layer_snapshot(self.data, sequence=sequence, up_to_frame=up_to_frame, token=self.token)
-        self.put("objects", wire.encode(snapshot))
+        self.put("objects", *wire.encode_snapshot(snapshot))
 
     def end(self, frame_count: int, snapshot_sequence: int) -> wire.ChangeSetReply | wire.ErrorReply:
         """Ask for the end of the session and return the reply."""

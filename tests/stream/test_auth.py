@@ -3,65 +3,35 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime, timedelta
 
 import pytest
 import zenoh
-from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from clients import wire
 from clients.planner import PlannerError, ZenohPlanner
 from clients.publisher import RobotPublisher
 from clients.sim.robot import RenderedSession
-from graph_store import database, keys, maps, sessions
+from graph_store import keys, maps, sessions
 from graph_store.models import Role
-from service.ingest import Ingestor
-from service.settings import ZenohSettings
 from service.stream import StreamWorker
 from service.stream_auth import TokenCache
-from tests.stream.conftest import PARAMETERS, Robot, free_port, on_map, robot_on, unique_map, wait_for
-
-TTL_S = 0.3
+from tests.stream.conftest import PARAMETERS, Robot, on_map, robot_on, unique_map, wait_for
 
 
-@pytest.fixture
-def sessionmaker_(engine: Engine) -> sessionmaker[Session]:
-    """Committing sessions on the suite's database (keys and maps must be visible to the worker)."""
-    return database.make_sessionmaker(engine)
+def _config(worker: StreamWorker) -> zenoh.Config:
+    return wire.zenoh_config(connect=worker.settings.listen)
 
 
-@pytest.fixture
-def secured(ingestor: Ingestor, sessionmaker_: sessionmaker[Session]) -> Iterator[ZenohSettings]:
-    """A running worker with auth on and a short token cache; yields its settings."""
-    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=2.0, token_cache_s=TTL_S)
-    with StreamWorker(ingestor, sessionmaker_, settings, auth=True):
-        yield settings
-
-
-@pytest.fixture
-def mint(sessionmaker_: sessionmaker[Session], ingestor: Ingestor) -> Callable[..., str]:
-    """Create an API key (committed) and return its token: ``mint(Role.ROBOT, robot="a", map_name="m")``."""
-
-    def create(role: Role, *, robot: str | None = None, map_name: str | None = None, **extra: object) -> str:
-        with sessionmaker_.begin() as db:
-            map_id = None
-            if map_name is not None:
-                map_id = ingestor.ensure_map(db, map_name, with_images=True).id
-            _, token = keys.add_api_key(db, name=f"test-{role.value}", role=role, map_id=map_id, robot=robot, **extra)  # type: ignore[arg-type]
-            return token
-
-    return create
-
-
-def _config(settings: ZenohSettings) -> zenoh.Config:
-    return wire.zenoh_config(connect=settings.listen)
-
-
-def _refusal(robot: Robot) -> wire.ErrorCode:
-    reply = robot.next_change()
-    assert isinstance(reply, wire.ErrorReply), reply
-    return reply.code
+@contextmanager
+def _refused(worker: StreamWorker, robot: Robot, code: wire.ErrorCode) -> Iterator[None]:
+    """The block's put is refused with ``code``, and the refusal is not published on the robot's change-set key."""
+    before = worker.stats.snapshot()["refused"].get(code, 0)
+    yield
+    wait_for(lambda: worker.stats.snapshot()["refused"].get(code, 0) > before or None, what=f"a {code} refusal")
+    assert robot.changes.try_recv() is None
 
 
 def _stored(db: sessionmaker[Session], robot: Robot) -> tuple[bool, int]:
@@ -76,7 +46,7 @@ def _stored(db: sessionmaker[Session], robot: Robot) -> tuple[bool, int]:
 
 
 def test_auth_reader_key_cannot_open_session(
-    secured: ZenohSettings,
+    secured: StreamWorker,
     mint: Callable[..., str],
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
@@ -84,17 +54,17 @@ def test_auth_reader_key_cannot_open_session(
     """A reader key's open, frames and end are forbidden and nothing (not even the map) is stored."""
     data = on_map(tiny_rendered[0].session, unique_map("auth"))
     with robot_on(_config(secured), data, token=mint(Role.READER)) as robot:
-        robot.open()
-        assert _refusal(robot) is wire.ErrorCode.FORBIDDEN
-        robot.frames(0, 1)
-        assert _refusal(robot) is wire.ErrorCode.FORBIDDEN
+        with _refused(secured, robot, wire.ErrorCode.FORBIDDEN):
+            robot.open()
+        with _refused(secured, robot, wire.ErrorCode.FORBIDDEN):
+            robot.frames(0, 1)
         end = robot.end(frame_count=1, snapshot_sequence=0)
         assert isinstance(end, wire.ErrorReply) and end.code is wire.ErrorCode.FORBIDDEN
     assert _stored(sessionmaker_, robot) == (False, 0)
 
 
 def test_auth_robot_key_cannot_write_another_robots_session(
-    secured: ZenohSettings,
+    secured: StreamWorker,
     mint: Callable[..., str],
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
@@ -105,11 +75,12 @@ def test_auth_robot_key_cannot_write_another_robots_session(
     with robot_on(_config(secured), data, token=own) as robot:
         robot.open()
         robot.frames(0, 1)
+        wait_for(lambda: _stored(sessionmaker_, robot) == (True, 1) or None, what="the owner's frame stored")
         robot.token = other
-        robot.frames(1, 2)
-        assert _refusal(robot) is wire.ErrorCode.FORBIDDEN
-        robot.snapshot(1)
-        assert _refusal(robot) is wire.ErrorCode.FORBIDDEN
+        with _refused(secured, robot, wire.ErrorCode.FORBIDDEN):
+            robot.frames(1, 2)
+        with _refused(secured, robot, wire.ErrorCode.FORBIDDEN):
+            robot.snapshot(1)
         end = robot.end(frame_count=1, snapshot_sequence=0)
         assert isinstance(end, wire.ErrorReply) and end.code is wire.ErrorCode.FORBIDDEN
         assert "someone-else" in end.detail
@@ -120,7 +91,7 @@ def test_auth_robot_key_cannot_write_another_robots_session(
 
 
 def test_auth_map_scoped_key_cannot_write_another_map(
-    secured: ZenohSettings,
+    secured: StreamWorker,
     mint: Callable[..., str],
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
@@ -128,9 +99,11 @@ def test_auth_map_scoped_key_cannot_write_another_map(
     """A key scoped to one map opens sessions there and is forbidden on any other map, which is not created."""
     home, elsewhere = unique_map("home"), unique_map("elsewhere")
     token = mint(Role.ROBOT, map_name=home)
-    with robot_on(_config(secured), on_map(tiny_rendered[0].session, elsewhere), token=token) as robot:
+    with (
+        robot_on(_config(secured), on_map(tiny_rendered[0].session, elsewhere), token=token) as robot,
+        _refused(secured, robot, wire.ErrorCode.FORBIDDEN),
+    ):
         robot.open()
-        assert _refusal(robot) is wire.ErrorCode.FORBIDDEN
     assert _stored(sessionmaker_, robot) == (False, 0)
     with robot_on(_config(secured), on_map(tiny_rendered[0].session, home), token=token) as robot:
         robot.open()
@@ -145,7 +118,7 @@ def test_auth_map_scoped_key_cannot_write_another_map(
 
 
 def test_auth_missing_unknown_revoked_expired_keys_unauthorized(
-    secured: ZenohSettings,
+    secured: StreamWorker,
     mint: Callable[..., str],
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
@@ -159,8 +132,8 @@ def test_auth_missing_unknown_revoked_expired_keys_unauthorized(
     with robot_on(_config(secured), data) as robot:
         for token in (None, "rsg_000000000000_made-up", revoked, expired):
             robot.token = token
-            robot.open()
-            assert _refusal(robot) is wire.ErrorCode.UNAUTHORIZED, token
+            with _refused(secured, robot, wire.ErrorCode.UNAUTHORIZED):
+                robot.open()
     assert _stored(sessionmaker_, robot) == (False, 0)
     with ZenohPlanner(_config(secured), token=revoked) as planner, pytest.raises(PlannerError) as caught:
         planner.find(data.map_name)
@@ -168,7 +141,7 @@ def test_auth_missing_unknown_revoked_expired_keys_unauthorized(
 
 
 def test_auth_robot_key_streams_its_own_session(
-    secured: ZenohSettings, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+    secured: StreamWorker, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
 ) -> None:
     """A robot key of the session's robot streams a whole session through the publisher and gets it applied."""
     data = on_map(tiny_rendered[0].session, unique_map("auth"))
@@ -198,3 +171,24 @@ def test_token_cache_sees_revocation_after_ttl_and_expiry_at_once(
     lookups = cache.lookups
     wait_for(lambda: True if cache.key(soon) is None else None, timeout_s=5.0, what="the key to expire")
     assert cache.lookups == lookups  # the cached key's expires_at decided, within the TTL
+
+
+def test_auth_unauthenticated_end_answered_to_querier_only_not_on_victims_key(
+    secured: StreamWorker, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """A stranger's end of a robot's session gets its refusal; the robot's change-set key carries only its own."""
+    data = on_map(tiny_rendered[0].session, unique_map("victim"))
+    with robot_on(_config(secured), data, token=mint(Role.ROBOT, robot=data.robot)) as robot:
+        robot.open()
+        robot.frames()
+        robot.snapshot(1)
+        first = robot.next_change()  # the provisional change set of the snapshot
+        assert isinstance(first, wire.ChangeSetReply) and not first.final, first
+        stranger = Robot(robot.session, data, robot.changes, token=None)
+        refused = stranger.end(frame_count=len(data.frames), snapshot_sequence=1)
+        assert isinstance(refused, wire.ErrorReply) and refused.code is wire.ErrorCode.UNAUTHORIZED
+        final = robot.end(frame_count=len(data.frames), snapshot_sequence=1)
+        assert isinstance(final, wire.ChangeSetReply) and final.final
+        # Both would have been published on this key by the same service session, in order: the refusal first.
+        published = robot.next_change()
+        assert isinstance(published, wire.ChangeSetReply) and published.final, published

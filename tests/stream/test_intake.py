@@ -1,0 +1,237 @@
+"""The zenoh intake under hostile and slow input: senders checked before bodies, robots in their own lanes.
+
+Every test waits on events (a counter of the worker, a backend waiting on a lock, a reply), never on timings.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import zenoh
+from sqlalchemy import Connection, Engine, text
+from sqlalchemy.orm import Session, sessionmaker
+
+from clients import wire
+from clients.publisher import RobotPublisher
+from clients.sim.robot import RenderedSession
+from graph_store import database, maps, sessions
+from graph_store.models import Role
+from service.ingest import Ingestor
+from service.lanes import Lanes
+from service.settings import ZenohSettings
+from service.stream import StreamWorker
+from tests.stream.conftest import BLOCK, KEYS, PARAMETERS, free_port, on_map, robot_on, unique_map, wait_for
+
+#: A backend of this process's database blocked on a lock, by the start of its statement.
+WAITING_SQL = """
+SELECT count(*) FROM pg_stat_activity WHERE wait_event_type = 'Lock' AND query LIKE :statement
+"""
+
+#: How storing a snapshot locks its session row (graph_store.sessions.advance_snapshot_sequence).
+STUCK_SNAPSHOT = "SELECT session.%FOR NO KEY UPDATE"
+
+
+def _config(worker: StreamWorker) -> zenoh.Config:
+    return wire.zenoh_config(connect=worker.settings.listen)
+
+
+def _refused(worker: StreamWorker, code: wire.ErrorCode) -> int:
+    return int(worker.stats.snapshot()["refused"].get(code, 0))
+
+
+def _big_snapshot(objects: int = 20_000) -> bytes:
+    """A valid snapshot body of a few MB: costly to validate, cheap to send."""
+    snapshot = wire.ObjectLayerSnapshot(
+        sequence=1,
+        objects=[
+            wire.ObjectMessage(symbol=f"O({i})", semantic_label="chair", position=(float(i), 0.0, 0.0))
+            for i in range(objects)
+        ],
+    )
+    return wire.encode(snapshot)
+
+
+@contextmanager
+def _locked(engine: Engine, statement: str, **params: object) -> Iterator[Connection]:
+    """A connection holding the lock ``statement`` takes until the block ends (then rolled back)."""
+    with engine.connect() as connection:
+        connection.execute(text(statement), params)
+        try:
+            yield connection
+        finally:
+            connection.rollback()
+
+
+def _waiting(engine: Engine, statement: str) -> int:
+    with engine.connect() as connection:
+        return int(connection.execute(text(WAITING_SQL), {"statement": f"{statement}%"}).scalar_one())
+
+
+def test_intake_snapshot_without_credentials_refused_unauthorized_body_not_decoded(
+    secured: StreamWorker, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """A snapshot with no credentials attachment is unauthorized even when its body is garbage: it is not read."""
+    data = on_map(tiny_rendered[0].session, unique_map("gate"))
+    token = mint(Role.ROBOT, robot=data.robot)
+    with robot_on(_config(secured), data, token=token) as robot:
+        robot.open()
+        before = _refused(secured, wire.ErrorCode.UNAUTHORIZED), _refused(secured, wire.ErrorCode.INVALID_MESSAGE)
+        robot.put("objects", b"{" * 1_000_000)  # malformed: decoding it would answer invalid_message
+        # A token inside the body does not count either: the body is not read before the sender is known.
+        body = wire.object_layer_snapshot(data, sequence=1, token=token).model_dump_json().encode()
+        robot.put("objects", body)
+        wait_for(
+            lambda: _refused(secured, wire.ErrorCode.UNAUTHORIZED) >= before[0] + 2 or None,
+            what="two unauthorized refusals",
+        )
+        assert _refused(secured, wire.ErrorCode.INVALID_MESSAGE) == before[1]
+        assert secured.stats.snapshot()["snapshots_stored"] == 0
+        robot.frames()
+        robot.snapshot(1)  # with its credentials attachment
+        wait_for(lambda: secured.stats.snapshot()["snapshots_stored"] == 1 or None, what="the snapshot stored")
+
+
+def test_intake_flood_without_token_legit_robot_session_completes(
+    secured: StreamWorker, mint: Callable[..., str], engine: Engine, tiny_rendered: list[RenderedSession]
+) -> None:
+    """An attacker floods multi-MB snapshots with no token while a robot streams: the robot's session completes."""
+    data = on_map(tiny_rendered[0].session, unique_map("flood"))
+    victim = KEYS.session(data.map_name, "intruder", "s1", "objects")
+    payload = _big_snapshot()
+    done, sent = threading.Event(), [0]
+
+    def flood(session: zenoh.Session) -> None:
+        while not done.is_set() and sent[0] < 2_000:
+            session.put(victim, payload, congestion_control=BLOCK)
+            sent[0] += 1
+
+    before = _refused(secured, wire.ErrorCode.UNAUTHORIZED)
+    with zenoh.open(_config(secured)) as attacker:
+        flooding = threading.Thread(target=flood, args=(attacker,))
+        flooding.start()
+        try:
+            wait_for(lambda: _refused(secured, wire.ErrorCode.UNAUTHORIZED) > before or None, what="the flood")
+            token = mint(Role.ROBOT, robot=data.robot)
+            with RobotPublisher(_config(secured), token=token, snapshot_every=2, end_timeout_s=120.0) as robot:
+                result = robot.publish(data, parameters=PARAMETERS)
+            flooded = sent[0]
+        finally:
+            done.set()
+            flooding.join(timeout=60)
+    assert result.final.applied_now and result.final.sequence == 1
+    assert flooded > 0 and not flooding.is_alive()
+    wait_for(
+        lambda: _refused(secured, wire.ErrorCode.UNAUTHORIZED) >= before + sent[0] or None,
+        what="every flooded snapshot refused",
+    )
+    assert _session_id(worker_sessions(engine), data.map_name, "intruder", "s1") is None
+
+
+def test_intake_robot_stuck_in_store_other_robot_session_completes(
+    worker: StreamWorker, engine: Engine, tiny_rendered: list[RenderedSession]
+) -> None:
+    """Robot A's snapshot is stuck on a row lock; robot B streams a whole session meanwhile, then A finishes too."""
+    stuck = on_map(tiny_rendered[0].session, unique_map("stuck"))
+    other = on_map(tiny_rendered[0].session, unique_map("other"))
+    db = worker_sessions(engine)
+    with robot_on(_config(worker), stuck) as robot_a:
+        robot_a.open()
+        session_id = wait_for(lambda: _session_id(db, stuck.map_name, stuck.robot, stuck.session_id), what="A open")
+        robot_a.frames()
+        wait_for(
+            lambda: worker.stats.snapshot()["frames_stored"] == len(stuck.frames) or None, what="A's frames stored"
+        )
+        # Blocks A's snapshot (it locks the session row so), not the foreign-key checks of inserts.
+        with _locked(engine, "SELECT 1 FROM session WHERE id = :id FOR NO KEY UPDATE", id=session_id):
+            robot_a.snapshot(1)
+            wait_for(lambda: _waiting(engine, STUCK_SNAPSHOT) == 1 or None, what="A's snapshot on the lock")
+            with RobotPublisher(_config(worker), snapshot_every=3, end_timeout_s=120.0) as robot_b:
+                result = robot_b.publish(other, parameters=PARAMETERS)
+            assert result.final.applied_now and result.final.new
+            assert _waiting(engine, STUCK_SNAPSHOT) == 1  # A was stuck the whole time
+        end = robot_a.end(frame_count=len(stuck.frames), snapshot_sequence=1)
+    assert isinstance(end, wire.ChangeSetReply) and end.final and end.applied_now, end
+
+
+def test_end_while_open_waits_on_database_not_refused_unknown_session(
+    ingestor: Ingestor, engine: Engine, tiny_rendered: list[RenderedSession]
+) -> None:
+    """An end that arrives while its open is still being stored waits for it, well past end_wait_s, then applies."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3)
+    data = on_map(tiny_rendered[0].session, unique_map("slow-open"))
+    db = worker_sessions(engine)
+    with (
+        StreamWorker(ingestor, db, settings, auth=False) as worker,
+        robot_on(_config(worker), data) as robot,
+    ):
+        # Creating the map waits on this lock, as an open waits on a model that loads (seconds on a busy machine).
+        with _locked(engine, "LOCK TABLE map IN SHARE MODE"):
+            robot.open()
+            robot.frames()
+            robot.snapshot(1)
+            wait_for(lambda: _waiting(engine, "INSERT INTO map") == 1 or None, what="the open on the lock")
+            end = wire.SessionEnd(frame_count=len(data.frames), snapshot_sequence=1)
+            replies = robot.session.get(robot.key("end"), payload=wire.encode(end), timeout=120.0)
+            wait_for(lambda: worker.stats.snapshot()["received"].get("end") or None, what="the end received")
+            try:
+                early = wait_for(replies.try_recv, timeout_s=10 * settings.end_wait_s, what="no reply")
+            except AssertionError:
+                early = None  # the end still waits: what this test expects
+            assert early is None, "the end was answered while its open was still being stored"
+        reply = wait_for(replies.try_recv, timeout_s=120.0, what="the end's reply")
+    assert reply.ok is not None, wire.decode_session_reply(reply.err.payload.to_bytes()) if reply.err else reply
+    final = wire.decode_session_reply(reply.ok.payload.to_bytes())
+    assert isinstance(final, wire.ChangeSetReply) and final.final and final.applied_now
+
+
+def worker_sessions(engine: Engine) -> sessionmaker[Session]:
+    """Committing sessions on the suite's database."""
+    return database.make_sessionmaker(engine)
+
+
+def _session_id(db: sessionmaker[Session], map_name: str, robot: str, external_id: str) -> object | None:
+    with db.begin() as session:
+        found = maps.find_map_by_name(session, name=map_name)
+        if found is None:
+            return None
+        info = sessions.find_session(session, map_id=found.id, robot=robot, external_id=external_id)
+        return None if info is None else info.id
+
+
+def test_lanes_bounded_by_count_and_bytes_one_large_item_fits_empty_lane() -> None:
+    """A lane refuses past its count or byte bound, but always takes one item when empty; the total binds all."""
+    lanes: Lanes[str, str] = Lanes(max_messages=2, max_bytes=100, total_bytes=250)
+    assert lanes.offer("a", "huge", 1_000) is None  # alone in its lane: fits, however large
+    assert "bytes" in (lanes.offer("a", "more", 1) or "")
+    assert lanes.offer("b", "x", 10) is not None  # the total is spent by a's huge item
+    taken = lanes.take()
+    assert taken == ("a", "huge", 1_000)
+    lanes.done("a", 1_000)
+    assert lanes.offer("b", "x", 60) is None and lanes.offer("b", "y", 40) is None
+    assert "messages" in (lanes.offer("b", "z", 1) or "")
+    assert lanes.queued() == (2, 100)
+
+
+def test_lanes_take_turns_and_never_hand_out_one_lane_twice() -> None:
+    """Lanes are served in turn; a lane being handled is not handed to a second taker until done."""
+    lanes: Lanes[str, int] = Lanes(max_messages=10, max_bytes=10, total_bytes=100)
+    for item in (1, 2, 3):
+        assert lanes.offer("a", item, 1) is None
+    assert lanes.offer("b", 10, 1) is None
+    first = lanes.take()
+    second = lanes.take()
+    assert first == ("a", 1, 1) and second == ("b", 10, 1)  # a is busy: b is next, not a's second item
+    lanes.done("b", 1)
+    got: list[tuple[str, int, int] | None] = []
+    taker = threading.Thread(target=lambda: got.append(lanes.take()))
+    taker.start()  # a is still busy and b is empty: the taker waits
+    lanes.done("a", 1)
+    taker.join(timeout=10)
+    assert got == [("a", 2, 1)]
+    lanes.done("a", 1)
+    lanes.close()
+    assert lanes.take() == ("a", 3, 1)  # closing hands out what was queued, then nothing
+    lanes.done("a", 1)
+    assert lanes.take() is None
