@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 import uuid
 from pathlib import Path
 from typing import Annotated
@@ -44,18 +45,47 @@ def _unauthorized(detail: str) -> HTTPException:
 
 
 def ensure_admin_key(sessions: sessionmaker[Session], state_dir: Path) -> Path | None:
-    """On the first start, create an admin key and write its token to ``state_dir/admin.token`` (mode 0600)."""
+    """On the first start, create an admin key and write its token to ``state_dir/admin.token`` (mode 0600).
+
+    The file is written before the key commits, so a token that could not be written leaves no key behind
+    (the next start tries again). See :func:`write_secret_file` for how.
+    """
+    state_dir.mkdir(parents=True, exist_ok=True)
+    path = state_dir / ADMIN_TOKEN_FILE
     with sessions.begin() as db:
         if keys.has_admin_key(db):
             return None
         _, token = keys.add_api_key(db, name="first-admin", role=Role.ADMIN)
-    state_dir.mkdir(parents=True, exist_ok=True)
-    path = state_dir / ADMIN_TOKEN_FILE
-    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(descriptor, "w") as handle:
-        handle.write(token + "\n")
+        write_secret_file(path, token + "\n")
     logger.warning("created the first admin API key; its token is in %s (read it with: cat %s)", path, path)
     return path
+
+
+def write_secret_file(path: Path, text: str) -> None:
+    """Replace ``path`` with a file holding ``text`` that only its owner can read (0600), atomically.
+
+    The text goes to a new file created 0600 in the same directory, which is then renamed over ``path``: a
+    reader sees the old file or the new one, never a part, and a file that was 0644 before is replaced, not
+    rewritten in place keeping its mode. A symlink at ``path`` is refused (PermissionError): following it would
+    write the secret wherever it points.
+    """
+    if path.is_symlink():
+        raise PermissionError(f"{path} is a symbolic link: refusing to write a secret through it (remove it)")
+    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")  # created 0600
+    try:
+        with os.fdopen(descriptor, "w") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)  # a rename never follows a symlink at the target
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    directory = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory)  # the rename itself survives a crash
+    finally:
+        os.close(directory)
 
 
 def _authenticate(sessions: sessionmaker[Session], token: str) -> ApiKeyInfo | None:

@@ -75,6 +75,13 @@ def _keys(args: argparse.Namespace) -> int:
     from graph_store.models import Role
     from service.resources import Resources
 
+    if args.action == "create" and args.expires_days is not None and args.expires_days < 1:
+        # 0 used to mean "never" by accident (a falsy number): refuse it rather than guess.
+        print(
+            f"--expires-days must be 1 or more, got {args.expires_days} (leave it out for a key that never expires)",
+            file=sys.stderr,
+        )
+        return 2
     resources = Resources.open(_settings(args, preload_model=False))
     try:
         with resources.sessions.begin() as db:
@@ -86,7 +93,7 @@ def _keys(args: argparse.Namespace) -> int:
                         print(f"no map named {args.map!r}", file=sys.stderr)
                         return 2
                     map_id = found.id
-                expires = datetime.now(UTC) + timedelta(days=args.expires_days) if args.expires_days else None
+                expires = None if args.expires_days is None else datetime.now(UTC) + timedelta(days=args.expires_days)
                 info, token = keys.add_api_key(
                     db, name=args.name, role=Role(args.role), map_id=map_id, robot=args.robot, expires_at=expires
                 )

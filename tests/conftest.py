@@ -108,6 +108,8 @@ def db(engine: Engine) -> Iterator[Session]:
 def app_settings(database_url: str, public_tmp: Path) -> Callable[..., Settings]:
     """Service settings on the suite's database, state in a fresh directory, zenoh off (HTTP-only tests).
 
+    The model is not preloaded: most HTTP tests never embed, and those that do load it on first use.
+
     Keyword arguments override fields, e.g. ``app_settings(auth=AuthSettings(enabled=False))``.
     """
 
@@ -117,6 +119,7 @@ def app_settings(database_url: str, public_tmp: Path) -> Callable[..., Settings]
             "state_dir": public_tmp,
             "zenoh": ZenohSettings(enabled=False),
             "torch_threads": 2,
+            "preload_model": False,
             **overrides,
         }
         return Settings(**given)

@@ -148,3 +148,53 @@ def test_robot_key_cannot_upload_another_robots_session(
     atlas = _key(database_url, Role.ROBOT, robot="atlas")
     allowed = app_client.post(f"/maps/{name}/sessions", content=buffer.getvalue(), headers=_bearer(atlas))
     assert allowed.status_code == 201 and len(allowed.json()["new"]) == 1
+
+
+def test_first_start_existing_0644_token_file_replaced_with_0600(
+    create_database: Callable[[str], str], public_tmp: Path
+) -> None:
+    """A world-readable admin.token left from an earlier install is replaced by a 0600 file with the new token."""
+    url = create_database("react_token_mode")
+    path = public_tmp / "admin.token"
+    path.write_text("stale\n")
+    path.chmod(0o644)
+    settings = Settings(
+        database=DatabaseSettings(url=url),
+        state_dir=public_tmp,
+        zenoh=ZenohSettings(enabled=False),
+        preload_model=False,
+    )
+    with TestClient(create_app(settings)) as client:
+        token = path.read_text().strip()
+        assert token != "stale" and stat.S_IMODE(path.stat().st_mode) == 0o600
+        assert client.get("/maps", headers=_bearer(token)).status_code == 200
+    assert sorted(p.name for p in public_tmp.iterdir() if p.name.startswith(".admin.token")) == []
+
+
+def test_first_start_symlinked_token_file_refused_target_untouched_no_key(
+    create_database: Callable[[str], str], public_tmp: Path
+) -> None:
+    """admin.token as a symlink: the start fails, the link's target keeps its content, and no admin key is left."""
+    url = create_database("react_token_link")
+    target = public_tmp / "elsewhere"
+    target.write_text("precious\n")
+    path = public_tmp / "admin.token"
+    path.symlink_to(target)
+    settings = Settings(
+        database=DatabaseSettings(url=url),
+        state_dir=public_tmp,
+        zenoh=ZenohSettings(enabled=False),
+        preload_model=False,
+    )
+    with pytest.raises(PermissionError, match="symbolic link"), TestClient(create_app(settings)):
+        pass
+    assert target.read_text() == "precious\n" and path.is_symlink()
+    engine = database.make_engine(url, pool_size=1)
+    try:
+        with database.make_sessionmaker(engine).begin() as db:
+            assert not keys.has_admin_key(db)
+    finally:
+        engine.dispose()
+    path.unlink()
+    with TestClient(create_app(settings)):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600 and path.read_text().startswith("rsg_")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import re
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
-from sqlalchemy import Engine
+from sqlalchemy import Engine, make_url
 
 from clients import wire
 from clients.planner import PlannerError, ZenohPlanner
@@ -187,3 +188,30 @@ def test_publisher_without_service_raises_publish_error(tiny_rendered: list[Rend
     config = wire.zenoh_config(connect=[f"tcp/127.0.0.1:{free_port()}"])
     with RobotPublisher(config, match_timeout_s=0.2) as robot, pytest.raises(PublishError, match="no service"):
         robot.publish(data)
+
+
+def test_stream_database_error_answered_internal_with_incident_id_no_driver_text(
+    ingestor: Ingestor, server_url: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A where query whose database fails gets ``internal`` with an incident id; the driver's text is only logged."""
+    missing = f"react_missing_{free_port()}"
+    url = make_url(database.driver_url(server_url)).set(database=missing).render_as_string(hide_password=False)
+    engine = database.make_engine(url, pool_size=1)
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"])
+    try:
+        with (
+            StreamWorker(ingestor, database.make_sessionmaker(engine), settings, auth=False),
+            ZenohPlanner(wire.zenoh_config(connect=settings.listen)) as planner,
+            pytest.raises(PlannerError) as caught,
+        ):
+            planner.find("any-map")
+    finally:
+        engine.dispose()
+    assert caught.value.code is wire.ErrorCode.INTERNAL
+    detail = caught.value.reply.detail if caught.value.reply else ""
+    incident = re.search(r"incident ([0-9a-f]{12})", detail)
+    assert incident is not None, detail
+    for leak in (missing, "psycopg", "OperationalError", "database", "connection"):
+        assert leak not in detail, detail
+    logged = [r for r in caplog.records if incident.group(1) in r.getMessage()]
+    assert logged and logged[0].exc_info is not None and missing in str(logged[0].exc_info[1])
