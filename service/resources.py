@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Concatenate, ParamSpec, TypeVar
 
 from sqlalchemy import Engine
@@ -40,6 +41,8 @@ class Resources:
     # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
     read_engine: AsyncEngine
     reads: async_sessionmaker[AsyncSession]
+    _watching: threading.Event = field(default_factory=threading.Event, repr=False)
+    _watchdog: threading.Thread | None = field(default=None, repr=False)
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -69,7 +72,7 @@ class Resources:
             embedder.preload()
         ingestor = Ingestor(sessions, embedder, default_visual_threshold=settings.default_visual_threshold)
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
-        return cls(
+        resources = cls(
             engine=engine,
             sessions=sessions,
             embedded=embedded,
@@ -79,6 +82,27 @@ class Resources:
             read_engine=read_engine,
             reads=database.make_async_read_sessionmaker(read_engine),
         )
+        if embedded is not None and settings.database.embedded_watchdog_s > 0:
+            resources._watch(embedded, settings.database.embedded_watchdog_s)
+        return resources
+
+    def _watch(self, embedded: EmbeddedPostgres, interval_s: float) -> None:
+        """Start the thread that starts the embedded server again when it dies under the service.
+
+        Until it is back, requests get 503 (service/problems.py); the pools' pre-ping replaces dead connections.
+        """
+
+        def watch() -> None:
+            while not self._watching.wait(interval_s):
+                try:
+                    embedded.ensure_running()
+                except Exception:
+                    logger.exception(
+                        "starting the embedded PostgreSQL again failed; trying again in %.0f s", interval_s
+                    )
+
+        self._watchdog = threading.Thread(target=watch, name="postgres-watchdog", daemon=True)
+        self._watchdog.start()
 
     async def read(self, query: Callable[Concatenate[Session, P], T], *args: P.args, **kwargs: P.kwargs) -> T:
         """``query(session, ...)``, a read-only repository function, run on the event loop through ``reads``.
@@ -102,6 +126,9 @@ class Resources:
 
     def close(self) -> None:
         """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""
+        self._watching.set()
+        if self._watchdog is not None:
+            self._watchdog.join()
         self.embedder.join()
         self.engine.dispose()
         if self.embedded is not None:

@@ -26,6 +26,9 @@ class DatabaseSettings(BaseModel):
     read_pool_size: int = Field(
         default=4, ge=1, le=200, description='connections of the event-loop pool that answers "where is"'
     )
+    embedded_watchdog_s: float = Field(
+        default=2.0, ge=0, description="seconds between checks that the embedded server runs (restarted if not); 0: off"
+    )
 
 
 class ZenohSettings(BaseModel):
