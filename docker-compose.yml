@@ -1,6 +1,11 @@
 # Multi-machine deployment sketch (DESIGN.md §10): a pgvector-enabled Postgres, a zenoh router, the service.
 # Several service replicas may point at the same database: matching of one map is serialised by a row lock.
 # Not runnable on the development machines (no Docker engine there); `docker compose config` validates it.
+#
+# Zenoh requires a login (docs/wire.md, "Who may join the zenoh network"): the router admits only the users of
+# deploy/zenoh-users.txt (copy deploy/zenoh-users.example.txt, set real passwords), so a peer without
+# credentials receives no map data. Give the service's and the robot's passwords in the environment:
+#   REACT_ZENOH_SERVICE_PASSWORD=... REACT_ZENOH_ROBOT_PASSWORD=... docker compose up
 services:
   db:
     image: pgvector/pgvector:pg17
@@ -18,7 +23,10 @@ services:
 
   zenoh:
     image: eclipse/zenoh:1.10.2   # keep in step with eclipse-zenoh in requirements.lock
-    command: ["--listen", "tcp/0.0.0.0:7447"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh-router.json5:/etc/zenoh/router.json5:ro
+      - ./deploy/zenoh-users.txt:/etc/zenoh/users.txt:ro
     ports:
       - "7447:7447"
 
@@ -35,6 +43,8 @@ services:
       REACT_ZENOH__MODE: client
       REACT_ZENOH__LISTEN: "[]"
       REACT_ZENOH__CONNECT: '["tcp/zenoh:7447"]'
+      REACT_ZENOH__USER: service
+      REACT_ZENOH__PASSWORD: ${REACT_ZENOH_SERVICE_PASSWORD:?set the service's zenoh password (deploy/zenoh-users.txt)}
     volumes:
       - state:/app/var          # admin.token and trained models
     ports:
@@ -55,6 +65,8 @@ services:
         condition: service_healthy
     environment:
       REACT_TOKEN: ${REACT_ROBOT_TOKEN:-}
+      REACT_ZENOH_USER: sim_robot
+      REACT_ZENOH_PASSWORD: ${REACT_ZENOH_ROBOT_PASSWORD:-}
     command: ["react-sg", "simulate", "flat", "--sessions", "2", "--out", "/tmp/sim", "--stream",
               "--connect", "tcp/zenoh:7447"]
 

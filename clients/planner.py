@@ -10,7 +10,8 @@
         nearest = planner.search("flat", clip_vector, attribute="clip")
         planner.upload("flat", Path("dumps/session_3"))      # a session dump, applied; returns its change set
 
-    with ZenohPlanner(zenoh_config(connect=["tcp/service-host:7447"]), token=reader_key) as planner:
+    config = zenoh_config(connect=["tcp/service-host:7447"], user="planner", password=zenoh_password)
+    with ZenohPlanner(config, token=reader_key) as planner:
         chair = planner.where("flat", object_id)             # the zenoh where-is queryable
         chairs = planner.find("flat", label="chair")
 

@@ -2,7 +2,8 @@
 
 ::
 
-    with RobotPublisher(zenoh_config(connect=["tcp/service-host:7447"]), token=robot_key) as robot:
+    config = zenoh_config(connect=["tcp/service-host:7447"], user="spot", password=zenoh_password)
+    with RobotPublisher(config, token=robot_key) as robot:
         result = robot.publish(session_data)          # frames as captured, snapshots as the graph grows
         result.final.matched, result.final.new, ...   # the applied change set
 
@@ -10,8 +11,9 @@
 captured, after every ``snapshot_every`` frames the object layer seen so far (objects with their views up to
 that frame), the whole layer after the last frame, then the end-of-session query, whose reply is the final
 change set. Every message carries ``token`` (a robot key of this robot, or an admin key; None when the
-service runs without auth). Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and refusals
-of puts) that the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
+service runs without auth); the zenoh login (``user`` / ``password``, where the deployment requires one,
+docs/wire.md) is part of the config. Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and
+refusals of puts) that the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
 
 The end reply is the only acknowledgement, so the publisher rides out a service restart (a crash, a deploy)
 until it gets one: an end nobody answered is sent again once the service is back, and an end answered

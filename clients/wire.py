@@ -27,12 +27,13 @@ The change-set key carries the robot as well as the session because a session id
 for its pass: only map × robot × session is unique. Inbound puts must be sent with
 ``CongestionControl.BLOCK``: the default drops samples under load.
 
-Auth. Every inbound message carries the sender's API key in a ``token`` field: :class:`SessionOpen`,
+Auth. Every inbound message carries the sender's API key: in the ``token`` field of :class:`SessionOpen`,
 :class:`FrameHeader` (so a frame's token travels in its attachment and is checked before the image is
-decoded), :class:`ObjectLayerSnapshot` and :class:`SessionEnd`; a where query sends :class:`Credentials` as its
-payload (never in the selector, which routers may log). No message relies on an earlier one's token, so a
-revoked key stops working in the middle of a session. Refusals use codes ``unauthorized`` (no usable key)
-and ``forbidden`` (a key without the right). See docs/wire.md.
+decoded) and :class:`SessionEnd`; as the :class:`Credentials` attachment of an :class:`ObjectLayerSnapshot`
+(:func:`encode_snapshot`), so a service checks it before reading a body of up to 128 MiB; a where query sends
+:class:`Credentials` as its payload (never in the selector, which routers may log). No message relies on an
+earlier one's token, so a revoked key stops working in the middle of a session. Refusals use codes
+``unauthorized`` (no usable key) and ``forbidden`` (a key without the right). See docs/wire.md.
 """
 
 from __future__ import annotations

@@ -484,19 +484,20 @@ class StreamWorker:
         detail: str,
         *,
         counted: bool = True,
+        publish: bool = True,
         congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
     ) -> ErrorReply:
         """Log, count and remember a refusal; publish it on the session's change-set key when there is one.
 
         Auth refusals are neither remembered nor published: whoever sent them may not be the session's robot,
         and a stranger must not make the service talk on a robot's keys (a query's refusal goes to its querier).
-        ``counted=False``: the caller counted it already (an internal error).
+        ``counted=False``: the caller counted it already (an internal error); ``publish=False``: log and count only.
         """
         logger.warning("refused %s: %s: %s", key, code.value, detail)
         if counted:
             self.stats.count("refused", code)
         reply = ErrorReply(code=code, detail=detail, key=key)
-        if where is not None and code not in _AUTH_CODES:
+        if where is not None and publish and code not in _AUTH_CODES:
             with self._states_lock:
                 state = self._states.get((where.map, where.robot, where.session))
             if state is not None:
@@ -525,8 +526,12 @@ class StreamWorker:
             self.stats.count("received", where.part)
             admitted = self._screen(key, where, sample)
         except WireError as exc:
-            # Published without blocking: the gate must not wait on anybody's subscriber.
-            self._refuse(key, where, exc.code, str(exc), congestion=zenoh.CongestionControl.DROP)
+            # With auth on, what the gate refuses has no known sender (its token is missing, wrong, or in a body
+            # that does not parse): it is only logged and counted. Published without blocking: the gate must not
+            # wait on anybody's subscriber.
+            self._refuse(
+                key, where, exc.code, str(exc), publish=self._auth is None, congestion=zenoh.CongestionControl.DROP
+            )
             return
         name = (where.map, where.robot, where.session)
         with self._progress:
@@ -544,6 +549,10 @@ class StreamWorker:
             raise WireError("end of session is a query (get) answered with the change set, not a put")
         limit = _PART_LIMITS[where.part]
         what = {"open": "SessionOpen", "frames": "FrameMessage", "objects": "ObjectLayerSnapshot"}[where.part]
+        if sample.attachment is not None and len(sample.attachment) > MAX_MESSAGE_BYTES:
+            raise WireError(
+                f"{what}: attachment of {len(sample.attachment)} bytes exceeds the limit of {MAX_MESSAGE_BYTES}"
+            )
         attachment = None if sample.attachment is None else sample.attachment.to_bytes()
         if where.part == "open":
             # The only message whose token is in its body: small (MAX_MESSAGE_BYTES), so it is decoded here.

@@ -54,6 +54,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=os.environ.get("REACT_TOKEN"),
         help="the robot's API key (default: $REACT_TOKEN); needed when the service runs with auth",
     )
+    stream.add_argument(
+        "--zenoh-user",
+        default=os.environ.get("REACT_ZENOH_USER"),
+        help="zenoh user/password login where the router or service requires one (default: $REACT_ZENOH_USER)",
+    )
+    stream.add_argument(
+        "--zenoh-password",
+        default=os.environ.get("REACT_ZENOH_PASSWORD"),
+        help="the zenoh password (default: $REACT_ZENOH_PASSWORD; prefer the variable: arguments show in ps)",
+    )
+    stream.add_argument("--zenoh-config", default=None, help="a zenoh JSON5 config file these flags amend")
     stream.add_argument("--map", default=None, help="map name to stream as (default: the scene's name)")
     stream.add_argument("--snapshot-every", type=int, default=5, help="frames between object-layer snapshots")
     stream.add_argument("--visual-threshold", type=float, default=None, help="γ for these sessions (default: map's)")
@@ -93,7 +104,13 @@ def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
     from clients.wire import SessionParameters, WireError, zenoh_config
 
     try:
-        config = zenoh_config(listen=args.listen, connect=args.connect)
+        config = zenoh_config(
+            listen=args.listen,
+            connect=args.connect,
+            config_file=args.zenoh_config,
+            user=args.zenoh_user or None,
+            password=args.zenoh_password or None,
+        )
         parameters = SessionParameters(visual_threshold=args.visual_threshold)
         results = publish_sessions(
             config,
@@ -104,7 +121,7 @@ def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
             parameters=parameters,
             end_timeout_s=args.end_timeout,
         )
-    except (PublishError, WireError, ValueError) as exc:
+    except (PublishError, WireError, ClientError, ValueError) as exc:
         logger.error("streaming failed: %s", exc)
         return 1
     for data, outcome in zip(sessions, results, strict=True):

@@ -27,7 +27,9 @@ from tests.reliability.sessions import tiny_session
 
 SESSIONS = 4
 FRAMES = 12
-#: A short end barrier, so that an end after a kill that lost messages is answered ``incomplete`` soon.
+#: A short end barrier, so that an end after a kill that lost messages is answered ``incomplete`` soon. It
+#: counts only time during which nothing of the session is queued or being stored, so an end that arrives
+#: while its open waits for the model (seconds on a busy machine) waits with it, whatever this value.
 ENVIRONMENT = {"REACT_ZENOH__END_WAIT_S": "2"}
 
 #: Per session of a map: its latest stored snapshot and its stored frames.
