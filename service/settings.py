@@ -52,7 +52,12 @@ class ZenohSettings(BaseModel):
         description="largest zenoh message received; zenoh drops bigger ones before the service sees them",
     )
     prefix: str = Field(default="react", pattern=r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$", description="key prefix")
-    channel_capacity: int = Field(default=256, ge=1, description="samples queued before zenoh applies back-pressure")
+    channel_capacity: int = Field(default=256, ge=1, description="samples queued per zenoh channel")
+    gate_bytes: int = Field(
+        default=256 * 1024 * 1024,
+        ge=1,
+        description="bytes of puts waiting for the intake's gate (key, token and size checks); more are dropped",
+    )
     intake_threads: int = Field(default=2, ge=1, le=64, description="threads storing admitted messages, robot by robot")
     robot_queue_messages: int = Field(
         default=1024, ge=1, description="admitted messages of one robot waiting to be stored; more are refused"

@@ -290,6 +290,8 @@ class StreamWorker:
         # waits for the embedding model, say).
         self._pending: collections.Counter[SessionName] = collections.Counter()
         self._lanes: Lanes[tuple[str, str], _Admitted] = self._new_lanes()
+        # What arrived and waits for the gate: one lane, bounded by channel_capacity samples and gate_bytes.
+        self._gate: Lanes[None, zenoh.Sample] = self._new_gate()
         self._stopping = threading.Event()
         self._stack: contextlib.ExitStack | None = None
         self._session: zenoh.Session | None = None
@@ -318,7 +320,10 @@ class StreamWorker:
         try:
             session = stack.enter_context(zenoh.open(self._settings.config()))
             capacity = self._settings.channel_capacity
-            inbound = session.declare_subscriber(self._keys.inbound(), zenoh.handlers.FifoChannel(capacity))
+            self._gate = self._new_gate()
+            # A callback, not a FifoChannel: it only measures the sample and queues it (never blocks, never calls
+            # zenoh), so what waits for the gate is bounded in bytes as well as in count.
+            inbound = session.declare_subscriber(self._keys.inbound(), self._arrive)
             ends = session.declare_queryable(self._keys.end_queries(), zenoh.handlers.FifoChannel(capacity))
             wheres = session.declare_queryable(self._keys.where_queries(), zenoh.handlers.FifoChannel(capacity))
         except BaseException:
@@ -329,7 +334,7 @@ class StreamWorker:
         self._stopping.clear()
         self._lanes = self._new_lanes()
         self._threads = [
-            threading.Thread(target=self._drain, args=(inbound.handler, self._admit), name="zenoh-gate"),
+            threading.Thread(target=self._gate_loop, name="zenoh-gate"),
             *(
                 threading.Thread(target=self._intake_loop, name=f"zenoh-intake-{i}")
                 for i in range(self._settings.intake_threads)
@@ -363,6 +368,7 @@ class StreamWorker:
         # threads once they have stored what was admitted.
         for entity in self._entities:
             entity.undeclare()
+        self._gate.close()
         self._lanes.close()
         for thread in self._threads:
             thread.join(_JOIN_TIMEOUT_S)
@@ -383,6 +389,33 @@ class StreamWorker:
             except Exception:
                 # Handlers answer what they expect; this is the last line that keeps the thread alive.
                 self._internal("handling a message")
+
+    def _new_gate(self) -> Lanes[None, zenoh.Sample]:
+        return Lanes(
+            max_messages=self._settings.channel_capacity,
+            max_bytes=self._settings.gate_bytes,
+            total_bytes=self._settings.gate_bytes,
+        )
+
+    def _arrive(self, sample: zenoh.Sample) -> None:
+        """zenoh's callback for every inbound put: queue it for the gate, or drop it when the gate is full."""
+        size = len(sample.payload) + (0 if sample.attachment is None else len(sample.attachment))
+        full = self._gate.offer(None, sample, size)
+        if full is not None:
+            # Only logged and counted: a callback must not publish. A robot whose message this was learns it from
+            # its end (incomplete), and resends.
+            self.stats.count("refused", ErrorCode.OVERLOADED)
+            logger.warning("dropped %s before the gate: %s", sample.key_expr, full)
+
+    def _gate_loop(self) -> None:
+        while (taken := self._gate.take()) is not None:
+            _, sample, size = taken
+            try:
+                self._admit(sample)
+            except Exception:
+                self._internal("at the gate")  # the last line that keeps the gate alive
+            finally:
+                self._gate.done(None, size)
 
     def _new_lanes(self) -> Lanes[tuple[str, str], _Admitted]:
         return Lanes(

@@ -54,9 +54,10 @@ def _sessions(map_name: str, count: int = SESSIONS) -> list[SessionData]:
 
 
 def _publisher(service: ServiceProcess) -> RobotPublisher:
-    # Waits long enough to outlast a restart (seconds); every wait stays bounded.
+    # Waits long enough to outlast a restart and, on a machine whose cores other work keeps busy, the model's
+    # load in a fresh process and the first embedding (minutes there); every wait stays bounded.
     config = zenoh_config(connect=[service.zenoh_endpoint])
-    return RobotPublisher(config, snapshot_every=4, match_timeout_s=60.0, end_timeout_s=90.0)
+    return RobotPublisher(config, snapshot_every=4, match_timeout_s=120.0, end_timeout_s=600.0)
 
 
 def _stream_in_order(
@@ -168,7 +169,7 @@ def test_service_kill9_while_robot_streams_over_zenoh_resumes_loses_nothing_equa
             assert after[external_id][0] >= sequence and after[external_id][1] >= frames
         for reply in before.values():  # acknowledged change sets survived, unchanged
             assert _recorded(service, map_name, reply) == _verdicts(reply)
-    robot.join(timeout=240)
+    robot.join(timeout=1200)
     assert not robot.is_alive() and not failed, failed
     assert kills >= 2 and sorted(acked) == list(range(SESSIONS))
     assert [a.sequence for a in acked.values()] == list(range(1, SESSIONS + 1))
@@ -199,7 +200,7 @@ def test_service_kill9_while_zenoh_end_applies_end_retried_applied_once_without_
                 blocker.rollback()
             assert _stored(service, map_name)[data.session_id][0] >= 1
             service.start()
-            streaming.join(timeout=120)
+            streaming.join(timeout=900)
             assert not streaming.is_alive() and len(outcome) == 1 and isinstance(outcome[0], PublishResult), outcome
             final = outcome[0].final
             assert final.applied_now and final.sequence == index

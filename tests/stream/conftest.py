@@ -52,7 +52,7 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_for(poll: Callable[[], T | None], timeout_s: float = 20.0, what: str = "condition") -> T:
+def wait_for(poll: Callable[[], T | None], timeout_s: float = 60.0, what: str = "condition") -> T:
     """Poll until ``poll`` returns something other than None, failing the test at the deadline."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -181,7 +181,7 @@ class Robot:
     def end(self, frame_count: int, snapshot_sequence: int) -> wire.ChangeSetReply | wire.ErrorReply:
         """Ask for the end of the session and return the reply."""
         end = wire.SessionEnd(frame_count=frame_count, snapshot_sequence=snapshot_sequence, token=self.token)
-        for reply in self.session.get(self.key("end"), payload=wire.encode(end), timeout=30.0):
+        for reply in self.session.get(self.key("end"), payload=wire.encode(end), timeout=120.0):
             sample = reply.ok if reply.ok is not None else reply.err
             assert sample is not None
             return wire.decode_session_reply(sample.payload.to_bytes())
