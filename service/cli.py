@@ -34,10 +34,12 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _settings(args: argparse.Namespace) -> Any:
+def _settings(args: argparse.Namespace, *, preload_model: bool = True) -> Any:
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": getattr(args, "state_dir", None)}
+    if not preload_model:
+        given["preload_model"] = False  # a command that never embeds must not wait for torch
     return Settings(**{key: value for key, value in given.items() if value is not None})
 
 
@@ -210,7 +212,14 @@ def _keys(args: argparse.Namespace) -> int:
     from graph_store.models import Role
     from service.resources import Resources
 
-    resources = Resources.open(_settings(args))
+    if args.action == "create" and args.expires_days is not None and args.expires_days < 1:
+        # 0 used to mean "never" by accident (a falsy number): refuse it rather than guess.
+        print(
+            f"--expires-days must be 1 or more, got {args.expires_days} (leave it out for a key that never expires)",
+            file=sys.stderr,
+        )
+        return 2
+    resources = Resources.open(_settings(args, preload_model=False))
     try:
         with resources.sessions.begin() as db:
             if args.action == "create":
@@ -221,7 +230,7 @@ def _keys(args: argparse.Namespace) -> int:
                         print(f"no map named {args.map!r}", file=sys.stderr)
                         return 2
                     map_id = found.id
-                expires = datetime.now(UTC) + timedelta(days=args.expires_days) if args.expires_days else None
+                expires = None if args.expires_days is None else datetime.now(UTC) + timedelta(days=args.expires_days)
                 info, token = keys.add_api_key(
                     db, name=args.name, role=Role(args.role), map_id=map_id, robot=args.robot, expires_at=expires
                 )
