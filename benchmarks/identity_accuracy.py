@@ -28,11 +28,10 @@ from lab.identity import (
     DEFAULT_SCENES,
     METHODS,
     SETS,
-    PreparedScene,
+    SceneOutcome,
+    benchmark,
     describe,
     format_report,
-    prepare_scenes,
-    run_benchmark,
     seeds_of,
     summary_line,
 )
@@ -69,34 +68,34 @@ def main(argv: list[str] | None = None) -> int:
     from service.settings import Settings
 
     service = Settings()
-    model = args.model or service.embedding_model
+    names = [BASELINE, *[m for m in (args.method or METHODS) if m != BASELINE]]
     started = time.perf_counter()
 
-    def ready(k: int, scene: PreparedScene, seconds: float) -> None:
+    def ready(k: int, scene: SceneOutcome) -> None:
         print(
-            f"[{k}/{len(seeds)}] {scene.name}: {[len(s.observations) for s in scene.sessions]} nodes, "
-            f"{scene.views_embedded} views embedded ({scene.embed_seconds:.1f} s); {seconds:.0f} s so far",
+            f"[{k}/{len(seeds)}] {scene.name}: {list(scene.nodes)} nodes, {scene.views_embedded} views embedded "
+            f"({scene.embed_seconds:.1f} s); {time.perf_counter() - started:.0f} s so far",
             flush=True,
         )
 
-    scenes = prepare_scenes(
+    reports, outcomes = benchmark(
         seeds,
-        model,
+        names,
+        args.model or service.embedding_model,
         sim_out=args.sim_out,
         cache_dir=args.cache,
         jobs=args.jobs,
         num_threads=args.threads or service.torch_threads,
-        on_ready=ready,
+        sweep=not args.no_sweep,
+        on_scene=ready,
     )
-    prepared = time.perf_counter() - started
-    names = [BASELINE, *[m for m in (args.method or METHODS) if m != BASELINE]]
-    reports = run_benchmark(scenes, [METHODS[name]() for name in names], sweep=not args.no_sweep)
     print()
-    print(format_report(reports, set_name=args.set_name, scene_count=len(scenes), wrong_limit=args.wrong), end="")
-    matching = time.perf_counter() - started - prepared
+    print(format_report(reports, set_name=args.set_name, scene_count=len(outcomes), wrong_limit=args.wrong), end="")
+    embedded = sum(o.views_embedded for o in outcomes)
     print(
-        f"\nmodel {scenes[0].model_id if scenes else model}; {len(scenes)} scenes rendered and embedded, or read "
-        f"from cache, in {prepared:.1f} s; matching, sweep and scoring {matching:.1f} s"
+        f"\nmodel {outcomes[0].model_id if outcomes else '-'}; {len(outcomes)} scenes, {embedded} views embedded now "
+        f"(the rest from cache); wall time {time.perf_counter() - started:.1f} s with {args.jobs} job(s); "
+        + ", ".join(f"{r.name} matching {r.seconds:.1f} s" for r in reports)
     )
     if args.json is not None:
         args.json.write_text(json.dumps(describe(reports), indent=1) + "\n", encoding="utf-8")

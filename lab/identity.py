@@ -327,59 +327,6 @@ def prepare_scene(
     )
 
 
-_worker_embedder: Embedder | None = None
-
-
-def _init_worker(model: str, num_threads: int) -> None:
-    global _worker_embedder  # one model per worker process, loaded once by the pool's initializer
-    from matcher.embedding import load_embedder
-
-    _worker_embedder = load_embedder(model, num_threads=num_threads)
-
-
-def _prepare_in_worker(job: tuple[int, Path, Path]) -> PreparedScene:
-    seed, sim_out, cache_dir = job
-    if _worker_embedder is None:
-        raise RuntimeError("worker started without its embedding model")
-    return prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir)
-
-
-def prepare_scenes(
-    seeds: Sequence[int],
-    model: str,
-    *,
-    sim_out: Path,
-    cache_dir: Path,
-    jobs: int = 1,
-    num_threads: int | None = None,
-    on_ready: Callable[[int, PreparedScene, float], None] | None = None,
-) -> list[PreparedScene]:
-    """:func:`prepare_scene` for every seed, in ``jobs`` worker processes (renders are single-threaded).
-
-    ``on_ready(k, scene, seconds)`` is called as each scene is ready, in seed order.
-    """
-    started = time.perf_counter()
-    out: list[PreparedScene] = []
-    if jobs <= 1:
-        from matcher.embedding import load_embedder
-
-        embedder = load_embedder(model, num_threads=num_threads)
-        for seed in seeds:
-            out.append(prepare_scene(seed, embedder, sim_out=sim_out, cache_dir=cache_dir))
-            if on_ready is not None:
-                on_ready(len(out), out[-1], time.perf_counter() - started)
-        return out
-    from multiprocessing import get_context
-
-    # Spawned, not forked: torch's thread pools do not survive a fork.
-    with get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(model, num_threads or 1)) as pool:
-        for scene in pool.imap(_prepare_in_worker, [(seed, sim_out, cache_dir) for seed in seeds]):
-            out.append(scene)
-            if on_ready is not None:
-                on_ready(len(out), scene, time.perf_counter() - started)
-    return out
-
-
 # --- scoring ------------------------------------------------------------------------------------------------
 
 
@@ -478,7 +425,13 @@ def score_session(
 
     matched_right_instances = {seen[o] for o, t in matched.items() if object_identity[t] == seen[o]}
     matched_objects = set(matched.values())
+    seen_instances = set(seen.values())
     region = session.covered_region
+    ids = sorted(objects)
+    # One inside test for all objects: a region's polygon can have many vertices.
+    covered = dict.fromkeys(ids, True)
+    if region is not None and ids:
+        covered = dict(zip(ids, region.contains(np.array([objects[i].position for i in ids])).tolist(), strict=True))
     true_absent: set[str] = set()
     absent_excluded: set[str] = set()
     for object_id, obj in objects.items():
@@ -487,7 +440,7 @@ def score_session(
         instance = object_identity[object_id]
         if instance in matched_right_instances and object_id not in matched_objects:
             absent_excluded.add(object_id)  # a duplicate of an object found again
-        elif instance not in present and region is not None and not region.contains(obj.position[None, :])[0]:
+        elif instance not in present and not covered[object_id]:
             absent_excluded.add(object_id)  # removed, but where this session could not see
         elif instance not in present:
             true_absent.add(object_id)
@@ -504,8 +457,8 @@ def score_session(
     in_play = {
         object_id
         for object_id, obj in objects.items()
-        if (obj.state != ObjectState.ABSENT and (region is None or region.contains(obj.position[None, :])[0]))
-        or object_identity[object_id] in set(seen.values())
+        if (obj.state != ObjectState.ABSENT and covered[object_id])
+        or object_identity[object_id] in seen_instances
         or object_id in matched_objects
     }
     clusters: dict[str, tuple[list[str], list[str]]] = {}
@@ -687,6 +640,108 @@ def run_benchmark(
             perfect = {scene.name: sweep_scene(scene, method.at_gamma) for scene in scenes}
         reports.append(MethodReport(method.name, tuple(results), perfect, seconds))
     return reports
+
+
+@dataclass(frozen=True)
+class SceneOutcome:
+    """What one scene gave: its size, how its views were embedded, and per method (results, perfect γ, seconds)."""
+
+    seed: int
+    name: str
+    nodes: tuple[int, ...]
+    views_embedded: int
+    embed_seconds: float
+    model_id: str
+    methods: Mapping[str, tuple[tuple[SessionResult, ...], tuple[float, ...] | None, float]]
+
+
+_worker_embedder: Embedder | None = None
+
+
+def _init_worker(model: str, num_threads: int | None) -> None:
+    global _worker_embedder  # one model per worker process, loaded once by the pool's initializer
+    from matcher.embedding import load_embedder
+
+    _worker_embedder = load_embedder(model, num_threads=num_threads)
+
+
+def _scene_job(job: tuple[int, Path, Path, tuple[str, ...], bool]) -> SceneOutcome:
+    """Prepare one scene and run every named method on it (and over the γ grid when ``sweep``)."""
+    seed, sim_out, cache_dir, names, sweep = job
+    if _worker_embedder is None:
+        raise RuntimeError("scene job started without its embedding model")
+    scene = prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir)
+    outcome: dict[str, tuple[tuple[SessionResult, ...], tuple[float, ...] | None, float]] = {}
+    for name in names:
+        method = METHODS[name]()  # methods are looked up by name: closures do not cross process boundaries
+        started = time.perf_counter()
+        results = tuple(run_scene(scene, method.match))
+        seconds = time.perf_counter() - started
+        perfect = sweep_scene(scene, method.at_gamma) if sweep and method.at_gamma is not None else None
+        outcome[name] = (results, perfect, seconds)
+    return SceneOutcome(
+        seed,
+        scene.name,
+        tuple(len(s.observations) for s in scene.sessions),
+        scene.views_embedded,
+        scene.embed_seconds,
+        scene.model_id,
+        outcome,
+    )
+
+
+def benchmark(
+    seeds: Sequence[int],
+    names: Sequence[str],
+    model: str,
+    *,
+    sim_out: Path,
+    cache_dir: Path,
+    jobs: int = 1,
+    num_threads: int | None = None,
+    sweep: bool = True,
+    on_scene: Callable[[int, SceneOutcome], None] | None = None,
+) -> tuple[list[MethodReport], list[SceneOutcome]]:
+    """The methods of :data:`METHODS` named ``names`` on the scenes of ``seeds``, in ``jobs`` worker processes.
+
+    Each worker renders (cached), embeds (cached) and loads a scene, then runs every method on it, so only
+    scores cross process boundaries. ``on_scene(k, outcome)`` is called as scenes finish, in seed order.
+    """
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
+    work = [(seed, sim_out, cache_dir, tuple(names), sweep) for seed in seeds]
+    outcomes: list[SceneOutcome] = []
+    if jobs <= 1:
+        _init_worker(model, num_threads)
+        for job in work:
+            outcomes.append(_scene_job(job))
+            if on_scene is not None:
+                on_scene(len(outcomes), outcomes[-1])
+    else:
+        from multiprocessing import get_context
+
+        # Spawned, not forked: torch's thread pools do not survive a fork.
+        with get_context("spawn").Pool(jobs, initializer=_init_worker, initargs=(model, num_threads or 1)) as pool:
+            for outcome in pool.imap(_scene_job, work):
+                outcomes.append(outcome)
+                if on_scene is not None:
+                    on_scene(len(outcomes), outcome)
+    reports = []
+    for name in names:
+        per_scene = [o.methods[name] for o in outcomes]
+        perfect = None
+        if all(p is not None for _, p, _ in per_scene):
+            perfect = {o.name: o.methods[name][1] or () for o in outcomes}
+        reports.append(
+            MethodReport(
+                name,
+                tuple(r for results, _, _ in per_scene for r in results),
+                perfect,
+                sum(seconds for _, _, seconds in per_scene),
+            )
+        )
+    return reports, outcomes
 
 
 def _ratio(value: float, baseline: float) -> str:
