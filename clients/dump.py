@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from clients.errors import InvalidSessionError, UnsafePathError
+from clients.errors import DumpTooLargeError, InvalidSessionError, UnsafePathError
 from clients.session import (
     CameraIntrinsics,
     CoveredRegion,
@@ -192,9 +192,28 @@ def _field(entry: Mapping[str, Any], key: str, kind: type | tuple[type, ...], wh
     return value
 
 
-def _read_frames(root: Path) -> tuple[Frame, ...]:
+def _pixel_count(map_views: Any, instance_views: Any) -> int:
+    """Pixels the frames and masks of a dump decode to, from its JSON alone (entries it cannot size count 0).
+
+    Every mask has its frame's size (the reader checks it before decoding), so the JSON says it all.
+    """
+    sizes: dict[int, int] = {}
+    for entry in map_views if isinstance(map_views, list) else ():
+        k = entry.get("intrinsics") if isinstance(entry, dict) else None
+        if isinstance(k, dict) and all(isinstance(k.get(n), int) and k[n] > 0 for n in ("width", "height")):
+            sizes[entry.get("map_view_id")] = k["width"] * k["height"]
+    total = sum(sizes.values())
+    for entry in instance_views if isinstance(instance_views, list) else ():
+        masks = entry.get("masks") if isinstance(entry, dict) else None
+        for mask in masks if isinstance(masks, list) else ():
+            if isinstance(mask, dict):
+                frame = mask.get("map_view_id")
+                total += sizes.get(frame, 0) if isinstance(frame, int) else 0
+    return total
+
+
+def _read_frames(root: Path, entries: Any) -> tuple[Frame, ...]:
     source = str(root / MAP_VIEWS_FILE)
-    entries = _read_json(root, MAP_VIEWS_FILE)
     if not isinstance(entries, list):
         raise InvalidSessionError(f"{source}: expected a list of map views")
     frames = []
@@ -224,9 +243,8 @@ def _read_frames(root: Path) -> tuple[Frame, ...]:
     return tuple(frames)
 
 
-def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, ...]]:
+def _read_views(root: Path, frames: tuple[Frame, ...], entries: Any) -> dict[str, tuple[View, ...]]:
     source = str(root / INSTANCE_VIEWS_FILE)
-    entries = _read_json(root, INSTANCE_VIEWS_FILE)
     if not isinstance(entries, list):
         raise InvalidSessionError(f"{source}: expected a list of instances")
     shapes = {frame.id: frame.rgb.shape[:2] for frame in frames}
@@ -239,6 +257,9 @@ def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, 
             symbol = decode_symbol(_field(entry, "node_id", int, where))
         except InvalidSessionError as exc:
             raise InvalidSessionError(f"{where}.node_id: {exc}") from exc
+        if symbol in views:
+            # Two entries for one node would leave it the last one's masks, silently: say so instead.
+            raise InvalidSessionError(f"{where}.node_id: node {entry['node_id']} ({symbol}) is listed twice")
         node_views = []
         for mask_index, mask_entry in enumerate(_field(entry, "masks", list, where)):
             mwhere = f"{where}.masks[{mask_index}]"
@@ -259,8 +280,12 @@ def _read_views(root: Path, frames: tuple[Frame, ...]) -> dict[str, tuple[View, 
     return views
 
 
-def read_dump(directory: str | Path) -> SessionData:
-    """Read a dump written by :func:`write_dump` (or laid out the same way) as a session."""
+def read_dump(directory: str | Path, *, max_pixels: int | None = None, max_objects: int | None = None) -> SessionData:
+    """Read a dump written by :func:`write_dump` (or laid out the same way) as a session.
+
+    ``max_pixels`` bounds the frame and mask pixels decoded, all together, checked from the JSON before any
+    image is opened; ``max_objects`` the session's objects. Either raises :class:`DumpTooLargeError`.
+    """
     root = Path(directory).resolve()
     if not root.is_dir():
         raise InvalidSessionError(f"{root}: not a directory")
@@ -284,8 +309,19 @@ def read_dump(directory: str | Path) -> SessionData:
         if isinstance(exc, InvalidSessionError):
             raise
         raise InvalidSessionError(f"{source}: covered_region: {exc}") from exc
-    frames = _read_frames(root)
-    views = _read_views(root, frames)
+    map_views = _read_json(root, MAP_VIEWS_FILE)
+    instance_views = _read_json(root, INSTANCE_VIEWS_FILE)
+    if max_objects is not None and isinstance(instance_views, list) and len(instance_views) > max_objects:
+        raise DumpTooLargeError(
+            f"{INSTANCE_VIEWS_FILE}: {len(instance_views)} objects, more than the limit of {max_objects}",
+            limit="objects",
+        )
+    if max_pixels is not None and (pixels := _pixel_count(map_views, instance_views)) > max_pixels:
+        raise DumpTooLargeError(
+            f"frames and masks hold {pixels} pixels, more than the limit of {max_pixels}", limit="pixels"
+        )
+    frames = _read_frames(root, map_views)
+    views = _read_views(root, frames, instance_views)
     graph = _read_json(root, GRAPH_FILE)
     session = session_from_spark_dsg(
         graph,
@@ -298,6 +334,10 @@ def read_dump(directory: str | Path) -> SessionData:
         views=views,
         covered_region=covered,
     )
+    if max_objects is not None and len(session.objects) > max_objects:
+        raise DumpTooLargeError(
+            f"{GRAPH_FILE}: {len(session.objects)} objects, more than the limit of {max_objects}", limit="objects"
+        )
     unknown = set(views) - {obj.symbol for obj in session.objects}
     if unknown:
         raise InvalidSessionError(f"{root / INSTANCE_VIEWS_FILE}: views of nodes not in the graph: {sorted(unknown)}")

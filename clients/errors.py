@@ -17,5 +17,13 @@ class UnsafePathError(InvalidSessionError):
     """A path inside a dump is absolute or leaves the dump directory (``..``, a symlink pointing outside)."""
 
 
+class DumpTooLargeError(InvalidSessionError):
+    """A dump asks for more than a reader's limit allows (pixels to decode, objects); ``limit`` names which."""
+
+    def __init__(self, message: str, *, limit: str) -> None:
+        super().__init__(message)
+        self.limit = limit
+
+
 class SceneSpecError(ClientError, ValueError):
     """A simulated scene name or generated-scene spec is unknown or malformed."""

@@ -10,9 +10,9 @@ import uuid
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from clients.storable import storable_json
+from clients.storable import map_name, storable_json
 
 T = TypeVar("T")
 
@@ -48,7 +48,9 @@ class ListRead(BaseModel, Generic[T]):
 class MapCreate(Strict):
     """A new map."""
 
-    name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9_.\-]+$")
+    name: Annotated[str, AfterValidator(map_name)] = Field(
+        description="1 to 200 of A-Z, a-z, 0-9, '_', '.', '-'; not '.' or '..'"
+    )
     description: str = Field(default="", max_length=2000)
     visual_threshold: float | None = Field(default=None, gt=0, le=100, description="γ; default: the service's")
 

@@ -9,6 +9,7 @@ with the offending field named instead of failing later inside a database write.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 from clients.errors import InvalidSessionError
@@ -17,6 +18,9 @@ from clients.errors import InvalidSessionError
 MAX_NAME_LENGTH = 200
 #: Deepest nesting of a JSON attribute value.
 MAX_JSON_DEPTH = 64
+#: A map name is a URL path segment and a zenoh key chunk: ASCII letters, digits, '_', '.' and '-' only, so no
+#: whitespace, control, bidi-override or key-expression characters, and never '.' or '..' (which URLs resolve).
+MAP_NAME = re.compile(rf"[A-Za-z0-9_.\-]{{1,{MAX_NAME_LENGTH}}}")
 
 
 def finite_number(value: object) -> bool:
@@ -46,6 +50,20 @@ def storable_text(value: object, where: str, *, max_length: int | None = MAX_NAM
     except UnicodeEncodeError as exc:  # a lone surrogate from a "\ud800" JSON escape
         raise InvalidSessionError(f"{where}not valid Unicode text ({exc.reason})") from None
     return value
+
+
+def map_name(value: object, where: str = "map name") -> str:
+    """``value`` if it is a valid map name (see :data:`MAP_NAME`); raises :class:`InvalidSessionError` otherwise.
+
+    The one rule for every way a map comes to be: ``POST /maps``, an upload, a stream.
+    """
+    text = storable_text(value, where)
+    if MAP_NAME.fullmatch(text) is None or text in (".", ".."):
+        raise InvalidSessionError(
+            f"{where}: {text!r} is not a valid map name: 1 to {MAX_NAME_LENGTH} of A-Z, a-z, 0-9, '_', '.', '-', "
+            "and not '.' or '..'"
+        )
+    return text
 
 
 def storable_json(value: Any, where: str, *, depth: int = 0, others: bool = False) -> Any:

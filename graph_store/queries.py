@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Iterable
 from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, bindparam, literal, select, text, true, union, union_all
+from sqlalchemy import Select, bindparam, func, literal, select, text, true, union, union_all
 from sqlalchemy.dialects.postgresql import distinct_on
 from sqlalchemy.orm import Session, defer
 
@@ -588,14 +589,38 @@ def list_object_views(session: Session, *, object_id: uuid.UUID, limit: int = 50
     return list(rows)
 
 
-def get_view_pixels(session: Session, *, view_id: int) -> tuple[bytes, int, int, list[int], bytes]:
-    """``(frame image bytes, width, height, mask box, packed mask)`` of one stored view."""
+def get_view_pixels(session: Session, *, map_id: uuid.UUID, view_id: int) -> tuple[bytes, int, int, list[int], bytes]:
+    """``(frame image bytes, width, height, mask box, packed mask)`` of one stored view of the map.
+
+    A view of another map is not found: view ids are sequential, so without the map in the query every map's
+    images would read through any map's URL.
+    """
     found = session.execute(
         select(Frame.image, Frame.width, Frame.height, View.mask_box, View.mask)
         .join(Frame, Frame.id == View.frame_id)
-        .where(View.id == view_id)
+        .join(MappingSession, MappingSession.id == Frame.session_id)
+        .where(View.id == view_id, MappingSession.map_id == map_id)
     ).one_or_none()
     if found is None:
-        raise NotFoundError(f"view {view_id} does not exist")
+        raise NotFoundError(f"view {view_id} is not a view of map {map_id}")
     image, width, height, box, mask = found
     return image, width, height, list(box), mask
+
+
+def count_objects_by_label(session: Session, *, map_id: uuid.UUID) -> dict[str, int]:
+    """How many objects of each class the map holds (every state: absent objects stay match candidates)."""
+    rows = session.execute(
+        select(MapObjectRow.semantic_label, func.count())
+        .where(MapObjectRow.map_id == map_id)
+        .group_by(MapObjectRow.semantic_label)
+    )
+    return {label: int(count) for label, count in rows}
+
+
+def list_objects_not_in_map(session: Session, *, map_id: uuid.UUID, object_ids: Iterable[uuid.UUID]) -> list[uuid.UUID]:
+    """Those of ``object_ids`` that are not objects of the map (unknown, or another map's), sorted."""
+    wanted = set(object_ids)
+    found = set(
+        session.scalars(select(MapObjectRow.id).where(MapObjectRow.map_id == map_id, MapObjectRow.id.in_(wanted)))
+    )
+    return sorted(wanted - found)

@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 
-from service import __version__, boundary, metrics, problems, stream, viewer
+from service import __version__, boundary, guard, metrics, problems, stream, viewer
 from service.api import evaluations, health, labels, maps, objects, sessions, training
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
@@ -51,15 +51,13 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.settings = settings
     problems.install(app)
     boundary.install(app)
+    secured = [maps.router, sessions.router, objects.router, training.router, labels.router, evaluations.router]
+    # Authenticate and cap the body before any route reads it (inside the timing, so refusals are counted too).
+    app.add_middleware(guard.RequestGuard, secured=secured)
     metrics.install(app)
     app.include_router(health.router)
-    secured = [Depends(authorize)]
-    app.include_router(maps.router, dependencies=secured)
-    app.include_router(sessions.router, dependencies=secured)
-    app.include_router(objects.router, dependencies=secured)
-    app.include_router(training.router, dependencies=secured)
-    app.include_router(labels.router, dependencies=secured)
-    app.include_router(evaluations.router, dependencies=secured)
+    for router in secured:
+        app.include_router(router, dependencies=[Depends(authorize)])
     # The viewer's page is public (it holds no data); what it fetches goes through the secured routers above.
     viewer.install(app)
     return app

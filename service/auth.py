@@ -58,7 +58,8 @@ def ensure_admin_key(sessions: sessionmaker[Session], state_dir: Path) -> Path |
     return path
 
 
-def _authenticate(sessions: sessionmaker[Session], token: str) -> ApiKeyInfo | None:
+def authenticate(sessions: sessionmaker[Session], token: str) -> ApiKeyInfo | None:
+    """The live key behind ``token`` (None: unknown, revoked or expired); blocking, run it in a worker thread."""
     with sessions.begin() as db:
         return keys.authenticate(db, token=token)
 
@@ -79,11 +80,15 @@ async def principal(request: Request) -> ApiKeyInfo | None:
     settings = request.app.state.settings
     if not settings.auth.enabled:
         return None
+    # service.guard authenticated the request from its headers before its body was read.
+    found: ApiKeyInfo | None = getattr(request.state, "api_key", None)
+    if found is not None:
+        return found
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token:
         raise _unauthorized("an API key is required: send 'Authorization: Bearer <token>'")
-    key = await run_in_threadpool(_authenticate, request.app.state.resources.sessions, token.strip())
+    key = await run_in_threadpool(authenticate, request.app.state.resources.sessions, token.strip())
     if key is None:
         raise _unauthorized("the API key is unknown, revoked or expired")
     return key

@@ -25,6 +25,10 @@ logger = logging.getLogger(__name__)
 PROBLEM_JSON = "application/problem+json"
 
 
+class TooLarge(Exception):
+    """413: a request asks for more than a limit allows; the message names the limit's setting."""
+
+
 def problem(
     status: int, detail: str, *, title: str | None = None, headers: dict[str, str] | None = None, **extra: Any
 ) -> JSONResponse:
@@ -44,6 +48,7 @@ _STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
     (ConflictError, 409),
     (InvalidDataError, 422),
     (MatcherError, 422),
+    (TooLarge, 413),
 )
 
 
@@ -95,6 +100,7 @@ def install(app: FastAPI) -> None:
     """Route every error through problem details."""
     app.add_exception_handler(StoreError, _known_error)
     app.add_exception_handler(MatcherError, _known_error)
+    app.add_exception_handler(TooLarge, _known_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(HTTPException, _http_error)
     app.add_exception_handler(DBAPIError, _database_error)

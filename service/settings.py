@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from clients.wire import zenoh_config
+from clients.wire import MAX_OBJECTS, zenoh_config
 
 if TYPE_CHECKING:
     import zenoh
@@ -78,6 +78,32 @@ class Settings(BaseSettings):
     embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024, description="largest session upload")
+    # What one request may cost. Each limit is checked before the work it bounds: a body's size before it is
+    # read, a tar member's size from its header, an upload's pixels from its JSON before any image decodes.
+    max_json_bytes: int = Field(
+        default=4 * 1024 * 1024, ge=1024, description="largest body of every route but the upload (JSON, the plot)"
+    )
+    max_unpacked_bytes: int = Field(
+        default=1024 * 1024 * 1024, ge=1024, description="most bytes an upload may inflate to (all members together)"
+    )
+    max_upload_member_bytes: int = Field(
+        default=64 * 1024 * 1024, ge=1024, description="largest single file inside an upload"
+    )
+    max_upload_members: int = Field(default=20_000, ge=1, description="most files and directories in an upload")
+    max_upload_pixels: int = Field(
+        default=200_000_000, ge=1, description="most frame and mask pixels one upload may decode, all together"
+    )
+    max_session_objects: int = Field(
+        default=MAX_OBJECTS, ge=1, description="most objects in one uploaded session (the wire format's cap)"
+    )
+    max_match_pairs: int = Field(
+        default=50_000_000,
+        ge=1,
+        description="most same-class pairs one upload may give the matcher: per class, session × (session + map)",
+    )
+    max_attribute_bytes: int = Field(
+        default=64 * 1024, ge=16, description="largest attribute value (its JSON text), posted or uploaded"
+    )
     database: DatabaseSettings = DatabaseSettings()
     auth: AuthSettings = AuthSettings()
     zenoh: ZenohSettings = ZenohSettings()

@@ -132,13 +132,13 @@ class TrainingJobs:
         return self.status(map_id)
 
     def _views_of(
-        self, db: Session, object_ids: Sequence[uuid.UUID], limit: int = MAX_VIEWS_PER_GROUP
+        self, db: Session, map_id: uuid.UUID, object_ids: Sequence[uuid.UUID], limit: int = MAX_VIEWS_PER_GROUP
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """The first ``limit`` stored views of the objects, in their order, decoding no more than it keeps."""
         views: list[tuple[np.ndarray, np.ndarray]] = []
         for object_id in object_ids:
             for view_id in queries.list_object_views(db, object_id=object_id, limit=limit - len(views)):
-                image, width, height, box, packed = queries.get_view_pixels(db, view_id=view_id)
+                image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_id, view_id=view_id)
                 views.append((decode_image(image), view_mask(box, packed, width, height)))
             if len(views) == limit:
                 break
@@ -158,9 +158,12 @@ class TrainingJobs:
         with self._db.begin() as db:
             # Node-level training needs each object's views apart (a node each); view-level only the group's.
             if plan.objective == "node":
-                nodes = {name: [self._views_of(db, [o]) for o in g] for name, g in zip(names, plan.groups, strict=True)}
+                nodes = {
+                    name: [self._views_of(db, map_id, [o]) for o in g]
+                    for name, g in zip(names, plan.groups, strict=True)
+                }
             else:
-                views = {name: self._views_of(db, g) for name, g in zip(names, plan.groups, strict=True)}
+                views = {name: self._views_of(db, map_id, g) for name, g in zip(names, plan.groups, strict=True)}
         if plan.objective == "node":
             checkpoint = train_node_head(plan.config, nodes, progress=False)
         else:

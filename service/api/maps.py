@@ -8,7 +8,7 @@ from clients.schemas import ListRead, MapCreate, MapRead, ModelRead
 from graph_store import maps
 from graph_store.records import MapInfo
 from service.api.deps import MapDep, ResourcesDep, SessionDep
-from service.auth import require_admin
+from service.auth import AuthorizedDep, require_admin
 
 router = APIRouter(prefix="/maps", tags=["maps"])
 
@@ -42,9 +42,9 @@ def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapR
 
 
 @router.get("", operation_id="list_maps")
-def list_maps(db: SessionDep) -> ListRead[MapRead]:
-    """Every map."""
-    data = [map_read(m) for m in maps.list_maps(db)]
+def list_maps(db: SessionDep, key: AuthorizedDep) -> ListRead[MapRead]:
+    """Every map the caller may read: all of them, or the one map its key is scoped to."""
+    data = [map_read(m) for m in maps.list_maps(db) if key is None or key.map_id in (None, m.id)]
     return ListRead(data=data, count=len(data))
 
 

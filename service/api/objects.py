@@ -222,7 +222,7 @@ def list_object_views(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) ->
 )
 def get_view_image(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
     """One view as a PNG: the frame cropped to the mask's box, background blacked out."""
-    image, width, height, box, packed = queries.get_view_pixels(db, view_id=view_id)
+    image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
     rgb = decode_image(image)
     mask = view_mask(box, packed, width, height)
     x0, y0, x1, y1 = box

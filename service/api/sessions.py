@@ -3,33 +3,30 @@
 from __future__ import annotations
 
 import dataclasses
-import io
-import tarfile
 import tempfile
 import uuid
-import zlib
-from pathlib import Path, PurePosixPath
 from typing import Any, Literal
 
-from fastapi import APIRouter, HTTPException, Request, status
+from fastapi import APIRouter, Request, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from clients.dump import read_dump
 from clients.errors import InvalidSessionError
 from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
 from clients.session import SessionData
-from clients.storable import storable_text
-from graph_store import queries, sessions
+from clients.storable import map_name as valid_map_name
+from graph_store import maps, queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
-from graph_store.models import DecisionKindDb
+from graph_store.models import DecisionKindDb, Role
 from graph_store.records import SessionInfo
 from matcher import ChangeSet
 from service.api.deps import MapDep, ResourcesDep, SessionDep
-from service.auth import AuthorizedDep, check_robot
+from service.auth import AuthorizedDep, Forbidden, check_robot
 from service.export import node_link, spark_dsg
 from service.metrics import Metrics
 from service.resources import Resources
+from service.settings import Settings
+from service.upload import SPOOL_BYTES, UploadLimits, check_attributes, check_match_cost, read_upload
 
 router = APIRouter(prefix="/maps/{map_name}/sessions", tags=["sessions"])
 
@@ -102,68 +99,6 @@ def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> Chan
     )
 
 
-#: An upload unpacks to at most this many times REACT_MAX_UPLOAD_BYTES (PNGs barely compress; a bigger ratio
-#: is a decompression bomb).
-MAX_EXPANSION = 4
-
-
-def _too_large(detail: str) -> HTTPException:
-    return HTTPException(status_code=status.HTTP_413_CONTENT_TOO_LARGE, detail=detail)
-
-
-async def _read_body(request: Request, limit: int) -> bytes:
-    declared = request.headers.get("content-length", "")
-    if declared.isdigit() and int(declared) > limit:
-        raise _too_large(f"upload of {declared} bytes exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
-            raise _too_large(f"upload exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
-        chunks.append(chunk)
-    return b"".join(chunks)
-
-
-def _gunzip(archive: bytes, limit: int) -> bytes:
-    """The tar inside a gzip upload, inflated at most to ``limit`` bytes; a cut-short stream is refused.
-
-    tarfile alone accepts a gzip that ends early as long as the last member is whole; the gzip trailer (CRC and
-    length) is what proves the upload arrived complete.
-    """
-    if not archive.startswith(b"\x1f\x8b"):
-        return archive
-    inflater = zlib.decompressobj(wbits=31)
-    raw = inflater.decompress(archive, limit + 1)
-    if len(raw) > limit:
-        raise _too_large(f"upload unpacks to more than {MAX_EXPANSION} × the upload limit")
-    if not inflater.eof:
-        raise InvalidDataError("upload is not a readable tar archive of a session dump: the gzip stream is truncated")
-    return raw
-
-
-def _extract(archive: bytes, into: Path, limit: int) -> Path:
-    """Unpack a (gzipped) tar of a session dump; members may not leave ``into``. Returns the dump's root."""
-    try:
-        with tarfile.open(fileobj=io.BytesIO(_gunzip(archive, limit * MAX_EXPANSION)), mode="r:*") as tar:
-            members = tar.getmembers()
-            for member in members:
-                # A dump is plain files and directories; a link, a device, an absolute path or '..' is an attack.
-                name = PurePosixPath(member.name)
-                if not (member.isfile() or member.isdir()) or name.is_absolute() or ".." in name.parts:
-                    raise InvalidDataError(f"upload member {member.name!r}: only files and directories inside the dump")
-            unpacked = sum(m.size for m in members if m.isfile())
-            if unpacked > limit * MAX_EXPANSION:
-                raise _too_large(f"upload unpacks to {unpacked} bytes, more than {MAX_EXPANSION} × the upload limit")
-            # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
-            tar.extractall(into, members=members, filter="data")
-    except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
-        raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from exc
-    roots = [p.parent for p in into.rglob("session.json")]
-    if len(roots) != 1:
-        raise InvalidDataError(f"upload must contain exactly one session dump (session.json), found {len(roots)}")
-    return roots[0]
-
-
 @router.post(
     "",
     operation_id="upload_session",
@@ -177,25 +112,39 @@ def _extract(archive: bytes, into: Path, limit: int) -> Path:
     },
 )
 async def upload_session(map_name: str, request: Request, resources: ResourcesDep, key: AuthorizedDep) -> ChangeSetRead:
-    """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set."""
+    """Ingest a whole session dump and apply it; re-uploading an applied session returns its change set.
+
+    Only an admin key creates the map by uploading to a new name (as ``POST /maps`` does); the body's size is
+    capped by ``service.guard`` while it arrives, the rest by ``service.upload`` in a worker thread.
+    """
     try:
-        storable_text(map_name, "map name")
+        valid_map_name(map_name)
     except InvalidSessionError as exc:
         raise InvalidDataError(str(exc)) from None
-    limit = request.app.state.settings.max_upload_bytes
-    body = await _read_body(request, limit)
-    with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
-        try:
-            data = read_dump(_extract(body, Path(scratch), limit))
-        except InvalidSessionError as exc:
-            raise InvalidDataError(f"session dump: {exc}") from exc
+    if key is not None and key.role is not Role.ADMIN and not await run_in_threadpool(_map_exists, resources, map_name):
+        raise Forbidden(f"map {map_name!r} does not exist, and only an admin key creates maps (POST /maps)")
+    settings: Settings = request.app.state.settings
+    with tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES) as spool:
+        async for chunk in request.stream():
+            spool.write(chunk)
+        # Inflating, unpacking and decoding images are CPU work: never on the event loop.
+        data = await run_in_threadpool(read_upload, spool, UploadLimits.of(settings))
     check_robot(key, data.robot)
-    # Matching and embedding are CPU work: keep them off the event loop.
     data = dataclasses.replace(data, map_name=map_name)
-    return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics)
+    return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics, settings)
 
 
-def _ingest(resources: Resources, data: SessionData, metrics: Metrics) -> ChangeSetRead:
+def _map_exists(resources: Resources, name: str) -> bool:
+    with resources.sessions.begin() as db:
+        return maps.find_map_by_name(db, name=name) is not None
+
+
+def _ingest(resources: Resources, data: SessionData, metrics: Metrics, settings: Settings) -> ChangeSetRead:
+    check_attributes(data, settings.max_attribute_bytes)
+    with resources.sessions.begin() as db:
+        found = maps.find_map_by_name(db, name=data.map_name)
+        counts = {} if found is None else queries.count_objects_by_label(db, map_id=found.id)
+    check_match_cost(data, counts, settings.max_match_pairs)
     outcome = resources.ingestor.ingest(data)
     if outcome.applied_now:
         metrics.sessions_applied.inc()

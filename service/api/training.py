@@ -42,6 +42,10 @@ def start_training(body: TrainingCreate, map_info: MapDep, db: SessionDep, resou
         confirmed = [list(g.object_ids) for g in labels.list_label_groups(db, map_id=map_info.id).groups]
         clusters = [list(c.member_ids) for c in queries.list_clusters(db, map_id=map_info.id) if c.member_ids]
         groups = confirmed if len(confirmed) >= 2 else clusters
+    foreign = queries.list_objects_not_in_map(db, map_id=map_info.id, object_ids=(o for g in groups for o in g))
+    if foreign:
+        # Training reads the groups' images: another map's objects would leak its images into this map's model.
+        raise NotFoundError(f"groups: object {foreign[0]} is not an object of map {map_info.name!r}")
     options = {
         "epochs": body.epochs,
         "input_size": body.input_size,

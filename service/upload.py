@@ -1,0 +1,194 @@
+"""Whole-session uploads: a tar (gzipped or not) of one dump, unpacked and read with every size bounded.
+
+The route receives the body into a spooled temporary file (capped by ``REACT_MAX_UPLOAD_BYTES`` while it
+arrives) and hands it to :func:`read_upload` in a worker thread: inflating, unpacking and decoding images are
+CPU work that must never run on the event loop. Everything is streamed and checked before the work it would
+cost: the members one by one from their tar headers (count, size, type, path), the inflated total as it
+inflates, the pixels from the dump's JSON before any image decodes, the objects before the session is stored.
+Gzip is told by its magic bytes and anything else read as a plain tar: never ``r:*``, which tries LZMA first.
+"""
+
+from __future__ import annotations
+
+import gzip
+import io
+import json
+import tarfile
+import tempfile
+import zlib
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import IO, Any
+
+from clients.dump import read_dump
+from clients.errors import DumpTooLargeError, InvalidSessionError
+from clients.session import SessionData
+from graph_store.errors import InvalidDataError
+from service.problems import TooLarge
+from service.settings import Settings
+
+GZIP_MAGIC = b"\x1f\x8b"
+#: Bodies up to this size stay in memory while they arrive; larger ones spill to a temporary file.
+SPOOL_BYTES = 8 * 1024 * 1024
+_DUMP_LIMIT_SETTINGS = {"pixels": "REACT_MAX_UPLOAD_PIXELS", "objects": "REACT_MAX_SESSION_OBJECTS"}
+
+
+@dataclass(frozen=True)
+class UploadLimits:
+    """What one upload may unpack to (see the ``max_*`` fields of :class:`service.settings.Settings`)."""
+
+    unpacked_bytes: int
+    member_bytes: int
+    members: int
+    pixels: int
+    objects: int
+
+    @classmethod
+    def of(cls, settings: Settings) -> UploadLimits:
+        """The limits the settings give."""
+        return cls(
+            unpacked_bytes=settings.max_unpacked_bytes,
+            member_bytes=settings.max_upload_member_bytes,
+            members=settings.max_upload_members,
+            pixels=settings.max_upload_pixels,
+            objects=settings.max_session_objects,
+        )
+
+
+class _Inflated(io.RawIOBase):
+    """A read-only stream of ``source``'s bytes that raises :class:`TooLarge` past ``limit`` bytes read."""
+
+    def __init__(self, source: IO[bytes] | gzip.GzipFile, limit: int) -> None:
+        super().__init__()
+        self._source = source
+        self._limit = limit
+        self._count = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, size: int | None = -1) -> bytes:
+        wanted = self._limit + 1 - self._count if size is None or size < 0 else size
+        data = self._source.read(max(0, wanted))
+        self._count += len(data)
+        if self._count > self._limit:
+            raise TooLarge(f"upload unpacks to more than {self._limit} bytes (REACT_MAX_UNPACKED_BYTES)")
+        return data
+
+    def readinto(self, buffer: Any) -> int:
+        data = self.read(len(buffer))
+        buffer[: len(data)] = data
+        return len(data)
+
+
+#: Largest pax or GNU long-name header: tarfile reads those into memory whole, before any member check runs.
+MAX_HEADER_BYTES = 1024 * 1024
+_HEADER_TYPES = (
+    tarfile.GNUTYPE_LONGNAME,
+    tarfile.GNUTYPE_LONGLINK,
+    tarfile.XHDTYPE,
+    tarfile.XGLTYPE,
+    tarfile.SOLARIS_XHDTYPE,
+)
+
+
+class _CheckedTarInfo(tarfile.TarInfo):
+    """A tar header that refuses an oversized extended header before tarfile reads it into memory."""
+
+    def _proc_member(self, tarfile_: tarfile.TarFile) -> tarfile.TarInfo:
+        if self.type in _HEADER_TYPES and self.size > MAX_HEADER_BYTES:
+            raise TooLarge(f"upload has an extended tar header of {self.size} bytes, more than {MAX_HEADER_BYTES}")
+        member: tarfile.TarInfo = super()._proc_member(tarfile_)  # type: ignore[misc]  # tarfile's hook, untyped
+        return member
+
+
+def read_upload(archive: IO[bytes], limits: UploadLimits) -> SessionData:
+    """The session inside an uploaded tar(.gz) (blocking: run it in a worker thread).
+
+    Raises :class:`TooLarge` past a limit and :class:`InvalidDataError` for anything else wrong; no
+    message names the server's scratch directory.
+    """
+    with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
+        into = Path(scratch).resolve()
+        try:
+            root = _extract(archive, into, limits)
+            return read_dump(root, max_pixels=limits.pixels, max_objects=limits.objects)
+        except DumpTooLargeError as exc:
+            raise TooLarge(f"session dump: {_scrub(str(exc), into)} ({_DUMP_LIMIT_SETTINGS[exc.limit]})") from None
+        except InvalidSessionError as exc:
+            raise InvalidDataError(f"session dump: {_scrub(str(exc), into)}") from None
+        except InvalidDataError as exc:
+            raise InvalidDataError(_scrub(str(exc), into)) from None
+
+
+def _scrub(message: str, scratch: Path) -> str:
+    """``message`` with the scratch directory taken out of its paths (they are the server's business)."""
+    return message.replace(f"{scratch}/", "").replace(str(scratch), ".")
+
+
+def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
+    """Unpack the tar member by member into ``into``, each checked from its header first. Returns the dump's root."""
+    archive.seek(0)
+    gzipped = archive.read(2) == GZIP_MAGIC
+    archive.seek(0)
+    source: IO[bytes] | gzip.GzipFile = gzip.GzipFile(fileobj=archive, mode="rb") if gzipped else archive
+    stream = _Inflated(source, limits.unpacked_bytes)
+    try:
+        # "r|": a plain tar read forward only; the gzip layer (if any) is ours, so nothing is probed.
+        with tarfile.open(fileobj=stream, mode="r|", tarinfo=_CheckedTarInfo) as tar:
+            for count, member in enumerate(tar, start=1):
+                if count > limits.members:
+                    raise TooLarge(f"upload has more than {limits.members} members (REACT_MAX_UPLOAD_MEMBERS)")
+                # A dump is plain files and directories; a link, a device, an absolute path or '..' is an attack.
+                name = PurePosixPath(member.name)
+                if not (member.isfile() or member.isdir()) or name.is_absolute() or ".." in name.parts:
+                    raise InvalidDataError(f"upload member {member.name!r}: only files and directories inside the dump")
+                if member.size > limits.member_bytes:
+                    raise TooLarge(
+                        f"upload member {member.name!r} is {member.size} bytes, more than {limits.member_bytes} "
+                        "(REACT_MAX_UPLOAD_MEMBER_BYTES)"
+                    )
+                # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
+                tar.extract(member, into, filter="data")
+        # Read to the end: gzip's trailer (CRC and length) is what proves the upload arrived whole; tarfile
+        # alone accepts a stream cut short after its last complete member.
+        while stream.read(1 << 16):
+            pass
+    except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
+        raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from None
+    roots = [p.parent for p in into.rglob("session.json")]
+    if len(roots) != 1:
+        raise InvalidDataError(f"upload must contain exactly one session dump (session.json), found {len(roots)}")
+    return roots[0]
+
+
+def check_attributes(data: SessionData, max_bytes: int) -> None:
+    """Every object attribute of the session is at most ``max_bytes`` of JSON (413 otherwise)."""
+    for obj in data.objects:
+        for key, value in obj.attributes.items():
+            check_attribute_size(value, f"object {obj.symbol} attribute {key!r}", max_bytes)
+
+
+def check_attribute_size(value: Any, where: str, max_bytes: int) -> None:
+    """An attribute value is at most ``max_bytes`` as JSON text (413 otherwise, naming the setting)."""
+    size = len(json.dumps(value, ensure_ascii=False).encode("utf-8"))
+    if size > max_bytes:
+        raise TooLarge(f"{where}: value of {size} bytes, more than {max_bytes} (REACT_MAX_ATTRIBUTE_BYTES)")
+
+
+def check_match_cost(data: SessionData, map_counts: Mapping[str, int], max_pairs: int) -> None:
+    """The matcher's work on the session is bounded: per class, session × (session + map) objects.
+
+    Clustering compares a class's session objects pairwise, and matching compares them with the map's objects
+    of that class, so this sum is what one upload makes the matcher (and the map's lock) pay.
+    """
+    per_class = Counter(obj.semantic_label for obj in data.objects)
+    pairs = sum(n * (n + map_counts.get(label, 0)) for label, n in per_class.items())
+    if pairs > max_pairs:
+        label, n = per_class.most_common(1)[0]
+        raise TooLarge(
+            f"session would make the matcher compare {pairs} same-class pairs ({n} objects of class {label!r} "
+            f"against {map_counts.get(label, 0)} of the map), more than {max_pairs} (REACT_MAX_MATCH_PAIRS)"
+        )
