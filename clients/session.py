@@ -22,7 +22,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
@@ -304,6 +304,12 @@ class SessionData:
             storable_text(value, f"session.{name}")
         if not isinstance(self.started_at, datetime) or self.started_at.utcoffset() is None:
             raise InvalidSessionError(f"session.started_at: must be a timezone-aware datetime, got {self.started_at!r}")
+        try:
+            self.started_at.astimezone(UTC)  # what every store does with it
+        except OverflowError:
+            raise InvalidSessionError(
+                f"session.started_at: {self.started_at.isoformat()} is beyond the years 1..9999 in UTC"
+            ) from None
         for name in ("frames", "objects", "places", "rooms", "buildings", "edges"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         frames: dict[int, Frame] = {}

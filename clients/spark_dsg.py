@@ -150,6 +150,11 @@ def session_from_spark_dsg(
         position = _vector(attributes.get("position"), f"{where}.position")
         raw_label = attributes.get("semantic_label", 0)
         label_id = _expect(raw_label, (int, str), f"{where}.semantic_label")
+        if isinstance(label_id, int) and label_names is None and labels and label_id not in labels:
+            # A labelspace that lacks a node's label is a broken file: guessing a name would invent a class.
+            raise InvalidSessionError(
+                f"{where}.semantic_label: {label_id} is not in the labelspace (ids {sorted(labels)[:20]})"[:300]
+            )
         label = label_id if isinstance(label_id, str) else labels.get(label_id, str(label_id))
         extras = _expect(attributes.get("react_attributes", {}), dict, f"{where}.react_attributes")
         try:

@@ -8,7 +8,9 @@ resent upload is harmless.
 from __future__ import annotations
 
 import logging
+import threading
 import uuid
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
@@ -18,6 +20,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from clients.session import SessionData
 from graph_store import maps, sessions
+from graph_store.errors import ConflictError
 from graph_store.models import SessionStatus
 from graph_store.records import (
     EdgeRecord,
@@ -34,6 +37,9 @@ from service.matching import SessionResult, apply_session, compute_change_set
 from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
+
+#: Open sessions whose provisional change set is kept (robots stream a few sessions at a time).
+PROVISIONAL_CACHE_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,10 @@ class Ingestor:
         self._db = db
         self._embedder = embedder
         self._default_gamma = default_visual_threshold
+        # Provisional change sets by session, with the stored state they were computed from (LRU order).
+        self._provisional: OrderedDict[uuid.UUID, tuple[tuple[Any, ...], ChangeSet]] = OrderedDict()
+        self._provisional_locks: dict[uuid.UUID, threading.Lock] = {}
+        self._provisional_guard = threading.Lock()
 
     @property
     def default_visual_threshold(self) -> float:
@@ -151,10 +161,33 @@ class Ingestor:
         return info.id
 
     def provisional(self, session_id: uuid.UUID) -> ChangeSet:
-        """Embed what is pending and match the open session against the map, writing no change set."""
-        self.embed(session_id)
-        with self._db.begin() as db:
-            return compute_change_set(db, session_id=session_id)
+        """Embed what is pending and match the open session against the map, writing no change set.
+
+        Cached by the stored state matching reads (:func:`graph_store.sessions.get_match_state`): asking again
+        while neither the session nor its map changed costs one query, not a re-embed and a re-match, and
+        callers asking about one session at once wait for one computation.
+        """
+        with self._provisional_guard:
+            lock = self._provisional_locks.setdefault(session_id, threading.Lock())
+        with lock:
+            with self._db.begin() as db:
+                state = sessions.get_match_state(db, session_id=session_id)
+            cached = self._provisional.get(session_id)
+            if cached is not None and cached[0] == state:
+                return cached[1]
+            self.embed(session_id)
+            with self._db.begin() as db:
+                # The state read before the match: a write landing in between makes the entry stale, never wrong.
+                state = sessions.get_match_state(db, session_id=session_id)
+                change_set = compute_change_set(db, session_id=session_id)
+            logger.debug("session %s: provisional change set computed", session_id)
+            with self._provisional_guard:
+                self._provisional[session_id] = (state, change_set)
+                self._provisional.move_to_end(session_id)
+                while len(self._provisional) > PROVISIONAL_CACHE_SIZE:
+                    evicted, _ = self._provisional.popitem(last=False)
+                    self._provisional_locks.pop(evicted, None)
+            return change_set
 
     def embed(self, session_id: uuid.UUID) -> int | None:
         """Embed the session's pending views with its map's model; returns that model's id (None: no model)."""
@@ -173,7 +206,15 @@ class Ingestor:
             info = sessions.get_session(db, session_id=session_id)
         if info.status is SessionStatus.APPLIED:
             return IngestOutcome(session_id=session_id, applied_now=False, result=None)
-        model_id = self.embed(session_id)
+        try:
+            model_id = self.embed(session_id)
+        except ConflictError:
+            # Another caller finishing the same session (a resend racing the first upload) applied it while this
+            # one embedded: the session is done, and this caller answers its change set as well.
+            with self._db.begin() as db:
+                if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
+                    return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+            raise
         with self._db.begin() as db:
             # Look again only once the map lock is held: another thread or replica finishing the same session
             # (a resent upload) may have applied it while this one waited, and it must not be applied twice.

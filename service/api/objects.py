@@ -31,6 +31,7 @@ from graph_store.models import ObjectStateDb, Provenance
 from graph_store.records import AttributeInfo, ObjectInfo
 from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
+from service.upload import check_attribute_size
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
 
@@ -173,9 +174,10 @@ def list_object_attributes(object_id: uuid.UUID, map_info: MapDep, db: SessionDe
     "/objects/{object_id}/attributes", operation_id="add_object_attribute", status_code=status.HTTP_201_CREATED
 )
 def add_object_attribute(
-    object_id: uuid.UUID, body: AttributeCreate, map_info: MapDep, db: SessionDep
+    object_id: uuid.UUID, body: AttributeCreate, map_info: MapDep, db: SessionDep, request: Request
 ) -> AttributeRead:
     """Attach an attribute (a JSON value and/or a vector, e.g. a CLIP embedding) to an object or its cluster."""
+    check_attribute_size(body.value, "value", request.app.state.settings.max_attribute_bytes)
     info = _object_of_map(db, map_info, object_id)
     stored = add_attribute(
         db,
