@@ -3,6 +3,7 @@ decoders, run a short concurrent query load, stream sessions from several robots
 planners ask where things are, and print one summary. Loopback only; every loop is bounded.
 
     python -m benchmarks.reliability --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
+    python -m benchmarks.reliability --abuse     # the same, then the attacks of benchmarks/abuse.py
 
 The service runs as a real ``react-sg serve`` process on an embedded Postgres in a fresh temporary directory
 (auth off). Sessions lost must be 0 and 500s must be 0; the baseline of the load figures is the same queries
@@ -201,7 +202,19 @@ def main() -> int:
     parser.add_argument("--planners", type=int, default=3, help="where-is planners per transport (HTTP, zenoh)")
     parser.add_argument("--rate", type=float, default=10.0, help="where-is requests per second of each planner")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--abuse", action="store_true", help="then run the abuse section (benchmarks/abuse.py) on a fresh service"
+    )
     args = parser.parse_args()
+    soak = _soak(args)
+    if not args.abuse:
+        return soak
+    from benchmarks import abuse
+
+    return max(soak, abuse.main([]))
+
+
+def _soak(args: argparse.Namespace) -> int:
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-soak-"))
     service = ServiceProcess(root / "state", free_port())

@@ -89,7 +89,7 @@ class Settings(BaseSettings):
     max_upload_member_bytes: int = Field(
         default=64 * 1024 * 1024, ge=1024, description="largest single file inside an upload"
     )
-    max_upload_members: int = Field(default=20_000, ge=1, description="most files and directories in an upload")
+    max_upload_members: int = Field(default=10_000, ge=1, description="most files and directories in an upload")
     max_upload_pixels: int = Field(
         default=200_000_000, ge=1, description="most frame and mask pixels one upload may decode, all together"
     )

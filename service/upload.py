@@ -13,6 +13,7 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import shutil
 import tarfile
 import tempfile
 import zlib
@@ -83,6 +84,8 @@ class _Inflated(io.RawIOBase):
         return len(data)
 
 
+#: Most bytes that may follow the end of the tar archive (its zero padding).
+MAX_TRAILING_BYTES = 1024 * 1024
 #: Largest pax or GNU long-name header: tarfile reads those into memory whole, before any member check runs.
 MAX_HEADER_BYTES = 1024 * 1024
 _HEADER_TYPES = (
@@ -138,6 +141,7 @@ def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
     try:
         # "r|": a plain tar read forward only; the gzip layer (if any) is ours, so nothing is probed.
         with tarfile.open(fileobj=stream, mode="r|", tarinfo=_CheckedTarInfo) as tar:
+            made: set[Path] = {into}
             for count, member in enumerate(tar, start=1):
                 if count > limits.members:
                     raise TooLarge(f"upload has more than {limits.members} members (REACT_MAX_UPLOAD_MEMBERS)")
@@ -150,18 +154,44 @@ def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
                         f"upload member {member.name!r} is {member.size} bytes, more than {limits.member_bytes} "
                         "(REACT_MAX_UPLOAD_MEMBER_BYTES)"
                     )
-                # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
-                tar.extract(member, into, filter="data")
-        # Read to the end: gzip's trailer (CRC and length) is what proves the upload arrived whole; tarfile
-        # alone accepts a stream cut short after its last complete member.
-        while stream.read(1 << 16):
-            pass
+                _write_member(tar, member, into.joinpath(*name.parts), made)
+            # Read to the end: gzip's trailer (CRC and length) is what proves the upload arrived whole; tarfile
+            # alone accepts a stream cut short after its last complete member. Past the archive's end only its
+            # zero padding may follow (a record, 10 KiB with GNU tar): gigabytes of zeros are a bomb, not a tar.
+            trailing = 0
+            while chunk := stream.read(1 << 16):
+                trailing += len(chunk)
+                if trailing > MAX_TRAILING_BYTES:
+                    raise InvalidDataError(
+                        f"upload is not a tar archive of a session dump: more than {MAX_TRAILING_BYTES} bytes "
+                        "follow the end of the archive"
+                    )
     except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
         raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from None
     roots = [p.parent for p in into.rglob("session.json")]
     if len(roots) != 1:
         raise InvalidDataError(f"upload must contain exactly one session dump (session.json), found {len(roots)}")
     return roots[0]
+
+
+def _write_member(tar: tarfile.TarFile, member: tarfile.TarInfo, target: Path, made: set[Path]) -> None:
+    """Write one checked member (a plain file or a directory, its path inside the scratch directory).
+
+    Written here rather than by ``tar.extract``: nothing of the member's metadata (mode, owner, times) is
+    wanted, and extract's per-member system calls made 20,000 empty members cost 18 s. ``made`` are the
+    directories created so far. A name given twice is refused (``x`` mode): a dump has no reason to overwrite.
+    """
+    if member.isdir():
+        target.mkdir(parents=True, exist_ok=True)
+        made.add(target)
+        return
+    if target.parent not in made:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        made.add(target.parent)
+    source = tar.extractfile(member)
+    with target.open("xb") as out:
+        if source is not None:
+            shutil.copyfileobj(source, out, 1 << 20)
 
 
 def check_attributes(data: SessionData, max_bytes: int) -> None:

@@ -178,6 +178,14 @@ def test_upload_xz_tarball_refused_422_never_probed(open_client: TestClient) -> 
     assert open_client.get(f"/maps/{name}").status_code == 404
 
 
+def test_upload_gzip_of_zeros_refused_422_without_inflating_it(open_client: TestClient) -> None:
+    """A gzip of zeros (an empty tar followed by megabytes) is refused once the archive's padding is exceeded."""
+    name = _name()
+    response = _upload(open_client, name, gzip.compress(bytes(4 * 1024 * 1024)))
+    _problem(response, 422, "follow the end of the archive")
+    assert open_client.get(f"/maps/{name}").status_code == 404
+
+
 def test_upload_plain_tar_accepted_201(open_client: TestClient) -> None:
     """An uncompressed tar of a dump is still accepted (gzip is optional)."""
     name = _name()
