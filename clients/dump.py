@@ -21,7 +21,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from datetime import datetime
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -39,7 +39,7 @@ from clients.session import (
     decode_symbol,
     encode_symbol,
 )
-from clients.spark_dsg import label_ids, session_from_spark_dsg, session_to_spark_dsg
+from clients.spark_dsg import label_ids, object_classes, session_from_spark_dsg, session_to_spark_dsg
 from clients.storable import storable_text
 
 logger = logging.getLogger(__name__)
@@ -280,11 +280,19 @@ def _read_views(root: Path, frames: tuple[Frame, ...], entries: Any) -> dict[str
     return views
 
 
-def read_dump(directory: str | Path, *, max_pixels: int | None = None, max_objects: int | None = None) -> SessionData:
+def read_dump(
+    directory: str | Path,
+    *,
+    max_pixels: int | None = None,
+    max_objects: int | None = None,
+    check_classes: Callable[[Mapping[str, int]], None] | None = None,
+) -> SessionData:
     """Read a dump written by :func:`write_dump` (or laid out the same way) as a session.
 
     ``max_pixels`` bounds the frame and mask pixels decoded, all together, checked from the JSON before any
     image is opened; ``max_objects`` the session's objects. Either raises :class:`DumpTooLargeError`.
+    ``check_classes`` is given the graph's object count per class before any node is built or image decoded,
+    and may raise to refuse the dump.
     """
     root = Path(directory).resolve()
     if not root.is_dir():
@@ -320,9 +328,14 @@ def read_dump(directory: str | Path, *, max_pixels: int | None = None, max_objec
         raise DumpTooLargeError(
             f"frames and masks hold {pixels} pixels, more than the limit of {max_pixels}", limit="pixels"
         )
+    graph = _read_json(root, GRAPH_FILE)
+    classes = object_classes(graph) if isinstance(graph, dict) else {}
+    if max_objects is not None and (count := sum(classes.values())) > max_objects:
+        raise DumpTooLargeError(f"{GRAPH_FILE}: {count} objects, more than the limit of {max_objects}", limit="objects")
+    if check_classes is not None:
+        check_classes(classes)
     frames = _read_frames(root, map_views)
     views = _read_views(root, frames, instance_views)
-    graph = _read_json(root, GRAPH_FILE)
     session = session_from_spark_dsg(
         graph,
         source=str(root / GRAPH_FILE),

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections import Counter
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
@@ -99,6 +100,34 @@ def _bbox(attributes: Mapping[str, Any], where: str) -> BoundingBox | None:
     center = _vector(box.get("world_P_center"), f"{where}.bounding_box.world_P_center")
     dims = _vector(box.get("dimensions"), f"{where}.bounding_box.dimensions")
     return BoundingBox(center - dims / 2, center + dims / 2)
+
+
+def object_classes(data: Mapping[str, Any], *, label_names: Mapping[int, str] | None = None) -> Counter[str]:
+    """How many object nodes of each class the parsed graph holds, told apart as :func:`session_from_spark_dsg`
+    does; a quick lenient pass (malformed nodes are skipped: the full read names them), so a reader can refuse
+    an oversized session before building it."""
+    try:
+        labels = _label_map(data, label_names, "")
+    except InvalidSessionError:
+        labels = {}
+    nodes = data.get("nodes") if isinstance(data, Mapping) else None
+    counts: Counter[str] = Counter()
+    for node in nodes if isinstance(nodes, list) else ():
+        attributes = node.get("attributes") if isinstance(node, dict) else None
+        if not isinstance(attributes, dict) or not isinstance(node.get("id"), int):
+            continue
+        node_type = attributes.get("type")
+        if node_type is None and node.get("layer") == LAYER_OBJECTS:
+            try:
+                is_object = decode_symbol(node["id"])[0] == "O"
+            except InvalidSessionError:
+                continue
+        else:
+            is_object = node_type == "ObjectNodeAttributes"
+        if is_object:
+            label = attributes.get("semantic_label", 0)
+            counts[label if isinstance(label, str) else labels.get(label, str(label))] += 1
+    return counts
 
 
 def session_from_spark_dsg(

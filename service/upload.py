@@ -18,7 +18,7 @@ import tarfile
 import tempfile
 import zlib
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
@@ -107,7 +107,9 @@ class _CheckedTarInfo(tarfile.TarInfo):
         return member
 
 
-def read_upload(archive: IO[bytes], limits: UploadLimits) -> SessionData:
+def read_upload(
+    archive: IO[bytes], limits: UploadLimits, check_classes: Callable[[Mapping[str, int]], None] | None = None
+) -> SessionData:
     """The session inside an uploaded tar(.gz) (blocking: run it in a worker thread).
 
     Raises :class:`TooLarge` past a limit and :class:`InvalidDataError` for anything else wrong; no
@@ -117,7 +119,7 @@ def read_upload(archive: IO[bytes], limits: UploadLimits) -> SessionData:
         into = Path(scratch).resolve()
         try:
             root = _extract(archive, into, limits)
-            return read_dump(root, max_pixels=limits.pixels, max_objects=limits.objects)
+            return read_dump(root, max_pixels=limits.pixels, max_objects=limits.objects, check_classes=check_classes)
         except DumpTooLargeError as exc:
             raise TooLarge(f"session dump: {_scrub(str(exc), into)} ({_DUMP_LIMIT_SETTINGS[exc.limit]})") from None
         except InvalidSessionError as exc:
@@ -208,13 +210,14 @@ def check_attribute_size(value: Any, where: str, max_bytes: int) -> None:
         raise TooLarge(f"{where}: value of {size} bytes, more than {max_bytes} (REACT_MAX_ATTRIBUTE_BYTES)")
 
 
-def check_match_cost(data: SessionData, map_counts: Mapping[str, int], max_pairs: int) -> None:
-    """The matcher's work on the session is bounded: per class, session × (session + map) objects.
+def check_match_cost(per_class: Mapping[str, int], map_counts: Mapping[str, int], max_pairs: int) -> None:
+    """The matcher's work on a session is bounded: per class, session × (session + map) objects.
 
     Clustering compares a class's session objects pairwise, and matching compares them with the map's objects
-    of that class, so this sum is what one upload makes the matcher (and the map's lock) pay.
+    of that class, so this sum is what one upload makes the matcher (and the map's lock) pay. ``per_class``
+    counts the session's objects by class.
     """
-    per_class = Counter(obj.semantic_label for obj in data.objects)
+    per_class = Counter(per_class)
     pairs = sum(n * (n + map_counts.get(label, 0)) for label, n in per_class.items())
     if pairs > max_pairs:
         label, n = per_class.most_common(1)[0]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import tempfile
 import uuid
-from typing import Any, Literal
+from typing import IO, Any, Literal
 
 from fastapi import APIRouter, Request, status
 from sqlalchemy.orm import Session
@@ -128,7 +128,7 @@ async def upload_session(map_name: str, request: Request, resources: ResourcesDe
         async for chunk in request.stream():
             spool.write(chunk)
         # Inflating, unpacking and decoding images are CPU work: never on the event loop.
-        data = await run_in_threadpool(read_upload, spool, UploadLimits.of(settings))
+        data = await run_in_threadpool(_read, resources, spool, map_name, settings)
     check_robot(key, data.robot)
     data = dataclasses.replace(data, map_name=map_name)
     return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics, settings)
@@ -139,12 +139,20 @@ def _map_exists(resources: Resources, name: str) -> bool:
         return maps.find_map_by_name(db, name=name) is not None
 
 
+def _read(resources: Resources, spool: IO[bytes], map_name: str, settings: Settings) -> SessionData:
+    """The uploaded session, refused before it is built when it would cost the matcher too much."""
+    with resources.sessions.begin() as db:
+        found = maps.find_map_by_name(db, name=map_name)
+        counts = {} if found is None else queries.count_objects_by_label(db, map_id=found.id)
+    return read_upload(
+        spool,
+        UploadLimits.of(settings),
+        check_classes=lambda per_class: check_match_cost(per_class, counts, settings.max_match_pairs),
+    )
+
+
 def _ingest(resources: Resources, data: SessionData, metrics: Metrics, settings: Settings) -> ChangeSetRead:
     check_attributes(data, settings.max_attribute_bytes)
-    with resources.sessions.begin() as db:
-        found = maps.find_map_by_name(db, name=data.map_name)
-        counts = {} if found is None else queries.count_objects_by_label(db, map_id=found.id)
-    check_match_cost(data, counts, settings.max_match_pairs)
     outcome = resources.ingestor.ingest(data)
     if outcome.applied_now:
         metrics.sessions_applied.inc()
