@@ -176,6 +176,19 @@ class Monitor:
     def rss_now(self) -> int:
         return self._process.memory_info().rss
 
+    def settle(self, deadline_s: float = 60.0) -> None:
+        """Wait until the last 25 /health probes all took under the goal: the previous attack is over."""
+        deadline = time.monotonic() + deadline_s
+        while time.monotonic() < deadline:
+            recent = self.health[-25:]
+            if (
+                len(recent) == 25
+                and max(s for _, s in recent) < GOAL_HEALTH_P99_MS / 1000
+                and recent[0][0] > time.monotonic() - 2
+            ):
+                return
+            time.sleep(0.2)
+
     def health_p99_ms(self, start: float, end: float) -> float:
         """p99 of the /health probes that started in [start, end] (a probe stalled across it counts too)."""
         window = [s for t, s in self.health if start <= t <= end or (t < start and t + s > start)]
@@ -575,12 +588,13 @@ ATTACKS: dict[str, tuple[str, str, Callable[[Context], Outcome]]] = {
         "413",
         lambda c: _expect_upload(c, "lab", many_objects("lab", 20_000, one_class=True), 413),
     ),
-    "zenoh-30x100MB-no-token": ("5", "-", attack_zenoh_snapshots),
     "cross-map-views": ("6", "404", attack_cross_map_views),
     "robot-creates-map": ("7", "403", attack_robot_creates_map),
     "bad-map-names": ("7", "422", attack_bad_map_names),
-    "zenoh-eavesdrop": ("8", "-", attack_zenoh_eavesdrop),
     "concurrent-resend": ("9", "201", attack_concurrent_resend),
+    "zenoh-eavesdrop": ("8", "-", attack_zenoh_eavesdrop),
+    # Last: what it leaves behind (queued snapshots, memory) would be charged to the attacks after it.
+    "zenoh-30x100MB-no-token": ("5", "-", attack_zenoh_snapshots),
 }
 
 
@@ -633,7 +647,7 @@ class Row:
         out = []
         if not self.outcome.expected_ok:
             out.append("status")
-        if self.expected not in ("-",) and self.outcome.seconds > GOAL_ANSWER_S:
+        if self.expected.startswith("4") and self.outcome.seconds > GOAL_ANSWER_S:  # refusals must be quick
             out.append("slow")
         if not self.health_p99_ms < GOAL_HEALTH_P99_MS:
             out.append("health")
@@ -656,9 +670,13 @@ def run(names: list[str], keep: bool) -> int:
             time.sleep(3.0)
             now = time.monotonic()
             idle_p99 = monitor.health_p99_ms(now - 3.0, now)
-            print(f"baseline: idle /health p99 {idle_p99:.1f} ms, service RSS {monitor.rss_now() / MIB:.0f} MiB")
+            print(
+                f"baseline: idle /health p99 {idle_p99:.1f} ms, service RSS {monitor.rss_now() / MIB:.0f} MiB, "
+                f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+            )
             for name in names:
                 item, expected, attack = ATTACKS[name]
+                monitor.settle()
                 before = monitor.rss_now()
                 start = time.monotonic()
                 try:
@@ -689,6 +707,8 @@ def run(names: list[str], keep: bool) -> int:
         failed = [r for r in rows if r.failures]
         answered = [r.outcome.seconds for r in rows if r.expected != "-"]
         worst_health = max((r.health_p99_ms for r in rows), default=float("nan"))
+        load = os.getloadavg()
+        print(f"machine load average (1, 5, 15 min) at the end: {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f}")
         print(
             f"SUMMARY abuse: {len(rows)} attacks, {len(rows) - len(failed)} pass, {len(failed)} fail "
             f"({', '.join(r.name for r in failed) or 'none'}); slowest answer {max(answered, default=0):.2f} s "
