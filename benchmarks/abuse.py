@@ -3,9 +3,10 @@
 Starts ``react-sg serve`` (auth on, zenoh on loopback) on an embedded PostgreSQL in a fresh temporary directory,
 seeds two maps (``lab`` and ``flat``, one small image session each) and keys (a reader scoped to ``lab``, an
 unscoped robot key), then runs each attack in turn while a prober asks ``/health`` every 20 ms and a sampler
-reads the service process's RSS every 20 ms. Per attack it prints: the status answered, the time to answer,
-the /health p99 while the attack ran, the peak RSS growth over the RSS just before it, the leaks it found
-(unauthenticated or cross-map reads, maps made that should not be) and a verdict against the goals:
+reads the RSS of the service's processes (the service and its upload reader, not PostgreSQL) every 20 ms. Per
+attack it prints: the status answered, the time to answer, the /health p99 while the attack ran, the peak RSS
+growth over the RSS just before it, the leaks it found (unauthenticated or cross-map reads, maps made that
+should not be) and a verdict against the goals:
 
 - an answer (the expected 4xx) within 2 s, the cheap refusal needing no key;
 - /health p99 under 100 ms while it runs;
@@ -169,12 +170,18 @@ class Monitor:
     def _sample(self) -> None:
         while not self._stop.wait(0.02):
             try:
-                self.rss.append((time.monotonic(), self._process.memory_info().rss))
+                self.rss.append((time.monotonic(), self.rss_now()))
             except psutil.Error:
                 return
 
     def rss_now(self) -> int:
-        return self._process.memory_info().rss
+        """RSS of the service and its child processes (its upload reader), not of the PostgreSQL server."""
+        total = self._process.memory_info().rss
+        for child in self._process.children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                if "postgres" not in child.name():
+                    total += child.memory_info().rss
+        return total
 
     def settle(self, deadline_s: float = 60.0) -> None:
         """Wait until the last 25 /health probes all took under the goal: the previous attack is over."""

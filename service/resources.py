@@ -18,6 +18,7 @@ from graph_store.embedded import EmbeddedPostgres
 from service.ingest import Ingestor
 from service.settings import Settings
 from service.training import TrainingJobs
+from service.upload import UploadReader
 from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
@@ -39,6 +40,8 @@ class Resources:
     # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
     read_engine: AsyncEngine
     reads: async_sessionmaker[AsyncSession]
+    # Uploads are unpacked and read in a process of their own (started on the first upload).
+    uploads: UploadReader
 
     @classmethod
     def open(cls, settings: Settings) -> Resources:
@@ -74,6 +77,7 @@ class Resources:
             training=training,
             read_engine=read_engine,
             reads=database.make_async_read_sessionmaker(read_engine),
+            uploads=UploadReader(),
         )
 
     async def read(self, query: Callable[Concatenate[Session, P], T], *args: P.args, **kwargs: P.kwargs) -> T:
@@ -97,7 +101,8 @@ class Resources:
         self.close()
 
     def close(self) -> None:
-        """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""
+        """Stop the upload reader, release connections, then stop the embedded server (a clean shutdown)."""
+        self.uploads.close()
         self.engine.dispose()
         if self.embedded is not None:
             self.embedded.stop()

@@ -1,11 +1,15 @@
 """Whole-session uploads: a tar (gzipped or not) of one dump, unpacked and read with every size bounded.
 
-The route receives the body into a spooled temporary file (capped by ``REACT_MAX_UPLOAD_BYTES`` while it
-arrives) and hands it to :func:`read_upload` in a worker thread: inflating, unpacking and decoding images are
-CPU work that must never run on the event loop. Everything is streamed and checked before the work it would
+The route receives the body into a temporary file (capped by ``REACT_MAX_UPLOAD_BYTES`` while it arrives,
+see ``service.guard``) and hands it to :func:`read_upload`: inflating, unpacking and decoding images are CPU
+work that must never run on the event loop. Everything is streamed and checked before the work it would
 cost: the members one by one from their tar headers (count, size, type, path), the inflated total as it
 inflates, the pixels from the dump's JSON before any image decodes, the objects before the session is stored.
 Gzip is told by its magic bytes and anything else read as a plain tar: never ``r:*``, which tries LZMA first.
+
+:class:`UploadReader` runs all of it in a process of its own: parsing a large dump's JSON holds the GIL for
+seconds (the event loop answered nothing meanwhile), and the memory a hostile upload makes the reader take is
+the reader's, returned to the system when the process ends, never the service's.
 """
 
 from __future__ import annotations
@@ -13,12 +17,17 @@ from __future__ import annotations
 import gzip
 import io
 import json
+import logging
+import multiprocessing
 import shutil
 import tarfile
 import tempfile
+import threading
 import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
@@ -30,9 +39,9 @@ from graph_store.errors import InvalidDataError
 from service.problems import TooLarge
 from service.settings import Settings
 
+logger = logging.getLogger(__name__)
+
 GZIP_MAGIC = b"\x1f\x8b"
-#: Bodies up to this size stay in memory while they arrive; larger ones spill to a temporary file.
-SPOOL_BYTES = 8 * 1024 * 1024
 _DUMP_LIMIT_SETTINGS = {"pixels": "REACT_MAX_UPLOAD_PIXELS", "objects": "REACT_MAX_SESSION_OBJECTS"}
 
 
@@ -126,6 +135,47 @@ def read_upload(
             raise InvalidDataError(f"session dump: {_scrub(str(exc), into)}") from None
         except InvalidDataError as exc:
             raise InvalidDataError(_scrub(str(exc), into)) from None
+
+
+def read_upload_file(path: str, limits: UploadLimits, map_counts: Mapping[str, int], max_pairs: int) -> SessionData:
+    """:func:`read_upload` of the file at ``path``, refused past ``max_pairs`` for a map of ``map_counts``.
+
+    Plain arguments only, so that it runs in :class:`UploadReader`'s process.
+    """
+    with open(path, "rb") as archive:
+        return read_upload(archive, limits, lambda per_class: check_match_cost(per_class, map_counts, max_pairs))
+
+
+class UploadReader:
+    """A process that unpacks and reads uploads, one at a time, started on first use and replaced if it dies."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+
+    def read(self, path: str, limits: UploadLimits, map_counts: Mapping[str, int], max_pairs: int) -> SessionData:
+        """The session in the upload at ``path`` (blocking: call it from a worker thread)."""
+        with self._lock:
+            if self._pool is None:
+                # spawn, not fork: a fork of the service would copy its threads' locks and its torch state.
+                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            pool = self._pool
+        try:
+            return pool.submit(read_upload_file, path, limits, dict(map_counts), max_pairs).result()
+        except BrokenProcessPool:
+            logger.error("the upload reader process died reading %s; starting a new one", path)
+            with self._lock:
+                if self._pool is pool:
+                    self._pool = None
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise InvalidDataError("the upload could not be read: its reader process died (too large?)") from None
+
+    def close(self) -> None:
+        """Stop the reader process (if one was started)."""
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _scrub(message: str, scratch: Path) -> str:

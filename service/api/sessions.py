@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import tempfile
 import uuid
-from typing import IO, Any, Literal
+from typing import Any, Literal
 
 from fastapi import APIRouter, Request, status
 from sqlalchemy.orm import Session
@@ -26,7 +26,7 @@ from service.export import node_link, spark_dsg
 from service.metrics import Metrics
 from service.resources import Resources
 from service.settings import Settings
-from service.upload import SPOOL_BYTES, UploadLimits, check_attributes, check_match_cost, read_upload
+from service.upload import UploadLimits, check_attributes
 
 router = APIRouter(prefix="/maps/{map_name}/sessions", tags=["sessions"])
 
@@ -124,11 +124,12 @@ async def upload_session(map_name: str, request: Request, resources: ResourcesDe
     if key is not None and key.role is not Role.ADMIN and not await run_in_threadpool(_map_exists, resources, map_name):
         raise Forbidden(f"map {map_name!r} does not exist, and only an admin key creates maps (POST /maps)")
     settings: Settings = request.app.state.settings
-    with tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES) as spool:
+    with tempfile.NamedTemporaryFile(prefix="react-upload-", suffix=".tar") as received:
         async for chunk in request.stream():
-            spool.write(chunk)
-        # Inflating, unpacking and decoding images are CPU work: never on the event loop.
-        data = await run_in_threadpool(_read, resources, spool, map_name, settings)
+            received.write(chunk)
+        received.flush()
+        # Inflating, unpacking and decoding images are CPU work: never on the event loop (nor in its process).
+        data = await run_in_threadpool(_read, resources, received.name, map_name, settings)
     check_robot(key, data.robot)
     data = dataclasses.replace(data, map_name=map_name)
     return await run_in_threadpool(_ingest, resources, data, request.app.state.metrics, settings)
@@ -139,16 +140,12 @@ def _map_exists(resources: Resources, name: str) -> bool:
         return maps.find_map_by_name(db, name=name) is not None
 
 
-def _read(resources: Resources, spool: IO[bytes], map_name: str, settings: Settings) -> SessionData:
+def _read(resources: Resources, path: str, map_name: str, settings: Settings) -> SessionData:
     """The uploaded session, refused before it is built when it would cost the matcher too much."""
     with resources.sessions.begin() as db:
         found = maps.find_map_by_name(db, name=map_name)
         counts = {} if found is None else queries.count_objects_by_label(db, map_id=found.id)
-    return read_upload(
-        spool,
-        UploadLimits.of(settings),
-        check_classes=lambda per_class: check_match_cost(per_class, counts, settings.max_match_pairs),
-    )
+    return resources.uploads.read(path, UploadLimits.of(settings), counts, settings.max_match_pairs)
 
 
 def _ingest(resources: Resources, data: SessionData, metrics: Metrics, settings: Settings) -> ChangeSetRead:
