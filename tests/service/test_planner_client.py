@@ -51,12 +51,15 @@ def rendered() -> list[RenderedSession]:
 def uploaded(
     app_settings: Callable[..., Settings], rendered: list[RenderedSession], tmp_path: Path
 ) -> Iterator[Uploaded]:
-    """The app with auth on; a robot key uploads both sessions' dumps with ``HttpPlanner.upload``."""
+    """The app with auth on; an admin creates the map, a robot key uploads both dumps with ``HttpPlanner.upload``."""
     map_name = f"planner-{uuid.uuid4().hex[:6]}"
     with TestClient(create_app(app_settings(default_visual_threshold=0.6))) as client:
         with client.app.state.resources.sessions.begin() as db:  # type: ignore[attr-defined]
             tokens = {role: keys.add_api_key(db, name=f"planner-{role.value}", role=role)[1] for role in Role}
         dumps = [write_dump(r.session, tmp_path / r.session.session_id) for r in rendered]
+        # Only an admin creates maps; the robot key then uploads into it.
+        admin = {"authorization": f"Bearer {tokens[Role.ADMIN]}"}
+        assert client.post("/maps", json={"name": map_name}, headers=admin).status_code == 201
         with HttpPlanner("http://testserver", tokens[Role.ROBOT], client=client) as robot:
             change_sets = [robot.upload(map_name, dump) for dump in dumps]
         yield Uploaded(client, map_name, rendered, change_sets, tokens)
