@@ -21,6 +21,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+from collections.abc import Callable, Mapping
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from clients.errors import InvalidSessionError
+from clients.errors import DumpTooLargeError, InvalidSessionError
 from clients.layout import (
     GRAPH_FILE,
     INSTANCE_VIEWS_FILE,
@@ -43,7 +44,7 @@ from clients.session import (
     SessionData,
     encode_symbol,
 )
-from clients.spark_dsg import label_ids, session_from_spark_dsg, session_to_spark_dsg
+from clients.spark_dsg import label_ids, object_classes, session_from_spark_dsg, session_to_spark_dsg
 
 logger = logging.getLogger(__name__)
 
@@ -145,8 +146,40 @@ def _read_json(root: Path, rel: str) -> Any:
         raise InvalidSessionError(f"{root / rel}: cannot read JSON: {exc}"[:500]) from exc
 
 
-def read_dump(directory: str | Path) -> SessionData:
-    """Read a dump written by :func:`write_dump` (or laid out the same way) as a session."""
+def _pixel_count(map_views: Any, instance_views: Any) -> int:
+    """Pixels the frames and masks of a dump decode to, from its JSON alone (entries it cannot size count 0).
+
+    Every mask has its frame's size (the reader checks it before decoding), so the JSON says it all.
+    """
+    sizes: dict[int, int] = {}
+    for entry in map_views if isinstance(map_views, list) else ():
+        k = entry.get("intrinsics") if isinstance(entry, dict) else None
+        if isinstance(k, dict) and all(isinstance(k.get(n), int) and k[n] > 0 for n in ("width", "height")):
+            sizes[entry.get("map_view_id")] = k["width"] * k["height"]
+    total = sum(sizes.values())
+    for entry in instance_views if isinstance(instance_views, list) else ():
+        masks = entry.get("masks") if isinstance(entry, dict) else None
+        for mask in masks if isinstance(masks, list) else ():
+            if isinstance(mask, dict):
+                frame = mask.get("map_view_id")
+                total += sizes.get(frame, 0) if isinstance(frame, int) else 0
+    return total
+
+
+def read_dump(
+    directory: str | Path,
+    *,
+    max_pixels: int | None = None,
+    max_objects: int | None = None,
+    check_classes: Callable[[Mapping[str, int]], None] | None = None,
+) -> SessionData:
+    """Read a dump written by :func:`write_dump` (or laid out the same way) as a session.
+
+    ``max_pixels`` bounds the frame and mask pixels decoded, all together, checked from the JSON before any
+    image is opened; ``max_objects`` the session's objects. Either raises :class:`DumpTooLargeError`.
+    ``check_classes`` is given the graph's object count per class before any node is built or image decoded,
+    and may raise to refuse the dump.
+    """
     root = Path(directory).resolve()
     if not root.is_dir():
         raise InvalidSessionError(f"{root}: not a directory")
@@ -170,9 +203,25 @@ def read_dump(directory: str | Path) -> SessionData:
         if isinstance(exc, InvalidSessionError):
             raise
         raise InvalidSessionError(f"{source}: covered_region: {exc}") from exc
-    frames = read_map_views(root, _read_json(root, MAP_VIEWS_FILE), str(root / MAP_VIEWS_FILE), strict=True)
-    views = read_instance_views(root, _read_json(root, INSTANCE_VIEWS_FILE), str(root / INSTANCE_VIEWS_FILE), frames)
+    map_views = _read_json(root, MAP_VIEWS_FILE)
+    instance_views = _read_json(root, INSTANCE_VIEWS_FILE)
+    if max_objects is not None and isinstance(instance_views, list) and len(instance_views) > max_objects:
+        raise DumpTooLargeError(
+            f"{INSTANCE_VIEWS_FILE}: {len(instance_views)} objects, more than the limit of {max_objects}",
+            limit="objects",
+        )
+    if max_pixels is not None and (pixels := _pixel_count(map_views, instance_views)) > max_pixels:
+        raise DumpTooLargeError(
+            f"frames and masks hold {pixels} pixels, more than the limit of {max_pixels}", limit="pixels"
+        )
     graph = _read_json(root, GRAPH_FILE)
+    classes = object_classes(graph) if isinstance(graph, dict) else {}
+    if max_objects is not None and (count := sum(classes.values())) > max_objects:
+        raise DumpTooLargeError(f"{GRAPH_FILE}: {count} objects, more than the limit of {max_objects}", limit="objects")
+    if check_classes is not None:
+        check_classes(classes)
+    frames = read_map_views(root, map_views, str(root / MAP_VIEWS_FILE), strict=True)
+    views = read_instance_views(root, instance_views, str(root / INSTANCE_VIEWS_FILE), frames)
     session = session_from_spark_dsg(
         graph,
         source=str(root / GRAPH_FILE),
@@ -184,6 +233,10 @@ def read_dump(directory: str | Path) -> SessionData:
         views=views,
         covered_region=covered,
     )
+    if max_objects is not None and len(session.objects) > max_objects:
+        raise DumpTooLargeError(
+            f"{GRAPH_FILE}: {len(session.objects)} objects, more than the limit of {max_objects}", limit="objects"
+        )
     unknown = set(views) - {obj.symbol for obj in session.objects}
     if unknown:
         raise InvalidSessionError(f"{root / INSTANCE_VIEWS_FILE}: views of nodes not in the graph: {sorted(unknown)}")

@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import tempfile
+from collections import Counter
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -190,6 +191,32 @@ def _graph_of_document(data: Mapping[str, Any], source: str) -> tuple[Any, dict[
 # --- spark-dsg graph → session --------------------------------------------------------------------------------
 
 
+def object_classes(data: Mapping[str, Any]) -> Counter[str]:
+    """How many object nodes of each class a parsed Spark-DSG JSON graph holds, by its raw ``semantic_label``.
+
+    A quick lenient pass over the JSON (malformed nodes are skipped: the full read names them), so a reader can
+    refuse an oversized session before the library builds it. Classes are told apart, not named: a count per
+    label is all a size cap needs.
+    """
+    nodes = data.get("nodes") if isinstance(data, Mapping) else None
+    counts: Counter[str] = Counter()
+    for node in nodes if isinstance(nodes, list) else ():
+        attributes = node.get("attributes") if isinstance(node, dict) else None
+        if not isinstance(attributes, dict) or not isinstance(node.get("id"), int):
+            continue
+        node_type = attributes.get("type")
+        if node_type is None and node.get("layer") == LAYER_OBJECTS:
+            try:
+                is_object = decode_symbol(node["id"])[0] == "O"
+            except InvalidSessionError:
+                continue
+        else:
+            is_object = node_type == "ObjectNodeAttributes"
+        if is_object:
+            counts[str(attributes.get("semantic_label", ""))] += 1
+    return counts
+
+
 def _labelspaces(
     graph: Any, data_metadata: Mapping[str, Any], label_names: Mapping[int, str] | None, source: str
 ) -> Any:
@@ -211,6 +238,10 @@ def _labelspaces(
             return label_names.get(value, str(value))
         if value in spaces[layer]:
             return spaces[layer][value]
+        if layer == LAYER_OBJECTS and (spaces[layer] or legacy) and value not in legacy:
+            # A labelspace that lacks an object's label is a broken file: guessing a name would invent a class.
+            known = sorted(spaces[layer] or legacy)[:20]
+            raise InvalidSessionError(f"{source}: semantic_label {value} is not in the labelspace (ids {known})")
         return legacy.get(value, str(value))
 
     return label

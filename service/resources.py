@@ -19,6 +19,7 @@ from graph_store.embedded import EmbeddedPostgres
 from service.ingest import Ingestor
 from service.settings import Settings
 from service.training import TrainingJobs
+from service.upload import UploadReader
 from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
@@ -41,6 +42,8 @@ class Resources:
     # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
     read_engine: AsyncEngine
     reads: async_sessionmaker[AsyncSession]
+    # Uploads are unpacked and read in a process of their own (started on the first upload).
+    uploads: UploadReader
     _watching: threading.Event = field(default_factory=threading.Event, repr=False)
     _watchdog: threading.Thread | None = field(default=None, repr=False)
 
@@ -86,6 +89,7 @@ class Resources:
             embedder=embedder,
             read_engine=read_engine,
             reads=database.make_async_read_sessionmaker(read_engine),
+            uploads=UploadReader(),
         )
         if embedded is not None and settings.database.embedded_watchdog_s > 0:
             resources._watch(embedded, settings.database.embedded_watchdog_s)
@@ -130,7 +134,8 @@ class Resources:
         self.close()
 
     def close(self) -> None:
-        """Release connections, then stop the embedded server (a clean shutdown: nothing to recover)."""
+        """Stop the upload reader, release connections, then stop the embedded server (a clean shutdown)."""
+        self.uploads.close()
         self._watching.set()
         if self._watchdog is not None:
             self._watchdog.join()

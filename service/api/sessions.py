@@ -2,35 +2,34 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
-import io
-import tarfile
 import tempfile
 import uuid
-import zlib
-from pathlib import Path, PurePosixPath
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response, status
+from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from clients.errors import InvalidSessionError
-from clients.readers import find_session_root, read_session
 from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
 from clients.session import SessionData
+from clients.storable import map_name as valid_map_name
 from clients.storable import storable_text
-from graph_store import queries, sessions
+from graph_store import maps, queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
-from graph_store.models import DecisionKindDb
+from graph_store.models import DecisionKindDb, Role
 from graph_store.records import SessionInfo
 from matcher import ChangeSet, Decision, DecisionKind
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.api.graphs import GRAPH_RESPONSES, graph_response
-from service.auth import AuthorizedDep, check_robot
+from service.auth import AuthorizedDep, Forbidden, check_robot
 from service.export import Format, session_graph_bytes
 from service.metrics import Metrics
 from service.resources import Resources
+from service.settings import Settings
+from service.upload import UploadLimits, UploadNames, check_attributes
 
 router = APIRouter(prefix="/maps/{map_name}/sessions", tags=["sessions"])
 
@@ -140,68 +139,6 @@ def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> Chan
     )
 
 
-#: An upload unpacks to at most this many times REACT_MAX_UPLOAD_BYTES (PNGs barely compress; a bigger ratio
-#: is a decompression bomb).
-MAX_EXPANSION = 4
-
-
-def _too_large(detail: str) -> HTTPException:
-    return HTTPException(status_code=status.HTTP_413_CONTENT_TOO_LARGE, detail=detail)
-
-
-async def _read_body(request: Request, limit: int) -> bytes:
-    declared = request.headers.get("content-length", "")
-    if declared.isdigit() and int(declared) > limit:
-        raise _too_large(f"upload of {declared} bytes exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
-    chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > limit:
-            raise _too_large(f"upload exceeds the limit of {limit} bytes (REACT_MAX_UPLOAD_BYTES)")
-        chunks.append(chunk)
-    return b"".join(chunks)
-
-
-def _gunzip(archive: bytes, limit: int) -> bytes:
-    """The tar inside a gzip upload, inflated at most to ``limit`` bytes; a cut-short stream is refused.
-
-    tarfile alone accepts a gzip that ends early as long as the last member is whole; the gzip trailer (CRC and
-    length) is what proves the upload arrived complete.
-    """
-    if not archive.startswith(b"\x1f\x8b"):
-        return archive
-    inflater = zlib.decompressobj(wbits=31)
-    raw = inflater.decompress(archive, limit + 1)
-    if len(raw) > limit:
-        raise _too_large(f"upload unpacks to more than {MAX_EXPANSION} × the upload limit")
-    if not inflater.eof:
-        raise InvalidDataError("upload is not a readable tar archive of a session dump: the gzip stream is truncated")
-    return raw
-
-
-def _extract(archive: bytes, into: Path, limit: int) -> Path:
-    """Unpack a (gzipped) tar of a session folder; members may not leave ``into``. Returns the folder's root."""
-    try:
-        with tarfile.open(fileobj=io.BytesIO(_gunzip(archive, limit * MAX_EXPANSION)), mode="r:*") as tar:
-            members = tar.getmembers()
-            for member in members:
-                # A dump is plain files and directories; a link, a device, an absolute path or '..' is an attack.
-                name = PurePosixPath(member.name)
-                if not (member.isfile() or member.isdir()) or name.is_absolute() or ".." in name.parts:
-                    raise InvalidDataError(f"upload member {member.name!r}: only files and directories inside the dump")
-            unpacked = sum(m.size for m in members if m.isfile())
-            if unpacked > limit * MAX_EXPANSION:
-                raise _too_large(f"upload unpacks to {unpacked} bytes, more than {MAX_EXPANSION} × the upload limit")
-            # The "data" filter refuses absolute paths, '..', links out of the tree and device files.
-            tar.extractall(into, members=members, filter="data")
-    except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
-        raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from exc
-    try:
-        return find_session_root(into)
-    except InvalidSessionError as exc:
-        raise InvalidDataError(f"upload: {exc}") from None
-
-
 @router.post(
     "",
     operation_id="upload_session",
@@ -236,45 +173,52 @@ async def upload_session(
 
     The body is a tar(.gz) of a session dump or of a REACT folder, or a Spark-DSG graph (told apart by content).
     A graph names no session: its id defaults to a digest of the body, so a resent graph is the same session.
+    Only an admin key creates the map by uploading to a new name (as ``POST /maps`` does); the body's size is
+    capped by ``service.guard`` while it arrives, the rest by ``service.upload`` in a process of its own.
     """
     try:
-        for value, what in ((map_name, "map name"), (robot, "robot"), (session, "session")):
+        valid_map_name(map_name)
+        for value, what in ((robot, "robot"), (session, "session")):
             if value is not None:
                 storable_text(value, what)
     except InvalidSessionError as exc:
         raise InvalidDataError(str(exc)) from None
-    limit = request.app.state.settings.max_upload_bytes
-    body = await _read_body(request, limit)
-    graph_suffix = _spark_dsg_suffix(body)
-    with tempfile.TemporaryDirectory(prefix="react-upload-") as scratch:
-        try:
-            if graph_suffix is None:
-                root = _extract(body, Path(scratch), limit)
-            else:
-                root = Path(scratch) / f"upload{graph_suffix}"
-                root.write_bytes(body)
-                session = session or f"dsg-{hashlib.sha256(body).hexdigest()[:16]}"
-            data = read_session(root, map_name=map_name, robot=robot, session_id=session)
-        except InvalidSessionError as exc:
-            raise InvalidDataError(f"session upload: {exc}") from exc
+    if key is not None and key.role is not Role.ADMIN and not await run_in_threadpool(_map_exists, resources, map_name):
+        raise Forbidden(f"map {map_name!r} does not exist, and only an admin key creates maps (POST /maps)")
+    settings: Settings = request.app.state.settings
+    names = UploadNames(map_name=map_name, robot=robot, session_id=session)
+    with tempfile.NamedTemporaryFile(prefix="react-upload-") as received:
+        digest = hashlib.sha256()
+        async for chunk in request.stream():
+            received.write(chunk)
+            digest.update(chunk)
+        received.flush()
+        names = dataclasses.replace(names, graph_session_id=f"dsg-{digest.hexdigest()[:16]}")
+        # Inflating, unpacking and decoding images are CPU work: never on the event loop (nor in its process).
+        data = await run_in_threadpool(_read, resources, received.name, names, settings)
     check_robot(key, data.robot)
+    data = dataclasses.replace(data, map_name=map_name)
     parameters = {} if max_travel_distance is None else {"max_travel_distance": max_travel_distance}
-    # Matching and embedding are CPU work: keep them off the event loop.
-    return await run_in_threadpool(_ingest, resources, data, parameters, request.app.state.metrics)
+    return await run_in_threadpool(_ingest, resources, data, parameters, request.app.state.metrics, settings)
 
 
-def _spark_dsg_suffix(body: bytes) -> str | None:
-    """``.json`` or ``.sparkdsg`` when the body is a Spark-DSG graph rather than a tar; None otherwise."""
-    if body.startswith(b"\x1f\x8b") or body[257:262] == b"ustar":
-        return None  # gzip or tar
-    if body.lstrip()[:1] == b"{":
-        return ".json"
-    if b"SPARK_DSG" in body[:64]:
-        return ".sparkdsg"  # the binary encoding's header
-    return None  # neither: the tar reader says what is wrong
+def _map_exists(resources: Resources, name: str) -> bool:
+    with resources.sessions.begin() as db:
+        return maps.find_map_by_name(db, name=name) is not None
 
 
-def _ingest(resources: Resources, data: SessionData, parameters: dict[str, Any], metrics: Metrics) -> ChangeSetRead:
+def _read(resources: Resources, path: str, names: UploadNames, settings: Settings) -> SessionData:
+    """The uploaded session, refused before it is built when it would cost the matcher too much."""
+    with resources.sessions.begin() as db:
+        found = maps.find_map_by_name(db, name=names.map_name)
+        counts = {} if found is None else queries.count_objects_by_label(db, map_id=found.id)
+    return resources.uploads.read(path, UploadLimits.of(settings), counts, settings.max_match_pairs, names)
+
+
+def _ingest(
+    resources: Resources, data: SessionData, parameters: dict[str, Any], metrics: Metrics, settings: Settings
+) -> ChangeSetRead:
+    check_attributes(data, settings.max_attribute_bytes)
     outcome = resources.ingestor.ingest(data, parameters=parameters)
     if outcome.applied_now:
         metrics.sessions_applied.inc()
