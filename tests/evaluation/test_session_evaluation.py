@@ -104,8 +104,8 @@ def _bad_inputs(scene: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
     (third / "session.json").write_text(json.dumps({**meta, "session_id": "generated_3"}))
     return {
         "pair without truth": ([s1, s2, str(third), "--gt", str(scene / "truth_1_2.json")], "no truth file for"),
-        "no such session": ([s1, str(tmp / "nowhere"), "--gt", str(scene / "truth_1_2.json")], "not a directory"),
-        "not a dump": ([s1, str(tmp), "--gt", str(scene / "truth_1_2.json")], "session.json"),
+        "no such session": ([s1, str(tmp / "nowhere"), "--gt", str(scene / "truth_1_2.json")], "no such file or"),
+        "not a dump": ([s1, str(tmp), "--gt", str(scene / "truth_1_2.json")], "not a session folder"),
         "no such truth": ([s1, s2, "--gt", str(tmp / "none.json")], "no such file"),
         "not json": ([s1, s2, "--gt", str(not_json)], "not JSON"),
         "other sessions": ([s1, s2, "--gt", str(wrong_sessions)], "is not a consecutive pair"),
