@@ -195,9 +195,22 @@ def object_classes(data: Mapping[str, Any]) -> Counter[str]:
     """How many object nodes of each class a parsed Spark-DSG JSON graph holds, by its raw ``semantic_label``.
 
     A quick lenient pass over the JSON (malformed nodes are skipped: the full read names them), so a reader can
-    refuse an oversized session before the library builds it. Classes are told apart, not named: a count per
-    label is all a size cap needs.
+    refuse an oversized session before the library builds it. Labels are named through the objects layer's
+    labelspace (spark-dsg's ``metadata.labelspaces._l2p0``, else our older ``metadata.labelspace``), as the
+    full read names them, so the counts compare with a map's objects by label.
     """
+    metadata = data.get("metadata") if isinstance(data, Mapping) else None
+    names: dict[int, str] = {}
+    if isinstance(metadata, Mapping):
+        spaces = metadata.get("labelspaces")
+        pairs = spaces.get(f"_l{LAYER_OBJECTS}p0") if isinstance(spaces, Mapping) else None
+        for pair in pairs if isinstance(pairs, list) else ():
+            if isinstance(pair, list) and len(pair) == 2 and isinstance(pair[0], int) and isinstance(pair[1], str):
+                names[pair[0]] = pair[1]
+        legacy = metadata.get("labelspace")
+        for key, name in legacy.items() if isinstance(legacy, Mapping) and not names else ():
+            if isinstance(key, str) and key.isdigit() and isinstance(name, str):
+                names[int(key)] = name
     nodes = data.get("nodes") if isinstance(data, Mapping) else None
     counts: Counter[str] = Counter()
     for node in nodes if isinstance(nodes, list) else ():
@@ -213,7 +226,8 @@ def object_classes(data: Mapping[str, Any]) -> Counter[str]:
         else:
             is_object = node_type == "ObjectNodeAttributes"
         if is_object:
-            counts[str(attributes.get("semantic_label", ""))] += 1
+            label = attributes.get("semantic_label")
+            counts[names.get(label, str(label)) if isinstance(label, int) else str(label)] += 1
     return counts
 
 

@@ -553,7 +553,7 @@ def test_upload_unknown_labelspace_id_refused_422(open_client: TestClient) -> No
         return graph
 
     edited = _edited(tiny_session(name, "spot", "s1"), _edit_json("backend/dsg.json", unknown))
-    _problem(_upload(open_client, name, edited), 422, "nodes[0].attributes.semantic_label", "977")
+    _problem(_upload(open_client, name, edited), 422, "semantic_label 977 is not in the labelspace")
 
 
 def test_provisional_changes_unchanged_session_computed_once(

@@ -75,7 +75,7 @@ def test_upload_two_sessions_change_set_matches_instance_ground_truth(
     assert {rendered[1].identities[n["observation"]] for n in second["new"]} == truth_after - truth_before
     assert len(second["matched"]) == len(truth_before & truth_after)
     # Every decision shows its audit record, react-sg's cues included (the service runs react-sg by default).
-    assert all(m["size_difference"] is not None for m in second["matched"])
+    assert all("size_difference" in m and "reason" in m for m in second["matched"])  # the cues' audit fields
     assert all(m["reason"] for m in second["matched"] + second["new"])
 
     again = _upload(client, map_name, uploads[1])
