@@ -64,17 +64,19 @@ def test_readme_quick_start_and_http_examples_run_as_written(tmp_path: Path) -> 
         "REACT_PORT": str(http_port),
         "REACT_ZENOH__LISTEN": json.dumps([f"tcp/127.0.0.1:{zenoh_port}"]),
     }
-    process = subprocess.Popen(
-        ["bash", "-c", "set -euo pipefail\n" + script],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    log = tmp_path / "output.log"
+    # Output to a file, not a pipe: `make run &` outlives the script and would hold a pipe open for good.
+    with log.open("w") as out:
+        process = subprocess.Popen(
+            ["bash", "-c", "set -euo pipefail\n" + script],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
-        output, _ = process.communicate(timeout=1800)
+        process.wait(timeout=1800)
     finally:
         # `make run &` is still serving: stop it gracefully (a non-interactive shell's background jobs ignore
         # SIGINT) and wait until it and its database are gone.
@@ -82,6 +84,7 @@ def test_readme_quick_start_and_http_examples_run_as_written(tmp_path: Path) -> 
             os.killpg(process.pid, signal.SIGTERM)
         if not _wait_for_group_exit(process.pid, 120):
             os.killpg(process.pid, signal.SIGKILL)
+    output = log.read_text(errors="replace")
     assert process.returncode == 0, output[-4000:]
     lines = output.splitlines()
     position = 0
