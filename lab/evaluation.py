@@ -701,11 +701,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add_simulation_arguments(parser)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Evaluate as ``args`` say; prints the summary table. Exit status 0, or 2 on a bad scene or argument."""
+
+def gamma_and_embedder(args: argparse.Namespace) -> tuple[float, Any]:
+    """γ and the embedding model an evaluation runs with: the flags, else the service's defaults."""
+    # Imported here: a bad input is refused before torch and the model load.
     from matcher.embedding import load_embedder
     from service.settings import Settings
 
+    service = Settings()
+    gamma = service.default_visual_threshold if args.gamma is None else args.gamma
+    embedder = load_embedder(
+        args.model or service.embedding_model,
+        input_size=args.input_size,
+        num_threads=args.threads or service.torch_threads,
+    )
+    return gamma, embedder
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate as ``args`` say; prints the summary table. Exit status 0, or 2 on a bad scene or argument."""
     if args.gt:
         from lab.session_evaluation import run_sessions
 
@@ -722,13 +736,7 @@ def run(args: argparse.Namespace) -> int:
     except (ClientError, ValueError) as exc:
         logger.error("%s", exc)
         return 2
-    service = Settings()
-    gamma = service.default_visual_threshold if args.gamma is None else args.gamma
-    embedder = load_embedder(
-        args.model or service.embedding_model,
-        input_size=args.input_size,
-        num_threads=args.threads or service.torch_threads,
-    )
+    gamma, embedder = gamma_and_embedder(args)
     evaluations = [
         evaluate_scene(
             spec,

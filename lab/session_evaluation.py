@@ -44,6 +44,7 @@ from lab.evaluation import (
     evaluate_inputs,
     format_summary,
     format_sweep,
+    gamma_and_embedder,
     session_observations,
     session_places,
     sweep_grid,
@@ -274,9 +275,6 @@ def evaluate_pair(
 
 def run_sessions(args: argparse.Namespace) -> int:
     """``react-sg evaluate A B ... --gt FILE``: print the summary and sweep tables; 2 on a bad input."""
-    from matcher.embedding import load_embedder
-    from service.settings import Settings
-
     if args.all:
         logger.error("--all evaluates the simulated replicas; with --gt, name the sessions instead")
         return 2
@@ -287,13 +285,7 @@ def run_sessions(args: argparse.Namespace) -> int:
     except (EvaluationInputError, ValueError) as exc:
         logger.error("%s", exc)
         return 2
-    service = Settings()
-    gamma = service.default_visual_threshold if args.gamma is None else args.gamma
-    embedder = load_embedder(
-        args.model or service.embedding_model,
-        input_size=args.input_size,
-        num_threads=args.threads or service.torch_threads,
-    )
+    gamma, embedder = gamma_and_embedder(args)
     evaluations = [
         evaluate_pair(
             sessions[i],
