@@ -14,7 +14,7 @@ COPY service service
 COPY clients clients
 COPY lab lab
 COPY migrations migrations
-RUN pip install --no-deps .
+RUN pip install --no-deps ./clients .
 # The state directory (admin.token, trained models) belongs to the unprivileged user that runs the service.
 RUN useradd --create-home react && mkdir -p /app/var && chown react:react /app/var
 USER react

@@ -10,10 +10,10 @@ HOST_PYTHON ?= python3
 venv: $(STAMP)
 
 # A venv cut off half-built (Ctrl-C during the first install) may lack pip: it is made again.
-$(STAMP): requirements.lock pyproject.toml
+$(STAMP): requirements.lock pyproject.toml clients/pyproject.toml
 	$(PY) -m pip --version >/dev/null 2>&1 || { rm -rf $(VENV) && $(HOST_PYTHON) -m venv $(VENV); }
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e ./clients -e .
 	touch $(STAMP)
 
 run: $(STAMP)

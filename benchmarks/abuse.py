@@ -54,8 +54,8 @@ import numpy as np  # noqa: E402
 import psutil  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from clients.dump import write_dump  # noqa: E402
-from clients.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View  # noqa: E402
+from react_sg_client.dump import write_dump  # noqa: E402
+from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View  # noqa: E402
 
 GOAL_ANSWER_S = 2.0
 GOAL_HEALTH_P99_MS = 100.0
@@ -533,7 +533,7 @@ def attack_zenoh_snapshots(ctx: Context) -> Outcome:
     """Item 5: 30 object-layer snapshots of ~100 MB each with ``token: null`` (no answer is expected)."""
     import zenoh
 
-    from clients.wire import zenoh_config
+    from react_sg_client.wire import zenoh_config
 
     blob = b"x" * (100 * 1000 * 1000)
     config = zenoh_config(mode="peer", connect=[ctx.service.zenoh_endpoint])
@@ -555,8 +555,8 @@ def attack_zenoh_eavesdrop(ctx: Context) -> Outcome:
     key names a victim's session; leaks are the change sets, events and errors the eavesdropper receives."""
     import zenoh
 
-    from clients.publisher import RobotPublisher
-    from clients.wire import SessionEnd, encode, zenoh_config
+    from react_sg_client.publisher import RobotPublisher
+    from react_sg_client.wire import SessionEnd, encode, zenoh_config
 
     config = zenoh_config(mode="peer", connect=[ctx.service.zenoh_endpoint])
     received: list[str] = []

@@ -35,11 +35,11 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 from threadpoolctl import ThreadpoolController
 
-from clients.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View
 from graph_store import changes, database, maps, sessions
 from graph_store.embedded import EmbeddedPostgres
 from graph_store.records import ObservationRecord
 from matcher import MatchParameters, match_session
+from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View
 from service.convert import frame_record, matcher_observations, observation_records
 from service.ingest import Ingestor
 from service.views import ViewEmbedder

@@ -27,7 +27,7 @@ from typing import Any
 
 import httpx
 
-from clients import wire
+from react_sg_client import wire
 from tests.concurrency.fleet import PlannerLoad, by_transport, check_sequential, planning, run_fleet
 from tests.concurrency.scenario import robot_sessions
 from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions

@@ -1,5 +1,5 @@
 """The lab: the pybullet simulator, generated scene families with ground truth, and the paper-style evaluation.
 
-It may import ``matcher``, ``clients`` and ``graph_store``-free parts of the project; ``service`` never imports it
-(``react-sg simulate``, ``evaluate`` and ``train`` load it lazily).
+It may import ``matcher``, ``react_sg_client`` and ``graph_store``-free parts of the project; ``service`` never
+imports it (``react-sg simulate``, ``evaluate`` and ``train`` load it lazily).
 """

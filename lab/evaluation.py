@@ -43,8 +43,6 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from clients.errors import ClientError
-from clients.session import SessionData, decode_symbol
 from lab.sim.output import DEFAULT_OUT as DEFAULT_SIM_OUT
 from lab.sim.output import SimulatedScene, cache_key, simulate_scene
 from lab.sim.robot import RobotSettings
@@ -66,6 +64,8 @@ from matcher import (
     score_instances,
     score_reference,
 )
+from react_sg_client.errors import ClientError
+from react_sg_client.session import SessionData, decode_symbol
 from service.convert import PLACE_LAYER, matcher_region, region_json
 
 if TYPE_CHECKING:

@@ -41,7 +41,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clients.session import SessionData
 from lab.evaluation import session_places
 from lab.sim.output import SimulatedScene, cache_key, simulate_scene
 from lab.sim.robot import RobotSettings
@@ -64,6 +63,7 @@ from matcher import (
     median_embedding,
     score_reference,
 )
+from react_sg_client.session import SessionData
 from service.convert import matcher_region, region_json
 
 if TYPE_CHECKING:

@@ -33,9 +33,6 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from clients.errors import ClientError
-from clients.readers import read_session
-from clients.session import SessionData, decode_symbol
 from lab.evaluation import (
     DEFAULT_EVAL_OUT,
     PairInputs,
@@ -56,6 +53,9 @@ from matcher.ground_truth import (
     load_pair_truth,
     load_reference_ground_truth,
 )
+from react_sg_client.errors import ClientError
+from react_sg_client.readers import read_session
+from react_sg_client.session import SessionData, decode_symbol
 from service.convert import matcher_region, region_json
 
 if TYPE_CHECKING:

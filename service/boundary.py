@@ -2,7 +2,7 @@
 
 PostgreSQL refuses NUL characters in text, so a ``%00`` anywhere in a path or query parameter (a map name, a
 label filter) would otherwise fail inside a query and surface as a 500. Bodies are checked by their schemas
-(``clients.schemas.Strict``).
+(``react_sg_client.schemas.Strict``).
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ def _one_line(exc: BaseException) -> str:
 
 def _read_sessions(args: argparse.Namespace) -> list[Any]:
     """Detect and read every input (a user error raises before anything starts), saying what each path holds."""
-    from clients.readers import expand_session_paths, read_session
+    from react_sg_client.readers import expand_session_paths, read_session
 
     sessions = []
     for source in expand_session_paths(args.paths):
@@ -178,8 +178,8 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _publish(args: argparse.Namespace) -> int:
-    from clients.publisher import PublishError, publish_sessions
-    from clients.wire import SessionParameters, WireError, zenoh_config
+    from react_sg_client.publisher import PublishError, publish_sessions
+    from react_sg_client.wire import SessionParameters, WireError, zenoh_config
 
     sessions = _read_sessions(args)
     try:
@@ -408,7 +408,7 @@ def _follow_conventions(parser: argparse.ArgumentParser) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``react-sg`` console script."""
-    from clients.errors import ClientError
+    from react_sg_client.errors import ClientError
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")

@@ -10,9 +10,6 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image
 
-from clients.masks import decode_mask, encode_mask
-from clients.session import CoveredRegion as SessionRegion
-from clients.session import Frame, SessionData
 from graph_store.records import (
     EdgeRecord,
     FrameRecord,
@@ -22,6 +19,9 @@ from graph_store.records import (
     ViewRecord,
 )
 from matcher import BoundingBox, CoveredRegion, Observation, PlacesGraph
+from react_sg_client.masks import decode_mask, encode_mask
+from react_sg_client.session import CoveredRegion as SessionRegion
+from react_sg_client.session import Frame, SessionData
 
 PLACE_LAYER = 3
 

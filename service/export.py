@@ -3,8 +3,8 @@
 Formats: ``spark_dsg`` (Spark-DSG JSON in the current encoding, header included), ``sparkdsg`` (Spark-DSG
 binary), both written by the spark-dsg library, and ``node_link`` (networkx node-link JSON). In the Spark-DSG
 formats what this project adds lives in each node's spark-dsg metadata under ``react_sg`` (see
-:mod:`clients.spark_dsg`), so a spark-dsg load and save keeps every object's identity, and
-:func:`clients.spark_dsg.read_spark_dsg` returns it among the object's attributes.
+:mod:`react_sg_client.spark_dsg`), so a spark-dsg load and save keeps every object's identity, and
+:func:`react_sg_client.spark_dsg.read_spark_dsg` returns it among the object's attributes.
 
 The map export has one object node per object of the map (``O(0)``, ``O(1)``, ... in object-id order) with
 its identity, state, label, cluster and last position as of the moment asked for, and one room node per room
@@ -22,10 +22,10 @@ from typing import Any, Literal
 import numpy as np
 from sqlalchemy.orm import Session
 
-from clients.session import BoundingBox, Edge, ObjectNode, SceneNode, SessionData
-from clients.spark_dsg import BINARY_SUFFIX, JSON_SUFFIX, METADATA_KEY, dsg_bytes, session_to_dsg
 from graph_store import queries
 from graph_store.records import MapInfo, ObjectInfo, ObjectRoom, SessionGraph
+from react_sg_client.session import BoundingBox, Edge, ObjectNode, SceneNode, SessionData
+from react_sg_client.spark_dsg import BINARY_SUFFIX, JSON_SUFFIX, METADATA_KEY, dsg_bytes, session_to_dsg
 
 Format = Literal["spark_dsg", "sparkdsg", "node_link"]
 FORMATS: tuple[Format, ...] = ("spark_dsg", "sparkdsg", "node_link")

@@ -18,7 +18,6 @@ from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients.session import SessionData
 from graph_store import maps, sessions
 from graph_store.errors import ConflictError
 from graph_store.models import SessionStatus
@@ -32,6 +31,7 @@ from graph_store.records import (
     SessionInfo,
 )
 from matcher import ChangeSet, MatchParameters
+from react_sg_client.session import SessionData
 from service.convert import frame_record, graph_records, observation_records, region_json
 from service.matching import SessionResult, apply_session, compute_change_set
 from service.views import ViewEmbedder

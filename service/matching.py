@@ -26,7 +26,7 @@ class SessionResult:
     applied: AppliedChangeSet | None
 
 
-#: Session parameters a robot may override (clients.wire.SessionParameters); everything else is the default.
+#: Session parameters a robot may override (react_sg_client.wire.SessionParameters); everything else is the default.
 SESSION_PARAMETERS = (
     "visual_threshold",
     "max_travel_distance",

@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from clients.wire import MAX_MESSAGE_BYTES, MAX_OBJECTS, MAX_SNAPSHOT_BYTES, zenoh_config
 from matcher import MatchMethod, MatchParameters
+from react_sg_client.wire import MAX_MESSAGE_BYTES, MAX_OBJECTS, MAX_SNAPSHOT_BYTES, zenoh_config
 
 if TYPE_CHECKING:
     import zenoh

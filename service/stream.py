@@ -23,7 +23,7 @@ Threads, each draining its own zenoh ``FifoChannel`` (nothing runs in a zenoh ca
   ``{prefix}/{map}/where?label=...`` queries, each on its own, so one slow answer does not hold up the rest.
 
 A bad message is logged, counted (:class:`StreamStats`), kept as a warning of its session (returned with the
-final change set) and answered: an error reply to a query, an :class:`~clients.wire.ErrorReply` on the
+final change set) and answered: an error reply to a query, an :class:`~react_sg_client.wire.ErrorReply` on the
 session's change-set key for a put. No message stops a worker.
 
 With auth on, every message's token is checked (:mod:`service.stream_auth`) before anything of it is decoded,
@@ -54,9 +54,22 @@ from prometheus_client.core import CounterMetricFamily, Metric
 from prometheus_client.registry import Collector, CollectorRegistry
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients.errors import InvalidSessionError
-from clients.session import CoveredRegion as SessionRegion
-from clients.wire import (
+from graph_store import maps, queries, sessions
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
+from graph_store.models import DecisionKindDb, ObjectStateDb, SessionStatus
+from graph_store.records import (
+    EdgeRecord,
+    FrameRecord,
+    ObjectInfo,
+    ObservationRecord,
+    SceneNodeRecord,
+    SessionInfo,
+    ViewRecord,
+)
+from matcher import ChangeSet
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.session import CoveredRegion as SessionRegion
+from react_sg_client.wire import (
     MAX_IMAGE_BYTES,
     MAX_MESSAGE_BYTES,
     MAX_SNAPSHOT_BYTES,
@@ -87,19 +100,6 @@ from clients.wire import (
     frame_with_image,
     where_query,
 )
-from graph_store import maps, queries, sessions
-from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
-from graph_store.models import DecisionKindDb, ObjectStateDb, SessionStatus
-from graph_store.records import (
-    EdgeRecord,
-    FrameRecord,
-    ObjectInfo,
-    ObservationRecord,
-    SceneNodeRecord,
-    SessionInfo,
-    ViewRecord,
-)
-from matcher import ChangeSet
 from service.convert import region_json
 from service.ingest import Ingestor, IngestOutcome
 from service.lanes import Lanes

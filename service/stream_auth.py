@@ -1,6 +1,6 @@
 """Who sent a zenoh message, and may they: the stream worker's side of the API keys in ``service/auth.py``.
 
-Every inbound message carries its sender's token (``clients/wire.py``). A session message (open, frame,
+Every inbound message carries its sender's token (``clients/react_sg_client/wire.py``). A session message (open, frame,
 snapshot, end) needs a robot or admin key whose map scope includes the session's map; a robot key bound to a
 robot writes only that robot's sessions. A where query needs at least a reader key with the map in scope. No
 usable key (missing, unknown, revoked, expired) is ``unauthorized``; a key without the right is ``forbidden``.
@@ -22,10 +22,10 @@ from datetime import UTC, datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients.wire import ErrorCode, WireError
 from graph_store import keys
 from graph_store.keys import ApiKeyInfo
 from graph_store.models import Role
+from react_sg_client.wire import ErrorCode, WireError
 from service.auth import RANK
 
 

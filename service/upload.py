@@ -33,11 +33,11 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
 
-from clients.dump import read_dump
-from clients.errors import DumpTooLargeError, InvalidSessionError
-from clients.readers import find_session_root, read_session
-from clients.session import SessionData
 from graph_store.errors import InvalidDataError
+from react_sg_client.dump import read_dump
+from react_sg_client.errors import DumpTooLargeError, InvalidSessionError
+from react_sg_client.readers import find_session_root, read_session
+from react_sg_client.session import SessionData
 from service.problems import TooLarge
 from service.settings import Settings
 

@@ -3,7 +3,7 @@
 The service's CLI wires this in as a subcommand (``add_arguments`` then ``run``); ``python -m
 lab.sim.cli`` runs it alone. Progress goes through logging; the one-line summary is printed.
 ``--stream`` then sends every session to a running service over zenoh, as a live robot would
-(``clients.publisher``), and prints each final change set's counts.
+(``react_sg_client.publisher``), and prints each final change set's counts.
 """
 
 from __future__ import annotations
@@ -17,12 +17,12 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from clients.errors import ClientError
-from clients.session import SessionData
 from lab.sim.contact_sheet import make_contact_sheet
 from lab.sim.output import DEFAULT_OUT, simulate_scene
 from lab.sim.robot import CameraSettings, RobotSettings
 from lab.sim.scenes import REPLICAS, scene_from_name
+from react_sg_client.errors import ClientError
+from react_sg_client.session import SessionData
 
 logger = logging.getLogger(__name__)
 
@@ -101,8 +101,8 @@ def run(args: argparse.Namespace) -> int:
 def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
     """Stream the sessions; 0 when every one was applied, 1 when the service refused or did not answer."""
     # Imported here: plain simulation must not need zenoh.
-    from clients.publisher import PublishError, publish_sessions
-    from clients.wire import SessionParameters, WireError, zenoh_config
+    from react_sg_client.publisher import PublishError, publish_sessions
+    from react_sg_client.wire import SessionParameters, WireError, zenoh_config
 
     try:
         config = zenoh_config(

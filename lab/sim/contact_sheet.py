@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from clients.session import ObjectNode, SessionData, UInt8Array, View
+from react_sg_client.session import ObjectNode, SessionData, UInt8Array, View
 
 logger = logging.getLogger(__name__)
 

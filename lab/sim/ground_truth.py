@@ -21,8 +21,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from clients.session import encode_symbol
 from matcher.ground_truth import PairTruth
+from react_sg_client.session import encode_symbol
 
 
 @dataclass(frozen=True)

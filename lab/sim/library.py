@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clients.errors import SceneSpecError
-from clients.session import FloatArray, UInt8Array
+from react_sg_client.errors import SceneSpecError
+from react_sg_client.session import FloatArray, UInt8Array
 
 RGBA = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]

@@ -3,7 +3,7 @@
 ::
 
     OUT/SCENE/
-      session_1/ ... session_N/      dumps (see clients.dump)
+      session_1/ ... session_N/      dumps (see react_sg_client.dump)
       ground_truth.json              instance identities per session (lab.sim.ground_truth)
       gt_SCENE.yml                   sessions 1 → 2 in the reference format; gt_SCENE_i_j.yml for later pairs
       truth_i_j.json                 sessions i → j = i + 1 at instance level (react-sg-truth/1), kinds included
@@ -23,11 +23,11 @@ from pathlib import Path
 
 import yaml
 
-from clients.dump import SESSION_FILE, read_dump, write_dump
-from clients.session import SessionData
 from lab.sim.ground_truth import GroundTruth, from_placements, pair_truth, reference_yaml
 from lab.sim.robot import RobotSettings, render_session
 from lab.sim.scenes import SceneSpec
+from react_sg_client.dump import SESSION_FILE, read_dump, write_dump
+from react_sg_client.session import SessionData
 
 logger = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from clients.session import LAYER_BUILDINGS, LAYER_PLACES, LAYER_ROOMS, SessionData, encode_symbol
+from react_sg_client.session import LAYER_BUILDINGS, LAYER_PLACES, LAYER_ROOMS, SessionData, encode_symbol
 
 _ATTRIBUTES = {
     LAYER_PLACES: "PlaceNodeAttributes",

@@ -25,7 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from clients.session import (
+from lab.sim.library import ObjectType, object_type, texture_file
+from lab.sim.scenes import Placement, Room, SceneSpec
+from matcher import CoveredRegion as MatcherRegion
+from react_sg_client.session import (
     LAYER_BUILDINGS,
     LAYER_PLACES,
     LAYER_ROOMS,
@@ -40,9 +43,6 @@ from clients.session import (
     SessionData,
     View,
 )
-from lab.sim.library import ObjectType, object_type, texture_file
-from lab.sim.scenes import Placement, Room, SceneSpec
-from matcher import CoveredRegion as MatcherRegion
 
 logger = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ class _World:
     """A pybullet client holding one room and one session's objects."""
 
     def __init__(self, room: Room, placements: Sequence[Placement], texture_dir: Path) -> None:
-        import pybullet as p  # lazy: clients must import without pybullet installed
+        import pybullet as p  # lazy: react_sg_client must import without pybullet installed
 
         self.p = p
         self.cid = p.connect(p.DIRECT)

@@ -27,8 +27,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from clients.errors import SceneSpecError
 from lab.sim.library import CHAIR_DESIGNS, DESK_COLOURS, MUG_COLOURS, PALETTE, chair_type, object_type
+from react_sg_client.errors import SceneSpecError
 
 logger = logging.getLogger(__name__)
 

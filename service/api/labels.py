@@ -10,7 +10,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, status
 
-from clients.schemas import (
+from graph_store import labels, queries
+from graph_store.labels import LabelInfo
+from react_sg_client.schemas import (
     LabelCreate,
     LabelGroupRead,
     LabelGroupsRead,
@@ -19,8 +21,6 @@ from clients.schemas import (
     LabelRead,
     ListRead,
 )
-from graph_store import labels, queries
-from graph_store.labels import LabelInfo
 from service.api.deps import MapDep, SessionDep
 from service.api.objects import object_read
 from service.auth import AuthorizedDep

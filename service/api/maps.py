@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, status
 
-from clients.schemas import ListRead, MapCreate, MapRead, ModelRead
 from graph_store import maps
 from graph_store.records import MapInfo
+from react_sg_client.schemas import ListRead, MapCreate, MapRead, ModelRead
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.auth import AuthorizedDep, require_admin
 

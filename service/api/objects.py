@@ -11,7 +11,12 @@ import numpy as np
 from fastapi import APIRouter, Path, Query, Request, Response, status
 from PIL import Image
 
-from clients.schemas import (
+from graph_store import queries
+from graph_store.attributes import add_attribute
+from graph_store.errors import InvalidDataError, NotFoundError
+from graph_store.models import ObjectStateDb, Provenance
+from graph_store.records import AttributeInfo, ObjectInfo
+from react_sg_client.schemas import (
     AttributeCreate,
     AttributeRead,
     ClusterRead,
@@ -24,11 +29,6 @@ from clients.schemas import (
     SearchCreate,
     WhereRead,
 )
-from graph_store import queries
-from graph_store.attributes import add_attribute
-from graph_store.errors import InvalidDataError, NotFoundError
-from graph_store.models import ObjectStateDb, Provenance
-from graph_store.records import AttributeInfo, ObjectInfo
 from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
 from service.upload import check_attribute_size

@@ -12,16 +12,16 @@ from fastapi import APIRouter, Query, Request, Response, status
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from clients.errors import InvalidSessionError
-from clients.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
-from clients.session import SessionData
-from clients.storable import map_name as valid_map_name
-from clients.storable import storable_text
 from graph_store import maps, queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import DecisionKindDb, Role
 from graph_store.records import SessionInfo
 from matcher import ChangeSet, Decision, DecisionKind
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
+from react_sg_client.session import SessionData
+from react_sg_client.storable import map_name as valid_map_name
+from react_sg_client.storable import storable_text
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.api.graphs import GRAPH_RESPONSES, graph_response
 from service.auth import AuthorizedDep, Forbidden, check_robot

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, status
 
-from clients.schemas import TrainingCreate, TrainingRead
 from graph_store import labels, queries
 from graph_store.errors import NotFoundError
+from react_sg_client.schemas import TrainingCreate, TrainingRead
 from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.auth import require_admin
 from service.training import TrainingJob

@@ -1,4 +1,4 @@
-"""The REACT folder reader and the one way in (clients.readers), on folders the simulator writes as REACT does."""
+"""The REACT folder reader and the one way in (react_sg_client.readers), on folders the simulator writes."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from clients.dump import write_dump
-from clients.errors import InvalidSessionError, UnsafePathError
-from clients.react_folder import read_react_folder
-from clients.readers import SessionFormat, detect_session, expand_session_paths, find_session_root, read_session
-from clients.session import SessionData, decode_symbol
 from lab.sim.react_layout import write_react_folder
 from lab.sim.robot import CameraSettings, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
+from react_sg_client.dump import write_dump
+from react_sg_client.errors import InvalidSessionError, UnsafePathError
+from react_sg_client.react_folder import read_react_folder
+from react_sg_client.readers import SessionFormat, detect_session, expand_session_paths, find_session_root, read_session
+from react_sg_client.session import SessionData, decode_symbol
 
 MAP_VIEWS = "map_views/map_views.json"
 INSTANCE_VIEWS = "instance_views/instance_views.json"

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import spark_dsg
 
-from clients.errors import InvalidSessionError
-from clients.session import BoundingBox, Edge, ObjectNode, SceneNode, SessionData, session_differences
-from clients.spark_dsg import read_spark_dsg, session_from_spark_dsg, write_spark_dsg
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.session import BoundingBox, Edge, ObjectNode, SceneNode, SessionData, session_differences
+from react_sg_client.spark_dsg import read_spark_dsg, session_from_spark_dsg, write_spark_dsg
 
 SHARED = next(p / "shared" for p in Path(__file__).resolve().parents if (p / "shared" / "data").is_dir())
 APARTMENT = SHARED / "data" / "spark_dsg" / "apartment_dsg.json"
@@ -82,7 +82,7 @@ def test_read_spark_dsg_library_written_graph_imports_tolerating_hydra_output(
     hydra_file: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     """Negative and zero weights, agents, a mesh and an object without box or label import, one warning per kind."""
-    with caplog.at_level(logging.WARNING, logger="clients.spark_dsg"):
+    with caplog.at_level(logging.WARNING, logger="react_sg_client.spark_dsg"):
         session = read_spark_dsg(hydra_file, started_at=WHEN)
     assert [o.symbol for o in session.objects] == ["O(0)", "O(1)"]
     chair, bare = session.objects

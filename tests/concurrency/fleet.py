@@ -1,10 +1,10 @@
 """Robots streaming sessions over zenoh into one map while planners ask "where is" at a steady rate.
 
 The run of ``tests/concurrency/test_zenoh_robots.py`` (short) and of the soak in ``benchmarks/reliability.py``
-(long). Each robot is a real :class:`~clients.publisher.RobotPublisher` on its own zenoh session, streaming its
-sessions one after the other; all start together. Each planner is a real client, half of them over HTTP
-(:class:`~clients.planner.HttpPlanner`), half over zenoh (:class:`~clients.planner.ZenohPlanner`), asking where
-a random known object is on its own schedule (request k is due at ``k / rate`` seconds and its latency is
+(long). Each robot is a real :class:`~react_sg_client.publisher.RobotPublisher` on its own zenoh session,
+streaming its sessions one after the other; all start together. Each planner is a real client, half of them over HTTP
+(:class:`~react_sg_client.planner.HttpPlanner`), half over zenoh (:class:`~react_sg_client.planner.ZenohPlanner`),
+asking where a random known object is on its own schedule (request k is due at ``k / rate`` seconds and its latency is
 counted from then, so a stall also delays the requests queued behind it) until the last robot is done. A
 planner has one request in flight, so several planners make the load, not one fast one.
 Every wait is bounded: robots by their publishers' timeouts and ``timeout_s``, planners by their clients'.
@@ -24,11 +24,11 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-from clients.planner import HttpPlanner, PlannerError, ZenohPlanner
-from clients.publisher import PublishResult, RobotPublisher
-from clients.session import SessionData
-from clients.wire import ErrorCode, zenoh_config
 from graph_store import database
+from react_sg_client.planner import HttpPlanner, PlannerError, ZenohPlanner
+from react_sg_client.publisher import PublishResult, RobotPublisher
+from react_sg_client.session import SessionData
+from react_sg_client.wire import ErrorCode, zenoh_config
 
 from .scenario import applied_order, fingerprint, replay
 
@@ -175,7 +175,7 @@ def run_fleet(
 ) -> FleetRun:
     """Stream ``per_robot[r]`` from robot r, all robots at once, while the planners of :func:`planning` ask.
 
-    Raises whatever a robot raised (a :class:`~clients.publisher.PublishError`), or TimeoutError when the
+    Raises whatever a robot raised (a :class:`~react_sg_client.publisher.PublishError`), or TimeoutError when the
     robots are not done within ``timeout_s`` (each publish is bounded by its publisher's timeouts too).
     """
     map_name = per_robot[0][0].map_name

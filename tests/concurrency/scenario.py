@@ -18,10 +18,10 @@ import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients.dump import write_dump
-from clients.session import ObjectNode, SessionData
 from graph_store import database, maps, queries, sessions
 from graph_store.models import MappingSession, Robot, SessionStatus
+from react_sg_client.dump import write_dump
+from react_sg_client.session import ObjectNode, SessionData
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
 

@@ -6,8 +6,6 @@ from datetime import UTC, datetime
 
 import numpy as np
 
-from clients.session import CoveredRegion as SessionRegion
-from clients.session import ObjectNode, SessionData
 from lab.identity import (
     HELDOUT_SEEDS,
     TUNING_SEEDS,
@@ -21,6 +19,8 @@ from lab.identity import (
     session_input,
 )
 from matcher import ChangeSet, MapObject, MapState, Match, NewObject
+from react_sg_client.session import CoveredRegion as SessionRegion
+from react_sg_client.session import ObjectNode, SessionData
 
 STARTED = datetime(2026, 1, 5, 9, 0, tzinfo=UTC)
 

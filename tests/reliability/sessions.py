@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clients.dump import write_dump
-from clients.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View
+from react_sg_client.dump import write_dump
+from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View
 
 WIDTH, HEIGHT = 32, 24
 LABELS = ("chair", "table", "lamp")

@@ -22,10 +22,10 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
-from clients.dump import write_dump
-from clients.session import SessionData
 from graph_store import database, keys, maps
 from graph_store.models import Role
+from react_sg_client.dump import write_dump
+from react_sg_client.session import SessionData
 from service.app import create_app
 from service.matching import apply_session
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings

@@ -17,8 +17,8 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from clients.dump import write_dump
-from clients.session import SessionData
+from react_sg_client.dump import write_dump
+from react_sg_client.session import SessionData
 from service.app import create_app
 from service.settings import AuthSettings, Settings
 from tests.reliability.sessions import tarball, tiny_session

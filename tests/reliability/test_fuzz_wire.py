@@ -11,7 +11,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from clients import wire
+from react_sg_client import wire
 from tests.reliability.sessions import tiny_session
 
 FUZZ = settings(max_examples=80, deadline=None, database=None)

@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from clients.dump import write_dump
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
+from react_sg_client.dump import write_dump
 from service.app import create_app
 from service.settings import AuthSettings, Settings
 

@@ -15,10 +15,10 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from clients.dump import write_dump
-from clients.session import ObjectNode, SessionData
 from graph_store import database, keys, maps
 from graph_store.models import ApiKey, Role
+from react_sg_client.dump import write_dump
+from react_sg_client.session import ObjectNode, SessionData
 from service.app import create_app
 from service.settings import DatabaseSettings, Settings, ZenohSettings
 

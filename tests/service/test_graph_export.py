@@ -16,11 +16,11 @@ import pytest
 import spark_dsg
 from fastapi.testclient import TestClient
 
-from clients.dump import write_dump
-from clients.session import Edge, ObjectNode, SceneNode, SessionData
-from clients.spark_dsg import read_spark_dsg
 from graph_store import database, keys, maps
 from graph_store.models import Role
+from react_sg_client.dump import write_dump
+from react_sg_client.session import Edge, ObjectNode, SceneNode, SessionData
+from react_sg_client.spark_dsg import read_spark_dsg
 from service.app import create_app
 from service.cli import main
 from service.settings import Settings

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from clients.dump import write_dump
-from clients.planner import HttpPlanner, PlannerError
-from clients.schemas import ChangeSetRead
 from graph_store import keys
 from graph_store.models import Role
 from lab.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
+from react_sg_client.dump import write_dump
+from react_sg_client.planner import HttpPlanner, PlannerError
+from react_sg_client.schemas import ChangeSetRead
 from service.app import create_app
 from service.settings import Settings
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from clients.dump import read_dump
 from lab.sim import cli
+from react_sg_client.dump import read_dump
 from tests.sim.conftest import TINY_SCENE
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from clients.dump import GRAPH_FILE, INSTANCE_VIEWS_FILE, MAP_VIEWS_FILE, read_dump, write_dump
-from clients.errors import InvalidSessionError, UnsafePathError
-from clients.session import session_differences
 from lab.sim.robot import RenderedSession
+from react_sg_client.dump import GRAPH_FILE, INSTANCE_VIEWS_FILE, MAP_VIEWS_FILE, read_dump, write_dump
+from react_sg_client.errors import InvalidSessionError, UnsafePathError
+from react_sg_client.session import session_differences
 
 
 @pytest.fixture(scope="module")

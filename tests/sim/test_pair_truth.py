@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from clients.session import decode_symbol
 from lab.sim.ground_truth import from_placements, pair_truth, reference_yaml
+from react_sg_client.session import decode_symbol
 
 # Two chairs of one kind and a table; the table goes, one chair stays and one moves in, a lamp appears.
 TRIPLES = [

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from clients.session import session_differences
 from lab.sim.library import object_type
 from lab.sim.robot import RenderedSession, RobotSettings, _World, project, render_session
 from lab.sim.scenes import SceneSpec
 from matcher import CoveredRegion
+from react_sg_client.session import session_differences
 
 
 def test_render_every_object_seen_with_identity(tiny_spec: SceneSpec, tiny_rendered: RenderedSession) -> None:

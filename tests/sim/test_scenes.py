@@ -10,9 +10,9 @@ from typing import Any
 import pytest
 import yaml
 
-from clients.errors import SceneSpecError
 from lab.sim.ground_truth import GroundTruth, from_placements, reference_yaml, type_counts
 from lab.sim.scenes import REPLICAS, SceneSpec, parse_generator_spec, replica, scene_from_name
+from react_sg_client.errors import SceneSpecError
 
 REFERENCE_GT = Path(__file__).resolve().parents[3] / "shared" / "data" / "react_gt"
 

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from clients.errors import InvalidSessionError
-from clients.session import decode_symbol, encode_symbol, session_differences
-from clients.spark_dsg import read_spark_dsg, session_from_spark_dsg, session_to_spark_dsg
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.session import decode_symbol, encode_symbol, session_differences
+from react_sg_client.spark_dsg import read_spark_dsg, session_from_spark_dsg, session_to_spark_dsg
 
 # ../shared beside the checkout (a worktree may sit one level deeper than the main checkout).
 SHARED = next(p / "shared" for p in Path(__file__).resolve().parents if (p / "shared" / "data").is_dir())

@@ -20,14 +20,14 @@ import zenoh
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients import wire
-from clients.publisher import matching
-from clients.session import SessionData
-from clients.wire import SessionParameters, zenoh_config
 from graph_store import database, keys
 from graph_store.models import Role
 from lab.sim.robot import CameraSettings, RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
+from react_sg_client import wire
+from react_sg_client.publisher import matching
+from react_sg_client.session import SessionData
+from react_sg_client.wire import SessionParameters, zenoh_config
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

@@ -10,12 +10,12 @@ import pytest
 import zenoh
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients import wire
-from clients.planner import PlannerError, ZenohPlanner
-from clients.publisher import RobotPublisher
 from graph_store import keys, maps, sessions
 from graph_store.models import Role
 from lab.sim.robot import RenderedSession
+from react_sg_client import wire
+from react_sg_client.planner import PlannerError, ZenohPlanner
+from react_sg_client.publisher import RobotPublisher
 from service.stream import StreamWorker
 from service.stream_auth import TokenCache
 from tests.stream.conftest import PARAMETERS, Robot, on_map, robot_on, unique_map, wait_for

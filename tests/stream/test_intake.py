@@ -13,11 +13,11 @@ import zenoh
 from sqlalchemy import Connection, Engine, text
 from sqlalchemy.orm import Session, sessionmaker
 
-from clients import wire
-from clients.publisher import RobotPublisher
 from graph_store import database, maps, sessions
 from graph_store.models import Role
 from lab.sim.robot import RenderedSession
+from react_sg_client import wire
+from react_sg_client.publisher import RobotPublisher
 from service.ingest import Ingestor
 from service.lanes import Lanes
 from service.settings import ZenohSettings

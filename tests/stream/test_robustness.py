@@ -11,12 +11,12 @@ import pytest
 import zenoh
 from sqlalchemy import Engine, make_url
 
-from clients import wire
-from clients.planner import PlannerError, ZenohPlanner
-from clients.publisher import PublishError, RobotPublisher
 from graph_store import database
 from lab.sim import cli
 from lab.sim.robot import RenderedSession
+from react_sg_client import wire
+from react_sg_client.planner import PlannerError, ZenohPlanner
+from react_sg_client.publisher import PublishError, RobotPublisher
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

@@ -17,12 +17,12 @@ import pytest
 import zenoh
 from fastapi.testclient import TestClient
 
-from clients.planner import PlannerError, ZenohPlanner
-from clients.publisher import PublishResult, RobotPublisher
-from clients.wire import ChangeSetReply, ErrorCode, Keys, MapEvents, decode, zenoh_config
 from graph_store import keys
 from graph_store.models import Role
 from lab.sim.robot import RenderedSession
+from react_sg_client.planner import PlannerError, ZenohPlanner
+from react_sg_client.publisher import PublishResult, RobotPublisher
+from react_sg_client.wire import ChangeSetReply, ErrorCode, Keys, MapEvents, decode, zenoh_config
 from service.app import create_app
 from service.ingest import IngestOutcome
 from service.settings import DatabaseSettings, Settings, ZenohSettings

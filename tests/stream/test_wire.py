@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from clients import wire
 from lab.sim.robot import RenderedSession
+from react_sg_client import wire
 from service.convert import graph_records, observation_records
 from service.stream import snapshot_records
 

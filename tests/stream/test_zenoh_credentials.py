@@ -15,11 +15,11 @@ import zenoh
 from pydantic import SecretStr
 from sqlalchemy import Engine
 
-from clients import wire
-from clients.errors import ClientError
-from clients.publisher import RobotPublisher
 from graph_store import database
 from lab.sim.robot import RenderedSession
+from react_sg_client import wire
+from react_sg_client.errors import ClientError
+from react_sg_client.publisher import RobotPublisher
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker

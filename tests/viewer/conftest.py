@@ -17,9 +17,9 @@ import httpx
 import pytest
 import uvicorn
 
-from clients.dump import write_dump
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
+from react_sg_client.dump import write_dump
 from service.app import create_app
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
 

@@ -8,9 +8,9 @@
       instance_views/instance_views.json  [{node_id, class_id, name, masks: [{file, map_view_id, mask_id}]}]
       *.png                               frames (RGB) and masks (8-bit, 0 background, 255 object)
 
-``file`` paths are relative to DIR and must stay inside it (:mod:`clients.layout`). ``mask_id`` (the mask's
+``file`` paths are relative to DIR and must stay inside it (:mod:`react_sg_client.layout`). ``mask_id`` (the mask's
 index in its frame's segmentation) is not needed and ignored. The graph is read with
-:func:`clients.spark_dsg.read_spark_dsg`.
+:func:`react_sg_client.spark_dsg.read_spark_dsg`.
 
 Labels are class names: an object listed in ``instance_views.json`` takes its entry's ``name``; any other
 node whose label came out as a bare class number takes the ``name`` that ``instance_views.json`` gives that
@@ -29,8 +29,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from clients.errors import InvalidSessionError
-from clients.layout import (
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.layout import (
     INSTANCE_VIEWS_FILE,
     MAP_VIEWS_FILE,
     expect_field,
@@ -38,8 +38,8 @@ from clients.layout import (
     read_map_views,
     resolve_inside,
 )
-from clients.session import ObjectNode, SessionData, View, decode_symbol
-from clients.spark_dsg import read_spark_dsg
+from react_sg_client.session import ObjectNode, SessionData, View, decode_symbol
+from react_sg_client.spark_dsg import read_spark_dsg
 
 logger = logging.getLogger(__name__)
 

@@ -33,9 +33,9 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from clients.errors import ClientError
-from clients.session import SessionData
-from clients.wire import (
+from react_sg_client.errors import ClientError
+from react_sg_client.session import SessionData
+from react_sg_client.wire import (
     ChangeSetReply,
     ErrorCode,
     ErrorReply,
@@ -51,7 +51,7 @@ from clients.wire import (
     object_layer_snapshot,
     session_open,
 )
-from clients.zenoh_session import ZenohSessionOwner
+from react_sg_client.zenoh_session import ZenohSessionOwner
 
 logger = logging.getLogger(__name__)
 

@@ -2,7 +2,7 @@
 
 
 class ClientError(Exception):
-    """Base class of every error raised by ``clients``."""
+    """Base class of every error raised by ``react_sg_client``."""
 
 
 class InvalidSessionError(ClientError, ValueError):

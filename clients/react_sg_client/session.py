@@ -1,14 +1,14 @@
-"""The in-memory model of one mapping session, shared by every reader, writer and producer in ``clients``.
+"""The in-memory model of one mapping session, shared by every reader, writer and producer in ``react_sg_client``.
 
 A session is what one robot saw in one pass through one map: RGB frames with camera poses, the object layer
 of its scene graph (each object with its masks on those frames), the places / rooms / buildings layers with
-their edges, and optionally the region of the map it covered. The dump reader/writer (``clients.dump``), the
-Spark-DSG importer (``clients.spark_dsg``), the simulator (``lab.sim``) and later the robot publisher
+their edges, and optionally the region of the map it covered. The dump reader/writer (``react_sg_client.dump``), the
+Spark-DSG importer (``react_sg_client.spark_dsg``), the simulator (``lab.sim``) and later the robot publisher
 and the service's ingestion all speak this model.
 
 Everything is a frozen dataclass over NumPy arrays. Construction validates shapes, dtypes, finiteness and
 references (a view must point at an existing frame and have that frame's size; an edge must join existing
-nodes), raising :class:`clients.errors.InvalidSessionError`; readers of untrusted files prefix the message
+nodes), raising :class:`react_sg_client.errors.InvalidSessionError`; readers of untrusted files prefix the message
 with the file and field. Classes holding arrays compare by identity (``eq=False``: NumPy arrays have no
 single truth value); use :func:`session_differences` to compare two sessions by value.
 
@@ -28,8 +28,8 @@ from typing import Any, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from clients.errors import InvalidSessionError
-from clients.storable import finite_number, storable_json, storable_text
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.storable import finite_number, storable_json, storable_text
 
 FloatArray = NDArray[np.float64]
 UInt8Array = NDArray[np.uint8]
@@ -84,7 +84,7 @@ def _float_array(value: object, shape: tuple[int, ...], what: str) -> FloatArray
 
 
 def _check_attributes(value: object, where: str) -> None:
-    """Attributes are a mapping of JSON values every store holds (see :mod:`clients.storable`)."""
+    """Attributes are a mapping of JSON values every store holds (see :mod:`react_sg_client.storable`)."""
     if not isinstance(value, Mapping):
         raise InvalidSessionError(f"{where}: expected a mapping, got {type(value).__name__}")
     storable_json(dict(value), where)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from clients.errors import InvalidSessionError
+from react_sg_client.errors import InvalidSessionError
 
 Box = tuple[int, int, int, int]
 

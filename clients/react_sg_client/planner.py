@@ -15,9 +15,9 @@
         chair = planner.where("flat", object_id)             # the zenoh where-is queryable
         chairs = planner.find("flat", label="chair")
 
-HTTP answers are the :mod:`clients.schemas` models; zenoh answers are the :mod:`clients.wire` models. Every
-refusal raises :class:`PlannerError`: from HTTP with the problem-details fields (``status``, ``title``,
-``detail``, ``problem``), from zenoh with the service's :class:`~clients.wire.ErrorReply` (``reply``, ``code``).
+HTTP answers are the :mod:`react_sg_client.schemas` models; zenoh answers are the :mod:`react_sg_client.wire`
+models. Every refusal raises :class:`PlannerError`: from HTTP with the problem-details fields (``status``, ``title``,
+``detail``, ``problem``), from zenoh with the service's :class:`~react_sg_client.wire.ErrorReply` (``reply``, ``code``).
 """
 
 from __future__ import annotations
@@ -36,8 +36,8 @@ import httpx
 import zenoh
 from pydantic import BaseModel, ValidationError
 
-from clients.errors import ClientError
-from clients.schemas import (
+from react_sg_client.errors import ClientError
+from react_sg_client.schemas import (
     ChangeSetRead,
     HistoryEntryRead,
     NeighbourRead,
@@ -46,7 +46,7 @@ from clients.schemas import (
     SearchCreate,
     WhereRead,
 )
-from clients.wire import (
+from react_sg_client.wire import (
     Credentials,
     ErrorCode,
     ErrorReply,
@@ -57,7 +57,7 @@ from clients.wire import (
     decode,
     encode,
 )
-from clients.zenoh_session import ZenohSessionOwner
+from react_sg_client.zenoh_session import ZenohSessionOwner
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -276,7 +276,7 @@ class HttpPlanner:
 class ZenohPlanner(ZenohSessionOwner):
     """Where-is queries over zenoh; use as a context manager (it owns its zenoh session).
 
-    ``token`` (a reader key of the map at least) travels as each query's :class:`~clients.wire.Credentials`
+    ``token`` (a reader key of the map at least) travels as each query's :class:`~react_sg_client.wire.Credentials`
     payload.
     """
 

@@ -8,7 +8,7 @@ Encoding. A message travels as UTF-8 JSON in the sample payload, with one except
 large and already compressed, so a :class:`FrameMessage` travels as the raw PNG/JPEG bytes in the payload
 and its JSON header (everything but the image) in the sample's *attachment* — no base64 inflation of
 the bulk of the traffic. Small binary fields (bit-packed masks) are base64 strings inside the JSON. Masks
-use exactly the encoding of :mod:`clients.masks` (box + packed bits), so nothing re-encodes them between the
+use exactly the encoding of :mod:`react_sg_client.masks` (box + packed bits), so nothing re-encodes them between the
 robot, the store and the viewer. Images are capped at :data:`MAX_IMAGE_BYTES`, snapshots at
 :data:`MAX_SNAPSHOT_BYTES`.
 
@@ -67,10 +67,10 @@ from pydantic import (
     model_validator,
 )
 
-from clients.errors import ClientError
-from clients.masks import encode_mask
-from clients.session import Frame, SessionData
-from clients.storable import storable_json, storable_text
+from react_sg_client.errors import ClientError
+from react_sg_client.masks import encode_mask
+from react_sg_client.session import Frame, SessionData
+from react_sg_client.storable import storable_json, storable_text
 
 if TYPE_CHECKING:
     import zenoh
@@ -764,7 +764,7 @@ def encode_png(rgb: np.ndarray[Any, np.dtype[np.uint8]]) -> bytes:
 
 
 def frame_key(frame_id: int) -> str:
-    """The wire (and store) id of a session frame: its number as text, as ``clients.dump`` numbers them."""
+    """The wire (and store) id of a session frame: its number as text, as ``react_sg_client.dump`` numbers them."""
     return str(frame_id)
 
 

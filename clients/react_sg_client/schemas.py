@@ -12,7 +12,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
-from clients.storable import map_name, storable_json
+from react_sg_client.storable import map_name, storable_json
 
 T = TypeVar("T")
 

@@ -1,4 +1,4 @@
-"""Spark-DSG scene graphs ⇄ :class:`clients.session.SessionData`, read and written with the ``spark-dsg`` library.
+"""Spark-DSG scene graphs ⇄ :class:`~react_sg_client.session.SessionData`, read and written with ``spark-dsg``.
 
 Hydra writes its scene graph with Spark-DSG: JSON (``.json``; current files start with a ``SPARK_DSG_header``,
 older ones have none and load with spark-dsg's "outdated encoding" warning) or binary (``.sparkdsg``). The
@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import spark_dsg
 
-from clients.errors import InvalidSessionError
-from clients.session import (
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.session import (
     LAYER_BUILDINGS,
     LAYER_OBJECTS,
     LAYER_PLACES,
@@ -54,7 +54,7 @@ from clients.session import (
     decode_symbol,
     encode_symbol,
 )
-from clients.storable import finite_number, storable_json
+from react_sg_client.storable import finite_number, storable_json
 
 logger = logging.getLogger(__name__)
 
@@ -441,7 +441,7 @@ def session_from_spark_dsg(
 ) -> SessionData:
     """Build a session from parsed Spark-DSG JSON (any version); ``source`` (a file name) prefixes every error.
 
-    ``frames`` and ``views`` (symbol → tuple of :class:`clients.session.View`) let the dump reader attach the
+    ``frames`` and ``views`` (symbol → tuple of :class:`react_sg_client.session.View`) let the dump reader attach the
     instance memory it read beside the graph.
     """
     graph, legacy = _graph_of_document(data, source)

@@ -12,7 +12,7 @@ import math
 import re
 from typing import Any
 
-from clients.errors import InvalidSessionError
+from react_sg_client.errors import InvalidSessionError
 
 #: Longest name (map, robot, session id, semantic label, attribute key) any store column holds.
 MAX_NAME_LENGTH = 200

@@ -3,8 +3,8 @@
 ========================  ==================================================================
 path                      read as
 ========================  ==================================================================
-folder with session.json  this project's dump (:func:`clients.dump.read_dump`)
-folder with backend/      a REACT reference folder (:func:`clients.react_folder.read_react_folder`)
+folder with session.json  this project's dump (:func:`react_sg_client.dump.read_dump`)
+folder with backend/      a REACT reference folder (:func:`react_sg_client.react_folder.read_react_folder`)
 dsg*.json + instance_views
 ``*.json`` file           a Spark-DSG graph, e.g. Hydra's ``dsg.json`` (positions and classes only)
 ``*.sparkdsg`` file       a binary Spark-DSG graph
@@ -14,7 +14,7 @@ folder of such folders    each session folder inside, in name order (:func:`expa
 Map, robot, session id and start time come from the arguments when given, else from the data (a dump's
 ``session.json``), else from defaults: the session id is the folder's name or the file's stem, the map is the
 parent folder's name, the robot ``hydra``, the start time the graph file's modification time. Every error is
-an :class:`clients.errors.InvalidSessionError` whose one-line message names the path.
+an :class:`react_sg_client.errors.InvalidSessionError` whose one-line message names the path.
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-from clients.dump import SESSION_FILE, read_dump
-from clients.errors import InvalidSessionError
-from clients.react_folder import DEFAULT_ROBOT, GRAPH_FILES, is_react_folder, read_react_folder
-from clients.session import SessionData
-from clients.spark_dsg import read_spark_dsg
+from react_sg_client.dump import SESSION_FILE, read_dump
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.react_folder import DEFAULT_ROBOT, GRAPH_FILES, is_react_folder, read_react_folder
+from react_sg_client.session import SessionData
+from react_sg_client.spark_dsg import read_spark_dsg
 
 
 class SessionFormat(Enum):

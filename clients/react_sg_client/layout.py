@@ -16,9 +16,9 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from clients.errors import InvalidSessionError, UnsafePathError
-from clients.session import CameraIntrinsics, Frame, View, decode_symbol
-from clients.storable import storable_text
+from react_sg_client.errors import InvalidSessionError, UnsafePathError
+from react_sg_client.session import CameraIntrinsics, Frame, View, decode_symbol
+from react_sg_client.storable import storable_text
 
 GRAPH_FILE = "backend/dsg.json"
 MAP_VIEWS_FILE = "map_views/map_views.json"

@@ -13,7 +13,7 @@
 Every ``file`` is a POSIX path relative to DIR (the reference code stored absolute paths; relative ones keep
 a dump movable). The reader refuses absolute paths and paths that leave DIR, symlinks included, and names
 the file and field of anything malformed. Writing then reading gives back an equal session
-(:func:`clients.session.session_differences` is empty): PNG is lossless and JSON floats round-trip.
+(:func:`react_sg_client.session.session_differences` is empty): PNG is lossless and JSON floats round-trip.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from clients.errors import DumpTooLargeError, InvalidSessionError
-from clients.layout import (
+from react_sg_client.errors import DumpTooLargeError, InvalidSessionError
+from react_sg_client.layout import (
     GRAPH_FILE,
     INSTANCE_VIEWS_FILE,
     MAP_VIEWS_FILE,
@@ -39,12 +39,12 @@ from clients.layout import (
     read_map_views,
     resolve_inside,
 )
-from clients.session import (
+from react_sg_client.session import (
     CoveredRegion,
     SessionData,
     encode_symbol,
 )
-from clients.spark_dsg import label_ids, object_classes, session_from_spark_dsg, session_to_spark_dsg
+from react_sg_client.spark_dsg import label_ids, object_classes, session_from_spark_dsg, session_to_spark_dsg
 
 logger = logging.getLogger(__name__)
 
