@@ -27,3 +27,7 @@ class DumpTooLargeError(InvalidSessionError):
 
 class SceneSpecError(ClientError, ValueError):
     """A simulated scene name or generated-scene spec is unknown or malformed."""
+
+
+class MissingExtraError(ClientError, ImportError):
+    """An optional dependency is not installed; the message names the extra that brings it."""

@@ -30,10 +30,9 @@ from collections.abc import Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
 from types import TracebackType
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import httpx
-import zenoh
 from pydantic import BaseModel, ValidationError
 
 from react_sg_client.errors import ClientError
@@ -58,6 +57,9 @@ from react_sg_client.wire import (
     encode,
 )
 from react_sg_client.zenoh_session import ZenohSessionOwner
+
+if TYPE_CHECKING:
+    import zenoh
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -30,10 +30,10 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-
-import zenoh
+from typing import TYPE_CHECKING
 
 from react_sg_client.errors import ClientError
+from react_sg_client.extras import require_zenoh
 from react_sg_client.session import SessionData
 from react_sg_client.wire import (
     ChangeSetReply,
@@ -52,6 +52,9 @@ from react_sg_client.wire import (
     session_open,
 )
 from react_sg_client.zenoh_session import ZenohSessionOwner
+
+if TYPE_CHECKING:
+    import zenoh
 
 logger = logging.getLogger(__name__)
 
@@ -161,6 +164,9 @@ class RobotPublisher(ZenohSessionOwner):
         call again for the same session: the service treats every message idempotently and answers a
         repeated end with the stored change set.
         """
+        require_zenoh("the robot publisher")
+        import zenoh
+
         session = self.session
         names = (data.map_name, data.robot, data.session_id)
         collected = _Collected()
@@ -276,6 +282,8 @@ class RobotPublisher(ZenohSessionOwner):
         """
         if timeout_s <= 0:
             return None
+        import zenoh  # loaded already: the session is open
+
         presence.went_away()  # what it said before this query concerns earlier ones
         cancel = zenoh.CancellationToken()
         replies = self.session.get(key, payload=encode(end), timeout=timeout_s, cancellation_token=cancel)
@@ -295,6 +303,8 @@ class RobotPublisher(ZenohSessionOwner):
 
     @staticmethod
     def _collect(handler: zenoh.Handler[zenoh.Sample], into: _Collected) -> None:
+        import zenoh  # loaded already: the session is open
+
         while True:
             try:
                 sample = handler.recv()

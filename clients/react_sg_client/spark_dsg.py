@@ -36,9 +36,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import spark_dsg
 
 from react_sg_client.errors import InvalidSessionError
+from react_sg_client.extras import import_spark_dsg
 from react_sg_client.session import (
     LAYER_BUILDINGS,
     LAYER_OBJECTS,
@@ -69,12 +69,12 @@ IDENTITY_KEYS = ("object_id", "state", "cluster_id", "room", "room_label", "firs
 UNKNOWN_LABEL = "unknown"
 
 _UPPER_LAYERS = (LAYER_PLACES, LAYER_ROOMS, LAYER_BUILDINGS)
-_ATTRIBUTES_OF_LAYER: dict[int, Any] = {
-    LAYER_PLACES: spark_dsg.PlaceNodeAttributes,
-    LAYER_ROOMS: spark_dsg.RoomNodeAttributes,
-    LAYER_BUILDINGS: spark_dsg.SemanticNodeAttributes,
+#: spark-dsg's attribute class of each upper layer's nodes, by class name (the library is imported lazily).
+_ATTRIBUTES_OF_LAYER = {
+    LAYER_PLACES: "PlaceNodeAttributes",
+    LAYER_ROOMS: "RoomNodeAttributes",
+    LAYER_BUILDINGS: "SemanticNodeAttributes",
 }
-_NO_LABEL = int(spark_dsg.SemanticNodeAttributes.NO_SEMANTIC_LABEL)
 _OBJECT_TYPES = {"ObjectNodeAttributes", "KhronosObjectAttributes"}
 # Relative tolerance within which spark-dsg's single-precision box is "the same" as the exact one we stored.
 _BOX_RTOL, _BOX_ATOL = 1e-6, 1e-5
@@ -169,7 +169,7 @@ def _as_file(content: bytes, suffix: str) -> Iterator[Path]:
 
 def _load(path: Path, source: str) -> Any:
     try:
-        return spark_dsg.DynamicSceneGraph.load(str(path))
+        return import_spark_dsg().DynamicSceneGraph.load(str(path))
     except (RuntimeError, ValueError) as exc:  # the library's parse errors (nlohmann, msgpack, its own checks)
         raise InvalidSessionError(f"{source}: spark-dsg cannot load it: {exc}"[:500]) from exc
 
@@ -341,6 +341,7 @@ def _session_from_dsg(
 ) -> SessionData:
     map_name, robot, session_id, started_at = names
     tolerated = _Tolerated(source)
+    no_label_value = int(import_spark_dsg().SemanticNodeAttributes.NO_SEMANTIC_LABEL)
     graph_metadata = dict(graph.metadata.get())
     label = _labelspaces(graph, graph_metadata, label_names, source)
     objects: list[ObjectNode] = []
@@ -365,8 +366,8 @@ def _session_from_dsg(
         react = _react_metadata(attributes, where)
         extras = dict(_expect(react.get("attributes", {}), dict, f"{where}.metadata.{METADATA_KEY}.attributes"))
         extras = {**(legacy_attributes or {}).get(int(node.id.value), {}), **extras}
-        raw_label = int(getattr(attributes, "semantic_label", _NO_LABEL))
-        no_label = raw_label == _NO_LABEL
+        raw_label = int(getattr(attributes, "semantic_label", no_label_value))
+        no_label = raw_label == no_label_value
         try:
             if is_object:
                 extras.update({k: react[k] for k in IDENTITY_KEYS if k in react})
@@ -541,6 +542,7 @@ def session_to_dsg(
     ``node_metadata`` (symbol → JSON) adds keys (an export's identities) to a node's ``react_sg`` metadata;
     ``graph_metadata`` is the graph's ``react_sg`` metadata.
     """
+    spark_dsg = import_spark_dsg()
     ids = label_ids(session)
     extra = node_metadata or {}
     graph = spark_dsg.DynamicSceneGraph()
@@ -556,7 +558,7 @@ def session_to_dsg(
         attrs.metadata.set(_react(obj.attributes, extra.get(obj.symbol), obj.bbox))
         graph.add_node(LAYER_OBJECTS, encode_symbol(obj.symbol), attrs)
     for node in (*session.places, *session.rooms, *session.buildings):
-        attrs = _ATTRIBUTES_OF_LAYER[node.layer]()
+        attrs = getattr(spark_dsg, _ATTRIBUTES_OF_LAYER[node.layer])()
         attrs.name = node.symbol
         attrs.position = node.position
         attrs.semantic_label = ids[node.semantic_label]

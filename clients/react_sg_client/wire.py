@@ -68,6 +68,7 @@ from pydantic import (
 )
 
 from react_sg_client.errors import ClientError
+from react_sg_client.extras import require_zenoh
 from react_sg_client.masks import encode_mask
 from react_sg_client.session import Frame, SessionData
 from react_sg_client.storable import storable_json, storable_text
@@ -734,6 +735,7 @@ def zenoh_config(
     receives nothing. ``max_message_bytes`` caps one message as zenoh receives it (``transport/link/rx``).
     None leaves the file's (or zenoh's) value.
     """
+    require_zenoh("a zenoh config")
     import zenoh
 
     config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import contextlib
 from types import TracebackType
-from typing import Self
+from typing import TYPE_CHECKING, Self
 
-import zenoh
+from react_sg_client.extras import require_zenoh
+
+if TYPE_CHECKING:
+    import zenoh
 
 
 class ZenohSessionOwner:
@@ -18,6 +21,9 @@ class ZenohSessionOwner:
         self._session: zenoh.Session | None = None
 
     def __enter__(self) -> Self:
+        require_zenoh()
+        import zenoh
+
         stack = contextlib.ExitStack()
         self._session = stack.enter_context(zenoh.open(self._config))
         self._stack = stack
