@@ -2,12 +2,12 @@
 decoders, run a short concurrent query load, stream sessions from several robots over zenoh into one map while
 planners ask where things are, and print one summary. Loopback only; every loop is bounded.
 
-    python -m benchmarks.reliability --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
-    python -m benchmarks.reliability --abuse     # the same, then the attacks of benchmarks/abuse.py
+    python benchmarks/reliability.py --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
+    python benchmarks/reliability.py --abuse     # the same, then the attacks of benchmarks/abuse.py
 
 The service runs as a real ``react-sg serve`` process on an embedded Postgres in a fresh temporary directory
 (auth off). Sessions lost must be 0 and 500s must be 0; the baseline of the load figures is the same queries
-sent one at a time, measured in the same run. The robots' run (``tests/concurrency/fleet.py``) must end in the
+sent one at a time, measured in the same run. The robots' run (``lab/fleet/load.py``) must end in the
 state of applying its sessions one by one in their applied order; its baseline is the same planners asking
 the same map for as long once the robots are done.
 """
@@ -18,6 +18,7 @@ import argparse
 import json
 import random
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -25,13 +26,17 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import httpx
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as ``python benchmarks/reliability.py``: the repository's packages first
+    sys.path.insert(0, str(ROOT))
 
-from react_sg_client import wire
-from tests.concurrency.fleet import PlannerLoad, by_transport, check_sequential, planning, run_fleet
-from tests.concurrency.scenario import robot_sessions
-from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions
-from tests.reliability.sessions import tarball, tiny_session
+import httpx  # noqa: E402
+
+from lab.fleet.load import PlannerLoad, by_transport, check_sequential, planning, run_fleet  # noqa: E402
+from lab.fleet.scenario import robot_sessions  # noqa: E402
+from lab.fleet.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions  # noqa: E402
+from lab.fleet.sessions import tarball, tiny_session  # noqa: E402
+from react_sg_client import wire  # noqa: E402
 
 NASTY: list[Any] = [None, True, -1, 0, 2**64, 1e308, "", "\x00", "x" * 300, "../x", [], {}, [1, 2], {"a": None}]
 

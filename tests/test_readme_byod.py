@@ -22,10 +22,10 @@ from sqlalchemy import Engine
 
 from graph_store import database, keys
 from graph_store.models import Role
+from lab.fleet.service_process import ServiceProcess, free_port
 from lab.sim.react_layout import write_react_folder
 from lab.sim.robot import CameraSettings, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
-from tests.reliability.service_process import ServiceProcess, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 SECTION = "## Bring your own data"

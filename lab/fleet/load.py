@@ -25,12 +25,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from graph_store import database
+from lab.fleet.scenario import applied_order, fingerprint, replay
 from react_sg_client.planner import HttpPlanner, PlannerError, ZenohPlanner
 from react_sg_client.publisher import PublishResult, RobotPublisher
 from react_sg_client.session import SessionData
 from react_sg_client.wire import ErrorCode, zenoh_config
-
-from .scenario import applied_order, fingerprint, replay
 
 #: How often a planner refreshes the ids it asks about (the map grows while it runs).
 _REFRESH_S = 0.5

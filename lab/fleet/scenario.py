@@ -7,11 +7,7 @@ result of applying a session depends on which sessions came before it: a lost up
 
 from __future__ import annotations
 
-import io
-import tarfile
-import uuid
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,7 +16,6 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries, sessions
 from graph_store.models import MappingSession, Robot, SessionStatus
-from react_sg_client.dump import write_dump
 from react_sg_client.session import ObjectNode, SessionData
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
@@ -63,15 +58,6 @@ def robot_sessions(map_name: str, *, robots: int, per_robot: int, seed: int = 0)
             )
         out.append(mine)
     return out
-
-
-def tarball(data: SessionData, tmp: Path) -> bytes:
-    """The session as the tar.gz of its dump, what a robot uploads."""
-    root = write_dump(data, tmp / f"{data.robot}-{data.session_id}-{uuid.uuid4().hex[:6]}")
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
 
 
 def ingestor(db: sessionmaker[Session]) -> Ingestor:

@@ -1,4 +1,4 @@
-"""Tiny hand-built sessions and their upload tarballs, shared by the reliability tests and the benchmark."""
+"""Tiny hand-built sessions and their upload tarballs: the one tarball helper of the tests and the benchmarks."""
 
 from __future__ import annotations
 
@@ -61,11 +61,15 @@ def tiny_session(
     )
 
 
+def tar_folder(folder: Path, *, arcname: str | None = None, gzip: bool = True) -> bytes:
+    """The (gzipped) tar of ``folder``, its members under ``arcname`` (default: the folder's name)."""
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w:gz" if gzip else "w") as tar:
+        tar.add(folder, arcname=folder.name if arcname is None else arcname)
+    return buffer.getvalue()
+
+
 def tarball(session: SessionData, *, gzip: bool = True) -> bytes:
     """The session as the (gzipped) tar of a dump directory that a robot uploads."""
     with tempfile.TemporaryDirectory(prefix="react-tar-") as scratch:
-        root = write_dump(session, Path(scratch) / session.session_id)
-        buffer = io.BytesIO()
-        with tarfile.open(fileobj=buffer, mode="w:gz" if gzip else "w") as tar:
-            tar.add(root, arcname=root.name)
-    return buffer.getvalue()
+        return tar_folder(write_dump(session, Path(scratch) / session.session_id), gzip=gzip)

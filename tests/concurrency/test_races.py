@@ -13,8 +13,7 @@ from sqlalchemy import Engine, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, sessions
-
-from .scenario import ingestor, robot_sessions
+from lab.fleet.scenario import ingestor, robot_sessions
 
 
 @pytest.fixture

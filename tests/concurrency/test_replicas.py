@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -19,17 +18,11 @@ import httpx
 import pytest
 
 from graph_store import database
-
-from .scenario import applied_order, fingerprint, replay, robot_sessions, tarball
+from lab.fleet.scenario import applied_order, fingerprint, replay, robot_sessions
+from tests.helpers import free_port, tarball
 
 ROBOTS = 4
 PER_ROBOT = 3
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _start(url: str, port: int, state_dir: Path) -> subprocess.Popen[bytes]:
@@ -68,7 +61,7 @@ def _wait_healthy(base: str, process: subprocess.Popen[bytes], deadline_s: float
 def replicas(create_database: Callable[[str], str], public_tmp: Path) -> Iterator[tuple[str, list[str]]]:
     """Two ``react-sg serve`` processes on one fresh database (migrated by whichever starts first)."""
     url = create_database("conc_replicas")
-    ports = [_free_port(), _free_port()]
+    ports = [free_port(), free_port()]
     processes = [_start(url, port, public_tmp / f"replica-{i}") for i, port in enumerate(ports)]
     bases = [f"http://127.0.0.1:{port}" for port in ports]
     try:
@@ -93,7 +86,7 @@ def test_two_replicas_concurrent_uploads_equal_sequential_replay(
     url, bases = replicas
     map_name = f"replicated-{uuid.uuid4().hex[:6]}"
     per_robot = robot_sessions(map_name, robots=ROBOTS, per_robot=PER_ROBOT, seed=2)
-    bodies = [[tarball(d, tmp_path) for d in mine] for mine in per_robot]
+    bodies = [[tarball(d) for d in mine] for mine in per_robot]
     start = threading.Barrier(ROBOTS + 1, timeout=30)
 
     def upload(client: httpx.Client, body: bytes) -> dict[str, Any]:

@@ -8,9 +8,8 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 from graph_store import database
+from lab.fleet.scenario import applied_order, fingerprint, ingestor, replay, robot_sessions
 from service.ingest import IngestOutcome
-
-from .scenario import applied_order, fingerprint, ingestor, replay, robot_sessions
 
 ROBOTS = 4
 PER_ROBOT = 3

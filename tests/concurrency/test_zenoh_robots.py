@@ -8,10 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.service_process import ServiceProcess, free_port
-
-from .fleet import check_sequential, run_fleet
-from .scenario import robot_sessions
+from lab.fleet.load import check_sequential, run_fleet
+from lab.fleet.scenario import robot_sessions
+from lab.fleet.service_process import ServiceProcess, free_port
 
 ROBOTS = 4
 PER_ROBOT = 4

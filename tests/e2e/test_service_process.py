@@ -18,13 +18,13 @@ from pathlib import Path
 
 import pytest
 
+from lab.fleet.service_process import ServiceProcess, free_port
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
 from react_sg_client.dump import write_dump
 from react_sg_client.planner import HttpPlanner
 from react_sg_client.publisher import PublishResult, publish_sessions
 from react_sg_client.wire import zenoh_config
-from tests.reliability.service_process import ServiceProcess, free_port
 
 SCENE = "flat"
 

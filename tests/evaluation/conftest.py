@@ -10,8 +10,8 @@ from lab.evaluation import DEFAULT_SWEEP_MAX, DEFAULT_SWEEP_STEP, SceneEvaluatio
 from lab.sim.robot import RobotSettings
 from lab.sim.scenes import scene_from_name
 from service.settings import Settings
+from tests.helpers import TINY_SCENE
 
-TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
 #: Sparse stops so the tiny scene renders in about two seconds.
 TINY_STOP_SPACING = 1.5
 

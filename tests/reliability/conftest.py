@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.service_process import ServiceProcess, free_port
+from lab.fleet.service_process import ServiceProcess, free_port
 
 
 @pytest.fixture

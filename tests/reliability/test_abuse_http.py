@@ -24,12 +24,12 @@ from sqlalchemy import text
 
 from graph_store import database, keys, maps
 from graph_store.models import Role
+from lab.fleet.sessions import tarball, tiny_session
 from react_sg_client.dump import write_dump
 from react_sg_client.session import SessionData
 from service.app import create_app
 from service.matching import apply_session
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
-from tests.reliability.sessions import tarball, tiny_session
 
 PROBLEM = "application/problem+json"
 

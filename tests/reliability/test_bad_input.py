@@ -17,11 +17,11 @@ import pytest
 from fastapi.testclient import TestClient
 from PIL import Image
 
+from lab.fleet.sessions import tarball, tiny_session
 from react_sg_client.dump import write_dump
 from react_sg_client.session import SessionData
 from service.app import create_app
 from service.settings import AuthSettings, Settings
-from tests.reliability.sessions import tarball, tiny_session
 
 PROBLEM = "application/problem+json"
 

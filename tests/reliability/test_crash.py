@@ -12,8 +12,8 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, map_summary, partial_sessions
-from tests.reliability.sessions import tarball, tiny_session
+from lab.fleet.service_process import CONSISTENCY_SQL, ServiceProcess, map_summary, partial_sessions
+from lab.fleet.sessions import tarball, tiny_session
 
 SESSIONS = 4
 

@@ -16,7 +16,7 @@ from collections.abc import Callable
 import httpx
 import psutil
 
-from tests.reliability.service_process import ServiceProcess
+from lab.fleet.service_process import ServiceProcess
 
 
 def _wait_for(condition: Callable[[], bool], what: str, timeout_s: float = 120.0) -> None:

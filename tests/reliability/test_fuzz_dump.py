@@ -14,11 +14,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from lab.fleet.sessions import tiny_session
 from react_sg_client.dump import GRAPH_FILE, INSTANCE_VIEWS_FILE, MAP_VIEWS_FILE, SESSION_FILE, read_dump, write_dump
 from react_sg_client.errors import InvalidSessionError, UnsafePathError
 from react_sg_client.session import SessionData
 from react_sg_client.spark_dsg import session_from_spark_dsg
-from tests.reliability.sessions import tiny_session
 
 APARTMENT = Path(__file__).resolve().parents[3] / "shared" / "data" / "spark_dsg" / "apartment_dsg.json"
 JSON_FILES = (SESSION_FILE, GRAPH_FILE, MAP_VIEWS_FILE, INSTANCE_VIEWS_FILE)

@@ -11,8 +11,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from lab.fleet.sessions import tiny_session
 from react_sg_client import wire
-from tests.reliability.sessions import tiny_session
 
 FUZZ = settings(max_examples=80, deadline=None, database=None)
 SESSION = tiny_session("m", "r", "s", with_images=True)

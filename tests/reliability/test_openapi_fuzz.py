@@ -17,9 +17,9 @@ from schemathesis.checks import not_a_server_error
 from schemathesis.python import asgi
 from schemathesis.specs.openapi.checks import response_schema_conformance
 
+from lab.fleet.sessions import tarball, tiny_session
 from service.app import create_app
 from service.settings import AuthSettings, Settings
-from tests.reliability.sessions import tarball, tiny_session
 
 #: Operations that start background work (training a model) would make a fuzz run slow and noisy.
 SKIPPED = {"start_training"}

@@ -16,9 +16,9 @@ from fastapi.testclient import TestClient
 
 from graph_store import database, keys, maps
 from graph_store.models import Role
+from lab.fleet.sessions import tarball, tiny_session
 from service.app import create_app
 from service.settings import AuthSettings, Settings
-from tests.reliability.sessions import tarball, tiny_session
 
 
 def _key(database_url: str, role: Role, *, map_name: str | None = None, robot: str | None = None) -> str:

@@ -18,12 +18,12 @@ import httpx
 import pytest
 from sqlalchemy import text
 
+from lab.fleet.service_process import CONSISTENCY_SQL, ServiceProcess, map_summary, partial_sessions
+from lab.fleet.sessions import tiny_session
 from react_sg_client.publisher import PublishResult, RobotPublisher
 from react_sg_client.schemas import ChangeSetRead
 from react_sg_client.session import SessionData
 from react_sg_client.wire import ChangeSetReply, zenoh_config
-from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, map_summary, partial_sessions
-from tests.reliability.sessions import tiny_session
 
 SESSIONS = 4
 FRAMES = 12

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import io
-import tarfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -14,11 +12,11 @@ from fastapi.testclient import TestClient
 
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
-from react_sg_client.dump import write_dump
 from service.app import create_app
 from service.settings import AuthSettings, Settings
+from tests.helpers import TINY_SCENE, tarball
 
-SCENE = "generated:objects=7,size=6x5,seed=5"
+SCENE = TINY_SCENE
 
 
 @pytest.fixture(scope="module")
@@ -29,19 +27,10 @@ def rendered() -> list[RenderedSession]:
     return [render_session(spec, i, settings) for i in range(2)]
 
 
-def _tarball(session: RenderedSession, tmp: Path) -> bytes:
-    root = write_dump(session.session, tmp / session.session.session_id)
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
-
-
 @pytest.fixture(scope="module")
-def uploads(rendered: list[RenderedSession], tmp_path_factory: pytest.TempPathFactory) -> list[bytes]:
+def uploads(rendered: list[RenderedSession]) -> list[bytes]:
     """Each session as the tar.gz a robot would upload."""
-    tmp = tmp_path_factory.mktemp("dumps")
-    return [_tarball(r, tmp) for r in rendered]
+    return [tarball(r.session) for r in rendered]
 
 
 @pytest.fixture
@@ -113,7 +102,7 @@ def test_where_history_attributes_follow_the_moved_object(
 
     # A third session, by another robot, sees the room as session 2 left it: the object keeps its attribute.
     third = dataclasses.replace(rendered[1].session, robot="second_robot", session_id="s3")
-    third_upload = _tarball(RenderedSession(third, rendered[1].identities, ()), tmp_path)
+    third_upload = tarball(third)
     assert object_id in {m["object_id"] for m in _upload(client, map_name, third_upload)["matched"]}
     attributes = client.get(f"/maps/{map_name}/objects/{object_id}/attributes").json()["data"]
     assert any(a["key"] == "caption" and a["provenance"] == "transferred" for a in attributes)

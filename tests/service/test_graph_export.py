@@ -3,8 +3,6 @@ export``, in every format; each survives a spark-dsg load and save with every ob
 
 from __future__ import annotations
 
-import io
-import tarfile
 import uuid
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime, timedelta
@@ -18,12 +16,12 @@ from fastapi.testclient import TestClient
 
 from graph_store import database, keys, maps
 from graph_store.models import Role
-from react_sg_client.dump import write_dump
 from react_sg_client.session import Edge, ObjectNode, SceneNode, SessionData
 from react_sg_client.spark_dsg import read_spark_dsg
 from service.app import create_app
 from service.cli import main
 from service.settings import Settings
+from tests.helpers import tarball
 
 ROOMS = {"R(0)": ("kitchen", (1.0, 1.0, 0.0)), "R(1)": ("office", (6.0, 1.0, 0.0))}
 
@@ -52,14 +50,6 @@ FIRST = _session("s1", {0: (1.0, 1.0, 0.4), 1: (1.5, 0.5, 0.4), 2: (0.5, 1.5, 0.
 SECOND = _session("s2", {1: (1.6, 0.6, 0.4), 2: (0.5, 1.5, 0.4)}, 1)
 
 
-def _tarball(session: SessionData, tmp: Path) -> bytes:
-    root = write_dump(session, tmp / session.session_id)
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
-
-
 def _token(database_url: str, role: Role, map_name: str | None = None) -> str:
     """A new API key's token (scoped to ``map_name``, created when it does not exist yet)."""
     engine = database.make_engine(database_url, pool_size=1)
@@ -85,7 +75,7 @@ def mapped(
         for session in (FIRST, SECOND):
             response = client.post(
                 f"/maps/{map_name}/sessions",
-                content=_tarball(session, tmp_path),
+                content=tarball(session),
                 headers={**headers, "content-type": "application/gzip"},
             )
             assert response.status_code == 201, response.text

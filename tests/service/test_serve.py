@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -19,12 +18,7 @@ from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
 from service.app import create_app
 from service.settings import Settings
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.helpers import free_port
 
 
 def _wait_healthy(url: str, process: subprocess.Popen[bytes], deadline_s: float = 90.0) -> dict[str, str]:
@@ -46,7 +40,7 @@ def _wait_healthy(url: str, process: subprocess.Popen[bytes], deadline_s: float 
 def _start(state_dir: Path, port: int) -> subprocess.Popen[bytes]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
     # The real zenoh worker runs too, on a free port so that parallel runs and a dev service don't collide.
-    env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{_free_port()}"]'
+    env["REACT_ZENOH__LISTEN"] = f'["tcp/127.0.0.1:{free_port()}"]'
     return subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--state-dir", str(state_dir)],
         env=env,
@@ -69,7 +63,7 @@ def _stop(process: subprocess.Popen[bytes]) -> str:
 def test_serve_embedded_health_sigterm_restart_keeps_data(public_tmp: Path) -> None:
     """serve answers /health with versions, stops cleanly on SIGTERM, and a restart finds the same data."""
     state_dir = public_tmp / "state"
-    port = _free_port()
+    port = free_port()
     process = _start(state_dir, port)
     try:
         health = _wait_healthy(f"http://127.0.0.1:{port}", process)

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
-import tarfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -16,25 +14,21 @@ from fastapi.testclient import TestClient
 from graph_store import maps, queries
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
-from react_sg_client.dump import write_dump
 from service.app import create_app
 from service.settings import AuthSettings, Settings
+from tests.helpers import TINY_SCENE, tarball
 
 
 @pytest.fixture(scope="module")
 def rendered() -> list[RenderedSession]:
     """Two sessions of a small generated room, rendered once."""
-    spec = scene_from_name("generated:objects=7,size=6x5,seed=5", sessions=2)
+    spec = scene_from_name(TINY_SCENE, sessions=2)
     return [render_session(spec, i, RobotSettings(stop_spacing=1.5)) for i in range(2)]
 
 
-def _tarball(session: RenderedSession, tmp: Path, external_id: str) -> bytes:
-    data = dataclasses.replace(session.session, session_id=external_id)
-    root = write_dump(data, tmp / external_id)
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
+def _renamed(session: RenderedSession, external_id: str) -> bytes:
+    """The session's upload tarball under another session id."""
+    return tarball(dataclasses.replace(session.session, session_id=external_id))
 
 
 def _train(client: TestClient, name: str, body: dict[str, object]) -> uuid.UUID:
@@ -62,7 +56,7 @@ def test_training_job_switches_map_model_and_matching_continues(
     """After training, every vector of the map has the new model's dimension and the next session still matches."""
     name = f"train-{uuid.uuid4().hex[:6]}"
     for i, session in enumerate(rendered):
-        response = client.post(f"/maps/{name}/sessions", content=_tarball(session, tmp_path, f"s{i}"))
+        response = client.post(f"/maps/{name}/sessions", content=_renamed(session, f"s{i}"))
         assert response.status_code == 201, response.text
     before = client.get(f"/maps/{name}").json()["embedding_model"]
     assert client.get(f"/maps/{name}/training").status_code == 404
@@ -79,7 +73,7 @@ def test_training_job_switches_map_model_and_matching_continues(
     assert hits["count"] == client.get(f"/maps/{name}/objects").json()["count"]
     assert client.post(f"/maps/{name}/search", json={"vector": [0.0] * 1280}).status_code == 422
 
-    third = client.post(f"/maps/{name}/sessions", content=_tarball(rendered[1], tmp_path, "s2"))
+    third = client.post(f"/maps/{name}/sessions", content=_renamed(rendered[1], "s2"))
     assert third.status_code == 201, third.text
     assert len(third.json()["matched"]) + len(third.json()["new"]) == len(rendered[1].session.objects)
     with resources.sessions.begin() as db:
@@ -93,7 +87,7 @@ def test_node_level_training_job_trains_on_each_object_and_switches_to_the_given
 ) -> None:
     """``objective: node`` trains a head on the objects' view medians; the map takes the γ the request gave."""
     name = f"node-{uuid.uuid4().hex[:6]}"
-    response = client.post(f"/maps/{name}/sessions", content=_tarball(rendered[0], tmp_path, "s0"))
+    response = client.post(f"/maps/{name}/sessions", content=_renamed(rendered[0], "s0"))
     assert response.status_code == 201, response.text
     body = {"epochs": 1, "input_size": 64, "embedding_dim": 16, "objective": "node", "visual_threshold": 0.5}
     map_id = _train(client, name, body)

@@ -6,9 +6,6 @@ only in instance_views.json), so the test also shows that labels come out as cla
 
 from __future__ import annotations
 
-import io
-import socket
-import tarfile
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -23,6 +20,7 @@ from lab.sim.scenes import scene_from_name
 from service import cli
 from service.app import create_app
 from service.settings import AuthSettings, Settings, ZenohSettings
+from tests.helpers import free_port, tar_folder
 
 #: Eight objects; session 2 moves, removes and adds some.
 SCENE = "generated:objects=8,size=6x5,seed=5"
@@ -43,16 +41,10 @@ def react_folders(rendered: list[RenderedSession], tmp_path_factory: pytest.Temp
     return [write_react_folder(r.session, root / f"run_{i + 1}") for i, r in enumerate(rendered)]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def endpoint() -> str:
     """A loopback zenoh endpoint for the service to listen on."""
-    return f"tcp/127.0.0.1:{_free_port()}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 @pytest.fixture
@@ -61,13 +53,6 @@ def client(app_settings: Callable[..., Settings], endpoint: str) -> Iterator[Tes
     settings = app_settings(auth=AuthSettings(enabled=False), zenoh=ZenohSettings(listen=[endpoint], end_wait_s=60.0))
     with TestClient(create_app(settings)) as test_client:
         yield test_client
-
-
-def _tarball(folder: Path) -> bytes:
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(folder, arcname=folder.name)
-    return buffer.getvalue()
 
 
 def _upload(client: TestClient, map_name: str, body: bytes, **params: Any) -> dict[str, Any]:
@@ -117,7 +102,7 @@ def test_ways_in_react_folder_ingest_upload_publish_give_identical_change_sets(
     printed = capsys.readouterr().out
     assert printed.count("REACT folder (backend/dsg.json)") == 2
     for folder in react_folders:
-        _upload(client, by_upload, _tarball(folder))
+        _upload(client, by_upload, tar_folder(folder))
     assert cli.main(["publish", *paths, "--map", by_publish, "--connect", endpoint, "--end-timeout", "60"]) == 0
     assert "run_2: session" in capsys.readouterr().out
 
@@ -137,7 +122,7 @@ def test_upload_max_travel_distance_map_default_gates_session_value_wins(
     client: TestClient, react_folders: list[Path]
 ) -> None:
     """A map's gate stops moved objects from matching; a session's own gate overrides it; GET shows the map's."""
-    tarballs = [_tarball(folder) for folder in react_folders]
+    tarballs = [tar_folder(folder) for folder in react_folders]
     suffix = uuid.uuid4().hex[:8]
     free, gated, overridden = (f"{kind}-{suffix}" for kind in ("free", "gated", "overridden"))
     for name in (gated, overridden):
@@ -174,7 +159,7 @@ def test_upload_bad_max_travel_distance_is_a_problem_naming_it(client: TestClien
     """A negative gate is refused as 422 problem details naming the parameter; no map is created."""
     map_name = f"bad-{uuid.uuid4().hex[:8]}"
     response = client.post(
-        f"/maps/{map_name}/sessions", content=_tarball(react_folders[0]), params={"max_travel_distance": -1}
+        f"/maps/{map_name}/sessions", content=tar_folder(react_folders[0]), params={"max_travel_distance": -1}
     )
     assert response.status_code == 422
     assert response.headers["content-type"].startswith("application/problem+json")

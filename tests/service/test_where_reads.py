@@ -9,9 +9,9 @@ from collections.abc import Callable
 from fastapi.testclient import TestClient
 from sqlalchemy import text
 
+from lab.fleet.sessions import tarball, tiny_session
 from service.app import create_app
 from service.settings import AuthSettings, Settings
-from tests.reliability.sessions import tarball, tiny_session
 
 READ_BACKENDS = (
     "SELECT pid FROM pg_stat_activity WHERE application_name = 'react-sg reads' AND datname = current_database()"

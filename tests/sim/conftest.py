@@ -6,8 +6,7 @@ import pytest
 
 from lab.sim.robot import RenderedSession, RobotSettings, render_session
 from lab.sim.scenes import SceneSpec, scene_from_name
-
-TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
+from tests.helpers import TINY_SCENE
 
 
 @pytest.fixture(scope="session")

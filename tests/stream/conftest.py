@@ -7,7 +7,6 @@ uses its own map name instead of the rolled-back ``db`` fixture.
 
 from __future__ import annotations
 
-import socket
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -32,9 +31,8 @@ from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
 from service.views import ViewEmbedder
+from tests.helpers import TINY_SCENE, free_port
 
-#: Seven objects; session 2 removes a chair and adds a chair of another type and a picture.
-TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
 #: γ under which the ImageNet-only model separates this scene's chair types (0.45-0.8 all do).
 GAMMA = 0.6
 PARAMETERS = SessionParameters(visual_threshold=GAMMA)
@@ -43,13 +41,6 @@ KEYS = wire.Keys()
 #: The token cache of the auth-on worker (``secured``): short, so that revocations show within a test.
 TOKEN_CACHE_S = 0.3
 T = TypeVar("T")
-
-
-def free_port() -> int:
-    """A TCP port on loopback that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def wait_for(poll: Callable[[], T | None], timeout_s: float = 60.0, what: str = "condition") -> T:

@@ -3,9 +3,7 @@ and Debian's Chromium driven headless by Playwright."""
 
 from __future__ import annotations
 
-import io
 import socket
-import tarfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,11 +15,11 @@ import httpx
 import pytest
 import uvicorn
 
-from lab.sim.robot import RenderedSession, RobotSettings, render_session
+from lab.sim.robot import RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
-from react_sg_client.dump import write_dump
 from service.app import create_app
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
+from tests.helpers import tarball
 
 CHROMIUM = Path("/usr/bin/chromium")
 # Flags for a quiet, offline, container-friendly browser: nothing may reach the network or a GPU.
@@ -80,14 +78,6 @@ class Seeded:
         return response.json()
 
 
-def _tarball(session: RenderedSession, tmp: Path) -> bytes:
-    root = write_dump(session.session, tmp / session.session.session_id)
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
-
-
 def settings_for(database_url: str, state_dir: Path, *, auth: bool) -> Settings:
     """HTTP-only settings (zenoh off, so parallel suites never fight over its port)."""
     return Settings(
@@ -113,7 +103,7 @@ def seeded(create_database: Callable[[str], str], tmp_path_factory: pytest.TempP
         for session in rendered:
             response = httpx.post(
                 f"{service.url}/maps/{MAP}/sessions",
-                content=_tarball(session, tmp),
+                content=tarball(session.session),
                 headers={"content-type": "application/gzip"},
                 timeout=300,
             )

@@ -20,8 +20,7 @@ from react_sg_client.planner import HttpPlanner, PlannerError
 from react_sg_client.schemas import ChangeSetRead
 from service.app import create_app
 from service.settings import Settings
-
-SCENE = "generated:objects=7,size=6x5,seed=5"
+from tests.helpers import TINY_SCENE
 
 
 @dataclass(frozen=True)
@@ -42,7 +41,7 @@ class Uploaded:
 @pytest.fixture(scope="module")
 def rendered() -> list[RenderedSession]:
     """Both sessions of a small generated room at 160×120, at most four views per object."""
-    spec = scene_from_name(SCENE, sessions=2)
+    spec = scene_from_name(TINY_SCENE, sessions=2)
     settings = RobotSettings(stop_spacing=1.5, camera=CameraSettings(width=160, height=120), max_views_per_object=4)
     return [render_session(spec, index, settings) for index in range(2)]
 
