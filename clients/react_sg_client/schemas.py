@@ -21,6 +21,9 @@ Float32 = Annotated[float, Field(ge=-3.4e38, le=3.4e38)]
 
 ObjectStateName = Literal["present", "absent", "unobserved"]
 ProvenanceName = Literal["measured", "transferred", "inherited"]
+#: The frame every stored position is in: the map's, the frame its sessions' scene graphs share (robots that map
+#: one place register their sessions to it before sending them).
+MAP_FRAME = "map"
 
 
 class Strict(BaseModel):
@@ -157,6 +160,7 @@ class ObjectRead(BaseModel):
     semantic_label: str
     state: ObjectStateName
     position: tuple[float, float, float]
+    frame: str = Field(default=MAP_FRAME, description="the coordinate frame of position (metres)")
     last_seen_session_id: uuid.UUID
 
 
@@ -176,6 +180,7 @@ class HistoryEntryRead(BaseModel):
     sequence: int
     state: ObjectStateName
     position: tuple[float, float, float]
+    frame: str = Field(default=MAP_FRAME, description="the coordinate frame of position (metres)")
     observation: str | None
     recorded_at: datetime
 
