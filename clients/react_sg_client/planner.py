@@ -81,6 +81,9 @@ if TYPE_CHECKING:
 M = TypeVar("M", bound=BaseModel)
 T = TypeVar("T")
 
+#: Where-is requests one async ``find`` keeps in flight at once (a page may hold 100,000 objects).
+_FIND_CONCURRENCY = 16
+
 
 class PlannerError(ClientError):
     """The service refused the request or never answered.
@@ -503,7 +506,8 @@ def _as_of(where: WhereRead, listed: ObjectRead) -> WhereRead:
 class AsyncHttpPlanner(_HttpApi):
     """:class:`HttpPlanner` on ``httpx.AsyncClient`` (an :class:`AsyncPlanner`); use with ``async with``.
 
-    The same arguments, answers, errors and retries; ``find`` asks where-is for its objects concurrently.
+    The same arguments, answers, errors and retries; ``find`` asks where-is for its objects concurrently
+    (``_FIND_CONCURRENCY`` at a time).
     """
 
     def __init__(
@@ -580,7 +584,13 @@ class AsyncHttpPlanner(_HttpApi):
             limit=limit,
             offset=offset,
         )
-        wheres = await asyncio.gather(*(self.where(map_name, o.id) for o in found))
+        gate = asyncio.Semaphore(_FIND_CONCURRENCY)
+
+        async def where(object_id: uuid.UUID) -> WhereRead:
+            async with gate:
+                return await self.where(map_name, object_id)
+
+        wheres = await asyncio.gather(*(where(o.id) for o in found))
         return [_as_of(w, o) for w, o in zip(wheres, found, strict=True)]
 
     async def objects(
