@@ -9,7 +9,7 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 if TYPE_CHECKING:
     from service.export import Format
@@ -95,14 +95,15 @@ def _ingest(args: argparse.Namespace) -> int:
     return 0
 
 
-def _export_request(args: argparse.Namespace) -> tuple[Format, Any, str | None]:
+def _export_request(args: argparse.Namespace) -> tuple[Format | Literal["rrd"], Any, str | None]:
     """The export's format, ``--as-of`` time and ``--as-of-session``, checked before any database starts.
 
-    Raises ValueError with the one line to print.
+    Raises ValueError with the one line to print (also when ``rrd`` is asked for and rerun-sdk is missing).
     """
     from datetime import datetime
 
     from service.export import FORMATS
+    from service.rerun_export import RerunMissingError, require_rerun
 
     if not args.map:
         raise ValueError("--map: required (the map to export)")
@@ -113,9 +114,18 @@ def _export_request(args: argparse.Namespace) -> tuple[Format, Any, str | None]:
     out = Path(args.out)
     if out.is_dir() or not out.parent.is_dir():
         raise ValueError(f"--out {args.out}: needs a file in an existing directory")
-    chosen = args.format or ("sparkdsg" if out.suffix.lower() == ".sparkdsg" else "spark_dsg")
+    by_suffix = {".sparkdsg": "sparkdsg", ".rrd": "rrd"}
+    chosen = args.format or by_suffix.get(out.suffix.lower(), "spark_dsg")
+    if chosen == "rrd":
+        if args.as_of is not None or args.as_of_session is not None:
+            raise ValueError("--format rrd: writes the map's whole history; leave out --as-of and --as-of-session")
+        try:
+            require_rerun()
+        except RerunMissingError as exc:
+            raise ValueError(str(exc)) from None
+        return "rrd", None, None
     if chosen not in FORMATS:
-        raise ValueError(f"--format {chosen!r}: expected one of {', '.join(FORMATS)}")
+        raise ValueError(f"--format {chosen!r}: expected one of {', '.join((*FORMATS, 'rrd'))}")
     # Checked just above: one of the formats.
     chosen_format: Format = chosen
     as_of = None
@@ -156,14 +166,22 @@ def _export(args: argparse.Namespace) -> int:
     from graph_store import maps
     from graph_store.errors import InvalidDataError, NotFoundError
     from service.export import map_graph_bytes, map_snapshot
+    from service.rerun_export import write_map_recording
     from service.resources import Resources
 
-    resources = Resources.open(_settings(args))
+    resources = Resources.open(_settings(args, preload_model=False))
     try:
         with resources.sessions.begin() as db:
             map_info = maps.find_map_by_name(db, name=args.map)
             if map_info is None:
                 raise ValueError(f"--map {args.map!r}: no such map")
+            if chosen == "rrd":
+                recorded = write_map_recording(db, map_info=map_info, out=Path(args.out))
+                print(
+                    f"{args.out}: map {args.map!r}, {recorded.sessions} sessions, {recorded.objects} objects, "
+                    f"{recorded.images} view images, rerun recording (open it with: rerun {args.out})"
+                )
+                return 0
             as_of_session = None if session_given is None else _session_of(db, map_info.id, session_given)
             snapshot = map_snapshot(db, map_info=map_info, as_of=as_of, as_of_session=as_of_session)
             body = map_graph_bytes(snapshot, chosen)
@@ -333,7 +351,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--as-of-session", default=None, help="the map right after this session (id or session id)")
     export.add_argument("--as-of", default=None, help="the map as it was at this ISO 8601 time (with a time zone)")
     export.add_argument(
-        "--format", default=None, help="spark_dsg (JSON), sparkdsg (binary) or node_link (default: by --out's ending)"
+        "--format",
+        default=None,
+        help="spark_dsg (JSON), sparkdsg (binary), node_link, or rrd: the map's whole history as a rerun recording "
+        "(needs rerun-sdk) (default: by --out's ending: .sparkdsg, .rrd, else spark_dsg)",
     )
     export.add_argument("--out", default=None, help="file to write")
     export.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
