@@ -20,12 +20,16 @@ logger = logging.getLogger(__name__)
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from service import preflight
     from service.app import create_app
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": args.state_dir, "host": args.host, "port": args.port}
     # Flags win over the environment, which wins over defaults.
     settings = Settings(**{key: value for key, value in given.items() if value is not None})
+    # A taken port, a busy zenoh endpoint, a database that is down: one line now, not a traceback after the
+    # embedded server has started and migrated.
+    preflight.check_serve(settings)
     where = (settings.database.url and "the configured database") or f"embedded PostgreSQL in {settings.state_dir}"
     logger.info("starting on http://%s:%s with %s", settings.host, settings.port, where)
     # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: requests finish, the lifespan closes the
@@ -35,12 +39,25 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _settings(args: argparse.Namespace, *, preload_model: bool = True) -> Any:
+    """The settings of a command that opens the store, its state dir and database server checked (PreflightError)."""
+    from service import preflight
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": getattr(args, "state_dir", None)}
     if not preload_model:
         given["preload_model"] = False  # a command that never embeds must not wait for torch
-    return Settings(**{key: value for key, value in given.items() if value is not None})
+    settings = Settings(**{key: value for key, value in given.items() if value is not None})
+    preflight.check_storage(settings)
+    return settings
+
+
+def _settings_error(exc: Any) -> str:
+    """One line for a pydantic ValidationError of the settings: the first bad variable, its value and why."""
+    first = exc.errors()[0]
+    name = "REACT_" + "__".join(str(part) for part in first["loc"]).upper()
+    return f"{name}={first.get('input')!r}: {first['msg']}" + (
+        f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -429,7 +446,10 @@ def _follow_conventions(parser: argparse.ArgumentParser) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``react-sg`` console script."""
+    from pydantic import ValidationError
+
     from clients.errors import ClientError
+    from service.preflight import PreflightError
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -442,9 +462,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = args.handler
     try:
         code: int = handler(args)
-    except ClientError as exc:
-        # A bad path or file is the user's to fix: one line, no traceback.
+    except (ClientError, PreflightError) as exc:
+        # A bad path, file, port or database URL is the user's to fix: one line, no traceback.
         print(f"react-sg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except ValidationError as exc:
+        if exc.title != "Settings":
+            raise
+        print(f"react-sg {args.command}: error: {_settings_error(exc)}", file=sys.stderr)
         return 2
     return code
 
