@@ -897,9 +897,12 @@ def run_train(args: argparse.Namespace) -> int:
     history = {h["epoch"]: h for h in training.get("history", [])}
     val_f1 = history.get(selected, {}).get("val_f1")
     gamma = training.get("suggested_threshold")
+    if history.get(selected, {}).get("val_loss") is None:
+        outcome = "no validation split, so no val F1 and no suggested γ (react-sg evaluate --model sweeps γ)"
+    elif val_f1 is None or gamma is None:
+        outcome = "the validation split holds no two nodes of one identity, so no val F1 and no suggested γ"
+    else:
+        outcome = f"val F1 {val_f1:.3f}, suggested γ {gamma:.3f}"
     # The outcome of training is what the person needs next (which γ to use): stdout, not the log.
-    print(  # noqa: T201
-        f"{path}: {checkpoint.model_id}, selected epoch {selected}, val F1 "
-        f"{'-' if val_f1 is None else f'{val_f1:.3f}'}, suggested γ {'-' if gamma is None else f'{gamma:.3f}'}"
-    )
+    print(f"{path}: {checkpoint.model_id}, selected epoch {selected}, {outcome}")  # noqa: T201
     return 0

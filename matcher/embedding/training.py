@@ -316,11 +316,19 @@ def train_epoch(
     return train_loss, float(np.mean(triplets_seen)) if triplets_seen else 0.0
 
 
+def _figure(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4f}"
+
+
 def log_epoch(stats: EpochStats, epochs: int) -> None:
-    """One line per epoch: train loss and the validation figures."""
+    """One line per epoch: train loss and the validation figures (or that there is no validation split)."""
+    if stats.val_loss is None:
+        logger.info("epoch %d/%d: train loss %.4f (no validation split)", stats.epoch, epochs, stats.train_loss)
+        return
     logger.info(
-        "epoch %d/%d: train loss %.4f, val loss %s, within %s, between %s, F1 %s",
-        stats.epoch, epochs, stats.train_loss, stats.val_loss, stats.val_within, stats.val_between, stats.val_f1,
+        "epoch %d/%d: train loss %.4f, val loss %.4f, within %s, between %s, F1 %s",
+        stats.epoch, epochs, stats.train_loss, stats.val_loss,
+        _figure(stats.val_within), _figure(stats.val_between), _figure(stats.val_f1),
     )
 
 

@@ -184,3 +184,18 @@ def tiny_scene(eval_dirs: tuple[Path, Path]) -> Path:
     return simulate_scene(
         scene_from_name(TINY_SCENE), eval_dirs[1], RobotSettings(stop_spacing=TINY_STOP_SPACING)
     ).directory
+
+
+def test_train_cli_without_validation_split_says_so(
+    tiny_scene: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], caplog: pytest.LogCaptureFixture
+) -> None:
+    """``--val-fraction 0`` prints that there is no validation split, never "None" or "suggested γ -"."""
+    argv = ["train", "--node-level", "--data", str(tiny_scene / "session_1"), str(tiny_scene / "session_2")]
+    argv += ["--gt", str(tiny_scene / "truth_1_2.json"), "--out", str(tmp_path / "node.pt"), "--epochs", "1"]
+    argv += ["--input-size", "32", "--no-progress", "--threads", "2", "--val-fraction", "0"]
+    with caplog.at_level("INFO", logger="matcher.embedding"):
+        assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "no validation split" in out and "suggested γ -" not in out and "None" not in out
+    epochs = [r.getMessage() for r in caplog.records if r.getMessage().startswith("epoch ")]
+    assert epochs and all("no validation split" in line and "None" not in line for line in epochs)
