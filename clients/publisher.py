@@ -15,6 +15,12 @@ service runs without auth); the zenoh login (``user`` / ``password``, where the 
 docs/wire.md) is part of the config. Every put uses ``CongestionControl.BLOCK``. Provisional change sets (and
 refusals of puts) that the service publishes meanwhile are collected by a thread draining a ``FifoChannel``.
 
+A robot whose key the service refuses learns it before it streams anything: the service does not answer a put
+it refuses for want of a valid key (its sender is unknown), so the publisher first asks the map's where-is
+queryable once with the same token, which answers ``unauthorized`` (a missing, unknown, revoked or expired
+key) or ``forbidden`` (a key of another map) before anything is sent. A key that may read the map but not
+write this robot's sessions (a reader key, another robot's key) is still only refused at the end.
+
 The end reply is the only acknowledgement, so the publisher rides out a service restart (a crash, a deploy)
 until it gets one: an end nobody answered is sent again once the service is back, and an end answered
 ``incomplete`` or ``unknown_session`` (puts sent while the service was down go nowhere) makes it resend the
@@ -28,6 +34,7 @@ import logging
 import queue
 import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -37,12 +44,14 @@ from clients.errors import ClientError
 from clients.session import SessionData
 from clients.wire import (
     ChangeSetReply,
+    Credentials,
     ErrorCode,
     ErrorReply,
     Keys,
     SessionEnd,
     SessionParameters,
     WireError,
+    decode,
     decode_session_reply,
     encode,
     encode_frame,
@@ -190,6 +199,7 @@ class RobotPublisher(ZenohSessionOwner):
                 )
             presence.went_away()
             presence.lost = False  # the matching status so far is no outage of this session
+            self._check_token(data.map_name)
             sequence = self._stream(data, parameters, publishers)
             final = self._finish(data, parameters, publishers, ender, presence, sequence)
         provisional, refusals = collected.drain()
@@ -200,6 +210,29 @@ class RobotPublisher(ZenohSessionOwner):
     @staticmethod
     def _service_up(publishers: dict[str, zenoh.Publisher], ender: zenoh.Querier) -> bool:
         return matching(ender) and all(matching(p) for p in publishers.values())
+
+    def _check_token(self, map_name: str) -> None:
+        """Raise PublishError when the service refuses this token on ``map_name`` (one where-is query).
+
+        Any other answer (the map or object not found, or no answer within ``match_timeout_s`` from a service
+        without a where-is queryable) lets the session go on: the end's reply has the last word.
+        """
+        key = self._keys.where(map_name, uuid.UUID(int=0))
+        for reply in self.session.get(
+            key, payload=encode(Credentials(token=self._token)), timeout=self._match_timeout_s
+        ):
+            if reply.err is None:
+                return
+            try:
+                answer = decode(ErrorReply, reply.err.payload.to_bytes())
+            except WireError:
+                return
+            if answer.code in (ErrorCode.UNAUTHORIZED, ErrorCode.FORBIDDEN):
+                raise PublishError(
+                    f"the service refused this robot's key for map {map_name!r}: {answer.code}: {answer.detail}",
+                    answer,
+                )
+            return
 
     def _finish(
         self,

@@ -228,8 +228,9 @@ def _publish(args: argparse.Namespace) -> int:
             end_timeout_s=args.end_timeout,
         )
     except (PublishError, WireError) as exc:
-        print(f"react-sg publish: {_one_line(exc)}", file=sys.stderr)
-        return 1
+        # A refused key, a service nobody reaches: the user's to fix (one line, exit code 2).
+        print(f"react-sg publish: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
     for data, outcome in zip(sessions, results, strict=True):
         final = outcome.final
         print(

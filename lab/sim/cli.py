@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
-    """Stream the sessions; 0 when every one was applied, 1 when the service refused or did not answer."""
+    """Stream the sessions; 0 when every one was applied, 2 when the service refused or did not answer."""
     # Imported here: plain simulation must not need zenoh.
     from clients.publisher import PublishError, publish_sessions
     from clients.wire import SessionParameters, WireError, zenoh_config
@@ -123,8 +123,9 @@ def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
             end_timeout_s=args.end_timeout,
         )
     except (PublishError, WireError, ClientError, ValueError) as exc:
-        logger.error("streaming failed: %s", exc)
-        return 1
+        # A refused key, an unreachable service: the user's to fix, so one line and exit code 2.
+        logger.error("streaming failed: %s", " ".join(str(exc).split()))
+        return 2
     for data, outcome in zip(sessions, results, strict=True):
         final = outcome.final
         print(  # noqa: T201

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime, timedelta
+from pathlib import Path
 
 import pytest
 import zenoh
 from sqlalchemy.orm import Session, sessionmaker
 
 from clients import wire
+from clients.dump import write_dump
 from clients.planner import PlannerError, ZenohPlanner
-from clients.publisher import RobotPublisher
+from clients.publisher import PublishError, RobotPublisher
 from graph_store import keys, maps, sessions
 from graph_store.models import Role
 from lab.sim.robot import RenderedSession
@@ -192,3 +197,39 @@ def test_auth_unauthenticated_end_answered_to_querier_only_not_on_victims_key(
         # Both would have been published on this key by the same service session, in order: the refusal first.
         published = robot.next_change()
         assert isinstance(published, wire.ChangeSetReply) and published.final, published
+
+
+def test_publisher_bad_or_foreign_key_stops_before_streaming(
+    secured: StreamWorker, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """A made-up key (unauthorized) or another map's key (forbidden) fails the publish before any session message."""
+    data = on_map(tiny_rendered[0].session, unique_map("auth"))
+    before = dict(secured.stats.snapshot()["received"])
+    for token, code in (
+        ("rsg_000000000000_made-up", wire.ErrorCode.UNAUTHORIZED),
+        (mint(Role.ROBOT, map_name=unique_map("elsewhere")), wire.ErrorCode.FORBIDDEN),
+    ):
+        with RobotPublisher(_config(secured), token=token) as robot, pytest.raises(PublishError) as caught:
+            robot.publish(data, parameters=PARAMETERS)
+        assert caught.value.reply is not None and caught.value.reply.code is code
+        assert str(code) in str(caught.value) and "\n" not in str(caught.value)
+    received = secured.stats.snapshot()["received"]
+    assert all(received.get(part, 0) == before.get(part, 0) for part in ("open", "frames", "objects", "end"))
+
+
+def test_cli_publish_bad_token_one_line_exit_2(
+    secured: StreamWorker, tiny_rendered: list[RenderedSession], tmp_path: Path
+) -> None:
+    """``react-sg publish --token`` with a made-up key: one line naming the refusal, exit 2, no frame sent."""
+    data = on_map(tiny_rendered[0].session, unique_map("auth"))
+    dump = write_dump(data, tmp_path / "session_1")
+    frames_before = secured.stats.snapshot()["received"].get("frames", 0)
+    argv = ["publish", str(dump), "--connect", secured.settings.listen[0], "--token", "rsg_000000000000_made-up"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    result = subprocess.run(
+        [sys.executable, "-m", "service.cli", *argv], capture_output=True, text=True, env=env, timeout=300
+    )
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1 and "unauthorized" in lines[0] and "Traceback" not in result.stderr, result.stderr
+    assert secured.stats.snapshot()["received"].get("frames", 0) == frames_before
