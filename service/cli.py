@@ -12,7 +12,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 if TYPE_CHECKING:
+    from clients.session import SessionData
     from service.export import Format
+    from service.ingest import Ingestor, IngestOutcome
 
 logger = logging.getLogger(__name__)
 
@@ -92,24 +94,50 @@ def _ingest(args: argparse.Namespace) -> int:
     parameters = _session_parameters(args)
 
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
     from graph_store import queries
     from service.resources import Resources
 
     resources = Resources.open(_settings(args))
-    try:
-        for data in tqdm(sessions, desc="sessions", unit="session", disable=len(sessions) < 2):
-            outcome = resources.ingestor.ingest(data, parameters=parameters)
-            with resources.sessions.begin() as db:
-                summary = queries.get_change_set(db, session_id=outcome.session_id)
-            print(
-                f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
-                f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
-                f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)")
-            )
-    finally:
-        resources.close()
+    # Log lines go through tqdm.write, above the bars, instead of into the middle of one.
+    with logging_redirect_tqdm():
+        try:
+            overall = tqdm(total=len(sessions), desc="sessions", unit="session", disable=len(sessions) < 2)
+            for data in sessions:
+                outcome = _ingest_one(resources.ingestor, data, parameters)
+                with resources.sessions.begin() as db:
+                    summary = queries.get_change_set(db, session_id=outcome.session_id)
+                tqdm.write(
+                    f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
+                    f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
+                    f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)"),
+                    file=sys.stdout,
+                )
+                overall.update()
+            overall.close()
+        finally:
+            resources.close()
     return 0
+
+
+def _ingest_one(ingestor: Ingestor, data: SessionData, parameters: dict[str, Any]) -> IngestOutcome:
+    """Store, embed and apply one session, its bar naming the stage and counting the views as they are embedded."""
+    from tqdm import tqdm
+
+    with tqdm(total=data.view_count, desc=f"{data.session_id}: storing", unit="view") as bar:
+        session_id = ingestor.store(data, parameters=parameters)
+        bar.set_description(f"{data.session_id}: embedding views")
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        ingestor.embed(session_id, progress=progress)
+        bar.set_description(f"{data.session_id}: matching and applying")
+        outcome = ingestor.finish(session_id)  # nothing is left to embed: it matches and applies
+        bar.set_description(f"{data.session_id}: {'applied' if outcome.applied_now else 'applied before'}")
+    return outcome
 
 
 def _export_request(args: argparse.Namespace) -> tuple[Format | Literal["rrd"], Any, str | None]:

@@ -11,7 +11,7 @@ import logging
 import threading
 import uuid
 from collections import OrderedDict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -202,15 +202,19 @@ class Ingestor:
                     self._provisional_locks.pop(evicted, None)
             return change_set
 
-    def embed(self, session_id: uuid.UUID) -> int | None:
-        """Embed the session's pending views with its map's model; returns that model's id (None: no model)."""
+    def embed(self, session_id: uuid.UUID, *, progress: Callable[[int, int], None] | None = None) -> int | None:
+        """Embed the session's pending views with its map's model; returns that model's id (None: no model).
+
+        ``progress(done, total)`` follows the views as they are embedded (the CLI's progress bar).
+        """
         with self._db.begin() as db:
             info = sessions.get_session(db, session_id=session_id)
             model = maps.get_map(db, map_id=info.map_id).embedding_model
             if model is None:
                 return None
-            count = self._embedder.embed_session(db, session_id=session_id, model=model)
-            logger.info("session %s: embedded %d views", session_id, count)
+            count = self._embedder.embed_session(db, session_id=session_id, model=model, progress=progress)
+            if count:  # finishing a session embedded before (its progress shown) has nothing left to say
+                logger.info("session %s: embedded %d views", session_id, count)
             return model.id
 
     def finish(self, session_id: uuid.UUID) -> IngestOutcome:

@@ -11,6 +11,7 @@ import logging
 import threading
 import uuid
 from collections import defaultdict
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -81,12 +82,22 @@ class ViewEmbedder:
         """The stored row of the default model (added on first use)."""
         return register_model(db, self.embedder(), source=self._default)
 
-    def embed_session(self, db: Session, *, session_id: uuid.UUID, model: ModelInfo) -> int:
+    def embed_session(
+        self,
+        db: Session,
+        *,
+        session_id: uuid.UUID,
+        model: ModelInfo,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> int:
         """Embed every view of the session not yet embedded by ``model``, then its node embeddings.
 
         Returns how many views were embedded. Views are read frame by frame so each frame decodes once.
+        ``progress(done, total)`` is called as the views are embedded (a few batches at a time).
         """
         pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model.id)
+        if progress is not None:
+            progress(0, len(pending))
         if pending:
             embedder = self.embedder(model)
             crops = []
@@ -97,7 +108,14 @@ class ViewEmbedder:
                     frames[view.frame_external_id] = (decode_image(record.image), record.width, record.height)
                 rgb, width, height = frames[view.frame_external_id]
                 crops.append((rgb, view_mask(view.mask_box, view.mask, width, height)))
-            vectors = embedder.embed_views(crops)
+            # Whole multiples of the batch size, so the model sees the same batches as in one call.
+            step = len(crops) if progress is None else 4 * self._batch_size
+            parts = []
+            for start in range(0, len(crops), step):
+                parts.append(embedder.embed_views(crops[start : start + step]))
+                if progress is not None:
+                    progress(min(start + step, len(crops)), len(crops))
+            vectors = np.concatenate(parts)
             sessions.set_view_embeddings(
                 db, model_id=model.id, embeddings={v.view_id: vectors[i] for i, v in enumerate(pending)}
             )
