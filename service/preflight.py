@@ -132,7 +132,8 @@ def check_serve(settings: Settings) -> None:
     check_state_dir(settings.state_dir)
     check_files(settings)
     check_http_address(settings.host, settings.port)
-    if settings.zenoh.enabled:
+    # A zenoh client only connects (docker-compose.yml runs the service so, listening nowhere): leave it be.
+    if settings.zenoh.enabled and settings.zenoh.mode != "client":
         check_zenoh_listen(settings.zenoh.listen)
     if settings.database.url is not None:
         check_database(settings.database.url)
