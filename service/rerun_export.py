@@ -157,7 +157,7 @@ def write_map_recording(db: Session, *, map_info: MapInfo, out: Path) -> Recordi
                     state=obj.state.value,
                     cluster_id=str(obj.cluster_id),
                     semantic_label=obj.semantic_label,
-                    session=info.external_id,
+                    as_of_session=info.external_id,
                 ),
             )
             before = last_position.get(obj.id)

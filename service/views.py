@@ -93,7 +93,7 @@ class ViewEmbedder:
         """Embed every view of the session not yet embedded by ``model``, then its node embeddings.
 
         Returns how many views were embedded. Views are read frame by frame so each frame decodes once.
-        ``progress(done, total)`` is called as the views are embedded (a few batches at a time).
+        ``progress(done, total)`` is called as the views are embedded, after each batch.
         """
         pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model.id)
         if progress is not None:
@@ -108,8 +108,8 @@ class ViewEmbedder:
                     frames[view.frame_external_id] = (decode_image(record.image), record.width, record.height)
                 rgb, width, height = frames[view.frame_external_id]
                 crops.append((rgb, view_mask(view.mask_box, view.mask, width, height)))
-            # Whole multiples of the batch size, so the model sees the same batches as in one call.
-            step = len(crops) if progress is None else 4 * self._batch_size
+            # Batch by batch, so the model sees the same batches as in one call (a bar moves every 16 views).
+            step = len(crops) if progress is None else self._batch_size
             parts = []
             for start in range(0, len(crops), step):
                 parts.append(embedder.embed_views(crops[start : start + step]))
