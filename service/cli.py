@@ -9,10 +9,12 @@ import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 if TYPE_CHECKING:
+    from react_sg_client.session import SessionData
     from service.export import Format
+    from service.ingest import Ingestor, IngestOutcome
 
 logger = logging.getLogger(__name__)
 
@@ -20,12 +22,16 @@ logger = logging.getLogger(__name__)
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from service import preflight
     from service.app import create_app
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": args.state_dir, "host": args.host, "port": args.port}
     # Flags win over the environment, which wins over defaults.
     settings = Settings(**{key: value for key, value in given.items() if value is not None})
+    # A taken port, a busy zenoh endpoint, a database that is down: one line now, not a traceback after the
+    # embedded server has started and migrated.
+    preflight.check_serve(settings)
     where = (settings.database.url and "the configured database") or f"embedded PostgreSQL in {settings.state_dir}"
     logger.info("starting on http://%s:%s with %s", settings.host, settings.port, where)
     # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: requests finish, the lifespan closes the
@@ -35,12 +41,25 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _settings(args: argparse.Namespace, *, preload_model: bool = True) -> Any:
+    """The settings of a command that opens the store, its state dir and database server checked (PreflightError)."""
+    from service import preflight
     from service.settings import Settings
 
     given: dict[str, Any] = {"state_dir": getattr(args, "state_dir", None)}
     if not preload_model:
         given["preload_model"] = False  # a command that never embeds must not wait for torch
-    return Settings(**{key: value for key, value in given.items() if value is not None})
+    settings = Settings(**{key: value for key, value in given.items() if value is not None})
+    preflight.check_storage(settings)
+    return settings
+
+
+def _settings_error(exc: Any) -> str:
+    """One line for a pydantic ValidationError of the settings: the first bad variable, its value and why."""
+    first = exc.errors()[0]
+    name = "REACT_" + "__".join(str(part) for part in first["loc"]).upper()
+    return f"{name}={first.get('input')!r}: {first['msg']}" + (
+        f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    )
 
 
 def _one_line(exc: BaseException) -> str:
@@ -75,34 +94,61 @@ def _ingest(args: argparse.Namespace) -> int:
     parameters = _session_parameters(args)
 
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
     from graph_store import queries
     from service.resources import Resources
 
     resources = Resources.open(_settings(args))
-    try:
-        for data in tqdm(sessions, desc="sessions", unit="session", disable=len(sessions) < 2):
-            outcome = resources.ingestor.ingest(data, parameters=parameters)
-            with resources.sessions.begin() as db:
-                summary = queries.get_change_set(db, session_id=outcome.session_id)
-            print(
-                f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
-                f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
-                f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)")
-            )
-    finally:
-        resources.close()
+    # Log lines go through tqdm.write, above the bars, instead of into the middle of one.
+    with logging_redirect_tqdm():
+        try:
+            overall = tqdm(total=len(sessions), desc="sessions", unit="session", disable=len(sessions) < 2)
+            for data in sessions:
+                outcome = _ingest_one(resources.ingestor, data, parameters)
+                with resources.sessions.begin() as db:
+                    summary = queries.get_change_set(db, session_id=outcome.session_id)
+                tqdm.write(
+                    f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
+                    f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
+                    f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)"),
+                    file=sys.stdout,
+                )
+                overall.update()
+            overall.close()
+        finally:
+            resources.close()
     return 0
 
 
-def _export_request(args: argparse.Namespace) -> tuple[Format, Any, str | None]:
+def _ingest_one(ingestor: Ingestor, data: SessionData, parameters: dict[str, Any]) -> IngestOutcome:
+    """Store, embed and apply one session, its bar naming the stage and counting the views as they are embedded."""
+    from tqdm import tqdm
+
+    with tqdm(total=data.view_count, desc=f"{data.session_id}: storing", unit="view") as bar:
+        session_id = ingestor.store(data, parameters=parameters)
+        bar.set_description(f"{data.session_id}: embedding views")
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        ingestor.embed(session_id, progress=progress)
+        bar.set_description(f"{data.session_id}: matching and applying")
+        outcome = ingestor.finish(session_id)  # nothing is left to embed: it matches and applies
+        bar.set_description(f"{data.session_id}: {'applied' if outcome.applied_now else 'applied before'}")
+    return outcome
+
+
+def _export_request(args: argparse.Namespace) -> tuple[Format | Literal["rrd"], Any, str | None]:
     """The export's format, ``--as-of`` time and ``--as-of-session``, checked before any database starts.
 
-    Raises ValueError with the one line to print.
+    Raises ValueError with the one line to print (also when ``rrd`` is asked for and rerun-sdk is missing).
     """
     from datetime import datetime
 
     from service.export import FORMATS
+    from service.rerun_export import RerunMissingError, require_rerun
 
     if not args.map:
         raise ValueError("--map: required (the map to export)")
@@ -113,9 +159,18 @@ def _export_request(args: argparse.Namespace) -> tuple[Format, Any, str | None]:
     out = Path(args.out)
     if out.is_dir() or not out.parent.is_dir():
         raise ValueError(f"--out {args.out}: needs a file in an existing directory")
-    chosen = args.format or ("sparkdsg" if out.suffix.lower() == ".sparkdsg" else "spark_dsg")
+    by_suffix = {".sparkdsg": "sparkdsg", ".rrd": "rrd"}
+    chosen = args.format or by_suffix.get(out.suffix.lower(), "spark_dsg")
+    if chosen == "rrd":
+        if args.as_of is not None or args.as_of_session is not None:
+            raise ValueError("--format rrd: writes the map's whole history; leave out --as-of and --as-of-session")
+        try:
+            require_rerun()
+        except RerunMissingError as exc:
+            raise ValueError(str(exc)) from None
+        return "rrd", None, None
     if chosen not in FORMATS:
-        raise ValueError(f"--format {chosen!r}: expected one of {', '.join(FORMATS)}")
+        raise ValueError(f"--format {chosen!r}: expected one of {', '.join((*FORMATS, 'rrd'))}")
     # Checked just above: one of the formats.
     chosen_format: Format = chosen
     as_of = None
@@ -156,14 +211,22 @@ def _export(args: argparse.Namespace) -> int:
     from graph_store import maps
     from graph_store.errors import InvalidDataError, NotFoundError
     from service.export import map_graph_bytes, map_snapshot
+    from service.rerun_export import write_map_recording
     from service.resources import Resources
 
-    resources = Resources.open(_settings(args))
+    resources = Resources.open(_settings(args, preload_model=False))
     try:
         with resources.sessions.begin() as db:
             map_info = maps.find_map_by_name(db, name=args.map)
             if map_info is None:
                 raise ValueError(f"--map {args.map!r}: no such map")
+            if chosen == "rrd":
+                recorded = write_map_recording(db, map_info=map_info, out=Path(args.out))
+                print(
+                    f"{args.out}: map {args.map!r}, {recorded.sessions} sessions, {recorded.objects} objects, "
+                    f"{recorded.images} view images, rerun recording (open it with: rerun {args.out})"
+                )
+                return 0
             as_of_session = None if session_given is None else _session_of(db, map_info.id, session_given)
             snapshot = map_snapshot(db, map_info=map_info, as_of=as_of, as_of_session=as_of_session)
             body = map_graph_bytes(snapshot, chosen)
@@ -193,8 +256,9 @@ def _publish(args: argparse.Namespace) -> int:
             end_timeout_s=args.end_timeout,
         )
     except (PublishError, WireError) as exc:
-        print(f"react-sg publish: {_one_line(exc)}", file=sys.stderr)
-        return 1
+        # A refused key, a service nobody reaches: the user's to fix (one line, exit code 2).
+        print(f"react-sg publish: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
     for data, outcome in zip(sessions, results, strict=True):
         final = outcome.final
         print(
@@ -333,7 +397,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--as-of-session", default=None, help="the map right after this session (id or session id)")
     export.add_argument("--as-of", default=None, help="the map as it was at this ISO 8601 time (with a time zone)")
     export.add_argument(
-        "--format", default=None, help="spark_dsg (JSON), sparkdsg (binary) or node_link (default: by --out's ending)"
+        "--format",
+        default=None,
+        help="spark_dsg (JSON), sparkdsg (binary), node_link, or rrd: the map's whole history as a rerun recording "
+        "(needs rerun-sdk) (default: by --out's ending: .sparkdsg, .rrd, else spark_dsg)",
     )
     export.add_argument("--out", default=None, help="file to write")
     export.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
@@ -408,7 +475,10 @@ def _follow_conventions(parser: argparse.ArgumentParser) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``react-sg`` console script."""
+    from pydantic import ValidationError
+
     from react_sg_client.errors import ClientError
+    from service.preflight import PreflightError
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -421,9 +491,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = args.handler
     try:
         code: int = handler(args)
-    except ClientError as exc:
-        # A bad path or file is the user's to fix: one line, no traceback.
+    except (ClientError, PreflightError) as exc:
+        # A bad path, file, port or database URL is the user's to fix: one line, no traceback.
         print(f"react-sg {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except ValidationError as exc:
+        if exc.title != "Settings":
+            raise
+        print(f"react-sg {args.command}: error: {_settings_error(exc)}", file=sys.stderr)
         return 2
     return code
 
