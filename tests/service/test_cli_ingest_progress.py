@@ -9,8 +9,7 @@ import sys
 import uuid
 from pathlib import Path
 
-from tests.reliability.sessions import tiny_session
-
+from lab.fleet.sessions import tiny_session
 from react_sg_client.dump import write_dump
 
 REPO = Path(__file__).resolve().parents[2]

@@ -10,9 +10,10 @@ from pathlib import Path
 import httpx
 import psutil
 import pytest
-from tests.reliability.service_process import ServiceProcess, free_port
 
+from lab.fleet.service_process import ServiceProcess
 from service import cli
+from tests.helpers import free_port
 
 
 @pytest.mark.parametrize("days", ["0", "-3"])

@@ -13,13 +13,14 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from tests.reliability.sessions import tarball, tiny_session
 
 from graph_store import database, keys
 from graph_store.models import Role
+from lab.fleet.sessions import tiny_session
 from service.app import create_app
 from service.cli import main
 from service.settings import Settings
+from tests.helpers import tarball
 
 rerun_cli = shutil.which("rerun", path=str(Path(sys.executable).parent))
 
