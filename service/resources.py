@@ -42,7 +42,7 @@ class Resources:
     # thread, no BEGIN / COMMIT round trips. Their own small pool; nothing connects until the first request.
     read_engine: AsyncEngine
     reads: async_sessionmaker[AsyncSession]
-    # Uploads are unpacked and read in a process of their own (started on the first upload).
+    # Uploads are unpacked and read in a process of their own (started at start-up, or on the first upload).
     uploads: UploadReader
     _watching: threading.Event = field(default_factory=threading.Event, repr=False)
     _watchdog: threading.Thread | None = field(default=None, repr=False)
@@ -91,6 +91,8 @@ class Resources:
             reads=database.make_async_read_sessionmaker(read_engine),
             uploads=UploadReader(),
         )
+        if settings.start_upload_reader:
+            resources.uploads.start()  # its imports take seconds: not in the first upload's time
         if embedded is not None and settings.database.embedded_watchdog_s > 0:
             resources._watch(embedded, settings.database.embedded_watchdog_s)
         return resources

@@ -156,6 +156,14 @@ class Settings(BaseSettings):
     max_upload_pixels: int = Field(
         default=200_000_000, ge=1, description="most frame and mask pixels one upload may decode, all together"
     )
+    max_upload_read_s: float = Field(
+        default=120.0,
+        gt=0,
+        description="seconds the upload reader process may spend on one upload; past them it is killed (413)",
+    )
+    start_upload_reader: bool = Field(
+        default=True, description="start the upload reader process in the background at start-up (not on first use)"
+    )
     max_session_objects: int = Field(
         default=MAX_OBJECTS, ge=1, description="most objects in one uploaded session (the wire format's cap)"
     )

@@ -3,13 +3,15 @@
 The route receives the body into a temporary file (capped by ``REACT_MAX_UPLOAD_BYTES`` while it arrives,
 see ``service.guard``) and hands it to :func:`read_upload`: inflating, unpacking and decoding images are CPU
 work that must never run on the event loop. Everything is streamed and checked before the work it would
-cost: the members one by one from their tar headers (count, size, type, path), the inflated total as it
-inflates, the pixels from the dump's JSON before any image decodes, the objects before the session is stored.
+cost: every tar header (count, size, type) in a first pass that writes nothing, the inflated total as it
+inflates, the pixels from the dump's JSON (a REACT folder's from its PNG headers) before any image decodes,
+the objects and the matcher's pairs before the session is built.
 Gzip is told by its magic bytes and anything else read as a plain tar: never ``r:*``, which tries LZMA first.
 
 :class:`UploadReader` runs all of it in a process of its own: parsing a large dump's JSON holds the GIL for
 seconds (the event loop answered nothing meanwhile), and the memory a hostile upload makes the reader take is
-the reader's, returned to the system when the process ends, never the service's.
+the reader's, returned to the system when the process ends, never the service's. A read that runs past
+``REACT_MAX_UPLOAD_READ_S`` is answered 413 and its process killed.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ import threading
 import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from pathlib import Path, PurePosixPath
 from typing import IO, Any
 
@@ -56,6 +58,8 @@ class UploadLimits:
     members: int
     pixels: int
     objects: int
+    #: Longest the reader process may take over one upload before it is killed (``REACT_MAX_UPLOAD_READ_S``).
+    read_seconds: float = 120.0
 
     @classmethod
     def of(cls, settings: Settings) -> UploadLimits:
@@ -66,6 +70,7 @@ class UploadLimits:
             members=settings.max_upload_members,
             pixels=settings.max_upload_pixels,
             objects=settings.max_session_objects,
+            read_seconds=settings.max_upload_read_s,
         )
 
 
@@ -210,12 +215,58 @@ def read_upload_file(
         )
 
 
+def _serve(connection: Connection) -> None:
+    """The reader process: read each upload sent, answer (True, session) or (False, the exception)."""
+    while True:
+        try:
+            job = connection.recv()
+        except (EOFError, OSError):
+            return  # the service closed its end: stop
+        try:
+            answer: tuple[bool, Any] = (True, read_upload_file(*job))
+        except Exception as exc:
+            answer = (False, exc)
+        try:
+            connection.send(answer)
+        except Exception:  # an answer that does not pickle: say so rather than leave the service waiting
+            logger.exception("the upload reader could not send its answer")
+            connection.send((False, InvalidDataError("the upload could not be read")))
+
+
 class UploadReader:
-    """A process that unpacks and reads uploads, one at a time, started on first use and replaced if it dies."""
+    """A process that unpacks and reads uploads, one at a time, started on first use (or by :meth:`start`) and
+    replaced if it dies or runs past its deadline.
+
+    The deadline (``UploadLimits.read_seconds``) is the backstop of every cap: an upload the caps let through
+    that still keeps the reader busy longer gets a 413, and the process is killed, its memory with it.
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._pool: ProcessPoolExecutor | None = None
+        self._process: BaseProcess | None = None
+        self._connection: Connection | None = None
+
+    def start(self) -> None:
+        """Start the process now, so the first upload does not wait for its imports (returns at once)."""
+        with self._lock:
+            self._ensure_started()
+
+    def _ensure_started(self) -> Connection:
+        if self._process is None or self._connection is None or not self._process.is_alive():
+            self._stop()
+            # spawn, not fork: a fork of the service would copy its threads' locks and its torch state.
+            context = multiprocessing.get_context("spawn")
+            ours, theirs = context.Pipe()
+            process = context.Process(target=_serve, args=(theirs,), name="react-upload-reader", daemon=True)
+            process.start()
+            theirs.close()
+            self._process, self._connection = process, ours
+        return self._connection
+
+    @property
+    def pid(self) -> int | None:
+        """The reader process's id (None before it started)."""
+        return None if self._process is None else self._process.pid
 
     def read(
         self,
@@ -225,28 +276,53 @@ class UploadReader:
         max_pairs: int,
         names: UploadNames | None = None,
     ) -> SessionData:
-        """The session in the upload at ``path`` (blocking: call it from a worker thread)."""
+        """The session in the upload at ``path`` (blocking: call it from a worker thread).
+
+        Uploads queue for the one process; each one's deadline starts when the process takes it.
+        """
         with self._lock:
-            if self._pool is None:
-                # spawn, not fork: a fork of the service would copy its threads' locks and its torch state.
-                self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            pool = self._pool
-        try:
-            return pool.submit(read_upload_file, path, limits, dict(map_counts), max_pairs, names).result()
-        except BrokenProcessPool:
-            logger.error("the upload reader process died reading %s; starting a new one", path)
-            with self._lock:
-                if self._pool is pool:
-                    self._pool = None
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise InvalidDataError("the upload could not be read: its reader process died (too large?)") from None
+            connection = self._ensure_started()
+            try:
+                connection.send((path, limits, dict(map_counts), max_pairs, names))
+                answered = connection.poll(limits.read_seconds)
+                answer: tuple[bool, Any] | None = connection.recv() if answered else None
+            except (EOFError, OSError):
+                logger.error("the upload reader process died reading %s; starting a new one", path)
+                self._stop()
+                raise InvalidDataError("the upload could not be read: its reader process died (too large?)") from None
+            if answer is None:
+                logger.warning("the upload reader took more than %s s over %s; killing it", limits.read_seconds, path)
+                self._stop()
+                raise TooLarge(f"the upload took more than {limits.read_seconds:g} s to read (REACT_MAX_UPLOAD_READ_S)")
+        ok, value = answer
+        if not ok:
+            failure: Exception = value
+            raise failure
+        data: SessionData = value
+        return data
+
+    def _stop(self) -> None:
+        """Kill the process (if any) and forget it; the next read starts a new one."""
+        process, connection = self._process, self._connection
+        self._process = self._connection = None
+        if connection is not None:
+            connection.close()
+        if process is not None:
+            process.kill()
+            process.join(timeout=10)
 
     def close(self) -> None:
-        """Stop the reader process (if one was started)."""
+        """Stop the reader process (if one was started): it ends when its pipe closes, killed if it does not."""
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            process, connection = self._process, self._connection
+            self._process = self._connection = None
+        if connection is not None:
+            connection.close()
+        if process is not None:
+            process.join(timeout=10)
+            if process.is_alive():
+                process.kill()
+                process.join(timeout=10)
 
 
 def _scrub(message: str, scratch: Path) -> str:
@@ -254,13 +330,120 @@ def _scrub(message: str, scratch: Path) -> str:
     return message.replace(f"{scratch}/", "").replace(str(scratch), ".")
 
 
-def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
-    """Unpack the tar member by member into ``into``, each checked from its header first. Returns the dump's root."""
+def _inflated(archive: IO[bytes], limits: UploadLimits) -> _Inflated:
+    """The tar inside ``archive`` from its start (inflated when gzipped), capped at the unpacked limit."""
     archive.seek(0)
     gzipped = archive.read(2) == GZIP_MAGIC
     archive.seek(0)
     source: IO[bytes] | gzip.GzipFile = gzip.GzipFile(fileobj=archive, mode="rb") if gzipped else archive
-    stream = _Inflated(source, limits.unpacked_bytes)
+    return _Inflated(source, limits.unpacked_bytes)
+
+
+_BLOCK = 512
+_EMPTY_BLOCK = bytes(_BLOCK)
+_REGULAR_TYPES = (tarfile.REGTYPE, tarfile.AREGTYPE, tarfile.CONTTYPE)
+
+
+def _read_block(stream: _Inflated) -> bytes:
+    block = b""
+    while len(block) < _BLOCK and (data := stream.read(_BLOCK - len(block))):
+        block += data
+    return block
+
+
+def _skip(stream: _Inflated, count: int) -> None:
+    while count > 0:
+        data = stream.read(min(count, 1 << 20))
+        if not data:
+            raise InvalidDataError("upload is not a readable tar archive of a session dump: it ends inside a member")
+        count -= len(data)
+
+
+def _header_field(block: bytes, start: int, end: int, what: str, index: int) -> int:
+    """A numeric header field: octal text, or base-256 when its first byte has the high bit (GNU, large sizes)."""
+    raw = block[start:end]
+    if raw[0] & 0x80:
+        if raw[0] == 0xFF:
+            raise InvalidDataError(f"upload is not a readable tar archive of a session dump: member {index}: {what}<0")
+        return int.from_bytes(bytes([raw[0] & 0x7F]) + raw[1:], "big")
+    try:
+        return int(raw.split(b"\0", 1)[0].strip() or b"0", 8)
+    except ValueError:
+        raise InvalidDataError(
+            f"upload is not a readable tar archive of a session dump: member {index}: bad {what} field"
+        ) from None
+
+
+def scan_tar(stream: _Inflated, limits: UploadLimits) -> int:
+    """Check every header of the tar in ``stream`` before anything is written; returns the member count.
+
+    Reads the 512-byte headers only (member data is skipped, never kept), so a tar of 100,000 empty members
+    is refused at the first member past ``limits.members``, and one oversized or non-file member is refused
+    from its header, before any earlier member was unpacked. Then reads to the end of the stream: a gzip's
+    trailer (CRC and length) proves the upload arrived whole, and past the archive's end only its zero padding
+    may follow (a record, 10 KiB with GNU tar): gigabytes of zeros are a bomb, not a tar. The unpacking pass
+    (:func:`_extract`) checks each member again, as tarfile reads it.
+    """
+    members = 0
+    while len(block := _read_block(stream)) == _BLOCK and block != _EMPTY_BLOCK:
+        index = members + 1
+        stored = _header_field(block, 148, 156, "checksum", index)
+        if stored != sum(block[:148]) + 256 + sum(block[156:]) and stored != _signed_sum(block):
+            raise InvalidDataError(
+                f"upload is not a readable tar archive of a session dump: member {index}: bad header checksum"
+            )
+        kind = block[156:157]
+        size = _header_field(block, 124, 136, "size", index)
+        padded = -(-size // _BLOCK) * _BLOCK
+        if kind in _HEADER_TYPES:
+            if size > MAX_HEADER_BYTES:
+                raise TooLarge(f"upload has an extended tar header of {size} bytes, more than {MAX_HEADER_BYTES}")
+            _skip(stream, padded)
+            continue
+        members = index
+        if members > limits.members:
+            raise TooLarge(f"upload has more than {limits.members} members (REACT_MAX_UPLOAD_MEMBERS)")
+        prefix = block[345:500].split(b"\0", 1)[0] + b"/" if block[257:262] == b"ustar" and block[345] else b""
+        name = (prefix + block[:100].split(b"\0", 1)[0]).decode("utf-8", "replace")
+        if kind in _REGULAR_TYPES:
+            if size > limits.member_bytes:
+                raise TooLarge(
+                    f"upload member {name!r} is {size} bytes, more than {limits.member_bytes} "
+                    "(REACT_MAX_UPLOAD_MEMBER_BYTES)"
+                )
+            _skip(stream, padded)
+        elif kind != tarfile.DIRTYPE:
+            raise InvalidDataError(f"upload member {name!r}: only files and directories inside the dump")
+    if 0 < len(block) < _BLOCK:
+        raise InvalidDataError("upload is not a readable tar archive of a session dump: it ends inside a header")
+    trailing = 0
+    while chunk := stream.read(1 << 16):
+        trailing += len(chunk)
+        if trailing > MAX_TRAILING_BYTES:
+            raise InvalidDataError(
+                f"upload is not a tar archive of a session dump: more than {MAX_TRAILING_BYTES} bytes "
+                "follow the end of the archive"
+            )
+    return members
+
+
+def _signed_sum(block: bytes) -> int:
+    """The header checksum as some old tars wrote it (bytes as signed chars)."""
+    signed = sum(b - 256 if b > 127 else b for b in block[:148]) + 256
+    return signed + sum(b - 256 if b > 127 else b for b in block[156:])
+
+
+def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
+    """Unpack the tar member by member into ``into``, every header checked first. Returns the dump's root.
+
+    Two passes over the (inflated) archive: :func:`scan_tar` checks every header and the archive's end without
+    writing anything, then tarfile unpacks it, each member checked again from its header.
+    """
+    try:
+        scan_tar(_inflated(archive, limits), limits)
+    except (EOFError, OSError, zlib.error) as exc:
+        raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from None
+    stream = _inflated(archive, limits)
     try:
         # "r|": a plain tar read forward only; the gzip layer (if any) is ours, so nothing is probed.
         with tarfile.open(fileobj=stream, mode="r|", tarinfo=_CheckedTarInfo) as tar:
@@ -278,17 +461,7 @@ def _extract(archive: IO[bytes], into: Path, limits: UploadLimits) -> Path:
                         "(REACT_MAX_UPLOAD_MEMBER_BYTES)"
                     )
                 _write_member(tar, member, into.joinpath(*name.parts), made)
-            # Read to the end: gzip's trailer (CRC and length) is what proves the upload arrived whole; tarfile
-            # alone accepts a stream cut short after its last complete member. Past the archive's end only its
-            # zero padding may follow (a record, 10 KiB with GNU tar): gigabytes of zeros are a bomb, not a tar.
-            trailing = 0
-            while chunk := stream.read(1 << 16):
-                trailing += len(chunk)
-                if trailing > MAX_TRAILING_BYTES:
-                    raise InvalidDataError(
-                        f"upload is not a tar archive of a session dump: more than {MAX_TRAILING_BYTES} bytes "
-                        "follow the end of the archive"
-                    )
+            # The archive's end (its trailer, what follows it) was checked by scan_tar.
     except (tarfile.TarError, EOFError, OSError, zlib.error) as exc:
         raise InvalidDataError(f"upload is not a readable tar archive of a session dump: {exc}") from None
     try:

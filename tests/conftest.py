@@ -108,7 +108,8 @@ def db(engine: Engine) -> Iterator[Session]:
 def app_settings(database_url: str, public_tmp: Path) -> Callable[..., Settings]:
     """Service settings on the suite's database, state in a fresh directory, zenoh off (HTTP-only tests).
 
-    The model is not preloaded: most HTTP tests never embed, and those that do load it on first use.
+    The model is not preloaded and the upload reader not started: most HTTP tests never embed nor upload, and
+    those that do load and start them on first use.
 
     Keyword arguments override fields, e.g. ``app_settings(auth=AuthSettings(enabled=False))``.
     """
@@ -120,6 +121,7 @@ def app_settings(database_url: str, public_tmp: Path) -> Callable[..., Settings]
             "zenoh": ZenohSettings(enabled=False),
             "torch_threads": 2,
             "preload_model": False,
+            "start_upload_reader": False,
             **overrides,
         }
         return Settings(**given)
