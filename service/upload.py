@@ -38,6 +38,7 @@ from typing import IO, Any
 from graph_store.errors import InvalidDataError
 from react_sg_client.dump import read_dump
 from react_sg_client.errors import DumpTooLargeError, InvalidSessionError
+from react_sg_client.react_folder import read_react_folder
 from react_sg_client.readers import find_session_root, read_session
 from react_sg_client.session import SessionData
 from service.problems import TooLarge
@@ -185,10 +186,15 @@ def read_upload(
                 return _read_graph(archive, into, suffix, limits, names)
             root = _extract(archive, into, limits)
             if not (root / "session.json").is_file():
-                # A REACT folder: what it holds is bounded by the upload and unpacked caps, its pixels are not
-                # totalled before decoding (its map views name no image sizes).
-                return read_session(
-                    root, map_name=names.map_name or None, robot=names.robot, session_id=names.session_id
+                # A REACT folder: its map views name no image sizes, so its pixels are summed from the PNG headers.
+                return read_react_folder(
+                    root,
+                    map_name=names.map_name or None,
+                    robot=names.robot,
+                    session_id=names.session_id,
+                    max_pixels=limits.pixels,
+                    max_objects=limits.objects,
+                    check_classes=check_classes,
                 )
             data = read_dump(root, max_pixels=limits.pixels, max_objects=limits.objects, check_classes=check_classes)
             return dataclasses.replace(

@@ -21,6 +21,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+from collections import Counter
 from collections.abc import Callable, Mapping
 from datetime import datetime
 from pathlib import Path
@@ -42,6 +43,7 @@ from react_sg_client.layout import (
 from react_sg_client.session import (
     CoveredRegion,
     SessionData,
+    decode_symbol,
     encode_symbol,
 )
 from react_sg_client.spark_dsg import label_ids, object_classes, session_from_spark_dsg, session_to_spark_dsg
@@ -214,6 +216,10 @@ def read_dump(
         raise DumpTooLargeError(
             f"frames and masks hold {pixels} pixels, more than the limit of {max_pixels}", limit="pixels"
         )
+    if check_classes is not None:
+        # The graph is most of a large dump's JSON (19 MB for 20,000 objects, seconds to parse): the classes
+        # instance_views.json names (each checked against the graph below) are a lower bound of its counts.
+        check_classes(_claimed_classes(instance_views))
     graph = _read_json(root, GRAPH_FILE)
     classes = object_classes(graph) if isinstance(graph, dict) else {}
     if max_objects is not None and (count := sum(classes.values())) > max_objects:
@@ -240,4 +246,21 @@ def read_dump(
     unknown = set(views) - {obj.symbol for obj in session.objects}
     if unknown:
         raise InvalidSessionError(f"{root / INSTANCE_VIEWS_FILE}: views of nodes not in the graph: {sorted(unknown)}")
+    labels = {obj.symbol: obj.semantic_label for obj in session.objects}
+    for index, entry in enumerate(instance_views):  # read_instance_views checked each entry's node_id
+        name, symbol = entry.get("name"), decode_symbol(entry["node_id"])
+        if name is not None and name != labels[symbol]:
+            raise InvalidSessionError(
+                f"{root / INSTANCE_VIEWS_FILE}: [{index}].name: {name!r}, but the graph's node {symbol} is a "
+                f"{labels[symbol]!r}"[:300]
+            )
     return session
+
+
+def _claimed_classes(instance_views: Any) -> Counter[str]:
+    """Objects per class as ``instance_views.json`` names them (each node once)."""
+    named: dict[Any, str] = {}
+    for entry in instance_views if isinstance(instance_views, list) else ():
+        if isinstance(entry, dict) and isinstance(entry.get("name"), str):
+            named[entry.get("node_id")] = entry["name"]
+    return Counter(named.values())

@@ -67,6 +67,46 @@ def read_png(path: Path, mode: str, where: str, size: tuple[int, int] | None = N
         raise InvalidSessionError(f"{where}: cannot read image {path}: {exc}") from exc
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR chunk, its first 24 bytes, nothing decoded; None: not a readable PNG."""
+    try:
+        with path.open("rb") as file:
+            head = file.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def folder_pixels(root: Path, map_views: object, instance_views: object) -> int:
+    """Pixels the frames and masks of a folder decode to, from the frames' PNG headers alone.
+
+    Every mask has its frame's size (:func:`read_instance_views` checks it before decoding), so each mask counts
+    its frame's pixels. Entries that cannot be sized count 0: the readers refuse them with their own message.
+    """
+    sizes: dict[int, int] = {}
+    for index, entry in enumerate(map_views if isinstance(map_views, list) else ()):
+        if not isinstance(entry, dict) or not isinstance(entry.get("map_view_id"), int):
+            continue
+        try:
+            path = resolve_inside(root, entry.get("file"), f"map_views[{index}].file")
+        except InvalidSessionError:
+            continue
+        if (size := png_size(path)) is not None:
+            sizes[entry["map_view_id"]] = size[0] * size[1]
+    total = sum(sizes.values())
+    for entry in instance_views if isinstance(instance_views, list) else ():
+        masks = entry.get("masks") if isinstance(entry, dict) else None
+        for mask in masks if isinstance(masks, list) else ():
+            frame = mask.get("map_view_id") if isinstance(mask, dict) else None
+            total += sizes.get(frame, 0) if isinstance(frame, int) else 0
+    return total
+
+
 def expect_field(entry: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
     """``entry[key]`` when it is a ``kind`` (never a bool), else an error naming ``where.key``."""
     value = entry.get(key)

@@ -25,15 +25,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+from collections import Counter
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from react_sg_client.errors import InvalidSessionError
+from react_sg_client.errors import DumpTooLargeError, InvalidSessionError
 from react_sg_client.layout import (
     INSTANCE_VIEWS_FILE,
     MAP_VIEWS_FILE,
     expect_field,
+    folder_pixels,
     read_instance_views,
     read_map_views,
     resolve_inside,
@@ -74,18 +77,26 @@ def _read_json(root: Path, rel: str) -> Any:
 
 
 def _class_names(entries: list[Any], source: str) -> tuple[dict[str, str], dict[int, str]]:
-    """(symbol → name, class id → name) from ``instance_views.json``, whose node ids the view reader checked."""
+    """(symbol → name, class id → name) from ``instance_views.json``.
+
+    Read before the view reader checks the entries (the classes bound the matcher's work before any image is
+    decoded): an entry without a valid node id is skipped here, and refused by the view reader.
+    """
     by_node: dict[str, str] = {}
     by_class: dict[int, str] = {}
     for index, entry in enumerate(entries):
         where = f"{source}: [{index}]"
-        name = entry.get("name")
-        if name is None:
+        name = entry.get("name") if isinstance(entry, dict) else None
+        if name is None or not isinstance(entry.get("node_id"), int) or isinstance(entry.get("node_id"), bool):
             continue
         name = expect_field(entry, "name", str, where)
         if not name.strip():
             raise InvalidSessionError(f"{where}.name: expected a class name, got {name!r}")
-        by_node[decode_symbol(entry["node_id"])] = name
+        try:
+            symbol = decode_symbol(entry["node_id"])
+        except InvalidSessionError:
+            continue
+        by_node[symbol] = name
         class_id = entry.get("class_id")
         if class_id is not None:
             by_class.setdefault(expect_field(entry, "class_id", int, where), name)
@@ -108,8 +119,17 @@ def read_react_folder(
     robot: str | None = None,
     session_id: str | None = None,
     started_at: datetime | None = None,
+    max_pixels: int | None = None,
+    max_objects: int | None = None,
+    check_classes: Callable[[Mapping[str, int]], None] | None = None,
 ) -> SessionData:
-    """Read a REACT-layout session folder (see the module docstring for the layout and the defaults)."""
+    """Read a REACT-layout session folder (see the module docstring for the layout and the defaults).
+
+    ``max_pixels`` bounds the frame and mask pixels decoded, all together, summed from the frames' PNG headers
+    before any image is decoded; ``max_objects`` the graph's objects. Either raises :class:`DumpTooLargeError`.
+    ``check_classes`` is given the object count per class (as labelled) before any image is decoded, and may
+    raise to refuse the folder.
+    """
     root = Path(directory).resolve()
     if not root.is_dir():
         raise InvalidSessionError(f"{root}: not a directory")
@@ -118,18 +138,35 @@ def read_react_folder(
         raise InvalidSessionError(f"{root}: missing {' or '.join(GRAPH_FILES)} (not a REACT folder?)")
     resolve_inside(root, str(graph_path.relative_to(root)), str(root))  # a symlinked graph must stay inside too
     map_views_source = str(root / MAP_VIEWS_FILE)
-    frames = read_map_views(root, _read_json(root, MAP_VIEWS_FILE), map_views_source, strict=False)
+    map_views = _read_json(root, MAP_VIEWS_FILE)
     instance_source = str(root / INSTANCE_VIEWS_FILE)
     entries = _read_json(root, INSTANCE_VIEWS_FILE)
-    views = read_instance_views(root, entries, instance_source, frames)
+    if max_objects is not None and isinstance(entries, list) and len(entries) > max_objects:
+        raise DumpTooLargeError(
+            f"{INSTANCE_VIEWS_FILE}: {len(entries)} objects, more than the limit of {max_objects}", limit="objects"
+        )
+    if max_pixels is not None and (pixels := folder_pixels(root, map_views, entries)) > max_pixels:
+        raise DumpTooLargeError(
+            f"frames and masks hold {pixels} pixels, more than the limit of {max_pixels}", limit="pixels"
+        )
+    if not isinstance(entries, list):
+        raise InvalidSessionError(f"{instance_source}: expected a list of instances")
     by_node, by_class = _class_names(entries, instance_source)
     graph = read_spark_dsg(graph_path)
+    if max_objects is not None and len(graph.objects) > max_objects:
+        raise DumpTooLargeError(
+            f"{graph_path.name}: {len(graph.objects)} objects, more than the limit of {max_objects}", limit="objects"
+        )
+    unlabelled = tuple(_labelled(obj, by_node.get(obj.symbol), by_class, ()) for obj in graph.objects)
+    if check_classes is not None:
+        check_classes(Counter(obj.semantic_label for obj in unlabelled))
+    # Only now are images decoded: every size and count above was checked without them.
+    frames = read_map_views(root, map_views, map_views_source, strict=False)
+    views = read_instance_views(root, entries, instance_source, frames)
     unknown = set(views) - {obj.symbol for obj in graph.objects}
     if unknown:
         raise InvalidSessionError(f"{instance_source}: views of nodes not in the graph {graph_path}: {sorted(unknown)}")
-    objects = tuple(
-        _labelled(obj, by_node.get(obj.symbol), by_class, views.get(obj.symbol, ())) for obj in graph.objects
-    )
+    objects = tuple(dataclasses.replace(obj, views=views.get(obj.symbol, ())) for obj in unlabelled)
     try:
         session = dataclasses.replace(
             graph,
