@@ -46,8 +46,11 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # run as ``python benchmarks/abuse.py``: the repository's packages first
-    sys.path.insert(0, str(ROOT))
+#: The repository's packages, and its client distribution's (``clients/``), ahead of any installed copy.
+SOURCE_PATHS = [str(ROOT), str(ROOT / "clients")]
+for _path in reversed(SOURCE_PATHS):  # run as ``python benchmarks/abuse.py``
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
 
 import httpx  # noqa: E402
 import numpy as np  # noqa: E402
@@ -92,7 +95,7 @@ class Service:
     def start(self, log: Path, deadline_s: float = 180.0) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
         env |= {
-            "PYTHONPATH": str(ROOT),
+            "PYTHONPATH": os.pathsep.join(SOURCE_PATHS),
             "REACT_ZENOH__LISTEN": f'["{self.zenoh_endpoint}"]',
             "REACT_TORCH_THREADS": "1",
         }
@@ -128,7 +131,8 @@ class Service:
         command += ["--role", role, "--name", name]
         command += ["--map", map_name] if map_name else []
         command += ["--robot", robot] if robot else []
-        env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")} | {"PYTHONPATH": str(ROOT)}
+        env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
+        env["PYTHONPATH"] = os.pathsep.join(SOURCE_PATHS)
         out = subprocess.run(command, env=env, cwd=ROOT, capture_output=True, text=True, timeout=180, check=True)
         return out.stdout.strip().splitlines()[-1]
 

@@ -3,7 +3,8 @@ decoders, run a short concurrent query load, stream sessions from several robots
 planners ask where things are, and print one summary. Loopback only; every loop is bounded.
 
     python -m benchmarks.reliability --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
-    python -m benchmarks.reliability --abuse     # the same, then the attacks of benchmarks/abuse.py
+    python benchmarks/reliability.py --abuse       # the same, then the attacks of benchmarks/abuse.py
+    python benchmarks/reliability.py --abuse-only  # the attacks alone (issue 14's abuse section)
 
 The service runs as a real ``react-sg serve`` process on an embedded Postgres in a fresh temporary directory
 (auth off). Sessions lost must be 0 and 500s must be 0; the baseline of the load figures is the same queries
@@ -18,20 +19,26 @@ import argparse
 import json
 import random
 import shutil
+import sys
 import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import httpx
+ROOT = Path(__file__).resolve().parents[1]
+for _path in (str(ROOT / "clients"), str(ROOT)):  # run as ``python benchmarks/reliability.py``
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
 
-from react_sg_client import wire
-from tests.concurrency.fleet import PlannerLoad, by_transport, check_sequential, planning, run_fleet
-from tests.concurrency.scenario import robot_sessions
-from tests.reliability.service_process import CONSISTENCY_SQL, ServiceProcess, free_port, partial_sessions
-from tests.reliability.sessions import tarball, tiny_session
+import httpx  # noqa: E402
+
+from react_sg_client import wire  # noqa: E402
+
+if TYPE_CHECKING:
+    from tests.concurrency.fleet import PlannerLoad
+    from tests.reliability.service_process import ServiceProcess
 
 NASTY: list[Any] = [None, True, -1, 0, 2**64, 1e308, "", "\x00", "x" * 300, "../x", [], {}, [1, 2], {"a": None}]
 
@@ -51,6 +58,9 @@ def _upload_all(url: str, map_name: str, bodies: list[bytes], acked: dict[int, s
 
 def inject_faults(service: ServiceProcess, kills: int, sessions: int, rng: random.Random) -> tuple[int, int, int]:
     """Kill -9 ``kills`` times while ``sessions`` sessions upload; returns (faults, sessions lost, partial)."""
+    from tests.reliability.service_process import CONSISTENCY_SQL, partial_sessions
+    from tests.reliability.sessions import tarball, tiny_session
+
     map_name = "soak"
     bodies = [tarball(tiny_session(map_name, "spot", f"s{i}", objects=8, seed=i)) for i in range(sessions)]
     acked: dict[int, str] = {}
@@ -89,6 +99,8 @@ def _mutated(rng: random.Random, document: Any) -> Any:
 
 def fuzz(url: str, count: int, rng: random.Random) -> tuple[int, int, int]:
     """``count`` mutated HTTP requests and wire messages; returns (inputs, HTTP 500s, wire non-WireError)."""
+    from tests.reliability.sessions import tiny_session
+
     map_name = "soak"
     objects = httpx.get(f"{url}/maps/{map_name}/objects").json()["data"]
     object_id = objects[0]["id"]
@@ -152,6 +164,8 @@ def load(url: str, seconds: float, workers: int) -> tuple[int, float, float, int
 
 
 def _latencies(loads: list[PlannerLoad]) -> str:
+    from tests.concurrency.fleet import by_transport
+
     merged = by_transport(loads)
     return ", ".join(
         f"{t} {len(m.latencies_ms)} (p50 {m.percentile(0.5):.1f} ms, p99 {m.percentile(0.99):.1f} ms)"
@@ -167,6 +181,9 @@ def fleet(
     Returns (sessions applied, where-is answered under load, their p99 ms, the idle baseline's p99 ms, errors,
     whether the map equals the one-by-one replay in applied order).
     """
+    from tests.concurrency.fleet import PlannerLoad, check_sequential, planning, run_fleet
+    from tests.concurrency.scenario import robot_sessions
+
     sessions = robot_sessions("fleet", robots=robots, per_robot=per_robot, seed=seed)
     run = run_fleet(
         service.url, service.zenoh_endpoint, sessions, planners=planners, rate_hz=rate_hz, timeout_s=600, seed=seed
@@ -205,7 +222,12 @@ def main() -> int:
     parser.add_argument(
         "--abuse", action="store_true", help="then run the abuse section (benchmarks/abuse.py) on a fresh service"
     )
+    parser.add_argument("--abuse-only", action="store_true", help="run the abuse section alone (no soak)")
     args = parser.parse_args()
+    if args.abuse_only:
+        from benchmarks import abuse
+
+        return abuse.main([])
     soak = _soak(args)
     if not args.abuse:
         return soak
@@ -215,6 +237,10 @@ def main() -> int:
 
 
 def _soak(args: argparse.Namespace) -> int:
+    # The soak's service process and robot fleet are the tests' harness (tests/reliability, tests/concurrency):
+    # imported here, so that --abuse-only imports nothing of tests/.
+    from tests.reliability.service_process import ServiceProcess, free_port
+
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-soak-"))
     service = ServiceProcess(root / "state", free_port())

@@ -42,6 +42,9 @@ BLOCK = zenoh.CongestionControl.BLOCK
 KEYS = wire.Keys()
 #: The token cache of the auth-on worker (``secured``): short, so that revocations show within a test.
 TOKEN_CACHE_S = 0.3
+#: How long an end waits once nothing of its session is queued or being stored (the service's default). An end
+#: of a complete session never waits it out; only the end of a session nobody opened does (one test).
+END_WAIT_S = 10.0
 T = TypeVar("T")
 
 
@@ -92,8 +95,13 @@ def embedder() -> ViewEmbedder:
 
 @pytest.fixture
 def zenoh_settings() -> ZenohSettings:
-    """The worker's zenoh settings: a peer listening on a free loopback port, short end barrier."""
-    return ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=2.0)
+    """The worker's zenoh settings: a peer listening on a free loopback port, the default end barrier.
+
+    An end of a complete session is answered once its messages are stored, so a long barrier costs these tests
+    nothing; a short one (2 s) let a busy machine turn an end ``incomplete`` while a put still waited for the
+    intake's gate (messages there do not yet count as the session's; see END_WAIT_S).
+    """
+    return ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=END_WAIT_S)
 
 
 @pytest.fixture
@@ -118,7 +126,9 @@ def sessionmaker_(engine: Engine) -> sessionmaker[Session]:
 @pytest.fixture
 def secured(ingestor: Ingestor, sessionmaker_: sessionmaker[Session]) -> Iterator[StreamWorker]:
     """A running worker with auth on and a short token cache."""
-    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=2.0, token_cache_s=TOKEN_CACHE_S)
+    settings = ZenohSettings(
+        listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=END_WAIT_S, token_cache_s=TOKEN_CACHE_S
+    )
     with StreamWorker(ingestor, sessionmaker_, settings, auth=True) as worker:
         yield worker
 

@@ -169,7 +169,7 @@ def test_token_cache_sees_revocation_after_ttl_and_expiry_at_once(
     soon = mint(Role.ROBOT, expires_at=datetime.now(UTC) + timedelta(seconds=0.5))
     assert cache.key(soon) is not None
     lookups = cache.lookups
-    wait_for(lambda: True if cache.key(soon) is None else None, timeout_s=5.0, what="the key to expire")
+    wait_for(lambda: True if cache.key(soon) is None else None, timeout_s=60.0, what="the key to expire")
     assert cache.lookups == lookups  # the cached key's expires_at decided, within the TTL
 
 

@@ -23,7 +23,7 @@ from react_sg_client.publisher import RobotPublisher
 from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
-from tests.stream.conftest import PARAMETERS, free_port, on_map, unique_map, wait_for
+from tests.stream.conftest import END_WAIT_S, PARAMETERS, free_port, on_map, unique_map, wait_for
 
 
 @pytest.fixture
@@ -33,7 +33,7 @@ def guarded(ingestor: Ingestor, engine: Engine, tmp_path: Path) -> Iterator[Stre
     credentials.write_text("service:service-secret\nspot:spot-secret\nplanner:planner-secret\n")
     settings = ZenohSettings(
         listen=[f"tcp/127.0.0.1:{free_port()}"],
-        end_wait_s=2.0,
+        end_wait_s=END_WAIT_S,
         user="service",
         password=SecretStr("service-secret"),
         credentials_file=credentials,
