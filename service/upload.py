@@ -350,14 +350,14 @@ _EMPTY_BLOCK = bytes(_BLOCK)
 _REGULAR_TYPES = (tarfile.REGTYPE, tarfile.AREGTYPE, tarfile.CONTTYPE)
 
 
-def _read_block(stream: _Inflated) -> bytes:
+def _read_block(stream: IO[bytes]) -> bytes:
     block = b""
     while len(block) < _BLOCK and (data := stream.read(_BLOCK - len(block))):
         block += data
     return block
 
 
-def _skip(stream: _Inflated, count: int) -> None:
+def _skip(stream: IO[bytes], count: int) -> None:
     while count > 0:
         data = stream.read(min(count, 1 << 20))
         if not data:
@@ -380,7 +380,7 @@ def _header_field(block: bytes, start: int, end: int, what: str, index: int) -> 
         ) from None
 
 
-def scan_tar(stream: _Inflated, limits: UploadLimits) -> int:
+def scan_tar(stream: io.RawIOBase, limits: UploadLimits) -> int:
     """Check every header of the tar in ``stream`` before anything is written; returns the member count.
 
     Reads the 512-byte headers only (member data is skipped, never kept), so a tar of 100,000 empty members
@@ -391,10 +391,15 @@ def scan_tar(stream: _Inflated, limits: UploadLimits) -> int:
     (:func:`_extract`) checks each member again, as tarfile reads it.
     """
     members = 0
-    while len(block := _read_block(stream)) == _BLOCK and block != _EMPTY_BLOCK:
+    # Buffered: headers are 512 bytes each, and 10,000 small reads through gzip cost more than the check.
+    buffered = io.BufferedReader(stream, buffer_size=1 << 16)
+    while len(block := _read_block(buffered)) == _BLOCK and block != _EMPTY_BLOCK:
         index = members + 1
-        stored = _header_field(block, 148, 156, "checksum", index)
-        if stored != sum(block[:148]) + 256 + sum(block[156:]) and stored != _signed_sum(block):
+        # The first header's checksum tells a tar from anything else; tarfile checks every one as it unpacks.
+        if index == 1 and _header_field(block, 148, 156, "checksum", index) not in (
+            sum(block[:148]) + 256 + sum(block[156:]),
+            _signed_sum(block),
+        ):
             raise InvalidDataError(
                 f"upload is not a readable tar archive of a session dump: member {index}: bad header checksum"
             )
@@ -404,26 +409,24 @@ def scan_tar(stream: _Inflated, limits: UploadLimits) -> int:
         if kind in _HEADER_TYPES:
             if size > MAX_HEADER_BYTES:
                 raise TooLarge(f"upload has an extended tar header of {size} bytes, more than {MAX_HEADER_BYTES}")
-            _skip(stream, padded)
+            _skip(buffered, padded)
             continue
         members = index
         if members > limits.members:
             raise TooLarge(f"upload has more than {limits.members} members (REACT_MAX_UPLOAD_MEMBERS)")
-        prefix = block[345:500].split(b"\0", 1)[0] + b"/" if block[257:262] == b"ustar" and block[345] else b""
-        name = (prefix + block[:100].split(b"\0", 1)[0]).decode("utf-8", "replace")
         if kind in _REGULAR_TYPES:
             if size > limits.member_bytes:
                 raise TooLarge(
-                    f"upload member {name!r} is {size} bytes, more than {limits.member_bytes} "
+                    f"upload member {_header_name(block)!r} is {size} bytes, more than {limits.member_bytes} "
                     "(REACT_MAX_UPLOAD_MEMBER_BYTES)"
                 )
-            _skip(stream, padded)
+            _skip(buffered, padded)
         elif kind != tarfile.DIRTYPE:
-            raise InvalidDataError(f"upload member {name!r}: only files and directories inside the dump")
+            raise InvalidDataError(f"upload member {_header_name(block)!r}: only files and directories inside the dump")
     if 0 < len(block) < _BLOCK:
         raise InvalidDataError("upload is not a readable tar archive of a session dump: it ends inside a header")
     trailing = 0
-    while chunk := stream.read(1 << 16):
+    while chunk := buffered.read(1 << 16):
         trailing += len(chunk)
         if trailing > MAX_TRAILING_BYTES:
             raise InvalidDataError(
@@ -431,6 +434,12 @@ def scan_tar(stream: _Inflated, limits: UploadLimits) -> int:
                 "follow the end of the archive"
             )
     return members
+
+
+def _header_name(block: bytes) -> str:
+    """The member name a header gives (its ustar prefix joined), for messages: a pax path is not looked at."""
+    prefix = block[345:500].split(b"\0", 1)[0] + b"/" if block[257:262] == b"ustar" and block[345] else b""
+    return (prefix + block[:100].split(b"\0", 1)[0]).decode("utf-8", "replace")
 
 
 def _signed_sum(block: bytes) -> int:

@@ -93,12 +93,12 @@ def test_scan_tar_stops_at_first_member_past_cap() -> None:
     """The header scan of a 5,000-member tar stops at member 61: the rest is never read, let alone listed."""
     body = io.BytesIO(_tar(5_000, gzip=False))
     with pytest.raises(TooLarge, match="more than 60 members"):
-        scan_tar(_Counting(body), LIMITS)  # type: ignore[arg-type]  # any readable stream of the tar
-    assert body.tell() <= 61 * 512 + (1 << 20)  # headers read so far, plus at most one read-ahead
+        scan_tar(_Counting(body), LIMITS)
+    assert body.tell() <= 61 * 512 + (1 << 16)  # the headers so far, and at most one buffer read ahead
 
 
 class _Counting(io.RawIOBase):
-    """The stream scan_tar reads, passed through."""
+    """A raw stream of ``source``'s bytes (``source.tell()`` says how far it was read)."""
 
     def __init__(self, source: io.BytesIO) -> None:
         super().__init__()
@@ -107,8 +107,10 @@ class _Counting(io.RawIOBase):
     def readable(self) -> bool:
         return True
 
-    def read(self, size: int | None = -1) -> bytes:
-        return self._source.read(-1 if size is None else size)
+    def readinto(self, buffer: Any) -> int:
+        data = self._source.read(len(buffer))
+        buffer[: len(data)] = data
+        return len(data)
 
 
 def test_extract_link_member_refused_before_writing_any(tmp_path: Path) -> None:
@@ -131,7 +133,7 @@ def test_scan_tar_bad_checksum_refused_422() -> None:
     block = bytearray(_tar(1, gzip=False)[:512])
     block[0] ^= 0x01
     with pytest.raises(InvalidDataError, match="bad header checksum"):
-        scan_tar(_Counting(io.BytesIO(bytes(block) + bytes(1024))), LIMITS)  # type: ignore[arg-type]
+        scan_tar(_Counting(io.BytesIO(bytes(block) + bytes(1024))), LIMITS)
 
 
 # ----------------------------------------------------------------------------------------- the matcher's pairs
