@@ -1,6 +1,7 @@
 """Abuse: the attacks of issue 14 against a real service, each measured against the goals of DESIGN.md §11.
 
-Starts ``react-sg serve`` (auth on, zenoh on loopback) on an embedded PostgreSQL in a fresh temporary directory,
+Starts ``react-sg serve`` (auth on, zenoh on loopback with zenoh's login required, as the README's Security
+section says a deployment beyond one machine must) on an embedded PostgreSQL in a fresh temporary directory,
 seeds two maps (``lab`` and ``flat``, one small image session each) and keys (a reader scoped to ``lab``, an
 unscoped robot key), then runs each attack in turn while a prober asks ``/health`` every 20 ms and a sampler
 reads the RSS of the service's processes (the service and its upload reader, not PostgreSQL) every 20 ms. Per
@@ -14,9 +15,9 @@ should not be) and a verdict against the goals:
 - zero cross-map or unauthenticated reads.
 
 The baseline, measured in the same run, is /health's p99 on the idle service before the first attack. The
-zenoh attacks (5: large snapshots with no token; 8: a peer with no key subscribing to ``react/**``, and an end
-query with no key) only attack and measure. A benchmark never imports tests/: the sessions here are built by
-this file. Loopback only; every loop is bounded.
+zenoh attacks (5: large snapshots with no token from a peer that may log in to zenoh; 8: a peer with neither a
+zenoh login nor a key subscribing to ``react/**``, and an end query with no key) only attack and measure. A
+benchmark never imports tests/: the sessions here are built by this file. Loopback only; every loop is bounded.
 
     python benchmarks/abuse.py [--only NAME ...] [--keep]
 """
@@ -60,6 +61,8 @@ from PIL import Image  # noqa: E402
 from react_sg_client.dump import write_dump  # noqa: E402
 from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View  # noqa: E402
 
+#: zenoh logins of the service, a robot and a planner (a planner's login carries no API key: item 5's flood).
+ZENOH_USERS = {"service": "service-secret", "spot": "spot-secret", "planner": "planner-secret"}
 GOAL_ANSWER_S = 2.0
 GOAL_HEALTH_P99_MS = 100.0
 GOAL_RSS_MB = 300.0
@@ -94,9 +97,16 @@ class Service:
 
     def start(self, log: Path, deadline_s: float = 180.0) -> None:
         env = {k: v for k, v in os.environ.items() if not k.startswith("REACT_")}
+        # The documented deployment beyond one machine: zenoh's own login on (README Security), so a peer without
+        # credentials gets no link at all; robots and planners log in, and their API keys are checked on top.
+        credentials = self.state_dir.parent / "zenoh-users.txt"
+        credentials.write_text("".join(f"{user}:{password}\n" for user, password in ZENOH_USERS.items()))
         env |= {
             "PYTHONPATH": os.pathsep.join(SOURCE_PATHS),
             "REACT_ZENOH__LISTEN": f'["{self.zenoh_endpoint}"]',
+            "REACT_ZENOH__CREDENTIALS_FILE": str(credentials),
+            "REACT_ZENOH__USER": "service",
+            "REACT_ZENOH__PASSWORD": ZENOH_USERS["service"],
             "REACT_TORCH_THREADS": "1",
         }
         command = [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)]
@@ -540,7 +550,11 @@ def attack_zenoh_snapshots(ctx: Context) -> Outcome:
     from react_sg_client.wire import zenoh_config
 
     blob = b"x" * (100 * 1000 * 1000)
-    config = zenoh_config(mode="peer", connect=[ctx.service.zenoh_endpoint])
+    # A peer that may join the zenoh network (a planner's login) but holds no API key: its puts must be refused
+    # from their token before any body is decoded.
+    config = zenoh_config(
+        mode="peer", connect=[ctx.service.zenoh_endpoint], user="planner", password=ZENOH_USERS["planner"]
+    )
     started = time.monotonic()
     with zenoh.open(config) as session:
         key = "react/lab/sessions/spot/flood/objects"
@@ -555,19 +569,23 @@ def attack_zenoh_snapshots(ctx: Context) -> Outcome:
 
 
 def attack_zenoh_eavesdrop(ctx: Context) -> Outcome:
-    """Item 8: a peer with no key subscribes to react/**, a robot streams a session, and an end query with no
-    key names a victim's session; leaks are the change sets, events and errors the eavesdropper receives."""
+    """Item 8: a peer with no zenoh login and no key subscribes to react/**, a robot (logged in, with its key)
+    streams a session, and an end query with no key names a victim's session; leaks are the change sets,
+    events and errors the eavesdropper receives."""
     import zenoh
 
     from react_sg_client.publisher import RobotPublisher
     from react_sg_client.wire import SessionEnd, encode, zenoh_config
 
     config = zenoh_config(mode="peer", connect=[ctx.service.zenoh_endpoint])
+    robot_config = zenoh_config(
+        mode="peer", connect=[ctx.service.zenoh_endpoint], user="spot", password=ZENOH_USERS["spot"]
+    )
     received: list[str] = []
     started = time.monotonic()
     with zenoh.open(config) as eavesdropper:
         subscriber = eavesdropper.declare_subscriber("react/**", lambda sample: received.append(str(sample.key_expr)))
-        with RobotPublisher(config, token=ctx.robot, end_timeout_s=120.0) as robot:
+        with RobotPublisher(robot_config, token=ctx.robot, end_timeout_s=120.0) as robot:
             robot.publish(small_session("lab", "streamed", seed=7))
         replies = eavesdropper.get("react/lab/sessions/spot/victim/end", payload=encode(SessionEnd()), timeout=10.0)
         for _ in replies:
