@@ -3,7 +3,8 @@ decoders, run a short concurrent query load, stream sessions from several robots
 planners ask where things are, and print one summary. Loopback only; every loop is bounded.
 
     python benchmarks/reliability.py --kills 5 --fuzz 2000 --load-seconds 10 --robots 4 --robot-sessions 25
-    python benchmarks/reliability.py --abuse     # the same, then the attacks of benchmarks/abuse.py
+    python benchmarks/reliability.py --abuse       # the same, then the attacks of benchmarks/abuse.py
+    python benchmarks/reliability.py --abuse-only  # the attacks alone (issue 14's abuse section)
 
 The service runs as a real ``react-sg serve`` process on an embedded Postgres in a fresh temporary directory
 (auth off). Sessions lost must be 0 and 500s must be 0; the baseline of the load figures is the same queries
@@ -56,6 +57,7 @@ def _upload_all(url: str, map_name: str, bodies: list[bytes], acked: dict[int, s
 
 def inject_faults(service: ServiceProcess, kills: int, sessions: int, rng: random.Random) -> tuple[int, int, int]:
     """Kill -9 ``kills`` times while ``sessions`` sessions upload; returns (faults, sessions lost, partial)."""
+
     map_name = "soak"
     bodies = [tarball(tiny_session(map_name, "spot", f"s{i}", objects=8, seed=i)) for i in range(sessions)]
     acked: dict[int, str] = {}
@@ -94,6 +96,7 @@ def _mutated(rng: random.Random, document: Any) -> Any:
 
 def fuzz(url: str, count: int, rng: random.Random) -> tuple[int, int, int]:
     """``count`` mutated HTTP requests and wire messages; returns (inputs, HTTP 500s, wire non-WireError)."""
+
     map_name = "soak"
     objects = httpx.get(f"{url}/maps/{map_name}/objects").json()["data"]
     object_id = objects[0]["id"]
@@ -157,6 +160,7 @@ def load(url: str, seconds: float, workers: int) -> tuple[int, float, float, int
 
 
 def _latencies(loads: list[PlannerLoad]) -> str:
+
     merged = by_transport(loads)
     return ", ".join(
         f"{t} {len(m.latencies_ms)} (p50 {m.percentile(0.5):.1f} ms, p99 {m.percentile(0.99):.1f} ms)"
@@ -172,6 +176,7 @@ def fleet(
     Returns (sessions applied, where-is answered under load, their p99 ms, the idle baseline's p99 ms, errors,
     whether the map equals the one-by-one replay in applied order).
     """
+
     sessions = robot_sessions("fleet", robots=robots, per_robot=per_robot, seed=seed)
     run = run_fleet(
         service.url, service.zenoh_endpoint, sessions, planners=planners, rate_hz=rate_hz, timeout_s=600, seed=seed
@@ -210,7 +215,12 @@ def main() -> int:
     parser.add_argument(
         "--abuse", action="store_true", help="then run the abuse section (benchmarks/abuse.py) on a fresh service"
     )
+    parser.add_argument("--abuse-only", action="store_true", help="run the abuse section alone (no soak)")
     args = parser.parse_args()
+    if args.abuse_only:
+        from benchmarks import abuse
+
+        return abuse.main([])
     soak = _soak(args)
     if not args.abuse:
         return soak
@@ -220,6 +230,9 @@ def main() -> int:
 
 
 def _soak(args: argparse.Namespace) -> int:
+    # The soak's service process and robot fleet are the tests' harness (tests/reliability, tests/concurrency):
+    # imported here, so that --abuse-only imports nothing of tests/.
+
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-soak-"))
     service = ServiceProcess(root / "state", free_port())
