@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import gc
 from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from contextlib import ExitStack, asynccontextmanager
 
 from fastapi import Depends, FastAPI
 from fastapi_offline import FastAPIOffline
 
-from service import __version__, boundary, guard, metrics, problems, stream, viewer
-from service.api import evaluations, graphs, health, labels, maps, objects, sessions, training
+from clients.wire import Keys
+from service import __version__, boundary, guard, live, metrics, problems, stream, viewer
+from service.api import evaluations, events, graphs, health, labels, maps, objects, sessions, training
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
 from service.settings import Settings
@@ -32,8 +33,11 @@ def create_app(settings: Settings) -> FastAPI:
                 resources.sessions,
                 auth=settings.auth.enabled,
                 registry=app.state.metrics.registry,
-            ) as worker:
+            ) as worker, ExitStack() as feeding:
                 app.state.stream = worker
+                if worker is not None:
+                    # The viewer's live feed hears the worker's change sets and events (service/live.py).
+                    feeding.enter_context(live.relay(worker.session, Keys(worker.settings.prefix), app.state.feed))
                 # Start-up left ~200,000 long-lived objects (torch, the app, SQLAlchemy's caches); a full
                 # collection walks them all, ~130 ms during which no request is answered. Nothing of it is
                 # garbage, so take it out of the collector's view (CPython's advice for forking servers too).
@@ -52,6 +56,7 @@ def create_app(settings: Settings) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.feed = live.MapFeed()
     problems.install(app)
     boundary.install(app)
     secured = [
@@ -62,6 +67,7 @@ def create_app(settings: Settings) -> FastAPI:
         training.router,
         labels.router,
         evaluations.router,
+        events.router,
     ]
     # Authenticate and cap the body before any route reads it (inside the timing, so refusals are counted too).
     app.add_middleware(guard.RequestGuard, secured=secured)

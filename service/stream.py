@@ -303,6 +303,12 @@ class StreamWorker:
         """The zenoh settings the worker runs with."""
         return self._settings
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The worker's open zenoh session (the viewer's live feed listens to its publications on it)."""
+        assert self._session is not None, "the stream worker is not running"
+        return self._session
+
     # ------------------------------------------------------------------------------------- lifecycle
 
     def __enter__(self) -> StreamWorker:

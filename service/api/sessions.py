@@ -6,9 +6,11 @@ import dataclasses
 import hashlib
 import tempfile
 import uuid
+from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response, status
+from pydantic import BaseModel
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
@@ -26,6 +28,7 @@ from service.api.deps import MapDep, ResourcesDep, SessionDep
 from service.api.graphs import GRAPH_RESPONSES, graph_response
 from service.auth import AuthorizedDep, Forbidden, check_robot
 from service.export import Format, session_graph_bytes
+from service.live import applied_message
 from service.metrics import Metrics
 from service.resources import Resources
 from service.settings import Settings
@@ -199,7 +202,14 @@ async def upload_session(
     check_robot(key, data.robot)
     data = dataclasses.replace(data, map_name=map_name)
     parameters = {} if max_travel_distance is None else {"max_travel_distance": max_travel_distance}
-    return await run_in_threadpool(_ingest, resources, data, parameters, request.app.state.metrics, settings)
+    result = await run_in_threadpool(_ingest, resources, data, parameters, request.app.state.metrics, settings)
+    # The viewers open on this map reload (service/live.py; zenoh sessions reach them through the worker).
+    counts = {kind: len(getattr(result, kind)) for kind in ("matched", "new", "absent", "unobserved")}
+    request.app.state.feed.publish(
+        map_name,
+        applied_message(session_id=str(result.session_id), robot=data.robot, sequence=result.sequence, counts=counts),
+    )
+    return result
 
 
 def _map_exists(resources: Resources, name: str) -> bool:
@@ -255,6 +265,27 @@ def get_session_changes(
     if info.sequence is not None:
         return stored_change_set(db, session_id)
     return provisional_change_set(session_id, resources.ingestor.provisional(session_id))
+
+
+class TrajectoryPointRead(BaseModel):
+    """One camera position of a session: where the robot's camera was when a frame was captured."""
+
+    frame: str
+    captured_at: datetime | None
+    position: tuple[float, float, float]
+
+
+@router.get("/{session_id}/trajectory", operation_id="get_session_trajectory")
+def get_session_trajectory(
+    session_id: uuid.UUID, map_info: MapDep, db: SessionDep
+) -> ListRead[TrajectoryPointRead]:
+    """The robot's path in the session: the camera position of each posed frame, in capture order."""
+    _session_of_map(db, map_info, session_id)
+    points = [
+        TrajectoryPointRead(frame=p.frame, captured_at=p.captured_at, position=p.position)
+        for p in sessions.list_camera_positions(db, session_id=session_id)
+    ]
+    return ListRead(data=points, count=len(points))
 
 
 @router.get(
