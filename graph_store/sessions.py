@@ -564,6 +564,30 @@ def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> F
     )
 
 
+@dataclass(frozen=True)
+class CameraPosition:
+    """Where the camera was when one frame was captured: the translation of its ``world_T_camera``."""
+
+    frame: str
+    captured_at: datetime | None
+    position: tuple[float, float, float]
+
+
+def list_camera_positions(session: Session, *, session_id: uuid.UUID) -> list[CameraPosition]:
+    """The robot's trajectory: the camera position of each frame that has a pose, in capture order."""
+    rows = session.execute(
+        select(Frame.external_id, Frame.captured_at, Frame.camera_pose)
+        .where(Frame.session_id == session_id, Frame.camera_pose.is_not(None))
+        .order_by(Frame.captured_at.nulls_last(), Frame.id)
+    )
+    # Row-major 4x4: the translation is the last column of the first three rows.
+    return [
+        CameraPosition(frame=frame, captured_at=at, position=(pose[3], pose[7], pose[11]))
+        for frame, at, pose in rows
+        if pose is not None and len(pose) == 16
+    ]
+
+
 def list_frame_ids(session: Session, *, session_id: uuid.UUID) -> set[str]:
     """The external ids of a session's stored frames (no image is read); empty for an unknown session."""
     return set(session.scalars(select(Frame.external_id).where(Frame.session_id == session_id)))

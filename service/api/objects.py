@@ -234,6 +234,39 @@ def get_view_image(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info:
     return Response(buffer.getvalue(), media_type="image/png")
 
 
+#: RGB of the mask's outline on a full frame (the viewer's "moved" orange, readable on most scenes).
+OUTLINE_RGB = (255, 96, 0)
+
+
+@router.get(
+    "/views/{view_id}/frame.png",
+    operation_id="get_view_frame",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}},
+)
+def get_view_frame(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
+    """The whole frame a view was cut from, as a PNG, with the view's mask outlined."""
+    image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
+    rgb = decode_image(image).copy()
+    mask = view_mask(box, packed, width, height)
+    # The outline: mask pixels with a 4-neighbour outside it, thickened by one pixel so it shows when scaled.
+    inner = mask.copy()
+    inner[1:, :] &= mask[:-1, :]
+    inner[:-1, :] &= mask[1:, :]
+    inner[:, 1:] &= mask[:, :-1]
+    inner[:, :-1] &= mask[:, 1:]
+    edge = mask & ~inner
+    thick = edge.copy()
+    thick[1:, :] |= edge[:-1, :]
+    thick[:-1, :] |= edge[1:, :]
+    thick[:, 1:] |= edge[:, :-1]
+    thick[:, :-1] |= edge[:, 1:]
+    rgb[thick] = OUTLINE_RGB
+    buffer = io.BytesIO()
+    Image.fromarray(rgb).save(buffer, format="PNG")
+    return Response(buffer.getvalue(), media_type="image/png")
+
+
 @router.post("/search", operation_id="search_objects")
 def search_objects(body: SearchCreate, map_info: MapDep, db: SessionDep) -> ListRead[NeighbourRead]:
     """Objects nearest to a vector: their visual embedding, or a named attribute vector (pgvector HNSW)."""
