@@ -1,12 +1,18 @@
 // The top-down map: an SVG in metres (x right, y up, as the robot's world frame), with pan and zoom.
 //
-// Layers, bottom to top: metre grid, rooms, places, move arrows, objects. Every object is one
+// Layers, bottom to top: metre grid, rooms, places, move arrows, objects, labels. Every object is one
 // <g class="object"> carrying data-object-id, data-state and data-change, so tests and people find it.
+//
+// Text keeps one size on screen at every zoom: the SVG carries --px (metres per screen pixel) and the styles
+// size text in it. Object labels sit in a layer of their own and are placed after every zoom or pan, each at
+// the first free spot around its object (below, above, right, left); a label with no free spot is hidden,
+// changes (moved, new, absent) and the selection first, so those are the last to go.
 
 const SVG = "http://www.w3.org/2000/svg";
 const RADIUS = 0.17; // metres: a chair-sized dot stays readable from room scale down to one table
-const FONT = 0.16;
 const MARGIN = 0.8;
+const LABEL_PX = 12; // the object labels' font size on screen
+const LABEL_PRIORITY = { moved: 0, new: 1, absent: 2, unobserved: 3, returned: 3, matched: 4, none: 4 };
 
 export function svgEl(name, attrs = {}, parent = null, text = null) {
   const node = document.createElementNS(SVG, name);
@@ -36,22 +42,25 @@ export class MapView {
     this.root = svgEl("g", { class: "viewport" }, svg);
     this.layers = {};
     // The grid goes over the rooms' fill so positions stay readable inside them.
-    for (const name of ["rooms", "grid", "places", "arrows", "objects"]) {
+    for (const name of ["rooms", "grid", "places", "trajectory", "arrows", "objects", "labels"]) {
       this.layers[name] = svgEl("g", { class: `layer-${name}` }, this.root);
     }
     this.showPlaces = false;
+    this.labels = [];
     this._panAndZoom();
     new ResizeObserver(() => this._apply()).observe(svg);
   }
 
-  /** Draw a scene: {objects: [{id, label, color, state, change, x, y, prev, travel}], rooms, places}. */
+  /** Draw a scene: {objects: [{id, label, color, state, change, x, y, prev, shift}], rooms, places, trajectory}. */
   render(scene) {
     this.scene = scene;
+    this.labels = [];
     for (const layer of Object.values(this.layers)) layer.replaceChildren();
     const bounds = this._bounds(scene);
     this._grid(bounds);
     this._rooms(scene.rooms);
     this._places(scene.places);
+    this._trajectory(scene.trajectory || []);
     // Absent ghosts first, so a present object standing where a ghost is stays on top and clickable.
     const order = [...scene.objects].sort((a, b) => (a.state === "present") - (b.state === "present"));
     for (const obj of order) {
@@ -60,12 +69,73 @@ export class MapView {
     for (const obj of order) this._object(obj);
     this.bounds = bounds;
     this._markSelection();
+    this._placeLabels();
+  }
+
+  _trajectory(points) {
+    if (points.length < 2) return;
+    svgEl("polyline", {
+      points: points.map((p) => `${sx(p)},${sy(p)}`).join(" "), class: "trajectory", "data-points": points.length,
+    }, this.layers.trajectory);
+  }
+
+  /** Place every object label at its first free spot, in screen pixels; hide those with none. */
+  _placeLabels() {
+    const rect = this.svg.getBoundingClientRect();
+    if (!rect.width || !this.labels.length) return;
+    const px = this.view.w / rect.width; // metres per pixel
+    const cell = 64;
+    const grid = new Map(); // a spatial hash of the placed boxes, in screen pixels
+    const cellsOf = (b) => {
+      const keys = [];
+      for (let i = Math.floor(b.x0 / cell); i <= Math.floor(b.x1 / cell); i++) {
+        for (let j = Math.floor(b.y0 / cell); j <= Math.floor(b.y1 / cell); j++) keys.push(`${i},${j}`);
+      }
+      return keys;
+    };
+    const free = (b) => cellsOf(b).every((k) => !(grid.get(k) || []).some((o) =>
+      o.x0 < b.x1 && b.x0 < o.x1 && o.y0 < b.y1 && b.y0 < o.y1));
+    const take = (b) => { for (const k of cellsOf(b)) { if (!grid.has(k)) grid.set(k, []); grid.get(k).push(b); } };
+    const toScreen = (x, y) => ({ x: (x - this.view.x) / px, y: (y - this.view.y) / px });
+    // The dots themselves are obstacles: a label never covers another object.
+    const radiusPx = RADIUS / px;
+    for (const label of this.labels) {
+      const c = toScreen(sx(label.obj), sy(label.obj));
+      take({ x0: c.x - radiusPx, x1: c.x + radiusPx, y0: c.y - radiusPx, y1: c.y + radiusPx });
+    }
+    const order = [...this.labels].sort((a, b) =>
+      (this.selected.has(b.obj.id) - this.selected.has(a.obj.id)) ||
+      ((LABEL_PRIORITY[a.obj.change] ?? 4) - (LABEL_PRIORITY[b.obj.change] ?? 4)));
+    let shown = 0;
+    for (const label of order) {
+      const c = toScreen(sx(label.obj), sy(label.obj));
+      const w = label.width, hgt = label.lines * (LABEL_PX + 2), gap = radiusPx + 3;
+      const candidates = [
+        { x0: c.x - w / 2, y0: c.y + gap }, // below
+        { x0: c.x - w / 2, y0: c.y - gap - hgt }, // above
+        { x0: c.x + gap, y0: c.y - hgt / 2 }, // right
+        { x0: c.x - gap - w, y0: c.y - hgt / 2 }, // left
+      ].map((b) => ({ ...b, x1: b.x0 + w, y1: b.y0 + hgt }));
+      const spot = candidates.find(free);
+      label.node.style.display = spot ? "" : "none";
+      label.node.dataset.placed = spot ? "1" : "0";
+      if (!spot) continue;
+      take(spot);
+      shown += 1;
+      const x = this.view.x + (spot.x0 + w / 2) * px;
+      const y = this.view.y + (spot.y0 + LABEL_PX) * px;
+      label.node.setAttribute("x", x);
+      label.node.setAttribute("y", y);
+      for (const tspan of label.node.children) tspan.setAttribute("x", x);
+    }
+    this.svg.dataset.labelsShown = String(shown);
   }
 
   _bounds(scene) {
     const xs = [], ys = [];
     const add = (p) => { xs.push(sx(p)); ys.push(sy(p)); };
     for (const obj of scene.objects) { add(obj); if (obj.prev) add(obj.prev); }
+    for (const p of scene.trajectory || []) add(p);
     for (const room of scene.rooms) {
       add({ x: room.x0, y: room.y0 });
       add({ x: room.x1, y: room.y1 });
@@ -152,12 +222,19 @@ export class MapView {
       svgEl("path", { d: `M${-c},${-c} L${c},${c} M${-c},${c} L${c},${-c}`, class: "ghost-cross" }, g);
     }
     if (obj.state === "unobserved") svgEl("text", { y: 0.06, class: "unobserved-mark" }, g, "?");
-    svgEl("text", { y: RADIUS + FONT + 0.02, class: "object-label" }, g, obj.label);
     // Two short lines stay clear of the neighbours' labels where one long line would not (chairs at a table).
-    if (obj.change === "moved") {
-      svgEl("text", { y: RADIUS + 2 * FONT + 0.03, class: "move-distance" }, g, `↦ ${obj.shift.toFixed(2)} m`);
-    }
-    if (obj.change === "new") svgEl("text", { x: RADIUS + 0.05, y: -RADIUS, class: "new-tag" }, g, "NEW");
+    const lines = [obj.label];
+    if (obj.change === "moved") lines.push(`↦ ${obj.shift.toFixed(2)} m`);
+    else if (obj.change === "new") lines.push("NEW");
+    const text = svgEl("text", {
+      class: `object-label change-${obj.change} state-${obj.state}`, "data-object-id": obj.id,
+    }, this.layers.labels);
+    lines.forEach((line, i) => {
+      svgEl("tspan", { dy: i ? "1.15em" : 0, class: i ? `label-${obj.change}` : "label-name" }, text, line);
+    });
+    // Widths from the character count (0.6 em a character): measuring each text would force a layout per label.
+    const width = Math.max(...lines.map((l) => l.length)) * LABEL_PX * 0.6 + 4;
+    this.labels.push({ obj, node: text, width, lines: lines.length });
     g.addEventListener("click", () => { if (!this._dragged) this.onSelect(obj.id); });
     g.addEventListener("keydown", (event) => { if (event.key === "Enter") this.onSelect(obj.id); });
   }
@@ -166,6 +243,7 @@ export class MapView {
   select(ids) {
     this.selected = new Set(ids);
     this._markSelection();
+    this._placeLabels(); // a selected object's label is placed first
   }
 
   _markSelection() {
@@ -220,6 +298,9 @@ export class MapView {
     const v = this._effective();
     this.view = v;
     this.svg.setAttribute("viewBox", `${v.x} ${v.y} ${v.w} ${v.h}`);
+    const rect = this.svg.getBoundingClientRect();
+    if (rect.width) this.svg.style.setProperty("--px", String(v.w / rect.width));
+    this._placeLabels();
   }
 
   _toWorld(event) {

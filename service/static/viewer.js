@@ -4,11 +4,13 @@
 // page shows exactly what a planner or auditor would get.
 
 import { api, ApiError, forgetImages, imageUrl, optional, setToken, token } from "./api.js";
+import { subscribe } from "./live.js";
 import { MapView, svgEl } from "./mapview.js";
 
-// Matched objects that travelled less than this are drawn as staying put: re-observation noise is a few
-// centimetres; the service's own "moved" events use the same default (zenoh.min_move_distance).
-const MOVE_EPSILON_M = 0.1;
+// A matched object counts as moved when its straight-line shift is above the threshold the person sets (the
+// "moved >" box over the map). Re-observation jitter of a still object is a few tenths of a metre at most,
+// and the matcher's travel distance can be a places-graph path far longer than the shift: it is shown second.
+const DEFAULT_MOVE_THRESHOLD_M = 0.3;
 const PALETTE = ["#4263eb", "#f08c00", "#2b8a3e", "#c2255c", "#1098ad", "#7048e8", "#a9712f", "#5c940d",
   "#d6336c", "#0b7285", "#e67700", "#364fc7"];
 const TRAINING_ACTIVE = new Set(["training", "embedding", "switching"]);
@@ -46,7 +48,14 @@ const state = {
   map: null, // MapRead
   sessions: [], // applied sessions by sequence
   sessionById: new Map(),
-  choice: "now",
+  choice: "now", // the session the map is "as of" (an id), or "now"
+  compare: { on: false, from: null, to: null }, // two sessions picked on the timeline
+  changeSets: new Map(), // session id -> its applied change set (never changes once applied)
+  threshold: DEFAULT_MOVE_THRESHOLD_M,
+  trajectory: [],
+  live: null, // the running subscription
+  provisional: null, // the latest provisional change set heard while a robot streams
+  view: "2d",
   clusters: new Map(), // id -> {cluster, color, index}
   objects: new Map(), // id -> drawn object
   changes: null,
@@ -57,6 +66,7 @@ const state = {
 };
 
 let mapView;
+let scene3d = null; // the 3D view, once its module (and three.js) loaded
 
 // ---------------------------------------------------------------- status and auth
 
@@ -68,7 +78,11 @@ function setStatus(text, kind = "info") {
 
 function reportError(error) {
   if (error instanceof ApiError && error.status === 401) {
-    setStatus("This service needs an API key: paste a token above and press Enter.", "auth");
+    // Whatever was on screen came with another key (or none): it must not stay there as if this one saw it.
+    clearMap();
+    setStatus(token()
+      ? `This API key was refused (${error.message}). Paste another token above and press Enter.`
+      : "This service needs an API key: paste a token above and press Enter.", "auth");
     $("#token-input").focus();
   } else if (error instanceof ApiError && error.status === 403) {
     setStatus(`Not allowed with this key: ${error.message}`, "error");
@@ -76,6 +90,27 @@ function reportError(error) {
     setStatus(error.message || String(error), "error");
     console.error(error);
   }
+}
+
+/** Empty every view of map data: map, timeline, legend, panels, 3D (after a refused key, or no map). */
+function clearMap() {
+  stopLive();
+  state.map = null;
+  state.sessions = [];
+  state.sessionById = new Map();
+  state.changeSets = new Map();
+  state.objects = new Map();
+  state.changes = null;
+  state.selected = null;
+  state.scene = null;
+  $("#map-select").replaceChildren();
+  mapView.render({ objects: [], rooms: [], places: { nodes: [], edges: [] }, trajectory: [] });
+  for (const id of ["#map-summary", "#cluster-legend", "#timeline-track", "#pair", "#label-groups", "#training", "#evaluation"]) {
+    $(id).replaceChildren();
+  }
+  $("#panel-changes").replaceChildren(h("p", { class: "muted" }, "No map loaded."));
+  $("#panel-object").replaceChildren(h("p", { class: "muted" }, "Click an object on the map."));
+  if (scene3d) scene3d.clear();
 }
 
 function initToken() {
@@ -105,13 +140,16 @@ function initToken() {
 
 function readHash() {
   const params = new URLSearchParams(location.hash.slice(1));
-  return { map: params.get("map"), session: params.get("session") };
+  return { map: params.get("map"), session: params.get("session"), from: params.get("from") };
 }
 
 function writeHash() {
   const params = new URLSearchParams();
   if (state.map) params.set("map", state.map.name);
-  if (state.choice !== "now") params.set("session", state.choice);
+  if (state.compare.on && state.compare.from && state.compare.to) {
+    params.set("from", state.compare.from);
+    params.set("session", state.compare.to);
+  } else if (state.choice !== "now") params.set("session", state.choice);
   history.replaceState(null, "", `#${params}`);
 }
 
@@ -125,27 +163,47 @@ async function loadMaps() {
     const select = $("#map-select");
     select.replaceChildren(...state.maps.map((m) => h("option", { value: m.name }, m.name)));
     if (!state.maps.length) {
+      clearMap();
       setStatus("No maps yet: upload a session (POST /maps/{map}/sessions) to create one.");
       return;
     }
     const wanted = readHash().map;
     select.value = state.maps.some((m) => m.name === wanted) ? wanted : state.maps[0].name;
-    await loadMap(select.value, readHash().session);
+    const hash = readHash();
+    await loadMap(select.value, hash.session, hash.from);
   } catch (error) {
     reportError(error);
   }
 }
 
-async function loadMap(name, sessionChoice = null) {
+async function loadMap(name, sessionChoice = null, compareFrom = null) {
   forgetImages();
-  const [map, sessions, clusters] = await Promise.all([
-    api(`maps/${encodeURIComponent(name)}`),
-    api(`maps/${encodeURIComponent(name)}/sessions`),
-    api(`maps/${encodeURIComponent(name)}/clusters`),
-  ]);
+  const changed = !state.map || state.map.name !== name;
+  await loadSessions(name);
+  state.choice = sessionChoice && state.sessionById.has(sessionChoice) ? sessionChoice : "now";
+  if (compareFrom && state.sessionById.has(compareFrom) && state.choice !== "now") {
+    state.compare = { on: true, from: compareFrom, to: state.choice };
+  } else if (changed) state.compare = { on: false, from: null, to: null };
+  state.labels.skipped.clear();
+  state.selected = null;
+  await loadScene({ fit: true });
+  if (changed || !state.live) startLive(name);
+  refreshLabelling();
+  refreshModel();
+}
+
+/** The map, its applied sessions with their change sets (the timeline), and its clusters. */
+async function loadSessions(name) {
+  const base = `maps/${encodeURIComponent(name)}`;
+  const [map, sessions, clusters] = await Promise.all([api(base), api(`${base}/sessions`), api(`${base}/clusters`)]);
+  if (!state.map || state.map.name !== name) state.changeSets = new Map();
   state.map = map;
   state.sessionById = new Map(sessions.data.map((s) => [s.id, s]));
   state.sessions = sessions.data.filter((s) => s.sequence !== null).sort((a, b) => a.sequence - b.sequence);
+  // An applied change set never changes: fetch only those not seen yet.
+  const missing = state.sessions.filter((s) => !state.changeSets.has(s.id));
+  const fetched = await Promise.all(missing.map((s) => api(`${base}/sessions/${s.id}/changes`)));
+  missing.forEach((s, i) => state.changeSets.set(s.id, fetched[i]));
   state.clusters = new Map();
   const perClass = new Map();
   clusters.data.forEach((cluster, index) => {
@@ -153,19 +211,6 @@ async function loadMap(name, sessionChoice = null) {
     perClass.set(cluster.semantic_label, rank);
     state.clusters.set(cluster.id, { cluster, index, color: clusterColor(index), name: `${cluster.semantic_label} #${rank}` });
   });
-  const select = $("#session-select");
-  select.replaceChildren(
-    h("option", { value: "now" }, `now (after #${map.applied_sessions})`),
-    ...[...state.sessions].reverse().map((s) =>
-      h("option", { value: s.id }, `#${s.sequence} · ${s.robot} · ${when(s.applied_at)}`)),
-  );
-  state.choice = sessionChoice && state.sessionById.has(sessionChoice) ? sessionChoice : "now";
-  select.value = state.choice;
-  state.labels.skipped.clear();
-  state.selected = null;
-  await loadScene({ fit: true });
-  refreshLabelling();
-  refreshModel();
 }
 
 function clusterColor(index) {
@@ -179,75 +224,249 @@ function focusSession() {
   return state.sessions[state.sessions.length - 1] || null;
 }
 
+const comparing = () => state.compare.on && state.compare.from && state.compare.to;
+
+// ---------------------------------------------------------------- live updates
+
+function startLive(name) {
+  stopLive();
+  let readies = 0;
+  const stop = subscribe(name, {
+    onState: (kind, detail) => {
+      const el = $("#live");
+      el.dataset.state = kind;
+      el.title = detail || { live: "live: the map updates by itself", connecting: "connecting to the live feed…" }[kind] || kind;
+    },
+    onEvent: ({ event, data }) => {
+      if (!state.map || state.map.name !== name) return;
+      if (event === "ready") {
+        // A stream after the first: something may have been applied in between.
+        readies += 1;
+        if (readies > 1) refreshFromFeed();
+      } else if (event === "changes" && !data.final) {
+        state.provisional = data;
+        renderSummary(state.scene || { objects: [] }, state.focus);
+        renderTimeline();
+      } else if (event === "changes" || event === "events" || event === "applied" || event === "resync") {
+        if (event !== "resync" && state.provisional && (data.session === state.provisional.session || data.session_id === state.provisional.session_id)) {
+          state.provisional = null;
+        }
+        refreshFromFeed();
+      }
+    },
+  });
+  state.live = { name, stop };
+}
+
+function stopLive() {
+  if (state.live) state.live.stop();
+  state.live = null;
+  state.provisional = null;
+  $("#live").dataset.state = "off";
+}
+
+let refreshing = null;
+/** Reload sessions and the scene after the feed said something was applied (coalesced, keeps the view). */
+function refreshFromFeed() {
+  if (refreshing) { refreshing.again = true; return; }
+  refreshing = { again: false };
+  (async () => {
+    try {
+      do {
+        refreshing.again = false;
+        const known = state.sessions.length;
+        await loadSessions(state.map.name);
+        // A view of "now" follows the map; a session picked on the timeline stays as it was.
+        await loadScene({ fit: known === 0 });
+        $("#live").dataset.updates = String(Number($("#live").dataset.updates || 0) + 1);
+      } while (refreshing.again);
+    } catch (error) {
+      reportError(error);
+    } finally {
+      refreshing = null;
+    }
+  })();
+}
+
+// ---------------------------------------------------------------- timeline
+
+/** One entry per applied session, oldest first, each with its change set's counts, then "now". */
+function renderTimeline() {
+  const track = $("#timeline-track");
+  const { on, from, to } = state.compare;
+  const current = state.choice === "now" ? (state.sessions[state.sessions.length - 1] || {}).id : state.choice;
+  const items = state.sessions.map((s) => {
+    const c = state.changeSets.get(s.id);
+    const counts = c ? { matched: c.matched.length, new: c.new.length, absent: c.absent.length } : { matched: 0, new: 0, absent: 0 };
+    const picked = on ? (s.id === from ? "from" : s.id === to ? "to" : null) : (s.id === current && state.choice !== "now" ? "to" : null);
+    return h("li", {
+      class: `tick${picked ? ` picked-${picked}` : ""}${on && from && to && inRange(s) ? " in-range" : ""}`,
+      dataset: { sessionId: s.id, sequence: s.sequence, matched: counts.matched, new: counts.new, absent: counts.absent },
+    }, h("button", { type: "button", title: `${s.robot} · ${s.external_id} · applied ${when(s.applied_at)}`, onclick: () => pickSession(s.id) },
+      h("span", { class: "tick-name" }, `#${s.sequence}`, h("span", { class: "muted" }, ` ${s.robot}`)),
+      h("span", { class: "tick-counts" },
+        h("span", { class: "n-matched", title: "matched" }, `${counts.matched}`),
+        h("span", { class: "n-new", title: "new" }, `+${counts.new}`),
+        h("span", { class: "n-absent", title: "absent" }, `−${counts.absent}`))));
+  });
+  const live = state.provisional;
+  if (live) {
+    items.push(h("li", { class: "tick live", dataset: { provisional: live.session_id } },
+      h("button", { type: "button", disabled: true, title: "streaming now: a provisional change set" },
+        h("span", { class: "tick-name" }, "live", h("span", { class: "muted" }, ` ${live.robot}`)),
+        h("span", { class: "tick-counts" },
+          h("span", { class: "n-matched" }, `${live.matched}`), h("span", { class: "n-new" }, `+${live.new}`),
+          h("span", { class: "n-absent" }, `−${live.absent}`)))));
+  }
+  items.push(h("li", { class: `tick now${!on && state.choice === "now" ? " picked-to" : ""}`, dataset: { sessionId: "now" } },
+    h("button", { type: "button", onclick: () => pickSession("now"), title: "the map as it is now" },
+      h("span", { class: "tick-name" }, "now"), h("span", { class: "tick-counts muted" }, `${state.sessions.length} sessions`))));
+  track.replaceChildren(...items);
+  $("#compare-toggle").setAttribute("aria-pressed", String(on));
+  $("#compare-toggle").textContent = on ? (from && to ? "stop comparing" : from ? "pick the second…" : "pick the first…") : "compare two";
+  track.lastElementChild.scrollIntoView({ block: "nearest", inline: "end" });
+}
+
+function inRange(s) {
+  const a = state.sessionById.get(state.compare.from), b = state.sessionById.get(state.compare.to);
+  return a && b && s.sequence > a.sequence && s.sequence <= b.sequence;
+}
+
+function pickSession(id) {
+  const c = state.compare;
+  if (c.on && id !== "now") {
+    if (!c.from || c.to) state.compare = { on: true, from: id, to: null };
+    else if (id !== c.from) {
+      // Oldest first, whichever was clicked first.
+      const [a, b] = [c.from, id].sort((x, y) => state.sessionById.get(x).sequence - state.sessionById.get(y).sequence);
+      state.compare = { on: true, from: a, to: b };
+      state.choice = b;
+    }
+    renderTimeline();
+    if (comparing()) loadScene();
+    return;
+  }
+  state.compare = { on: false, from: null, to: null };
+  state.choice = id;
+  loadScene();
+}
+
+function toggleCompare() {
+  state.compare = state.compare.on ? { on: false, from: null, to: null } : { on: true, from: null, to: null };
+  renderTimeline();
+  if (!state.compare.on) loadScene();
+}
+
+// ---------------------------------------------------------------- the scene
+
 async function loadScene({ fit = false } = {}) {
   const ticket = ++state.loadToken; // a slow answer for an earlier choice must not overwrite a newer one
   setStatus("loading…");
-  const focus = focusSession();
-  const previous = focus ? state.sessions.find((s) => s.sequence === focus.sequence - 1) : null;
-  const asOf = state.choice === "now" ? "" : `&as_of_session=${focus.id}`;
+  const compare = comparing();
+  const focus = compare ? state.sessionById.get(state.compare.to) : focusSession();
+  const previous = compare
+    ? state.sessionById.get(state.compare.from)
+    : focus ? state.sessions.find((s) => s.sequence === focus.sequence - 1) : null;
+  const asOf = state.choice === "now" && !compare ? "" : `&as_of_session=${focus.id}`;
   try {
-    const [objects, before, changes, graph] = await Promise.all([
+    const [objects, before, graph, trajectory] = await Promise.all([
       api(mapPath(`/objects?limit=100000${asOf}`)),
-      // Where every object stood after the session before: the start of each move arrow (the position
+      // Where every object stood after the earlier session: the start of each move arrow (the position
       // history as of that session, in one request instead of one history per object).
       previous ? api(mapPath(`/objects?limit=100000&as_of_session=${previous.id}`)) : { data: [] },
-      focus ? api(mapPath(`/sessions/${focus.id}/changes`)) : null,
       focus ? optional(mapPath(`/sessions/${focus.id}/graph?format=node_link`)) : null,
+      focus ? optional(mapPath(`/sessions/${focus.id}/trajectory`)) : null,
     ]);
     if (ticket !== state.loadToken) return;
-    state.changes = changes;
-    const scene = buildScene(objects.data, before.data, changes, graph);
-    state.objects = new Map(scene.objects.map((o) => [o.id, o]));
-    mapView.render(scene);
-    renderSummary(scene, focus);
-    renderChanges(focus, previous);
-    renderClusterLegend(scene);
+    state.changes = !compare && focus ? state.changeSets.get(focus.id) || null : null;
+    state.raw = { objects: objects.data, before: before.data, graph, trajectory: trajectory ? trajectory.data : [] };
+    state.focus = focus;
+    state.previous = previous;
+    drawScene();
     if (fit) fitMap(); // after the overlays are filled: their sizes decide the free area
     writeHash();
-    setStatus(`${scene.objects.length} objects`, "ok");
+    setStatus(`${state.scene.objects.length} objects`, "ok");
     if (state.selected && state.objects.has(state.selected)) selectObject(state.selected, { switchTab: false });
   } catch (error) {
-    reportError(error);
+    if (ticket === state.loadToken) reportError(error);
   }
 }
 
-function changeKinds(changes) {
-  const kinds = new Map();
-  if (!changes) return kinds;
-  for (const m of changes.matched) {
-    kinds.set(m.object_id, { change: m.travel_distance > MOVE_EPSILON_M ? "moved" : "matched", travel: m.travel_distance });
-  }
-  for (const n of changes.new) if (n.object_id) kinds.set(n.object_id, { change: "new", travel: 0 });
-  for (const id of changes.absent) kinds.set(id, { change: "absent", travel: 0 });
-  for (const id of changes.unobserved) kinds.set(id, { change: "unobserved", travel: 0 });
-  return kinds;
+/** Build and draw the scene from what loadScene fetched (again when the moved threshold changes). */
+function drawScene() {
+  const { objects, before, graph, trajectory } = state.raw;
+  const scene = comparing() ? compareScene(objects, before) : buildScene(objects, before, state.changes);
+  Object.assign(scene, graphLayers(graph));
+  scene.trajectory = $("#show-trajectory").checked
+    ? trajectory.map((p) => ({ x: p.position[0], y: p.position[1], z: p.position[2] })) : [];
+  state.scene = scene;
+  state.objects = new Map(scene.objects.map((o) => [o.id, o]));
+  mapView.render(scene);
+  if (scene3d && state.view === "3d") scene3d.render(scene);
+  renderSummary(scene, state.focus);
+  if (comparing()) renderComparison(scene);
+  else renderChanges(state.focus, state.previous);
+  renderClusterLegend(scene);
+  renderTimeline();
 }
 
-function buildScene(objects, before, changes, graph) {
-  const kinds = changeKinds(changes);
+function shiftOf(o, prev) {
+  return prev ? Math.hypot(o.position[0] - prev.position[0], o.position[1] - prev.position[1], o.position[2] - prev.position[2]) : 0;
+}
+
+function drawn(o, prev, change, travel = 0) {
+  const cluster = state.clusters.get(o.cluster_id);
+  return {
+    id: o.id,
+    label: o.semantic_label,
+    cluster: o.cluster_id,
+    color: cluster ? cluster.color : "#868e96",
+    stroke: "#1f2933",
+    state: o.state,
+    change,
+    travel,
+    x: o.position[0],
+    y: o.position[1],
+    z: o.position[2],
+    prev: prev ? { x: prev.position[0], y: prev.position[1], z: prev.position[2] } : null,
+    // Straight-line displacement; travel_distance is the matcher's cost (a places-graph path when given).
+    shift: shiftOf(o, prev),
+  };
+}
+
+/** One session against the map before it: its change set, "moved" by shift above the threshold. */
+function buildScene(objects, before, changes) {
   const previous = new Map(before.map((o) => [o.id, o]));
-  const drawn = objects.map((o) => {
-    const cluster = state.clusters.get(o.cluster_id);
+  const kinds = new Map();
+  if (changes) {
+    for (const m of changes.matched) kinds.set(m.object_id, { change: "matched", travel: m.travel_distance });
+    for (const n of changes.new) if (n.object_id) kinds.set(n.object_id, { change: "new", travel: 0 });
+    for (const id of changes.absent) kinds.set(id, { change: "absent", travel: 0 });
+    for (const id of changes.unobserved) kinds.set(id, { change: "unobserved", travel: 0 });
+  }
+  const out = objects.map((o) => {
     const kind = kinds.get(o.id) || { change: "none", travel: 0 };
     const prev = previous.get(o.id);
-    return {
-      id: o.id,
-      label: o.semantic_label,
-      cluster: o.cluster_id,
-      color: cluster ? cluster.color : "#868e96",
-      stroke: "#1f2933",
-      state: o.state,
-      change: kind.change,
-      travel: kind.travel,
-      x: o.position[0],
-      y: o.position[1],
-      z: o.position[2],
-      prev: prev ? { x: prev.position[0], y: prev.position[1] } : null,
-      // Straight-line displacement; travel_distance is the matcher's cost (a places-graph path when given).
-      shift: prev ? Math.hypot(o.position[0] - prev.position[0], o.position[1] - prev.position[1]) : 0,
-    };
+    const moved = kind.change === "matched" && shiftOf(o, prev) > state.threshold;
+    return drawn(o, prev, moved ? "moved" : kind.change, kind.travel);
   });
-  return { objects: drawn, ...graphLayers(graph) };
+  return { objects: out };
+}
+
+/** Any two sessions: the map as of the later one against the map as of the earlier one. */
+function compareScene(objects, before) {
+  const previous = new Map(before.map((o) => [o.id, o]));
+  const out = objects.map((o) => {
+    const prev = previous.get(o.id);
+    let change = "none";
+    if (!prev) change = o.state === "present" ? "new" : "none";
+    else if (prev.state === "present" && o.state === "absent") change = "absent";
+    else if (prev.state !== "present" && o.state === "present") change = "returned";
+    else if (o.state === "present" && shiftOf(o, prev) > state.threshold) change = "moved";
+    else if (o.state === "present") change = "matched";
+    return drawn(o, prev, change);
+  });
+  return { objects: out };
 }
 
 /** Rooms (layer 4) as the box of their places (layer 3), and the places graph, from a node-link export. */
@@ -255,7 +474,7 @@ function graphLayers(graph) {
   const empty = { rooms: [], places: { nodes: [], edges: [] } };
   if (!graph) return empty;
   const nodes = new Map(graph.nodes.map((n) => [n.id, n]));
-  const at = (n) => ({ x: n.position[0], y: n.position[1] });
+  const at = (n) => ({ x: n.position[0], y: n.position[1], z: n.position[2] });
   const places = graph.nodes.filter((n) => n.layer === 3);
   const roomPlaces = new Map();
   const placeEdges = [];
@@ -291,29 +510,41 @@ function countOf(scene, change) {
 
 function renderSummary(scene, focus) {
   const box = $("#map-summary");
+  const live = state.provisional;
+  const banner = live ? h("div", { class: "live-banner", dataset: { session: live.session, snapshot: live.snapshot_sequence ?? "" } },
+    h("span", { class: "pulse" }, "●"), ` ${live.robot} is streaming ${live.session}: snapshot ${live.snapshot_sequence ?? "—"} · `,
+    `${live.matched} matched · ${live.new} new · ${live.absent} absent (provisional)`) : null;
   if (!focus) {
-    fill(box, h("strong", {}, "No applied sessions yet"));
+    fill(box, h("strong", {}, "No applied sessions yet"), banner);
     return;
   }
-  const title = state.choice === "now" ? `Now · after session #${focus.sequence}` : `As of session #${focus.sequence}`;
+  const present = scene.objects.filter((o) => o.state === "present").length;
+  const title = comparing()
+    ? `Session #${state.previous.sequence} → #${focus.sequence}`
+    : state.choice === "now" ? `Now · after session #${focus.sequence}` : `As of session #${focus.sequence}`;
   fill(box,
-    h("div", { class: "summary-title" }, title, h("span", { class: "muted" }, ` · ${focus.robot}`)),
+    h("div", { class: "summary-title" }, title, comparing() ? null : h("span", { class: "muted" }, ` · ${focus.robot}`)),
     h("div", { class: "summary-counts" },
-      h("span", { class: "count" }, `${scene.objects.length} objects`),
+      h("span", { class: "count", title: `${scene.objects.length} known, ghosts included` }, `${present} present`),
       h("span", { class: "count moved" }, `${countOf(scene, "moved")} moved`),
       h("span", { class: "count new" }, `${countOf(scene, "new")} new`),
       h("span", { class: "count absent" }, `${countOf(scene, "absent")} absent`),
       countOf(scene, "unobserved") ? h("span", { class: "count unobserved" }, `${countOf(scene, "unobserved")} unobserved`) : null),
+    banner,
   );
 }
 
+/** The clusters of the objects drawn (as of the session shown), each with its members present then. */
 function renderClusterLegend(scene) {
   const counts = new Map();
-  for (const o of scene.objects) counts.set(o.cluster, (counts.get(o.cluster) || 0) + 1);
-  const rows = [...state.clusters.values()].filter((c) => counts.has(c.cluster.id)).slice(0, 12).map((c) =>
-    h("li", {}, h("span", { class: "swatch", style: `background:${c.color}` }),
-      `${c.name} ×${counts.get(c.cluster.id)}`));
-  const more = state.clusters.size - rows.length;
+  for (const o of scene.objects) {
+    if (o.state === "present") counts.set(o.cluster, (counts.get(o.cluster) || 0) + 1);
+  }
+  const shown = [...state.clusters.values()].filter((c) => counts.has(c.cluster.id));
+  const rows = shown.slice(0, 8).map((c) =>
+    h("li", { dataset: { clusterId: c.cluster.id, count: counts.get(c.cluster.id) } },
+      h("span", { class: "swatch", style: `background:${c.color}` }), `${c.name} ×${counts.get(c.cluster.id)}`));
+  const more = shown.length - rows.length;
   fill($("#cluster-legend"), rows, more > 0 ? h("li", { class: "muted" }, `+${more} more clusters`) : null);
 }
 
@@ -335,8 +566,9 @@ function renderChanges(focus, previous) {
     fill(panel, h("p", { class: "muted" }, "No applied session: nothing has changed yet."));
     return;
   }
-  const moved = c.matched.filter((m) => m.travel_distance > MOVE_EPSILON_M).sort((a, b) => b.travel_distance - a.travel_distance);
-  const still = c.matched.filter((m) => m.travel_distance <= MOVE_EPSILON_M);
+  const shift = (m) => state.objects.get(m.object_id)?.shift || 0;
+  const moved = c.matched.filter((m) => shift(m) > state.threshold).sort((a, b) => shift(b) - shift(a));
+  const still = c.matched.filter((m) => shift(m) <= state.threshold);
   const card = (label, value, kind) => h("div", { class: `card ${kind}`, dataset: { count: kind } }, h("div", { class: "value" }, value), h("div", { class: "label" }, label));
   fill(panel,
     h("h2", {}, `Session #${focus.sequence}`, c.provisional ? h("span", { class: "badge" }, "provisional") : null),
@@ -345,20 +577,42 @@ function renderChanges(focus, previous) {
       ` · γ = ${c.visual_threshold.toFixed(2)}`),
     h("div", { class: "cards" },
       card("matched", c.matched.length, "matched"),
-      card(`moved > ${MOVE_EPSILON_M} m`, moved.length, "moved"),
+      card(`moved > ${state.threshold.toFixed(2)} m`, moved.length, "moved"),
       card("new", c.new.length, "new"),
       card("absent", c.absent.length, "absent"),
       c.unobserved.length ? card("unobserved", c.unobserved.length, "unobserved") : null,
       card("total travel ΣD", metres(c.total_travel_distance), "travel")),
-    section("Moved (travel · straight shift)", moved.map((m) => objectLink(m.object_id,
-      `${metres(m.travel_distance)} · ${metres(state.objects.get(m.object_id)?.shift || 0)}`, auditText(m).full)), "moved"),
+    section("Moved (straight shift · travel)", moved.map((m) => objectLink(m.object_id,
+      `${metres(shift(m))} · ${metres(m.travel_distance)}`, auditText(m).full)), "moved"),
     section("New", c.new.filter((n) => n.object_id).map((n) => {
       const audit = auditText(n);
       return objectLink(n.object_id, [n.observation, audit.short].filter(Boolean).join(" · "), audit.full);
     }), "new"),
     section("Absent", c.absent.map((id) => objectLink(id)), "absent"),
     c.unobserved.length ? section("Unobserved (outside the covered region)", c.unobserved.map((id) => objectLink(id)), "unobserved") : null,
-    section("Matched, stayed put", still.map((m) => objectLink(m.object_id, metres(m.travel_distance))), "matched", true),
+    section(`Matched, shifted ≤ ${state.threshold.toFixed(2)} m`, still.map((m) => objectLink(m.object_id, metres(shift(m)))), "matched", true),
+  );
+}
+
+/** The compare view's panel: what changed between two sessions, moved by straight shift. */
+function renderComparison(scene) {
+  const a = state.previous, b = state.focus;
+  const of = (kind) => scene.objects.filter((o) => o.change === kind);
+  const moved = of("moved").sort((x, y) => y.shift - x.shift);
+  const card = (label, value, kind) => h("div", { class: `card ${kind}`, dataset: { count: kind } }, h("div", { class: "value" }, value), h("div", { class: "label" }, label));
+  fill($("#panel-changes"),
+    h("h2", {}, `Session #${a.sequence} → #${b.sequence}`),
+    h("p", { class: "muted" }, `the map after #${a.sequence} (${a.robot}, ${when(a.applied_at)}) against the map after #${b.sequence} (${b.robot}, ${when(b.applied_at)})`),
+    h("div", { class: "cards" },
+      card("still there", of("matched").length + moved.length, "matched"),
+      card(`moved > ${state.threshold.toFixed(2)} m`, moved.length, "moved"),
+      card("new since", of("new").length, "new"),
+      card("gone since", of("absent").length, "absent"),
+      of("returned").length ? card("came back", of("returned").length, "returned") : null),
+    section("Moved (straight shift)", moved.map((o) => objectLink(o.id, metres(o.shift))), "moved"),
+    section("New since", of("new").map((o) => objectLink(o.id)), "new"),
+    section("Gone since", of("absent").map((o) => objectLink(o.id)), "absent"),
+    of("returned").length ? section("Came back", of("returned").map((o) => objectLink(o.id)), "returned") : null,
   );
 }
 
@@ -385,7 +639,7 @@ async function selectObject(id, { switchTab = true } = {}) {
   mapView.select([id]);
   if (switchTab) showTab("object");
   const panel = $("#panel-object");
-  const drawn = state.objects.get(id);
+  const shown = state.objects.get(id);
   panel.replaceChildren(h("p", { class: "muted" }, "loading…"));
   try {
     const [where, history, attributes, views] = await Promise.all([
@@ -401,10 +655,12 @@ async function selectObject(id, { switchTab = true } = {}) {
     fill(panel,
       h("h2", {}, h("span", { class: "swatch big", style: `background:${color}` }), obj.semantic_label,
         h("span", { class: `badge state-${obj.state}` }, obj.state),
-        drawn && drawn.change !== "none" ? h("span", { class: `badge change-${drawn.change}` }, drawn.change) : null),
+        // The change only when it says more than the state ("absent absent" says nothing twice).
+        shown && !["none", obj.state].includes(shown.change) ? h("span", { class: `badge change-${shown.change}` }, shown.change) : null),
       h("dl", { class: "facts" },
         h("dt", {}, "id"), h("dd", { class: "mono" }, obj.id),
-        h("dt", {}, "now at"), h("dd", {}, obj.position.map((v) => v.toFixed(2)).join(", "), " m"),
+        h("dt", {}, obj.state === "present" ? "now at" : obj.state === "absent" ? "last seen at" : "last known at"),
+        h("dd", {}, obj.position.map((v) => v.toFixed(2)).join(", "), " m"),
         h("dt", {}, "room"), h("dd", {}, where.room ? `${where.room.semantic_label || ""} ${where.room.symbol}` : "—"),
         h("dt", {}, "last seen"), h("dd", {}, `${when(where.last_seen_at)} (${where.sessions_since_seen} sessions ago)`),
         h("dt", {}, "cluster"), h("dd", {}, `${cluster ? cluster.name : short(obj.cluster_id)} · ${cluster ? cluster.cluster.members.length : "?"} members`)),
@@ -490,11 +746,27 @@ function gallery(viewIds, kind) {
   if (!viewIds.length) return h("p", { class: "muted" }, "no views stored");
   const box = h("div", { class: "gallery", dataset: { gallery: kind } });
   for (const viewId of viewIds) {
-    const img = h("img", { alt: `view ${viewId}`, title: `view ${viewId}`, dataset: { viewId }, loading: "lazy" });
+    const img = h("img", {
+      alt: `view ${viewId}`, title: `view ${viewId}: click for the whole frame`, dataset: { viewId }, loading: "lazy",
+      onclick: () => enlarge(viewId),
+    });
     box.append(img);
     imageUrl(mapPath(`/views/${viewId}.png`)).then((url) => { if (url) img.src = url; }).catch(() => img.classList.add("broken"));
   }
   return box;
+}
+
+/** The view large: the whole frame it was cut from with its mask outlined, beside the masked crop. */
+function enlarge(viewId) {
+  const dialog = $("#image-dialog");
+  const frame = h("img", { class: "frame", alt: `frame of view ${viewId}`, dataset: { viewId } });
+  const crop = h("img", { class: "crop", alt: `view ${viewId}` });
+  fill($("#image-dialog-body"),
+    h("div", { class: "dialog-images" }, frame, crop),
+    h("p", { class: "muted" }, `view ${viewId} · the mask outlined in orange on the whole frame; right: the crop that was embedded`));
+  imageUrl(mapPath(`/views/${viewId}/frame.png`)).then((url) => { if (url) frame.src = url; }).catch(() => frame.classList.add("broken"));
+  imageUrl(mapPath(`/views/${viewId}.png`)).then((url) => { if (url) crop.src = url; }).catch(() => crop.classList.add("broken"));
+  if (!dialog.open) dialog.showModal();
 }
 
 function attributeTable(attributes) {
@@ -686,6 +958,35 @@ async function trainOnGroups() {
 
 // ---------------------------------------------------------------- layout
 
+/** Switch between the top-down map and the 3D view (three.js, loaded on first use). */
+async function showView(name) {
+  state.view = name;
+  $("#view-2d").classList.toggle("active", name === "2d");
+  $("#view-3d").classList.toggle("active", name === "3d");
+  $("#map").hidden = name !== "2d";
+  const box = $("#scene3d");
+  box.hidden = name !== "3d";
+  if (name !== "3d") return;
+  if (!scene3d) {
+    try {
+      const module = await import("./scene3d.js");
+      scene3d = new module.Scene3D(box, { onSelect: (id) => selectObject(id) });
+      scene3d.setPlacesVisible($("#show-places").checked);
+    } catch (error) {
+      console.warn("3D view unavailable:", error);
+      box.dataset.state = "missing";
+      fill(box, h("div", { class: "three-missing" },
+        h("h2", {}, "The 3D view needs three.js"),
+        h("p", {}, "The service serves it from node_modules/three, which is not installed here. In the repository run ",
+          h("code", {}, "npm ci"), " (or ", h("code", {}, "make venv"), ", which runs ", h("code", {}, "scripts/ensure-three.sh"),
+          "), restart the service and reload this page."),
+        h("p", { class: "muted" }, String(error.message || error))));
+      return;
+    }
+  }
+  if (state.scene) scene3d.render(state.scene);
+}
+
 /** Fit the scene between the summary (top) and the legend (bottom), so no object hides under them. */
 function fitMap() {
   mapView.fit({ insetTop: $("#map-summary").offsetHeight + 24, insetBottom: $("#legend").offsetHeight + 24 });
@@ -707,12 +1008,24 @@ function init() {
   mapView = new MapView($("#map"), { onSelect: (id) => selectObject(id) });
   for (const button of document.querySelectorAll(".tabs button")) button.addEventListener("click", () => showTab(button.dataset.tab));
   $("#map-select").addEventListener("change", (event) => loadMap(event.target.value).catch(reportError));
-  $("#session-select").addEventListener("change", (event) => { state.choice = event.target.value; loadScene(); });
-  $("#zoom-in").addEventListener("click", () => mapView.zoom(1 / 1.4));
-  $("#zoom-out").addEventListener("click", () => mapView.zoom(1.4));
-  $("#zoom-fit").addEventListener("click", fitMap);
-  $("#show-places").addEventListener("change", (event) => mapView.setPlacesVisible(event.target.checked));
-  $("#refresh").addEventListener("click", () => state.map && loadMap(state.map.name, state.choice).catch(reportError));
+  $("#compare-toggle").addEventListener("click", toggleCompare);
+  $("#move-threshold").addEventListener("change", (event) => {
+    const value = Number(event.target.value);
+    if (!Number.isFinite(value) || value < 0) { event.target.value = state.threshold.toFixed(2); return; }
+    state.threshold = value;
+    if (state.raw) drawScene();
+  });
+  $("#show-trajectory").addEventListener("change", () => state.raw && drawScene());
+  $("#view-2d").addEventListener("click", () => showView("2d"));
+  $("#view-3d").addEventListener("click", () => showView("3d"));
+  $("#zoom-in").addEventListener("click", () => (state.view === "3d" && scene3d ? scene3d.zoom(1 / 1.4) : mapView.zoom(1 / 1.4)));
+  $("#zoom-out").addEventListener("click", () => (state.view === "3d" && scene3d ? scene3d.zoom(1.4) : mapView.zoom(1.4)));
+  $("#zoom-fit").addEventListener("click", () => (state.view === "3d" && scene3d ? scene3d.fit() : fitMap()));
+  $("#show-places").addEventListener("change", (event) => {
+    mapView.setPlacesVisible(event.target.checked);
+    if (scene3d) scene3d.setPlacesVisible(event.target.checked);
+  });
+  $("#refresh").addEventListener("click", () => state.map && loadMap(state.map.name, state.choice, state.compare.from).catch(reportError));
   $("#train-groups").addEventListener("click", trainOnGroups);
   initToken();
   initLabelling();

@@ -38,6 +38,13 @@ MAP = "coffee-room"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 
+def free_port() -> int:
+    """A TCP port on loopback that was free a moment ago (for the zenoh endpoint of a live test)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 class ServiceThread:
     """``create_app(settings)`` served by uvicorn in a thread, on a socket bound before it starts (no port race)."""
 
@@ -88,12 +95,15 @@ def _tarball(session: RenderedSession, tmp: Path) -> bytes:
     return buffer.getvalue()
 
 
-def settings_for(database_url: str, state_dir: Path, *, auth: bool) -> Settings:
-    """HTTP-only settings (zenoh off, so parallel suites never fight over its port)."""
+def settings_for(database_url: str, state_dir: Path, *, auth: bool, zenoh_listen: str | None = None) -> Settings:
+    """HTTP-only settings (zenoh off, so parallel suites never fight over its port), or zenoh on one endpoint."""
+    zenoh = ZenohSettings(enabled=False)
+    if zenoh_listen is not None:
+        zenoh = ZenohSettings(listen=[zenoh_listen], end_wait_s=5.0)
     return Settings(
         database=DatabaseSettings(url=database_url),
         auth=AuthSettings(enabled=auth),
-        zenoh=ZenohSettings(enabled=False),
+        zenoh=zenoh,
         state_dir=state_dir,
         torch_threads=2,
     )
@@ -135,11 +145,21 @@ def browser() -> Iterator[Any]:
         browser.close()
 
 
+#: The smallest screen the viewer's layout is made for (a laptop; docs/viewer-*.png are taken at it).
+SMALL_SCREEN = {"width": 1280, "height": 720}
+
+
 @pytest.fixture
-def page(browser: Any) -> Iterator[Any]:
+def viewport() -> dict[str, int]:
+    """The tab's size; a test module overrides it to try another."""
+    return {"width": 1500, "height": 900}
+
+
+@pytest.fixture
+def page(browser: Any, viewport: dict[str, int]) -> Iterator[Any]:
     """A fresh tab (own sessionStorage) whose script errors fail the test."""
     ARTIFACTS.mkdir(exist_ok=True)
-    context = browser.new_context(viewport={"width": 1500, "height": 900})
+    context = browser.new_context(viewport=viewport)
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda error: errors.append(str(error)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import math
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +13,22 @@ from PIL import Image
 
 from tests.viewer.conftest import ARTIFACTS, Seeded, ServiceThread, settings_for
 
-# The viewer's MOVE_EPSILON_M: matched objects that travelled less are drawn as staying put.
-MOVE_EPSILON_M = 0.1
+# The viewer's default "moved >" threshold: matched objects whose straight-line shift is smaller stay put.
+MOVE_THRESHOLD_M = 0.3
+
+
+def _shifted(seeded: Seeded, changes: dict[str, Any]) -> set[str]:
+    """Matched objects of the last session whose straight shift from the session before passes the threshold."""
+    listed = seeded.get(f"/maps/{seeded.map_name}/sessions")["data"]
+    sessions = sorted((s for s in listed if s["sequence"]), key=lambda s: s["sequence"])
+    objects = f"/maps/{seeded.map_name}/objects"
+    before = {o["id"]: o for o in seeded.get(objects, limit=100000, as_of_session=sessions[-2]["id"])["data"]}
+    now = {o["id"]: o for o in seeded.get(objects, limit=100000)["data"]}
+    return {
+        m["object_id"]
+        for m in changes["matched"]
+        if math.dist(now[m["object_id"]]["position"], before[m["object_id"]]["position"]) > MOVE_THRESHOLD_M
+    }
 
 
 def _open(page: Any, seeded: Seeded, fragment: str = "") -> None:
@@ -52,7 +67,7 @@ def test_viewer_latest_session_draws_every_object_with_its_change_marker(page: A
     assert page.locator("#map .object").count() == objects["count"]
 
     changes = seeded.change_sets[1]
-    moved = {m["object_id"] for m in changes["matched"] if m["travel_distance"] > MOVE_EPSILON_M}
+    moved = _shifted(seeded, changes)
     new = {n["object_id"] for n in changes["new"]}
     absent = set(changes["absent"])
     assert moved and new and absent  # the replica scene moves, adds and removes objects
@@ -73,7 +88,7 @@ def test_viewer_first_session_draws_its_objects_all_new(page: Any, seeded: Seede
     sessions = seeded.get(f"/maps/{seeded.map_name}/sessions")["data"]
     first = next(s for s in sessions if s["sequence"] == 1)
     _open(page, seeded)
-    page.select_option("#session-select", first["id"])
+    page.click("#timeline-track .tick[data-sequence='1'] button")
     page.wait_for_selector("#map-summary:has-text('As of session #1')")
     listed = seeded.get(f"/maps/{seeded.map_name}/objects", limit=100000, as_of_session=first["id"])
     changes = page.eval_on_selector_all("#map .object", "nodes => nodes.map(n => n.dataset.change)")
@@ -103,6 +118,29 @@ def test_viewer_click_object_shows_its_history_and_images(page: Any, seeded: See
         "() => [...document.querySelectorAll('[data-gallery=object-views] img')].some(i => i.naturalWidth > 0)"
     )
     assert page.locator("[data-gallery=cluster-views] img").count() > 0
+    # Enlarged: the whole frame the view was cut from, with its mask outlined in the outline colour.
+    page.click("[data-gallery=object-views] img >> nth=0")
+    outlined = page.wait_for_function(
+        """() => {
+          const frame = document.querySelector('#image-dialog[open] img.frame');
+          const crop = document.querySelector('#image-dialog[open] img.crop');
+          if (!frame || !frame.naturalWidth || !crop || !crop.naturalWidth) return null;
+          const canvas = document.createElement('canvas');
+          [canvas.width, canvas.height] = [frame.naturalWidth, frame.naturalHeight];
+          const context = canvas.getContext('2d');
+          context.drawImage(frame, 0, 0);
+          const pixels = context.getImageData(0, 0, canvas.width, canvas.height).data;
+          let outline = 0;
+          for (let i = 0; i < pixels.length; i += 4) {
+            if (pixels[i] === 255 && pixels[i + 1] === 96 && pixels[i + 2] === 0) outline += 1;
+          }
+          const size = (image) => [image.naturalWidth, image.naturalHeight];
+          return {outline, frame: size(frame), crop: size(crop)};
+        }"""
+    ).json_value()
+    assert outlined["outline"] > 0
+    assert outlined["frame"][0] * outlined["frame"][1] > outlined["crop"][0] * outlined["crop"][1]
+    page.keyboard.press("Escape")
     assert "first seen" in page.text_content("#panel-object .state-changes")
     badges = page.eval_on_selector_all("#panel-object table.attributes tr", "rows => rows.map(r => r.innerText)")
     assert any("caption" in r and "measured" in r for r in badges)
