@@ -64,8 +64,13 @@ export class Scene3D {
       }
       if (ghost) counts.ghosts += 1;
       if (obj.change === "moved" && obj.prev) {
-        const from = new THREE.Vector3(obj.prev.x, obj.prev.y, obj.prev.z ?? obj.z);
-        const to = new THREE.Vector3(obj.x, obj.y, obj.z);
+        // Where it stood, as an orange outline; the arrow floats over the boxes, so a short move stays visible.
+        const was = new THREE.LineSegments(edgeGeometry, new THREE.LineBasicMaterial({ color: COLORS.moved, transparent: true, opacity: 0.6 }));
+        was.position.set(obj.prev.x, obj.prev.y, obj.prev.z ?? obj.z);
+        this.content.add(was);
+        const lift = BOX / 2 + 0.12;
+        const from = new THREE.Vector3(obj.prev.x, obj.prev.y, Math.max(obj.prev.z ?? obj.z, obj.z) + lift);
+        const to = new THREE.Vector3(obj.x, obj.y, from.z);
         const length = from.distanceTo(to);
         if (length > 1e-6) {
           const head = Math.min(0.25, length * 0.4);

@@ -38,6 +38,13 @@ MAP = "coffee-room"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 
+def set_move_threshold(page: Any, metres: float) -> None:
+    """Type a "moved >" threshold into the page, as a person would, and wait until the changes panel uses it."""
+    page.fill("#move-threshold", str(metres))
+    page.dispatch_event("#move-threshold", "change")
+    page.wait_for_selector(f"#panel-changes [data-count=moved] .label:has-text('{metres:.2f} m')")
+
+
 def free_port() -> int:
     """A TCP port on loopback that was free a moment ago (for the zenoh endpoint of a live test)."""
     with socket.socket() as s:

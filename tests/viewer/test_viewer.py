@@ -11,13 +11,16 @@ import httpx
 import pytest
 from PIL import Image
 
-from tests.viewer.conftest import ARTIFACTS, Seeded, ServiceThread, settings_for
+from tests.viewer.conftest import ARTIFACTS, Seeded, ServiceThread, set_move_threshold, settings_for
 
 # The viewer's default "moved >" threshold: matched objects whose straight-line shift is smaller stay put.
 MOVE_THRESHOLD_M = 0.3
+# The replica scene's matched objects shift by re-observation jitter only (all under 0.3 m): a lower threshold,
+# set in the page as a person would, makes some of them count as moved.
+LOW_THRESHOLD_M = 0.15
 
 
-def _shifted(seeded: Seeded, changes: dict[str, Any]) -> set[str]:
+def _shifted(seeded: Seeded, changes: dict[str, Any], threshold: float = MOVE_THRESHOLD_M) -> set[str]:
     """Matched objects of the last session whose straight shift from the session before passes the threshold."""
     listed = seeded.get(f"/maps/{seeded.map_name}/sessions")["data"]
     sessions = sorted((s for s in listed if s["sequence"]), key=lambda s: s["sequence"])
@@ -27,7 +30,7 @@ def _shifted(seeded: Seeded, changes: dict[str, Any]) -> set[str]:
     return {
         m["object_id"]
         for m in changes["matched"]
-        if math.dist(now[m["object_id"]]["position"], before[m["object_id"]]["position"]) > MOVE_THRESHOLD_M
+        if math.dist(now[m["object_id"]]["position"], before[m["object_id"]]["position"]) > threshold
     }
 
 
@@ -67,7 +70,9 @@ def test_viewer_latest_session_draws_every_object_with_its_change_marker(page: A
     assert page.locator("#map .object").count() == objects["count"]
 
     changes = seeded.change_sets[1]
-    moved = _shifted(seeded, changes)
+    assert not _shifted(seeded, changes) and page.locator("#map .object[data-change=moved]").count() == 0
+    set_move_threshold(page, LOW_THRESHOLD_M)
+    moved = _shifted(seeded, changes, LOW_THRESHOLD_M)
     new = {n["object_id"] for n in changes["new"]}
     absent = set(changes["absent"])
     assert moved and new and absent  # the replica scene moves, adds and removes objects

@@ -14,9 +14,19 @@ import pytest
 
 from clients.publisher import PublishResult, publish_sessions
 from clients.wire import zenoh_config
+from graph_store import database, keys
+from graph_store.models import Role
 from lab.sim.robot import CameraSettings, RobotSettings, render_session
 from lab.sim.scenes import scene_from_name
-from tests.viewer.conftest import ARTIFACTS, SMALL_SCREEN, Seeded, ServiceThread, free_port, settings_for
+from tests.viewer.conftest import (
+    ARTIFACTS,
+    SMALL_SCREEN,
+    Seeded,
+    ServiceThread,
+    free_port,
+    set_move_threshold,
+    settings_for,
+)
 
 #: Seven objects in one room: the smallest scene a robot streams in a few seconds.
 TINY_SCENE = "generated:objects=7,size=6x5,seed=5"
@@ -105,13 +115,14 @@ def test_viewer_compare_two_sessions_counts_moves_by_shift(page: Any, seeded: Se
 def test_viewer_3d_view_draws_a_box_per_object(page: Any, seeded: Seeded) -> None:
     """The 3D tab draws as many boxes as the API lists objects, ghosts and arrows included, on a WebGL canvas."""
     _open(page, seeded)
+    set_move_threshold(page, 0.15)  # the replica's matched objects shift less than the default 0.3 m
     page.click("#view-3d")
     page.wait_for_selector("#scene3d[data-state=drawn]")
     objects = seeded.get(f"/maps/{seeded.map_name}/objects", limit=100000)["data"]
     data = page.eval_on_selector("#scene3d", "n => ({...n.dataset})")
     assert int(data["boxes"]) == len(objects)
     assert int(data["ghosts"]) == sum(1 for o in objects if o["state"] != "present")
-    assert int(data["arrows"]) == page.locator("#map .object[data-change=moved]").count()
+    assert int(data["arrows"]) == page.locator("#map .object[data-change=moved]").count() > 0
     assert int(data["trajectory"]) > 1  # the camera's path of the latest session
     # It really drew: the canvas holds more than the background and the grid.
     colours = page.evaluate(
@@ -177,8 +188,13 @@ def test_viewer_bad_token_says_so_and_clears_the_map(
 ) -> None:
     """After a good key drew the map, a refused key says it was refused and leaves no object on screen."""
     state_dir: Path = tmp_path_factory.mktemp("viewer-bad-token")
+    engine = database.make_engine(seeded.database_url, pool_size=1)
+    try:
+        with database.make_sessionmaker(engine).begin() as db:
+            _, token = keys.add_api_key(db, name="viewer-reader", role=Role.READER)
+    finally:
+        engine.dispose()
     with ServiceThread(settings_for(seeded.database_url, state_dir, auth=True)) as service:
-        token = (state_dir / "admin.token").read_text().strip()
         events = f"{service.url}/maps/{seeded.map_name}/events"
         assert httpx.get(events, timeout=30).status_code == 401  # the live feed is a read like any other
         page.goto(f"{service.url}/#map={seeded.map_name}")
