@@ -254,3 +254,13 @@ def test_viewer_open_page_updates_while_a_robot_streams(
         assert page.evaluate("window.sawProvisional") > 0  # the provisional change sets showed while it streamed
         assert page.locator(".live-banner").count() == 0  # and went once the session was applied
         assert int(page.get_attribute("#live", "data-updates") or 0) >= 1
+
+
+def test_viewer_3d_without_three_says_how_to_install_it(page: Any, seeded: Seeded) -> None:
+    """With three.js not served (not installed), the map still works and the 3D tab says to run npm ci."""
+    page.route("**/vendor/three/**", lambda route: route.fulfill(status=404, body="not found"))
+    _open(page, seeded)
+    assert page.locator("#map .object").count() > 0
+    page.click("#view-3d")
+    page.wait_for_selector("#scene3d[data-state=missing]")
+    assert "npm ci" in page.inner_text("#scene3d")
