@@ -20,7 +20,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -36,6 +36,8 @@ router = APIRouter(prefix="/maps/{map_name}", tags=["events"])
 KEEPALIVE_S = 10.0
 #: Seconds a stream lasts before the reader is told to subscribe again (what a service's stop may wait for).
 MAX_STREAM_S = 30.0
+#: Open streams of one map at most (each holds a task and a queue); more get 503 until some end.
+MAX_STREAMS_PER_MAP = 200
 
 
 def _map_exists(resources: Resources, name: str) -> bool:
@@ -55,6 +57,12 @@ async def stream_map_events(map_name: str, request: Request) -> StreamingRespons
     if not await run_in_threadpool(_map_exists, resources, map_name):
         raise NotFoundError(f"map {map_name!r} does not exist")
     feed: MapFeed = request.app.state.feed
+    if feed.subscribers(map_name) >= MAX_STREAMS_PER_MAP:
+        raise HTTPException(
+            status_code=503,
+            detail=f"map {map_name!r} already has {MAX_STREAMS_PER_MAP} open event streams; try again later",
+            headers={"Retry-After": str(int(MAX_STREAM_S))},
+        )
     token = request.headers.get("authorization", "").partition(" ")[2].strip()
     checks_key = request.app.state.settings.auth.enabled
 

@@ -276,9 +276,7 @@ class TrajectoryPointRead(BaseModel):
 
 
 @router.get("/{session_id}/trajectory", operation_id="get_session_trajectory")
-def get_session_trajectory(
-    session_id: uuid.UUID, map_info: MapDep, db: SessionDep
-) -> ListRead[TrajectoryPointRead]:
+def get_session_trajectory(session_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[TrajectoryPointRead]:
     """The robot's path in the session: the camera position of each posed frame, in capture order."""
     _session_of_map(db, map_info, session_id)
     points = [

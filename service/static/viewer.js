@@ -86,6 +86,8 @@ function reportError(error) {
     $("#token-input").focus();
   } else if (error instanceof ApiError && error.status === 403) {
     setStatus(`Not allowed with this key: ${error.message}`, "error");
+  } else if (!state.map && !(error instanceof ApiError)) {
+    console.warn("after the map was cleared:", error); // a late answer to a request made before; not news
   } else {
     setStatus(error.message || String(error), "error");
     console.error(error);
@@ -95,6 +97,7 @@ function reportError(error) {
 /** Empty every view of map data: map, timeline, legend, panels, 3D (after a refused key, or no map). */
 function clearMap() {
   stopLive();
+  state.loadToken += 1; // an answer still on its way is for what was on screen: drop it
   state.map = null;
   state.sessions = [];
   state.sessionById = new Map();
@@ -124,12 +127,14 @@ function initToken() {
     setToken(input.value);
     input.value = "";
     forgetImages();
+    stopLive(); // the feed follows with the new key
     render();
     loadMaps();
   });
   $("#token-clear").addEventListener("click", () => {
     setToken("");
     forgetImages();
+    stopLive();
     render();
     loadMaps();
   });
@@ -790,9 +795,11 @@ const pairKey = (p) => `${p.object_a.id}|${p.object_b.id}`;
 
 async function refreshLabelling() {
   if (!state.map) return;
+  const map = state.map;
   try {
     const factor = Number($("#label-factor").value) || 1.5;
     const proposals = await api(mapPath(`/labels/proposals?limit=8&factor=${factor}`));
+    if (state.map !== map) return; // the map changed or was cleared meanwhile
     state.labels.maxDistance = proposals.max_distance;
     state.labels.queue = proposals.data.filter((p) => !state.labels.skipped.has(pairKey(p)));
     showPair();
@@ -865,7 +872,9 @@ function skip() {
 }
 
 async function refreshGroups() {
+  const map = state.map;
   const groups = await api(mapPath("/labels/groups"));
+  if (state.map !== map) return;
   state.groups = groups;
   $("#label-summary").textContent =
     `${groups.count} confirmed groups from ${groups.labels} answers` + (groups.conflicts.length ? ` · ${groups.conflicts.length} conflicts` : "");
@@ -905,6 +914,7 @@ async function refreshModel() {
   } catch (error) {
     $("#training").replaceChildren(h("p", { class: "error" }, error.message));
   }
+  if (!state.map || state.map.name !== name) return;
   const plot = $("#evaluation");
   try {
     forgetImages(mapPath("/evaluation.png"));

@@ -123,7 +123,9 @@ def test_viewer_3d_view_draws_a_box_per_object(page: Any, seeded: Seeded) -> Non
     assert int(data["boxes"]) == len(objects)
     assert int(data["ghosts"]) == sum(1 for o in objects if o["state"] != "present")
     assert int(data["arrows"]) == page.locator("#map .object[data-change=moved]").count() > 0
-    assert int(data["trajectory"]) > 1  # the camera's path of the latest session
+    latest = _applied(seeded)[-1]["id"]
+    path = seeded.get(f"/maps/{seeded.map_name}/sessions/{latest}/trajectory")
+    assert int(data["trajectory"]) == path["count"] > 1  # the camera's path of the latest session
     # It really drew: the canvas holds more than the background and the grid.
     colours = page.evaluate(
         """() => {
