@@ -36,6 +36,20 @@ MAP = "coffee-room"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 
+def set_move_threshold(page: Any, metres: float) -> None:
+    """Type a "moved >" threshold into the page, as a person would, and wait until the changes panel uses it."""
+    page.fill("#move-threshold", str(metres))
+    page.dispatch_event("#move-threshold", "change")
+    page.wait_for_selector(f"#panel-changes [data-count=moved] .label:has-text('{metres:.2f} m')")
+
+
+def free_port() -> int:
+    """A TCP port on loopback that was free a moment ago (for the zenoh endpoint of a live test)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 class ServiceThread:
     """``create_app(settings)`` served by uvicorn in a thread, on a socket bound before it starts (no port race)."""
 
@@ -78,12 +92,15 @@ class Seeded:
         return response.json()
 
 
-def settings_for(database_url: str, state_dir: Path, *, auth: bool) -> Settings:
-    """HTTP-only settings (zenoh off, so parallel suites never fight over its port)."""
+def settings_for(database_url: str, state_dir: Path, *, auth: bool, zenoh_listen: str | None = None) -> Settings:
+    """HTTP-only settings (zenoh off, so parallel suites never fight over its port), or zenoh on one endpoint."""
+    zenoh = ZenohSettings(enabled=False)
+    if zenoh_listen is not None:
+        zenoh = ZenohSettings(listen=[zenoh_listen], end_wait_s=5.0)
     return Settings(
         database=DatabaseSettings(url=database_url),
         auth=AuthSettings(enabled=auth),
-        zenoh=ZenohSettings(enabled=False),
+        zenoh=zenoh,
         state_dir=state_dir,
         torch_threads=2,
     )
@@ -125,11 +142,21 @@ def browser() -> Iterator[Any]:
         browser.close()
 
 
+#: The smallest screen the viewer's layout is made for (a laptop; docs/viewer-*.png are taken at it).
+SMALL_SCREEN = {"width": 1280, "height": 720}
+
+
 @pytest.fixture
-def page(browser: Any) -> Iterator[Any]:
+def viewport() -> dict[str, int]:
+    """The tab's size; a test module overrides it to try another."""
+    return {"width": 1500, "height": 900}
+
+
+@pytest.fixture
+def page(browser: Any, viewport: dict[str, int]) -> Iterator[Any]:
     """A fresh tab (own sessionStorage) whose script errors fail the test."""
     ARTIFACTS.mkdir(exist_ok=True)
-    context = browser.new_context(viewport={"width": 1500, "height": 900})
+    context = browser.new_context(viewport=viewport)
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda error: errors.append(str(error)))
