@@ -24,7 +24,7 @@ never changes the change set.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -49,6 +49,7 @@ from matcher.types import (
     Observation,
 )
 from matcher.validation import IntArray, PreparedMap, PreparedObservations, prepare_map, prepare_observations
+from matcher.whitening import Whitening, fit_whitening
 
 
 def match_session(
@@ -68,6 +69,62 @@ def match_session(
     """
     params = params or MatchParameters()
     prepared = prepare_observations(observations)
+    regulariser = params.whitening_in_use()
+    if regulariser is not None and prepared.views is not None:
+        whitening = fit_whitening(prepared.views, regulariser)
+        if whitening is not None and _dims_agree(map_state, prepared.dim):
+            return _match_whitened(observations, map_state, params, whitening, covered_region, travel)
+    return _match_prepared(prepared, map_state, params, covered_region, travel)
+
+
+def _dims_agree(map_state: MapState, dim: int | None) -> bool:
+    """Whether every embedding of the map has the session's dimension (else the plain path reports it)."""
+    vectors = [o.embedding for o in map_state.objects] + [c.embedding for c in map_state.clusters]
+    return dim is not None and all(np.asarray(v).shape == (dim,) for v in vectors if v is not None)
+
+
+def _match_whitened(
+    observations: Sequence[Observation],
+    map_state: MapState,
+    params: MatchParameters,
+    whitening: Whitening,
+    covered_region: CoveredRegion | None,
+    travel: TravelMetric | None,
+) -> ChangeSet:
+    """REACT on whitened, σ-scaled embeddings with γ in units of σ; cluster embeddings come back unwhitened."""
+
+    def white(vector: FloatArray | None) -> FloatArray | None:
+        return None if vector is None else whitening.apply(np.asarray(vector, dtype=np.float64)[None, :])[0]
+
+    white_obs = [
+        replace(
+            o,
+            embedding=white(o.embedding),
+            view_embeddings=None if o.view_embeddings is None else whitening.apply(np.asarray(o.view_embeddings)),
+        )
+        for o in observations
+    ]
+    white_map = MapState(
+        objects=tuple(replace(o, embedding=white(o.embedding)) for o in map_state.objects),
+        clusters=tuple(replace(c, embedding=white(c.embedding)) for c in map_state.clusters),
+    )
+    gamma = params.calibrated_threshold if params.calibrated_threshold is not None else params.visual_threshold
+    inner = replace(params, visual_threshold=gamma, whitening=None)
+    result = _match_prepared(prepare_observations(white_obs), white_map, inner, covered_region, travel)
+    clusters = tuple(
+        replace(u, embedding=None if u.embedding is None else whitening.invert(u.embedding[None, :])[0])
+        for u in result.clusters
+    )
+    return replace(result, clusters=clusters, visual_scale=whitening.scale)
+
+
+def _match_prepared(
+    prepared: PreparedObservations,
+    map_state: MapState,
+    params: MatchParameters,
+    covered_region: CoveredRegion | None,
+    travel: TravelMetric | None,
+) -> ChangeSet:
     prepared_map = prepare_map(map_state, dim=prepared.dim, dim_source=prepared.dim_source)
     metric = travel if travel is not None else EuclideanTravel(planar=params.planar)
     run = _Run(prepared, prepared_map, params, metric)

@@ -194,18 +194,28 @@ class MatchParameters:
       view of any other member. Views of identical objects seen from one side are near duplicates, so this
       ignores viewpoint, which node medians do not. A member whose novelty exceeds ``novelty_ratio`` times
       the cluster's median novelty is a variant: it leaves the cluster and is matched on its own.
+    - ``whitening`` (a regulariser > 0, None: off) with ``calibrated_threshold`` (γ in units of σ): every
+      embedding, the map's included, is compared after *viewpoint whitening* (``matcher.whitening``): the
+      scatter of each node's views around the node's mean, pooled over the session, is what viewpoint adds,
+      and it is whitened away (each eigenvalue plus ``whitening`` times their mean); distances are then divided
+      by the session's split-half spread σ, and γ is ``calibrated_threshold`` (``visual_threshold`` when that
+      is None) in those units. Needs the session's view embeddings; without them (or with too few views to
+      measure σ) the match runs on raw embeddings and ``visual_threshold``. The change set records σ
+      (``visual_scale``), and every V it reports is in units of σ.
     """
 
     visual_threshold: float = 1.0
     max_travel_distance: float | None = None
     planar: bool = False
     method: MatchMethod = MatchMethod.REACT_SG
-    # Off by default: measured on the identity benchmark's tuning scenes and the replicas (docs/evaluation.md),
-    # an Absent/New cost and view novelty did not help at any value tried; the size cue did no harm and stays.
+    # Off by default (docs/evaluation.md, "Identity cues"): what helped on the tuning scenes is selectable but
+    # was not checked on the replicas at the defaults, and the Absent/New cost alone trades errors.
     unmatched_cost: float | None = None
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
     size_tolerance: float | None = None
     novelty_ratio: float | None = None
+    whitening: float | None = None
+    calibrated_threshold: float | None = None
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -225,6 +235,8 @@ class MatchParameters:
             ("unmatched_cost", self.unmatched_cost),
             ("size_tolerance", self.size_tolerance),
             ("novelty_ratio", self.novelty_ratio),
+            ("whitening", self.whitening),
+            ("calibrated_threshold", self.calibrated_threshold),
         ):
             if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
                 raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")
@@ -255,6 +267,10 @@ class MatchParameters:
     def size_tolerance_in_use(self) -> float | None:
         """The size tolerance react-sg applies; None when the cue is off or in paper mode."""
         return None if self.paper or self.size_tolerance is None else float(self.size_tolerance)
+
+    def whitening_in_use(self) -> float | None:
+        """The whitening regulariser react-sg applies; None when the cue is off or in paper mode."""
+        return None if self.paper or self.whitening is None else float(self.whitening)
 
     def novelty_ratio_in_use(self) -> float | None:
         """The novelty ratio react-sg applies; None when the cue is off or in paper mode."""
@@ -332,6 +348,8 @@ class ChangeSet:
     is not listed again, and an object outside the covered region goes from present to unobserved (an absent
     or unobserved object outside it keeps its state). ``matched`` and ``new`` together hold every observation
     of the session exactly once. ``max_travel_distance`` is the gate the run used (None: no gate).
+    ``visual_scale`` is σ when react-sg's viewpoint whitening ran (then ``visual_threshold`` and every V are
+    whitened distances in units of σ; ``MatchParameters.whitening``), None when V is the raw distance.
     """
 
     matched: tuple[Match, ...]
@@ -343,6 +361,7 @@ class ChangeSet:
     cluster_merges: tuple[tuple[str, str], ...] = ()
     decisions: tuple[Decision, ...] = field(default=())
     max_travel_distance: float | None = None
+    visual_scale: float | None = None
 
     @property
     def total_travel_distance(self) -> float:

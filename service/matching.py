@@ -62,6 +62,8 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "unmatched_cost_by_class": [list(entry) for entry in params.unmatched_cost_by_class],
         "size_tolerance": params.size_tolerance,
         "novelty_ratio": params.novelty_ratio,
+        "whitening": params.whitening,
+        "calibrated_threshold": params.calibrated_threshold,
     }
 
 
@@ -71,8 +73,9 @@ def compute_change_set(db: Session, *, session_id: uuid.UUID, defaults: MatchPar
     # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
     graph = sessions.get_session_graph(db, session_id=session_id, with_views=False)
     params = parameters_for(db, session_id, defaults)
-    # View embeddings only when the novelty cue will read them (their vectors alone, no masks or frames).
-    views = sessions.list_view_embeddings(db, session_id=session_id) if params.novelty_ratio_in_use() else None
+    # View embeddings only when a cue will read them (their vectors alone, no masks or frames).
+    wants_views = params.novelty_ratio_in_use() is not None or params.whitening_in_use() is not None
+    views = sessions.list_view_embeddings(db, session_id=session_id) if wants_views else None
     return match_session(
         matcher_observations(graph.observations, views),
         changes.get_map_state(db, map_id=info.map_id),

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
-from pydantic import BaseModel, Field, SecretStr
+from pydantic import BaseModel, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from clients.wire import MAX_MESSAGE_BYTES, MAX_OBJECTS, MAX_SNAPSHOT_BYTES, zenoh_config
@@ -105,6 +105,23 @@ class MatchingSettings(BaseModel):
     size_tolerance: float | None = Field(default=None, gt=0, le=10, description="relative; None: no size cue")
     unmatched_cost: float | None = Field(default=None, gt=0, description="metres per Absent or New; None: off")
     novelty_ratio: float | None = Field(default=None, gt=1, description="view novelty ratio; None: off")
+    unmatched_cost_by_class: dict[str, float] = Field(
+        default_factory=dict, description="metres per Absent or New for these classes (overrides unmatched_cost)"
+    )
+    whitening: float | None = Field(default=None, gt=0, description="viewpoint whitening regulariser; None: off")
+    calibrated_threshold: float | None = Field(
+        default=None, gt=0, description="γ in units of the session's own spread σ when whitening runs"
+    )
+
+    @field_validator("unmatched_cost_by_class")
+    @classmethod
+    def _positive_costs(cls, value: dict[str, float]) -> dict[str, float]:
+        for label, cost in value.items():
+            if not label or not cost > 0:
+                raise ValueError(
+                    f"unmatched_cost_by_class[{label!r}] must be a class name with metres > 0, got {cost!r}"
+                )
+        return value
 
     def parameters(self) -> MatchParameters:
         """These defaults as matcher parameters (γ comes from each map)."""
@@ -112,7 +129,10 @@ class MatchingSettings(BaseModel):
             method=MatchMethod(self.method),
             size_tolerance=self.size_tolerance,
             unmatched_cost=self.unmatched_cost,
+            unmatched_cost_by_class=tuple(sorted(self.unmatched_cost_by_class.items())),
             novelty_ratio=self.novelty_ratio,
+            whitening=self.whitening,
+            calibrated_threshold=self.calibrated_threshold,
         )
 
 

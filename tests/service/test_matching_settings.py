@@ -24,6 +24,24 @@ def test_settings_matching_from_environment_selects_paper(monkeypatch: pytest.Mo
     assert Settings().matching.parameters().paper
 
 
+def test_settings_matching_viewpoint_cues_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Viewpoint whitening, its calibrated γ and per-class Absent/New costs are set service-wide by environment."""
+    monkeypatch.setenv("REACT_MATCHING__WHITENING", "3")
+    monkeypatch.setenv("REACT_MATCHING__CALIBRATED_THRESHOLD", "1.25")
+    monkeypatch.setenv("REACT_MATCHING__UNMATCHED_COST_BY_CLASS", '{"chair": 0.5}')
+    params = Settings().matching.parameters()
+    assert (params.whitening, params.calibrated_threshold) == (3.0, 1.25)
+    assert params.unmatched_cost_for("chair") == 0.5 and params.unmatched_cost_for("mug") is None
+    recorded = recorded_parameters(params)
+    assert (recorded["whitening"], recorded["calibrated_threshold"]) == (3.0, 1.25)
+
+
+def test_settings_matching_bad_class_cost_names_field() -> None:
+    """A per-class cost that is not positive is refused naming the class."""
+    with pytest.raises(ValueError, match=r"unmatched_cost_by_class\['chair'\] must be a class name with metres > 0"):
+        MatchingSettings(unmatched_cost_by_class={"chair": 0.0})
+
+
 def test_parameters_for_map_gamma_on_defaults_session_overrides(db: Session) -> None:
     """γ comes from the map, method and cues from the defaults, and a session's own parameters win."""
     model = maps.ensure_embedding_model(db, name="test-model", version="settings", dim=4)

@@ -1,0 +1,113 @@
+"""Viewpoint whitening: compare node embeddings in a metric where the change of a view with viewpoint counts less.
+
+A node embedding is the median of views from every side the robot saw, and the views of one object from its
+front and from its back differ more than two identical objects seen from one side: the spread that viewpoint
+adds drowns the small difference of a variant (armrests, a missing slat), and it splits one unmoved object into
+Absent + New when a later session sees other sides. The views of one node are one physical object by
+construction, so their scatter around the node's mean is, without any label, the scatter that viewpoint (and
+segmentation) add. Whitening with that within-node covariance, regularised, shrinks those directions and
+leaves the rest: what tells one object from another.
+
+Distances in the whitened space are then divided by the session's own *split-half spread* σ: for every node
+with enough views, the distance between the median of its even-numbered views and the median of its odd ones;
+σ is the median over nodes. γ is given in units of σ (``MatchParameters.calibrated_threshold``), so one value
+suits models and scenes whose raw distances differ in scale: the threshold is calibrated from the session's
+own distances.
+
+The transform is linear (no centring), so weighted means of embeddings commute with it and cluster embeddings
+can be mapped back exactly (:meth:`Whitening.invert`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from matcher.types import FloatArray
+
+#: Nodes need this many views to contribute to σ (two halves of at least two views each).
+MIN_SPLIT_VIEWS = 4
+#: Deviation rows used to fit the covariance at most (every k-th row beyond it): bounds the SVD's cost.
+MAX_FIT_ROWS = 4096
+#: Principal directions of the within-node scatter that are whitened; the rest are scaled like the floor.
+RANK = 64
+
+
+@dataclass(frozen=True)
+class Whitening:
+    """``x -> (x * outside + ((x @ basis.T) * inside) @ basis) / scale``, and back.
+
+    ``basis`` (r, d) is orthonormal (the within-node scatter's principal directions); ``inside`` (r,) the
+    extra factor along each of them; ``outside`` the factor on the orthogonal complement; ``scale`` σ.
+    """
+
+    basis: FloatArray
+    inside: FloatArray
+    outside: float
+    scale: float
+
+    def apply(self, x: FloatArray) -> FloatArray:
+        """Whitened and σ-scaled rows of ``x`` (n, d)."""
+        y: FloatArray = (x * self.outside + ((x @ self.basis.T) * self.inside) @ self.basis) / self.scale
+        return y
+
+    def invert(self, y: FloatArray) -> FloatArray:
+        """The rows ``x`` whose :meth:`apply` is ``y`` (n, d)."""
+        z = y * self.scale
+        along = 1.0 / (self.outside + self.inside) - 1.0 / self.outside
+        x: FloatArray = z / self.outside + ((z @ self.basis.T) * along) @ self.basis
+        return x
+
+
+def fit_whitening(views: Sequence[FloatArray | None], regulariser: float) -> Whitening | None:
+    """The whitening of one session's views; ``views[i]`` is node i's (v_i, d) view embeddings or None.
+
+    The covariance is the pooled scatter of views around their node's mean; ``regulariser`` adds that many
+    times its mean eigenvalue (over all d directions) to every eigenvalue, so directions no node varied in are
+    scaled like the average one instead of blowing up. Returns None when fewer than two nodes have two views,
+    or no node has :data:`MIN_SPLIT_VIEWS` (then σ is unknown and the caller falls back to raw distances).
+    """
+    stacks = [np.asarray(v, dtype=np.float64) for v in views if v is not None and v.shape[0] >= 2]
+    if len(stacks) < 2 or not any(s.shape[0] >= MIN_SPLIT_VIEWS for s in stacks):
+        return None
+    deviations = np.vstack([s - s.mean(axis=0) for s in stacks])
+    if deviations.shape[0] > MAX_FIT_ROWS:
+        deviations = deviations[:: -(-deviations.shape[0] // MAX_FIT_ROWS)]
+    dim = deviations.shape[1]
+    basis, eigen = _principal_directions(deviations, min(RANK, *deviations.shape))
+    floor = regulariser * float(np.einsum("ij,ij->", deviations, deviations)) / deviations.shape[0] / dim
+    if not floor > 0:
+        return None
+    outside = 1.0 / np.sqrt(floor)
+    inside = 1.0 / np.sqrt(eigen + floor) - outside
+    unscaled = Whitening(basis=basis, inside=inside, outside=float(outside), scale=1.0)
+    spreads = []
+    for s in stacks:
+        if s.shape[0] >= MIN_SPLIT_VIEWS:
+            halves = unscaled.apply(np.stack([np.median(s[0::2], axis=0), np.median(s[1::2], axis=0)]))
+            spreads.append(float(np.linalg.norm(halves[0] - halves[1])))
+    sigma = float(np.median(spreads))
+    if not sigma > 0:
+        return None
+    return Whitening(basis=basis, inside=inside, outside=float(outside), scale=sigma)
+
+
+def _principal_directions(rows: FloatArray, rank: int) -> tuple[FloatArray, FloatArray]:
+    """The top ``rank`` principal directions (rank, d) of ``rows`` (n, d) and their variances (rank,).
+
+    A randomised range finder with two power iterations and a fixed generator (Halko, Martinsson and Tropp
+    2011): at n, d around 1,000 a full SVD takes seconds on a loaded core, this a small fraction of that, and
+    the directions that matter (the largest) come out the same. The row order does not change the result.
+    """
+    rng = np.random.default_rng(0)
+    probe = rows @ rng.standard_normal((rows.shape[1], rank + 8))
+    for _ in range(2):
+        probe, _ = np.linalg.qr(probe)
+        probe = rows @ (rows.T @ probe)
+    q, _ = np.linalg.qr(probe)
+    _, singular, basis = np.linalg.svd(q.T @ rows, full_matrices=False)
+    variances: FloatArray = singular[:rank] ** 2 / rows.shape[0]
+    top: FloatArray = basis[:rank]
+    return top, variances

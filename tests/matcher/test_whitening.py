@@ -1,0 +1,200 @@
+"""react-sg's viewpoint whitening with a calibrated γ: the transform itself, and the phenomena it is for.
+
+Each scene is small and hand-built: views are a type vector plus a strong *side* component (what the object
+looks like from that side) plus noise; a variant differs by a part seen from every side, in a direction the
+views of one object never vary in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from matcher_scenes import obs
+from paper_golden import PINNED_FIELDS, digest
+
+from matcher import (
+    DecisionKind,
+    InvalidInputError,
+    MapState,
+    MatchMethod,
+    MatchParameters,
+    Observation,
+    build_map_state,
+    match_session,
+)
+from matcher.whitening import fit_whitening
+
+DIM = 64
+TYPE_DIM = 20
+PART_DIM = 30
+
+
+def _viewed(
+    ident: str,
+    x: float,
+    sides: tuple[int, ...],
+    rng: np.random.Generator,
+    *,
+    part: float = 0.0,
+    label: str = "chair",
+    kind: int = TYPE_DIM,
+) -> Observation:
+    """An object seen three times from each of ``sides`` (0-3); ``part`` adds a difference seen from all sides."""
+    views = []
+    for side in sides:
+        for _ in range(3):
+            view = np.zeros(DIM)
+            view[kind] = 1.0
+            view[side] += 0.5
+            view[PART_DIM] += part
+            views.append(view + rng.normal(size=DIM) * 0.01)
+    stack = np.array(views)
+    return dataclasses.replace(
+        obs(ident, label, [x, 0, 0], np.median(stack, axis=0), len(stack)), view_embeddings=stack
+    )
+
+
+CHAIR_SIDES = ((0, 1), (2, 3), (1, 2), (0, 3), (0, 2))
+#: The sides each chair is seen from in the second session: others than in the first, for some of them.
+LATER_SIDES = tuple(s[::-1] if k % 2 else ((s[0] + 1) % 4, (s[1] + 1) % 4) for k, s in enumerate(CHAIR_SIDES))
+WHITENED = MatchParameters(visual_threshold=0.4, whitening=3.0, calibrated_threshold=1.25)
+PAPER = MatchParameters(visual_threshold=0.4, method=MatchMethod.PAPER)
+
+
+def _views(rng: np.random.Generator, nodes: int = 6) -> list[np.ndarray]:
+    return [_viewed(f"n{k}", 0.0, CHAIR_SIDES[k % 5], rng).view_embeddings for k in range(nodes)]  # type: ignore[misc]
+
+
+def test_fit_whitening_invert_undoes_apply() -> None:
+    """Mapping back a whitened vector gives the vector: cluster embeddings can be stored unwhitened."""
+    rng = np.random.default_rng(1)
+    whitening = fit_whitening(_views(rng), 3.0)
+    assert whitening is not None
+    x = rng.normal(size=(4, DIM))
+    np.testing.assert_allclose(whitening.invert(whitening.apply(x)), x, atol=1e-9)
+
+
+def test_fit_whitening_split_half_spread_is_unit() -> None:
+    """After scaling, the median distance between the two halves' medians of a node is 1 (γ is in σ)."""
+    rng = np.random.default_rng(2)
+    views = _views(rng)
+    whitening = fit_whitening(views, 3.0)
+    assert whitening is not None
+    halves = [whitening.apply(np.stack([np.median(v[0::2], axis=0), np.median(v[1::2], axis=0)])) for v in views]
+    spreads = [np.linalg.norm(h[0] - h[1]) for h in halves]
+    assert np.median(spreads) == pytest.approx(1.0)
+
+
+def test_fit_whitening_node_order_does_not_change_it() -> None:
+    """Shuffling the nodes gives the same transform (the matcher must be order-independent)."""
+    rng = np.random.default_rng(3)
+    views = _views(rng, nodes=8)
+    x = rng.normal(size=(3, DIM))
+    a, b = fit_whitening(views, 3.0), fit_whitening(views[::-1], 3.0)
+    assert a is not None and b is not None
+    np.testing.assert_allclose(a.apply(x), b.apply(x), atol=1e-8)
+
+
+def test_fit_whitening_too_few_views_is_none() -> None:
+    """Without two nodes of two views, or any node of four, there is no spread to calibrate on."""
+    rng = np.random.default_rng(4)
+    assert fit_whitening([rng.normal(size=(3, DIM)), rng.normal(size=(3, DIM)), None], 3.0) is None
+    assert fit_whitening([rng.normal(size=(6, DIM))], 3.0) is None
+
+
+def test_match_session_whitened_variant_appearing_later_is_new() -> None:
+    """At the γ that keeps identical chairs seen from other sides together, the paper absorbs a variant; not so
+    once viewpoint is whitened away."""
+    rng = np.random.default_rng(0)
+    first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
+    second = [_viewed(f"s{k}", 2.0 * k + 0.1, sides, rng) for k, sides in enumerate(LATER_SIDES)]
+    second.append(_viewed("v", 11.0, (1, 3), rng, part=0.3))
+    paper_map = build_map_state(first, PAPER)
+    (paper_new,) = match_session(second, paper_map, PAPER).new
+    assert paper_new.cluster_key == paper_map.clusters[0].id  # absorbed into the identical chairs' cluster
+
+    map_state = build_map_state(first, WHITENED)
+    assert len(map_state.clusters) == 1
+    cs = match_session(second, map_state, WHITENED)
+    assert sorted(m.observation_id for m in cs.matched) == [f"s{k}" for k in range(5)]
+    (new,) = cs.new
+    assert new.observation_id == "v" and new.cluster_key.startswith("new:")
+    assert cs.visual_scale is not None and cs.visual_scale > 0
+    assert cs.visual_threshold == pytest.approx(1.25)
+
+
+def test_match_session_whitened_unmoved_object_seen_from_other_sides_is_matched() -> None:
+    """An unmoved chair seen from the other sides stays one object where the paper splits it into Absent + New
+    (at a γ that keeps the two chair kinds apart)."""
+    rng = np.random.default_rng(5)
+    kinds = {"a": 0.0, "b": 0.35}
+    first = [_viewed(f"{k}1", x, (0, 1), rng, part=p) for x, (k, p) in zip((0.0, 3.0), kinds.items(), strict=True)]
+    tables = [(6.0 + k, (k % 4, (k + 1) % 4)) for k in range(4)]  # seen from every side: the session's spread
+    first += [_viewed(f"t{k}", x, sides, rng, kind=40, label="table") for k, (x, sides) in enumerate(tables)]
+    second = [_viewed(f"{k}2", x, (2, 3), rng, part=p) for x, (k, p) in zip((0.0, 3.0), kinds.items(), strict=True)]
+    second += [_viewed(f"u{k}", x, sides, rng, kind=40, label="table") for k, (x, sides) in enumerate(tables)]
+    paper = MatchParameters(visual_threshold=0.3, method=MatchMethod.PAPER)
+    paper_cs = match_session(second, build_map_state(first, paper), paper)
+    assert not {"a2", "b2"} <= {m.observation_id for m in paper_cs.matched}
+
+    map_state = build_map_state(first, WHITENED)
+    cs = match_session(second, map_state, WHITENED)
+    ids = {o.id: o for o in map_state.objects}
+    pairs = {m.observation_id: ids[m.object_id].position[0] for m in cs.matched if m.observation_id[0] in "ab"}
+    assert pairs == {"a2": 0.0, "b2": 3.0}
+    assert not any(d.kind == DecisionKind.NEW for d in cs.decisions)
+
+
+def test_match_session_whitened_cluster_embeddings_stay_unwhitened() -> None:
+    """Cluster embeddings of a whitened match are the view-weighted means of the raw node embeddings."""
+    rng = np.random.default_rng(6)
+    first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
+    cs = match_session(first, MapState(), WHITENED)
+    (update,) = cs.clusters
+    expected = np.mean(np.stack([np.asarray(o.embedding) for o in first]), axis=0)  # equal view counts
+    assert update.embedding is not None
+    np.testing.assert_allclose(update.embedding, expected, atol=1e-9)
+
+
+def test_match_session_whitened_order_independent() -> None:
+    """Shuffling the session's observations never changes a whitened change set."""
+    rng = np.random.default_rng(7)
+    first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
+    map_state = build_map_state(first, WHITENED)
+    second = [_viewed(f"s{k}", 2.0 * k + 0.1, sides, rng) for k, sides in enumerate(LATER_SIDES)]
+    second.append(_viewed("v", 11.0, (1, 3), rng, part=0.3))
+    a = match_session(second, map_state, WHITENED)
+    b = match_session(second[::-1], map_state, WHITENED)
+    assert a.matched == b.matched and a.new == b.new and a.absent == b.absent
+    assert a.visual_scale == pytest.approx(b.visual_scale)
+
+
+def test_match_session_whitening_without_views_runs_on_raw_embeddings() -> None:
+    """A session without view embeddings matches as if whitening were off (γ is visual_threshold)."""
+    rng = np.random.default_rng(8)
+    plain = [
+        dataclasses.replace(_viewed(f"c{k}", 2.0 * k, s, rng), view_embeddings=None) for k, s in enumerate(CHAIR_SIDES)
+    ]
+    cs = match_session(plain, MapState(), WHITENED)
+    assert cs.visual_scale is None and cs.visual_threshold == pytest.approx(0.4)
+    off = match_session(plain, MapState(), dataclasses.replace(WHITENED, whitening=None))
+    assert digest(cs, PINNED_FIELDS) == digest(off, PINNED_FIELDS)
+
+
+def test_match_parameters_bad_whitening_raises_naming_field() -> None:
+    """A whitening regulariser or calibrated γ that is not a positive number is refused by name."""
+    with pytest.raises(InvalidInputError, match="whitening must be a finite number > 0"):
+        MatchParameters(whitening=0.0)
+    with pytest.raises(InvalidInputError, match="calibrated_threshold must be a finite number > 0"):
+        MatchParameters(calibrated_threshold=float("nan"))
+
+
+def test_match_session_paper_mode_ignores_whitening() -> None:
+    """Paper mode never whitens, whatever the parameters say."""
+    rng = np.random.default_rng(9)
+    first = [_viewed(f"c{k}", 2.0 * k, sides, rng) for k, sides in enumerate(CHAIR_SIDES)]
+    with_cue = dataclasses.replace(PAPER, whitening=3.0, calibrated_threshold=1.25)
+    a, b = match_session(first, MapState(), with_cue), match_session(first, MapState(), PAPER)
+    assert digest(a, PINNED_FIELDS) == digest(b, PINNED_FIELDS) and a.visual_scale is None
