@@ -6,7 +6,7 @@ pooled pair accuracy, New / Absent F1 (instance level), F1_all (reference counti
 held-out set is refused. Renders and view embeddings are read from (or written to) the same caches.
 
 Usage: .venv/bin/python benchmarks/identity_tuning.py --seeds 0 1 2 --gamma 0.38 --cost none 1.5 \\
-    --size none 0.2 --novelty none 1.2
+    --size none 0.2 --novelty none 1.2 --whitening none 3 --calibrated 1.25 --class-cost none chair=0.5
 """
 
 from __future__ import annotations
@@ -22,6 +22,19 @@ from matcher import MatchParameters
 
 def _optional(values: list[str]) -> list[float | None]:
     return [None if v == "none" else float(v) for v in values]
+
+
+def _class_costs(value: str) -> tuple[tuple[str, float], ...]:
+    """``chair=0.5,mug=0.2`` as ``unmatched_cost_by_class`` pairs; ``none`` is no pair."""
+    if value == "none":
+        return ()
+    pairs = []
+    for item in value.split(","):
+        label, sep, metres = item.partition("=")
+        if not sep or not label:
+            raise ValueError(f"--class-cost entries are LABEL=METRES, got {item!r}")
+        pairs.append((label, float(metres)))
+    return tuple(pairs)
 
 
 def _line(name: str, report: MethodReport) -> str:
@@ -40,8 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--gamma", type=float, nargs="+", default=[0.38])
     parser.add_argument("--cost", nargs="+", default=["none"], help="unmatched_cost values (metres or none)")
-    parser.add_argument("--size", nargs="+", default=["0.2"], help="size_tolerance values (or none)")
+    parser.add_argument("--size", nargs="+", default=["none"], help="size_tolerance values (or none)")
     parser.add_argument("--novelty", nargs="+", default=["none"], help="novelty_ratio values (or none)")
+    parser.add_argument("--whitening", nargs="+", default=["none"], help="whitening regulariser values (or none)")
+    parser.add_argument("--calibrated", nargs="+", default=["none"], help="calibrated γ values, in σ (or none)")
+    parser.add_argument(
+        "--class-cost", nargs="+", default=["none"], help="per-class Absent/New costs: LABEL=M[,LABEL=M] (or none)"
+    )
     parser.add_argument("--sim-out", type=Path, default=Path("var/sim/identity"))
     parser.add_argument("--cache", type=Path, default=Path("var/eval/identity"))
     args = parser.parse_args(argv)
@@ -51,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         costs, sizes, novelties = _optional(args.cost), _optional(args.size), _optional(args.novelty)
+        whitenings, calibrated = _optional(args.whitening), _optional(args.calibrated)
+        class_costs = [_class_costs(v) for v in args.class_cost]
     except ValueError as exc:
         print(f"identity_tuning: {exc}", file=sys.stderr)
         return 2
@@ -62,14 +82,22 @@ def main(argv: list[str] | None = None) -> int:
     scenes = [prepare_scene(s, embedder, sim_out=args.sim_out, cache_dir=args.cache) for s in args.seeds]
     (baseline,) = run_benchmark(scenes, [paper_method()], sweep=False)
     print(_line("paper, γ 0.38", baseline))
-    for gamma, cost, size, novelty in itertools.product(args.gamma, costs, sizes, novelties):
+    grid = list(itertools.product(args.gamma, costs, sizes, novelties, whitenings, calibrated, class_costs))
+    for gamma, cost, size, novelty, whitening, calibrated_gamma, by_class in grid:
         params = MatchParameters(
-            visual_threshold=gamma, unmatched_cost=cost, size_tolerance=size, novelty_ratio=novelty
+            visual_threshold=gamma,
+            unmatched_cost=cost,
+            size_tolerance=size,
+            novelty_ratio=novelty,
+            whitening=whitening,
+            calibrated_threshold=calibrated_gamma,
+            unmatched_cost_by_class=by_class,
         )
         method: Method = react_sg_method(params)
         (report,) = run_benchmark(scenes, [method], sweep=False)
-        print(_line(f"γ {gamma} cost {cost} size {size} novelty {novelty}", report))
-    count = len(args.gamma) * len(costs) * len(sizes) * len(novelties)
+        label = f"γ {gamma} cost {cost} size {size} novelty {novelty} white {whitening} γσ {calibrated_gamma}"
+        print(_line(label + (f" {dict(by_class)}" if by_class else ""), report))
+    count = len(grid)
     print(f"summary: {count} settings on tuning seeds {args.seeds}")
     return 0
 

@@ -203,8 +203,36 @@ def react_sg_method(params: MatchParameters | None = None) -> Method:
     )
 
 
+#: react-sg with the cues chosen on the tuning seeds 0-3 (docs/evaluation.md, "Viewpoint whitening"): viewpoint
+#: whitening (regulariser 3) with γ calibrated at 1.25 σ, and an Absent/New cost of 0.5 m for chairs (a chair
+#: more than 1 m from every free chair of its kind is Absent + New, not a move). Not the service default: the
+#: replicas were not re-run with it.
+VIEWPOINT_PARAMETERS = MatchParameters(
+    visual_threshold=PAPER_GAMMA,
+    whitening=3.0,
+    calibrated_threshold=1.25,
+    unmatched_cost_by_class=(("chair", 0.5),),
+)
+
+
+def viewpoint_method(params: MatchParameters = VIEWPOINT_PARAMETERS) -> Method:
+    """react-sg with viewpoint whitening, calibrated γ and the chairs' Absent/New cost (:data:`VIEWPOINT_PARAMETERS`).
+
+    The γ sweep varies the calibrated γ over the grid scaled by 1/0.4 (so the grid's 0.5 is 1.25 σ).
+    """
+    return Method(
+        "react-sg viewpoint",
+        _react_sg_match(params),
+        at_gamma=lambda gamma: _react_sg_match(replace(params, calibrated_threshold=max(gamma, 0.01) / 0.4)),
+    )
+
+
 #: The methods the benchmark runs, by name; the first is the baseline. Add a matcher here to benchmark it.
-METHODS: dict[str, Callable[[], Method]] = {"paper": paper_method, "react-sg default": react_sg_method}
+METHODS: dict[str, Callable[[], Method]] = {
+    "paper": paper_method,
+    "react-sg default": react_sg_method,
+    "react-sg viewpoint": viewpoint_method,
+}
 BASELINE = "paper"
 
 
