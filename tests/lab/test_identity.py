@@ -19,6 +19,7 @@ from lab.identity import (
     run_scene,
     score_session,
     session_input,
+    viewpoint_method,
 )
 from matcher import ChangeSet, MapObject, MapState, Match, NewObject
 
@@ -172,6 +173,25 @@ def test_run_scene_three_sessions_object_returns_with_identity() -> None:
     assert [r.session for r in results] == [2, 3]
     assert results[0].instance.absent.f1 == 1.0 and results[1].pairs_right == 2 and not results[1].wrong
     assert seen[2].sightings["s1:O(1)"] == ((0, "O(1)"),) and len(seen[2].sessions) == 2
+
+
+def test_run_scene_viewpoint_method_twin_replaced_far_is_absent_and_new() -> None:
+    """react-sg viewpoint (the chairs' Absent/New cost) calls a chair removed and a twin added 3 m away Absent +
+    New, where the paper's method matches them as one long move."""
+    s1 = _session(0, [("O(0)", "chair", (1.0, 1.0)), ("O(1)", "chair", (2.0, 1.0))])
+    s2 = _session(1, [("O(0)", "chair", (1.1, 1.0)), ("O(1)", "chair", (5.0, 1.0))])
+    truth = SceneTruth(
+        "toy",
+        ({"O(0)": "chair_1#01", "O(1)": "chair_1#02"}, {"O(0)": "chair_1#01", "O(1)": "chair_1#03"}),
+        (frozenset({"chair_1#01", "chair_1#02"}), frozenset({"chair_1#01", "chair_1#03"})),
+        {"chair_1#01": "chair_1", "chair_1#02": "chair_1", "chair_1#03": "chair_1"},
+    )
+    scene = PreparedScene(0, "toy", (s1, s2), truth, views_embedded=0, embed_seconds=0.0)
+    (paper,) = run_scene(scene, paper_method().match)
+    assert [w.kind for w in paper.wrong] == ["new object matched to a removed twin"]
+    (viewpoint,) = run_scene(scene, viewpoint_method().match)
+    assert not viewpoint.wrong and viewpoint.pairs_right == 1
+    assert viewpoint.instance.new.f1 == 1.0 and viewpoint.instance.absent.f1 == 1.0
 
 
 def test_seed_sets_disjoint_and_fixed() -> None:
