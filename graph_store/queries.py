@@ -8,7 +8,19 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, bindparam, func, literal, select, text, true, union, union_all
+from sqlalchemy import (
+    ColumnClause,
+    ColumnElement,
+    Select,
+    bindparam,
+    func,
+    literal,
+    select,
+    text,
+    true,
+    union,
+    union_all,
+)
 from sqlalchemy.dialects.postgresql import distinct_on
 from sqlalchemy.orm import Session, defer
 
@@ -43,9 +55,7 @@ from graph_store.records import (
     WhereInfo,
 )
 from graph_store.vectors import as_vector, l2_distance_to
-
-PLACE_LAYER = 3
-ROOM_LAYER = 4
+from react_sg_client.session import LAYER_PLACES, LAYER_ROOMS
 
 
 def _object_info(row: MapObjectRow) -> ObjectInfo:
@@ -173,7 +183,7 @@ def list_objects(
 _ROOM_COLUMNS = ("symbol", "semantic_label", "x", "y", "z", "attributes")
 
 
-def _object_rooms(map_id: uuid.UUID, sequence: int | None) -> Any:
+def _object_rooms(map_id: Any, sequence: int | None) -> Any:
     """Subquery: each of the map's objects with the room of its latest sighting (up to ``sequence`` if given).
 
     Columns ``object_id``, ``session_id`` (the sighting's session) and the room's ``_ROOM_COLUMNS``. The same walk
@@ -210,14 +220,15 @@ def _object_rooms(map_id: uuid.UUID, sequence: int | None) -> Any:
             select(edge.c.session_id, here.label("place"), *(room_node.c[c] for c in _ROOM_COLUMNS))
             .join(place_node, (place_node.c.session_id == edge.c.session_id) & (place_node.c.symbol == here))
             .join(room_node, (room_node.c.session_id == edge.c.session_id) & (room_node.c.symbol == there))
-            .where(place_node.c.layer == PLACE_LAYER, room_node.c.layer == ROOM_LAYER)
+            .where(place_node.c.layer == LAYER_PLACES, room_node.c.layer == LAYER_ROOMS)
             for here, there in ends
         )
     ).cte("place_rooms")
     direct = select(
         hop1.c.object_id, hop1.c.session_id, literal(1).label("hop"), *(node.c[c] for c in _ROOM_COLUMNS)
     ).join(
-        node, (node.c.session_id == hop1.c.session_id) & (node.c.symbol == hop1.c.symbol) & (node.c.layer == ROOM_LAYER)
+        node,
+        (node.c.session_id == hop1.c.session_id) & (node.c.symbol == hop1.c.symbol) & (node.c.layer == LAYER_ROOMS),
     )
     through_place = select(
         hop1.c.object_id, hop1.c.session_id, literal(2).label("hop"), *(place_rooms.c[c] for c in _ROOM_COLUMNS)
@@ -231,7 +242,7 @@ def _object_rooms(map_id: uuid.UUID, sequence: int | None) -> Any:
     )
 
 
-def _objects_in_room(map_id: uuid.UUID, room: str) -> Select[Any]:
+def _objects_in_room(map_id: Any, room: str) -> Select[Any]:
     """Ids of the map's objects whose room (as :func:`find_room` picks it) has ``room`` as symbol or label."""
     nearest = _object_rooms(map_id, None)
     return select(nearest.c.object_id).where((nearest.c.symbol == room) | (nearest.c.semantic_label == room))
@@ -406,47 +417,59 @@ def list_change_sets(session: Session, *, map_id: uuid.UUID) -> list[ChangeSetIn
     return [_change_set_info(row) for row in rows]
 
 
-def _room_statement() -> Select[Any]:
-    """One statement for the room of an object's latest sighting: one row of room columns, or none.
+def _room_statement(object_id: ColumnElement[Any], sequence: int | None = None) -> Select[Any]:
+    """One statement for the room of an object's latest sighting (up to ``sequence`` if given): one row of room
+    columns, or none.
 
     Hop 1: rooms joined to the observation directly; hop 2: rooms joined to a place (layer 3) it is joined
     to. A direct link wins, then the smallest symbol (in code-point order, whatever the database's collation).
     Only the handful of nodes around the object are read, never the session's whole graph (thousands of
-    edges), and the whole walk is one round trip: this is the heart of "where is". Bound parameter:
-    ``object_id``.
+    edges), and the whole walk is one round trip: this is the heart of "where is". ``object_id`` is a bound
+    parameter (one object) or an outer query's column (the statement is then used as a LATERAL subquery, its
+    CTEs nested inside it).
     """
     history, observation = PositionHistory.__table__, Observation.__table__
     edge, node = SceneEdge.__table__, SceneNode.__table__
+    up_to = true() if sequence is None else history.c.sequence <= sequence
     latest = (
         select(observation.c.session_id, observation.c.symbol)
         .join(history, history.c.observation_id == observation.c.id)
-        .where(history.c.object_id == bindparam("object_id"))
+        .where(history.c.object_id == object_id, up_to)
         .order_by(history.c.sequence.desc())
         .limit(1)
-        .cte("latest")
     )
+    if isinstance(object_id, ColumnClause) and object_id.table is not None:
+        latest = latest.correlate(object_id.table)  # a CTE does not correlate on its own
+    latest_cte = latest.cte("latest", nesting=True)
 
     def adjacent(name: str, to: Any) -> Any:
         # Edges are undirected: a neighbour may sit at either end.
-        here = edge.c.session_id == latest.c.session_id
+        here = edge.join(latest_cte, edge.c.session_id == latest_cte.c.session_id)
         return union(
-            select(edge.c.target.label("symbol")).where(here, edge.c.source.in_(to)),
-            select(edge.c.source.label("symbol")).where(here, edge.c.target.in_(to)),
-        ).cte(name)
+            select(edge.c.target.label("symbol")).select_from(here).where(edge.c.source.in_(to)),
+            select(edge.c.source.label("symbol")).select_from(here).where(edge.c.target.in_(to)),
+        ).cte(name, nesting=True)
 
-    hop1 = adjacent("hop1", select(latest.c.symbol))
-    places = select(node.c.symbol).where(
-        node.c.session_id == latest.c.session_id,
-        node.c.layer == PLACE_LAYER,
-        node.c.symbol.in_(select(hop1.c.symbol)),
+    # Joined, not compared in WHERE: the nested CTE is then a plain FROM element of each select.
+    nodes = node.join(latest_cte, node.c.session_id == latest_cte.c.session_id)
+
+    hop1 = adjacent("hop1", select(latest_cte.c.symbol))
+    places = (
+        select(node.c.symbol)
+        .select_from(nodes)
+        .where(
+            node.c.layer == LAYER_PLACES,
+            node.c.symbol.in_(select(hop1.c.symbol)),
+        )
     )
     hop2 = adjacent("hop2", places)
     columns = (node.c.symbol, node.c.semantic_label, node.c.x, node.c.y, node.c.z, node.c.attributes)
     rooms = union_all(
         *(
-            select(literal(hop).label("hop"), *columns).where(
-                node.c.session_id == latest.c.session_id,
-                node.c.layer == ROOM_LAYER,
+            select(literal(hop).label("hop"), *columns)
+            .select_from(nodes)
+            .where(
+                node.c.layer == LAYER_ROOMS,
                 node.c.symbol.in_(select(symbols.c.symbol)),
             )
             for hop, symbols in ((1, hop1), (2, hop2))
@@ -455,31 +478,36 @@ def _room_statement() -> Select[Any]:
     return select(*(rooms.c[c.name] for c in columns)).order_by(rooms.c.hop, rooms.c.symbol.collate("C")).limit(1)
 
 
+def _where_columns(m: Any, o: Any, last_seen: Any, room: Any) -> tuple[Any, ...]:
+    """The columns of a where-is row (see :func:`_where_info`)."""
+    return (
+        m.c.id.label("the_map_id"),
+        m.c.applied_sessions,
+        o.c.id,
+        o.c.map_id,
+        o.c.cluster_id,
+        o.c.semantic_label,
+        o.c.state,
+        o.c.x,
+        o.c.y,
+        o.c.z,
+        o.c.view_count,
+        o.c.first_session_id,
+        o.c.last_seen_session_id,
+        last_seen.c.sequence,
+        last_seen.c.applied_at,
+        *(room.c[c].label(f"room_{c}") for c in _ROOM_COLUMNS),
+    )
+
+
 def _where_statement() -> Select[Any]:
     """The map by name, with the object (any map's: the caller tells 404s apart), its last sighting's place in
     the map's order and the room it was in, as one row: "where is" is one round trip. Bound parameters:
     ``map_name``, ``object_id``."""
     m, o, last_seen = Map.__table__, MapObjectRow.__table__, MappingSession.__table__
-    room = _room_statement().subquery("room")
+    room = _room_statement(bindparam("object_id")).subquery("room")
     return (
-        select(
-            m.c.id.label("the_map_id"),
-            m.c.applied_sessions,
-            o.c.id,
-            o.c.map_id,
-            o.c.cluster_id,
-            o.c.semantic_label,
-            o.c.state,
-            o.c.x,
-            o.c.y,
-            o.c.z,
-            o.c.view_count,
-            o.c.first_session_id,
-            o.c.last_seen_session_id,
-            last_seen.c.sequence,
-            last_seen.c.applied_at,
-            *(column.label(f"room_{column.name}") for column in room.c),
-        )
+        select(*_where_columns(m, o, last_seen, room))
         .select_from(m)
         .outerjoin(o, o.c.id == bindparam("object_id"))
         .outerjoin(last_seen, last_seen.c.id == o.c.last_seen_session_id)
@@ -489,13 +517,13 @@ def _where_statement() -> Select[Any]:
 
 
 # Built once: SQLAlchemy memoises a statement's cache key, so executing the same object costs no compilation.
-_ROOM = _room_statement()
+_ROOM = _room_statement(bindparam("object_id"))
 _WHERE = _where_statement()
 
 
 def _room_record(symbol: str, label: str | None, x: float, y: float, z: float, attributes: Any) -> SceneNodeRecord:
     return SceneNodeRecord(
-        layer=ROOM_LAYER, symbol=symbol, position=(x, y, z), semantic_label=label, attributes=dict(attributes)
+        layer=LAYER_ROOMS, symbol=symbol, position=(x, y, z), semantic_label=label, attributes=dict(attributes)
     )
 
 
@@ -516,26 +544,14 @@ def find_room(session: Session, *, object_id: uuid.UUID) -> SceneNodeRecord | No
     return room
 
 
-def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> WhereInfo:
-    """Where the map's object is now, in one round trip: "where is X", asked at a high rate.
-
-    Raises NotFoundError when the map does not exist, the object does not exist, or it is another map's. The
-    map's count of applied sessions and the object's row come from one statement, so "sessions since seen" is
-    never computed from two different moments.
-    """
-    found = session.execute(_WHERE, {"map_name": map_name, "object_id": object_id}).one_or_none()
-    if found is None:
-        raise NotFoundError(f"map {map_name!r} does not exist")
-    if found.id is None:
-        raise NotFoundError(f"object {object_id} does not exist")
-    if found.map_id != found.the_map_id:
-        raise NotFoundError(f"object {object_id} is not an object of map {map_name!r}")
+def _where_info(found: Any, applied_sessions: int) -> WhereInfo:
+    """A where-is row (the columns of :func:`_where_columns`) as a record; ``applied_sessions``: the map's count."""
     info = ObjectInfo(
         id=found.id,
         map_id=found.map_id,
         cluster_id=found.cluster_id,
         semantic_label=found.semantic_label,
-        state=found.state,
+        state=ObjectStateDb(found.state),
         position=(found.x, found.y, found.z),
         view_count=found.view_count,
         first_session_id=found.first_session_id,
@@ -556,8 +572,162 @@ def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> Where
         room=room,
         last_seen_sequence=found.sequence,
         last_seen_at=found.applied_at,
-        map_applied_sessions=found.applied_sessions,
+        map_applied_sessions=applied_sessions,
     )
+
+
+def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> WhereInfo:
+    """Where the map's object is now, in one round trip: "where is X", asked at a high rate.
+
+    Raises NotFoundError when the map does not exist, the object does not exist, or it is another map's. The
+    map's count of applied sessions and the object's row come from one statement, so "sessions since seen" is
+    never computed from two different moments.
+    """
+    found = session.execute(_WHERE, {"map_name": map_name, "object_id": object_id}).one_or_none()
+    if found is None:
+        raise NotFoundError(f"map {map_name!r} does not exist")
+    if found.id is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    if found.map_id != found.the_map_id:
+        raise NotFoundError(f"object {object_id} is not an object of map {map_name!r}")
+    return _where_info(found, found.applied_sessions)
+
+
+def list_where(
+    session: Session,
+    *,
+    map_name: str,
+    semantic_label: str | None = None,
+    states: tuple[ObjectStateDb, ...] | None = None,
+    as_of: datetime | None = None,
+    as_of_session: uuid.UUID | None = None,
+    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
+    room: str | None = None,
+    limit: int | None = None,
+    offset: int = 0,
+) -> list[WhereInfo]:
+    """Where-is of every object :func:`list_objects` keeps for the same filters, in the same (id) order.
+
+    Now: one statement, however many objects (map, objects, last sighting and room joined). As of a time or an
+    applied session, each object is where that moment left it, its room the one of its latest sighting up to
+    then, and "sessions since" counts the sessions up to then; the moment is found first (a second statement).
+    Raises NotFoundError when the map does not exist.
+    """
+    m, last_seen = Map.__table__, MappingSession.__table__
+    if as_of is None and as_of_session is None:
+        the_map: Any = select(Map.id).where(Map.name == map_name).scalar_subquery()
+        chosen = _objects_now(the_map, semantic_label, states, region, room).offset(offset).limit(limit).subquery("o")
+        room_row = _room_statement(chosen.c.id).lateral("room")
+        statement = (
+            select(*_where_columns(m, chosen, last_seen, room_row))
+            .select_from(m)
+            .outerjoin(chosen, true())
+            .outerjoin(last_seen, last_seen.c.id == chosen.c.last_seen_session_id)
+            .outerjoin(room_row, true())
+            .where(m.c.name == map_name)
+            .order_by(chosen.c.id)
+        )
+        rows = session.execute(statement).all()
+        if not rows:
+            raise NotFoundError(f"map {map_name!r} does not exist")
+        return [_where_info(row, row.applied_sessions) for row in rows if row.id is not None]
+    map_id = session.scalars(select(Map.id).where(Map.name == map_name)).first()
+    if map_id is None:
+        raise NotFoundError(f"map {map_name!r} does not exist")
+    sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
+    then = _objects_then(map_id, sequence, semantic_label, states, region, room).offset(offset).limit(limit)
+    chosen_sq = then.subquery("o")
+    room_row = _room_statement(chosen_sq.c.id, sequence).lateral("room")
+    statement = (
+        select(*_where_columns(m, chosen_sq, last_seen, room_row))
+        .select_from(chosen_sq)
+        .join(m, m.c.id == chosen_sq.c.map_id)
+        .outerjoin(last_seen, last_seen.c.id == chosen_sq.c.last_seen_session_id)
+        .outerjoin(room_row, true())
+        .order_by(chosen_sq.c.id)
+    )
+    return [_where_info(row, sequence) for row in session.execute(statement)]
+
+
+_OBJECT_COLUMNS = ("id", "map_id", "cluster_id", "semantic_label", "view_count", "first_session_id")
+
+
+def _objects_now(
+    map_id: Any,
+    semantic_label: str | None,
+    states: tuple[ObjectStateDb, ...] | None,
+    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
+    room: str | None,
+) -> Select[Any]:
+    """The map's objects as they stand, filtered as :func:`list_objects` filters them, in id order."""
+    o = MapObjectRow.__table__
+    query = select(*(o.c[c] for c in _OBJECT_COLUMNS), o.c.state, o.c.x, o.c.y, o.c.z, o.c.last_seen_session_id).where(
+        o.c.map_id == map_id
+    )
+    if semantic_label is not None:
+        query = query.where(o.c.semantic_label == semantic_label)
+    if states:
+        query = query.where(o.c.state.in_(states))
+    if region is not None:
+        (x0, y0, z0), (x1, y1, z1) = region
+        query = query.where(o.c.x.between(x0, x1), o.c.y.between(y0, y1), o.c.z.between(z0, z1))
+    if room is not None:
+        query = query.where(o.c.id.in_(_objects_in_room(map_id, room)))
+    return query.order_by(o.c.id)
+
+
+def _objects_then(
+    map_id: uuid.UUID,
+    sequence: int,
+    semantic_label: str | None,
+    states: tuple[ObjectStateDb, ...] | None,
+    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
+    room: str | None,
+) -> Select[Any]:
+    """The map's objects as the session ``sequence`` left them (as :func:`list_objects` has them), in id order:
+    state and position of each one's latest history entry up to then, last seen in its latest sighting."""
+    o, history = MapObjectRow.__table__, PositionHistory.__table__
+    latest = (
+        select(history.c.object_id, history.c.state, history.c.x, history.c.y, history.c.z)
+        .join(o, o.c.id == history.c.object_id)
+        .where(o.c.map_id == map_id, history.c.sequence <= sequence)
+        .order_by(history.c.object_id, history.c.sequence.desc())
+        .ext(distinct_on(history.c.object_id))
+        .subquery("latest")
+    )
+    seen = (
+        select(history.c.session_id)
+        .where(
+            history.c.object_id == o.c.id,
+            history.c.sequence <= sequence,
+            history.c.state == ObjectStateDb.PRESENT,
+        )
+        .order_by(history.c.sequence.desc())
+        .limit(1)
+        .scalar_subquery()
+    )
+    query = (
+        select(
+            *(o.c[c] for c in _OBJECT_COLUMNS),
+            latest.c.state,
+            latest.c.x,
+            latest.c.y,
+            latest.c.z,
+            func.coalesce(seen, o.c.first_session_id).label("last_seen_session_id"),
+        )
+        .join(latest, latest.c.object_id == o.c.id)
+        .where(o.c.map_id == map_id)
+    )
+    if semantic_label is not None:
+        query = query.where(o.c.semantic_label == semantic_label)
+    if states:
+        query = query.where(latest.c.state.in_(states))
+    if region is not None:
+        (x0, y0, z0), (x1, y1, z1) = region
+        query = query.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
+    if room is not None:
+        query = query.where(o.c.id.in_(_objects_in_room(map_id, room)))
+    return query.order_by(o.c.id)
 
 
 def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionInfo]:

@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from graph_store import changes, maps, queries, sessions
 from graph_store.errors import NotFoundError
+from graph_store.models import ObjectStateDb
 from graph_store.records import EdgeRecord, ObservationRecord, SceneNodeRecord
 from matcher import ChangeSet, ClusterUpdate, NewObject
 
@@ -43,13 +44,18 @@ def _room(symbol: str, label: str) -> SceneNodeRecord:
 
 
 def _room_both_ways(db: Session, nodes: list[SceneNodeRecord], edges: list[EdgeRecord]) -> SceneNodeRecord | None:
-    """find_room's answer, checked to be the room get_where (one joined statement) gives too, and the one room
+    """find_room's answer, checked to be the room get_where (one joined statement) and list_where (now and as of
+    now) give too, and the one room
     whose symbol or label the object list's room filter (every object at once), now and as of now, keeps it for."""
     name = f"where-{uuid.uuid4().hex[:6]}"
     object_id = _applied_object(db, nodes, edges, map_name=name)
     room = queries.find_room(db, object_id=object_id)
     assert queries.get_where(db, map_name=name, object_id=object_id).room == room
-    map_id = maps.find_map_by_name(db, name=name).id
+    for as_of in (None, datetime.now(UTC)):
+        assert [w.room for w in queries.list_where(db, map_name=name, as_of=as_of)] == [room], as_of
+    found = maps.find_map_by_name(db, name=name)
+    assert found is not None
+    map_id = found.id
     for node in nodes:
         if node.layer != 4:
             continue
@@ -130,3 +136,55 @@ def test_get_where_unknown_map_unknown_or_foreign_object_not_found(db: Session) 
         queries.get_where(db, map_name=name, object_id=uuid.uuid4())
     with pytest.raises(NotFoundError, match="is not an object of map"):
         queries.get_where(db, map_name=other, object_id=object_id)
+
+
+def test_list_where_filters_equal_list_objects_and_get_where(db: Session) -> None:
+    """list_where keeps the objects list_objects keeps for every filter, each answered as get_where answers it."""
+    name = f"where-{uuid.uuid4().hex[:6]}"
+    first = _applied_object(db, [_room("R(1)", "lab")], [EdgeRecord("O(1)", "R(1)")], map_name=name)
+    found = maps.find_map_by_name(db, name=name)
+    assert found is not None
+    map_id = found.id
+    info = sessions.ensure_session(db, map_id=map_id, robot="spot", external_id="s2")
+    sessions.replace_observations(
+        db,
+        session_id=info.id,
+        observations=[ObservationRecord(symbol="O(2)", semantic_label="table", position=(5.0, 5.0, 0.0))],
+    )
+    change_set = ChangeSet(
+        matched=(),
+        absent=(str(first),),
+        new=(NewObject("O(2)", "new:0"),),
+        unobserved=(),
+        clusters=(ClusterUpdate("new:0", None, "table", ("O(2)",), None, 1, None),),
+        visual_threshold=0.5,
+    )
+    second = changes.apply_change_set(db, session_id=info.id, change_set=change_set).object_ids["O(2)"]
+    filters: list[dict[str, object]] = [
+        {},
+        {"semantic_label": "chair"},
+        {"states": (ObjectStateDb.ABSENT,)},
+        {"states": (ObjectStateDb.ABSENT, ObjectStateDb.PRESENT)},
+        {"region": ((4.0, 4.0, -1.0), (6.0, 6.0, 1.0))},
+        {"room": "lab"},
+        {"limit": 1, "offset": 1},
+    ]
+    for given in filters:
+        for moment in ({}, {"as_of_session": info.id}, {"as_of": datetime.now(UTC)}):
+            where = queries.list_where(db, map_name=name, **given, **moment)  # type: ignore[arg-type]
+            objects = queries.list_objects(db, map_id=map_id, **given, **moment)  # type: ignore[arg-type]
+            assert [w.object for w in where] == objects, (given, moment)
+        now = queries.list_where(db, map_name=name, **given)  # type: ignore[arg-type]
+        assert now == [queries.get_where(db, map_name=name, object_id=w.object.id) for w in now], given
+    then = {w.object.id: w for w in queries.list_where(db, map_name=name, as_of_session=first_session(db, map_id))}
+    assert set(then) == {first} and then[first].object.state is ObjectStateDb.PRESENT
+    assert then[first].map_applied_sessions == 1 and then[first].room is not None
+    now_all = {w.object.id: w for w in queries.list_where(db, map_name=name)}
+    assert now_all[second].last_seen_sequence == 2 and now_all[first].last_seen_sequence == 1
+    with pytest.raises(NotFoundError, match=r"map .* does not exist"):
+        queries.list_where(db, map_name="no-such-map")
+
+
+def first_session(db: Session, map_id: uuid.UUID) -> uuid.UUID:
+    """The map's first applied session."""
+    return next(s.id for s in sessions.list_sessions(db, map_id=map_id) if s.sequence == 1)
