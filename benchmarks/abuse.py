@@ -1,4 +1,4 @@
-"""Abuse: the attacks of issue 14 against a real service, each measured against the goals of DESIGN.md §11.
+"""Abuse: the attacks of issue 14 against a real service, each measured against its goal (README, Reliability).
 
 Starts ``react-sg serve`` (auth on, zenoh on loopback) on an embedded PostgreSQL in a fresh temporary directory,
 seeds two maps (``lab`` and ``flat``, one small image session each) and keys (a reader scoped to ``lab``, an

@@ -145,18 +145,6 @@ def list_maps(session: Session) -> list[MapInfo]:
     return [_map_info(session, row) for row in session.scalars(select(Map).order_by(Map.name))]
 
 
-def set_map_model(session: Session, *, map_id: uuid.UUID, embedding_model_id: int) -> MapInfo:
-    """Switch the map to another embedding model (the caller re-embeds its views in the same transaction)."""
-    row = session.get(Map, map_id)
-    if row is None:
-        raise NotFoundError(f"map {map_id} does not exist")
-    if session.get(EmbeddingModel, embedding_model_id) is None:
-        raise NotFoundError(f"embedding model {embedding_model_id} does not exist")
-    row.embedding_model_id = embedding_model_id
-    session.flush()
-    return _map_info(session, row)
-
-
 def lock_map(session: Session, *, map_id: uuid.UUID) -> None:
     """Hold the map's row lock until the transaction ends: matching and applying of one map are serialised.
 

@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 models: the persistent scene graph (DESIGN.md §8).
+"""SQLAlchemy 2 models: the persistent scene graph (the README's Storage section lists the tables).
 
 Vectors live in dimensionless ``vector`` columns next to an ``*_dim`` column, because the embedding dimension is
 a property of the model a map uses and maps with different dimensions share these tables. HNSW indexes are

@@ -356,22 +356,6 @@ def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int 
     return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows]
 
 
-def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
-    """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first."""
-    query = _query_vector(vector)
-    distance, same_dim = l2_distance_to(View.embedding, View.embedding_dim, query)
-    _use_filtered_hnsw(session)
-    rows = session.execute(
-        select(View.id, distance.label("distance"))
-        .join(Observation, Observation.id == View.observation_id)
-        .join(MappingSession, MappingSession.id == Observation.session_id)
-        .where(same_dim, MappingSession.map_id == map_id)
-        .order_by(distance)
-        .limit(k)
-    )
-    return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
-
-
 def nearest_by_attribute(session: Session, *, map_id: uuid.UUID, key: str, vector: Any, k: int = 10) -> list[Neighbour]:
     """Objects whose attribute ``key`` (e.g. a CLIP embedding) is nearest to ``vector``, nearest first."""
     query = _query_vector(vector)

@@ -12,7 +12,7 @@ from datetime import datetime
 from typing import Any
 
 import numpy as np
-from sqlalchemy import delete, func, select, text, update
+from sqlalchemy import delete, select, text, update
 from sqlalchemy.dialects.postgresql import insert
 from sqlalchemy.orm import Session, defer
 
@@ -72,45 +72,6 @@ def _require_open(row: MappingSession) -> None:
         raise ConflictError(f"session {row.id} is {row.status.value}, not open")
 
 
-def add_session(
-    session: Session,
-    *,
-    map_id: uuid.UUID,
-    robot: str,
-    external_id: str,
-    started_at: datetime | None = None,
-    parameters: Mapping[str, Any] | None = None,
-    covered_region: list[Any] | None = None,
-) -> SessionInfo:
-    """Open a session of ``robot`` on a map; ``external_id`` is the robot's own name for it."""
-    if session.get(Map, map_id) is None:
-        raise NotFoundError(f"map {map_id} does not exist")
-    robot_id = ensure_robot(session, name=robot)
-    duplicate = session.scalars(
-        select(MappingSession.id).where(
-            MappingSession.map_id == map_id,
-            MappingSession.robot_id == robot_id,
-            MappingSession.external_id == external_id,
-        )
-    ).first()
-    if duplicate is not None:
-        raise ConflictError(f"robot {robot!r} already has a session {external_id!r} on map {map_id}")
-    row = MappingSession(
-        map_id=map_id,
-        robot_id=robot_id,
-        external_id=external_id,
-        status=SessionStatus.OPEN,
-        parameters=dict(parameters or {}),
-        covered_region=covered_region,
-    )
-    if started_at is not None:
-        row.started_at = started_at
-    session.add(row)
-    session.flush()
-    session.refresh(row)
-    return _session_info(row, robot)
-
-
 def ensure_session(
     session: Session,
     *,
@@ -124,7 +85,7 @@ def ensure_session(
     """The robot's session ``external_id`` on the map, opened with these values if it does not exist yet.
 
     Safe when the same session is opened twice at once (a robot resending to two replicas): ON CONFLICT waits
-    for the other opener's transaction and yields to its row, where ``add_session`` would fail.
+    for the other opener's transaction and yields to its row instead of failing.
     """
     if session.get(Map, map_id) is None:
         raise NotFoundError(f"map {map_id} does not exist")
@@ -212,16 +173,6 @@ def list_sessions(session: Session, *, map_id: uuid.UUID, status: SessionStatus 
     if status is not None:
         query = query.where(MappingSession.status == status)
     return [_session_info(row, robot) for row, robot in session.execute(query)]
-
-
-def mark_session_failed(session: Session, *, session_id: uuid.UUID, error: str) -> None:
-    """Record that a session could not be applied, and why."""
-    row = _get_row(session, session_id)
-    _require_open(row)
-    row.status = SessionStatus.FAILED
-    row.error = error
-    row.ended_at = func.now()
-    session.flush()
 
 
 def add_frames(session: Session, *, session_id: uuid.UUID, frames: Iterable[FrameRecord]) -> int:

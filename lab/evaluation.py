@@ -65,8 +65,8 @@ from matcher import (
     score_reference,
 )
 from react_sg_client.errors import ClientError
-from react_sg_client.session import SessionData, decode_symbol
-from service.convert import PLACE_LAYER, matcher_region, region_json
+from react_sg_client.session import LAYER_PLACES, SessionData, decode_symbol
+from service.convert import matcher_region, region_json
 
 if TYPE_CHECKING:
     from matcher.embedding import Embedder, ReidScores
@@ -202,7 +202,7 @@ def session_observations(data: SessionData, embeddings: Mapping[str, Float32Arra
 
 def session_places(data: SessionData) -> PlacesGraph | None:
     """The session's places layer as a travel metric (as ``service.convert.places_graph`` does for stored graphs)."""
-    index = {node.symbol: i for i, node in enumerate(data.places) if node.layer == PLACE_LAYER}
+    index = {node.symbol: i for i, node in enumerate(data.places) if node.layer == LAYER_PLACES}
     edges = [(index[e.source], index[e.target]) for e in data.edges if e.source in index and e.target in index]
     if not index or not edges:
         return None

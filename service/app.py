@@ -34,8 +34,8 @@ def create_app(settings: Settings) -> FastAPI:
                 registry=app.state.metrics.registry,
             ) as worker:
                 app.state.stream = worker
-                # Start-up left ~200,000 long-lived objects (torch, the app, SQLAlchemy's caches); a full
-                # collection walks them all, ~130 ms during which no request is answered. Nothing of it is
+                # Start-up left hundreds of thousands of long-lived objects (torch, the app, SQLAlchemy's caches); a
+                # full collection walks them all, and no request is answered meanwhile. Nothing of it is
                 # garbage, so take it out of the collector's view (CPython's advice for forking servers too).
                 gc.collect()
                 gc.freeze()

@@ -4,7 +4,7 @@ Reads need a reader key; writes (POST, PUT, PATCH, DELETE, but not the POST of a
 key; a key scoped to a map works only on that map, and a robot key writes only its own robot's sessions.
 Missing or bad tokens get 401, insufficient ones 403, both as problem details. With ``auth.enabled`` off (a lab
 bench, the tests) every caller is an unscoped admin. The zenoh side applies the same rules
-(``service/stream_auth.py``).
+(``service/stream/auth.py``).
 """
 
 from __future__ import annotations

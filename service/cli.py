@@ -76,19 +76,17 @@ def _ingest(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from graph_store import queries
     from service.resources import Resources
 
     resources = Resources.open(_settings(args))
     try:
         for data in tqdm(sessions, desc="sessions", unit="session", disable=len(sessions) < 2):
             outcome = resources.ingestor.ingest(data, parameters=parameters)
-            with resources.sessions.begin() as db:
-                summary = queries.get_change_set(db, session_id=outcome.session_id)
+            change_set = outcome.change_set
             print(
                 f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
-                f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
-                f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)")
+                f"{len(change_set.matched)} matched, {len(change_set.absent)} absent, {len(change_set.new)} new, "
+                f"ΣD {change_set.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)")
             )
     finally:
         resources.close()
@@ -196,9 +194,9 @@ def _publish(args: argparse.Namespace) -> int:
         print(f"react-sg publish: {_one_line(exc)}", file=sys.stderr)
         return 1
     for data, outcome in zip(sessions, results, strict=True):
-        final = outcome.final
+        final = outcome.final.change_set
         print(
-            f"{data.session_id}: session {final.session_uuid} on map {data.map_name!r}: {len(final.matched)} matched, "
+            f"{data.session_id}: session {final.session_id} on map {data.map_name!r}: {len(final.matched)} matched, "
             f"{len(final.absent)} absent, {len(final.new)} new, ΣD {final.total_travel_distance:.2f} m "
             f"({len(outcome.provisional)} provisional change sets)"
         )

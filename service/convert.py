@@ -20,17 +20,9 @@ from graph_store.records import (
 )
 from matcher import BoundingBox, CoveredRegion, Observation, PlacesGraph
 from react_sg_client.masks import decode_mask, encode_mask
+from react_sg_client.session import LAYER_PLACES, Frame, SessionData
 from react_sg_client.session import CoveredRegion as SessionRegion
-from react_sg_client.session import Frame, SessionData
-
-PLACE_LAYER = 3
-
-
-def encode_png(rgb: NDArray[np.uint8]) -> bytes:
-    """Lossless PNG bytes of an (H, W, 3) uint8 image."""
-    buffer = io.BytesIO()
-    Image.fromarray(rgb, mode="RGB").save(buffer, format="PNG", compress_level=6)
-    return buffer.getvalue()
+from react_sg_client.wire import encode_png
 
 
 def decode_image(data: bytes) -> NDArray[np.uint8]:
@@ -148,7 +140,7 @@ def _view_stack(stack: NDArray[Any] | None, embedding: Any) -> NDArray[np.float6
 
 def places_graph(graph: SessionGraph) -> PlacesGraph | None:
     """The session's places layer as a travel metric, when it has places joined by edges."""
-    places = [n for n in graph.nodes if n.layer == PLACE_LAYER]
+    places = [n for n in graph.nodes if n.layer == LAYER_PLACES]
     index = {n.symbol: i for i, n in enumerate(places)}
     edges = [(index[e.source], index[e.target]) for e in graph.edges if e.source in index and e.target in index]
     if not places or not edges:

@@ -1,8 +1,8 @@
 """The first thing every request meets: who is calling, and how much body they may send, before any body is read.
 
 FastAPI reads and parses a route's body before it runs the route's dependencies, so an auth dependency alone
-lets anyone without a key make the service read, hold and parse whatever they send (a 240 MB JSON body took
-15 s and 3 GB to get its 401). This pure ASGI middleware runs first: it finds the route, authenticates a
+lets anyone without a key make the service read, hold and parse whatever they send (a large JSON body took
+seconds and gigabytes to get its 401). This pure ASGI middleware runs first: it finds the route, authenticates a
 secured one from its headers alone (401 before one body byte is read), then lets the body through only up
 to the route's limit (413 as soon as the declared length or the bytes received pass it). The route's own
 dependencies (``service.auth.authorize``) then check role and map scope with the key found here.

@@ -1,8 +1,10 @@
-"""Ingesting a whole session (an HTTP upload, a dump on disk, or a stream that has ended).
+"""The session use cases: store a session's parts, embed, the provisional change set, apply.
 
-Three transactions, each short: store what arrived (so nothing is lost), embed the views, then match and
-apply under the map's lock. A session that was already applied answers with its stored change set, so a
-resent upload is harmless.
+A whole session (an HTTP upload, a dump on disk, or a stream that has ended) takes three transactions, each
+short: store what arrived (so nothing is lost), embed the views, then match and apply under the map's lock,
+taken once. The answer is made from the in-memory result (:mod:`service.change_sets`), and so are the map's
+events (:mod:`service.events`), handed to :attr:`Ingestor.events` once the apply has committed. A session
+that was already applied answers with its stored change set, so a resent upload is harmless.
 """
 
 from __future__ import annotations
@@ -31,8 +33,12 @@ from graph_store.records import (
     SessionInfo,
 )
 from matcher import ChangeSet, MatchParameters
+from react_sg_client.schemas import ChangeSetRead
 from react_sg_client.session import SessionData
+from react_sg_client.wire import MapEvents
+from service.change_sets import computed_change_set, stored_change_set
 from service.convert import frame_record, graph_records, observation_records, region_json
+from service.events import MapEventHub, map_events
 from service.matching import SessionResult, apply_session, compute_change_set
 from service.views import ViewEmbedder
 
@@ -44,11 +50,14 @@ PROVISIONAL_CACHE_SIZE = 64
 
 @dataclass(frozen=True)
 class IngestOutcome:
-    """The session's id and whether this call applied it (False: it had been applied before)."""
+    """The session's id, whether this call applied it (False: it had been applied before), its change set, and
+    (applied now only) the matcher's result and the map events it made."""
 
     session_id: uuid.UUID
     applied_now: bool
-    result: SessionResult | None
+    change_set: ChangeSetRead
+    result: SessionResult | None = None
+    events: MapEvents | None = None
 
 
 class Ingestor:
@@ -61,6 +70,7 @@ class Ingestor:
         *,
         default_visual_threshold: float,
         matching: MatchParameters | None = None,
+        min_move_distance: float = 0.1,
     ) -> None:
         self._db = db
         self._embedder = embedder
@@ -71,6 +81,9 @@ class Ingestor:
         self._provisional: OrderedDict[uuid.UUID, tuple[tuple[Any, ...], ChangeSet]] = OrderedDict()
         self._provisional_locks: dict[uuid.UUID, threading.Lock] = {}
         self._provisional_guard = threading.Lock()
+        self._min_move_distance = min_move_distance
+        #: Every applied session's map events, whichever transport brought the session.
+        self.events = MapEventHub()
 
     @property
     def default_visual_threshold(self) -> float:
@@ -152,6 +165,9 @@ class Ingestor:
 
         ``parameters`` override the map's matching parameters for this session (e.g. ``max_travel_distance``).
         """
+        return self._store(data, parameters).id
+
+    def _store(self, data: SessionData, parameters: Mapping[str, Any] | None) -> SessionInfo:
         info = self.open_session(
             map_name=data.map_name,
             robot=data.robot,
@@ -165,13 +181,14 @@ class Ingestor:
             # One transaction, so a whole upload lands completely or not at all; the session's lock makes two
             # copies of one upload (a resend to another replica) store one after the other.
             with self._db.begin() as db:
-                if sessions.lock_session(db, session_id=info.id).status is not SessionStatus.OPEN:
-                    return info.id
+                info = sessions.lock_session(db, session_id=info.id)
+                if info.status is not SessionStatus.OPEN:
+                    return info
                 sessions.add_frames(db, session_id=info.id, frames=[frame_record(f) for f in data.frames])
                 sessions.replace_observations(db, session_id=info.id, observations=observation_records(data))
                 nodes, edges = graph_records(data)
                 sessions.replace_graph(db, session_id=info.id, nodes=nodes, edges=edges)
-        return info.id
+        return info
 
     def provisional(self, session_id: uuid.UUID) -> ChangeSet:
         """Embed what is pending and match the open session against the map, writing no change set.
@@ -202,11 +219,22 @@ class Ingestor:
                     self._provisional_locks.pop(evicted, None)
             return change_set
 
-    def embed(self, session_id: uuid.UUID) -> int | None:
-        """Embed the session's pending views with its map's model; returns that model's id (None: no model)."""
+    def change_set(self, session: SessionInfo) -> ChangeSetRead:
+        """The session's change set: the applied one, or a provisional one while it is open."""
+        if session.sequence is not None:
+            with self._db.begin() as db:
+                return stored_change_set(db, session.id)
+        return computed_change_set(session.id, self.provisional(session.id))
+
+    def embed(self, session_id: uuid.UUID, *, map_id: uuid.UUID | None = None) -> int | None:
+        """Embed the session's pending views with its map's model; returns that model's id (None: no model).
+
+        ``map_id``: the session's map, when the caller knows it.
+        """
         with self._db.begin() as db:
-            info = sessions.get_session(db, session_id=session_id)
-            model = maps.get_map(db, map_id=info.map_id).embedding_model
+            if map_id is None:
+                map_id = sessions.get_session(db, session_id=session_id).map_id
+            model = maps.get_map(db, map_id=map_id).embedding_model
             if model is None:
                 return None
             count = self._embedder.embed_session(db, session_id=session_id, model=model)
@@ -217,24 +245,27 @@ class Ingestor:
         """Embed what is pending, then match and apply the session (once, however many callers finish it at once)."""
         with self._db.begin() as db:
             info = sessions.get_session(db, session_id=session_id)
+        return self._finish(info)
+
+    def _finish(self, info: SessionInfo) -> IngestOutcome:
+        session_id = info.id
         if info.status is SessionStatus.APPLIED:
-            return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+            return self._applied_before(session_id)
         try:
-            model_id = self.embed(session_id)
+            model_id = self.embed(session_id, map_id=info.map_id)
         except ConflictError:
             # Another caller finishing the same session (a resend racing the first upload) applied it while this
             # one embedded: the session is done, and this caller answers its change set as well.
             with self._db.begin() as db:
                 if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
-                    return IngestOutcome(session_id=session_id, applied_now=False, result=None)
+                    return self._applied_before(session_id)
             raise
         with self._db.begin() as db:
-            # Look again only once the map lock is held: another thread or replica finishing the same session
-            # (a resent upload) may have applied it while this one waited, and it must not be applied twice.
-            maps.lock_map(db, map_id=info.map_id)
-            if sessions.get_session(db, session_id=session_id).status is SessionStatus.APPLIED:
-                return IngestOutcome(session_id=session_id, applied_now=False, result=None)
-            result = apply_session(db, session_id=session_id, model_id=model_id, defaults=self._matching)
+            result = apply_session(
+                db, session_id=session_id, model_id=model_id, defaults=self._matching, map_id=info.map_id
+            )
+        if result is None:
+            return self._applied_before(session_id)
         logger.info(
             "session %s applied: %d matched, %d absent, %d new",
             session_id,
@@ -242,8 +273,21 @@ class Ingestor:
             len(result.change_set.absent),
             len(result.change_set.new),
         )
-        return IngestOutcome(session_id=session_id, applied_now=True, result=result)
+        events = map_events(result, min_move_distance=self._min_move_distance)
+        self.events.publish(events)
+        return IngestOutcome(
+            session_id=session_id,
+            applied_now=True,
+            change_set=computed_change_set(session_id, result.change_set, result.applied),
+            result=result,
+            events=events,
+        )
+
+    def _applied_before(self, session_id: uuid.UUID) -> IngestOutcome:
+        with self._db.begin() as db:
+            change_set = stored_change_set(db, session_id)
+        return IngestOutcome(session_id=session_id, applied_now=False, change_set=change_set)
 
     def ingest(self, data: SessionData, *, parameters: Mapping[str, Any] | None = None) -> IngestOutcome:
         """Store, embed, match and apply a whole session (``parameters``: see :meth:`store`)."""
-        return self.finish(self.store(data, parameters=parameters))
+        return self._finish(self._store(data, parameters))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import uuid
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,19 +12,31 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from graph_store import changes, maps, sessions
-from graph_store.models import Provenance
-from graph_store.records import AppliedChangeSet, AttributeWrite
-from matcher import ChangeSet, MatchParameters, match_session
+from graph_store.models import Provenance, SessionStatus
+from graph_store.records import AppliedChangeSet, AttributeWrite, MapInfo, ObservationRecord, SessionGraph, SessionInfo
+from matcher import ChangeSet, MapState, MatchParameters, match_session
 from service.convert import matcher_observations, matcher_region, places_graph
 
 
 @dataclass(frozen=True)
 class SessionResult:
-    """A session's change set, and what applying it created (None while provisional)."""
+    """A session's change set and what applying it created, with what it was matched against.
 
-    session_id: uuid.UUID
+    ``before`` is the map as the matcher saw it (under the map's lock, so exactly what the session changed) and
+    ``observations`` the session's object layer by symbol: what the events of the session are made of.
+    """
+
+    session: SessionInfo
+    map_name: str
     change_set: ChangeSet
-    applied: AppliedChangeSet | None
+    applied: AppliedChangeSet
+    before: MapState
+    observations: Mapping[str, ObservationRecord]
+
+    @property
+    def session_id(self) -> uuid.UUID:
+        """The session's id."""
+        return self.session.id
 
 
 #: Session parameters a robot may override (react_sg_client.wire.SessionParameters); everything else is the default.
@@ -38,17 +51,23 @@ SESSION_PARAMETERS = (
 )
 
 
-def parameters_for(db: Session, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> MatchParameters:
+def session_parameters(
+    map_info: MapInfo, info: SessionInfo, defaults: MatchParameters | None = None
+) -> MatchParameters:
     """The map's γ and maximum travel distance on ``defaults`` (the service's matching settings), overridden by
     what the session was opened with."""
-    info = sessions.get_session(db, session_id=session_id)
-    map_info = maps.get_map(db, map_id=info.map_id)
     given: dict[str, Any] = {
         "visual_threshold": map_info.visual_threshold,
         "max_travel_distance": map_info.max_travel_distance,
     }
     given.update({k: v for k, v in info.parameters.items() if k in SESSION_PARAMETERS})
     return dataclasses.replace(defaults or MatchParameters(), **given)
+
+
+def parameters_for(db: Session, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> MatchParameters:
+    """:func:`session_parameters` of a stored session."""
+    info = sessions.get_session(db, session_id=session_id)
+    return session_parameters(maps.get_map(db, map_id=info.map_id), info, defaults)
 
 
 def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
@@ -65,27 +84,43 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
     }
 
 
-def compute_change_set(db: Session, *, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> ChangeSet:
+@dataclass(frozen=True)
+class _Match:
+    """One run of the matcher on a stored session: its result and what it ran on."""
+
+    change_set: ChangeSet
+    before: MapState
+    graph: SessionGraph
+
+
+def _match(db: Session, info: SessionInfo, params: MatchParameters) -> _Match:
     """Match the session, as stored now, against the map as it stands now (nothing is written)."""
-    info = sessions.get_session(db, session_id=session_id)
     # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
-    graph = sessions.get_session_graph(db, session_id=session_id, with_views=False)
-    params = parameters_for(db, session_id, defaults)
+    graph = sessions.get_session_graph(db, session_id=info.id, with_views=False)
     # View embeddings only when the novelty cue will read them (their vectors alone, no masks or frames).
-    views = sessions.list_view_embeddings(db, session_id=session_id) if params.novelty_ratio_in_use() else None
-    return match_session(
+    views = sessions.list_view_embeddings(db, session_id=info.id) if params.novelty_ratio_in_use() else None
+    before = changes.get_map_state(db, map_id=info.map_id)
+    change_set = match_session(
         matcher_observations(graph.observations, views),
-        changes.get_map_state(db, map_id=info.map_id),
+        before,
         params,
         covered_region=matcher_region(info.covered_region),
         travel=places_graph(graph),
     )
+    return _Match(change_set=change_set, before=before, graph=graph)
 
 
-def _measured_attributes(db: Session, session_id: uuid.UUID) -> list[AttributeWrite]:
+def compute_change_set(db: Session, *, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> ChangeSet:
+    """Match the session, as stored now, against the map as it stands now (nothing is written)."""
+    info = sessions.get_session(db, session_id=session_id)
+    params = session_parameters(maps.get_map(db, map_id=info.map_id), info, defaults)
+    return _match(db, info, params).change_set
+
+
+def _measured_attributes(observations: Sequence[ObservationRecord]) -> list[AttributeWrite]:
     """Attributes robots sent with observations: numeric lists become vectors, everything else JSON."""
     writes = []
-    for observation in sessions.list_observations(db, session_id=session_id):
+    for observation in observations:
         for key, value in observation.attributes.items():
             is_vector = isinstance(value, list) and value and all(isinstance(v, int | float) for v in value)
             writes.append(
@@ -101,23 +136,42 @@ def _measured_attributes(db: Session, session_id: uuid.UUID) -> list[AttributeWr
 
 
 def apply_session(
-    db: Session, *, session_id: uuid.UUID, model_id: int | None, defaults: MatchParameters | None = None
-) -> SessionResult:
+    db: Session,
+    *,
+    session_id: uuid.UUID,
+    model_id: int | None,
+    defaults: MatchParameters | None = None,
+    map_id: uuid.UUID | None = None,
+) -> SessionResult | None:
     """Match and apply an open session in the caller's transaction, holding its map's lock throughout.
 
     Sessions of one map are thereby applied one at a time, each against the state the previous one left, even
-    across service replicas.
+    across service replicas. None: the session had been applied already (by another caller finishing it, a
+    resent upload, or another replica), which is seen only once the lock is held. ``map_id``: the session's map,
+    when the caller knows it.
     """
+    if map_id is None:
+        map_id = sessions.get_session(db, session_id=session_id).map_id
+    maps.lock_map(db, map_id=map_id)
     info = sessions.get_session(db, session_id=session_id)
-    maps.lock_map(db, map_id=info.map_id)
-    change_set = compute_change_set(db, session_id=session_id, defaults=defaults)
-    params = parameters_for(db, session_id, defaults)
+    if info.status is SessionStatus.APPLIED:
+        return None
+    map_info = maps.get_map(db, map_id=map_id)
+    params = session_parameters(map_info, info, defaults)
+    match = _match(db, info, params)
     applied = changes.apply_change_set(
         db,
         session_id=session_id,
-        change_set=change_set,
+        change_set=match.change_set,
         embedding_model_id=model_id,
-        attributes=_measured_attributes(db, session_id),
+        attributes=_measured_attributes(match.graph.observations),
         parameters=recorded_parameters(params),
     )
-    return SessionResult(session_id=session_id, change_set=change_set, applied=applied)
+    return SessionResult(
+        session=info,
+        map_name=map_info.name,
+        change_set=match.change_set,
+        applied=applied,
+        before=match.before,
+        observations={o.symbol: o for o in match.graph.observations},
+    )

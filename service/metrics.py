@@ -28,7 +28,7 @@ class Metrics:
             buckets=(0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 10),
             registry=self.registry,
         )
-        # Sessions streamed over zenoh count in react_stream_sessions_applied_total (service/stream.py).
+        # Sessions streamed over zenoh count in react_stream_sessions_applied_total (service/stream/stats.py).
         self.sessions_applied = Counter(
             "react_sessions_applied_total", "sessions uploaded over HTTP, matched and applied", registry=self.registry
         )

@@ -53,8 +53,7 @@ class Resources:
         # One BLAS thread for NumPy, i.e. the matcher, for the whole process (the limit is process-wide, so it is
         # set once here rather than around each match). On 2 cores shared with the HTTP workers, torch (its own
         # OpenMP pool, not affected) and PostgreSQL, OpenBLAS's second thread only spins against them: a full
-        # re-run of 1,000 observations took 96 ms with one thread and 170 ms with two, 3,000 took 338 ms and
-        # 1,183 ms; a 50-object online match takes 3 ms either way (benchmarks/online_latency.py prints both).
+        # re-run is slower with two threads than with one (benchmarks/online_latency.py prints both).
         threadpool_limits(limits=1, user_api="blas")
         embedded = None
         url = settings.database.url
@@ -78,6 +77,7 @@ class Resources:
             embedder,
             default_visual_threshold=settings.default_visual_threshold,
             matching=settings.matching.parameters(),
+            min_move_distance=settings.zenoh.min_move_distance,
         )
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
         resources = cls(

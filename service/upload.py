@@ -301,7 +301,7 @@ def _write_member(tar: tarfile.TarFile, member: tarfile.TarInfo, target: Path, m
     """Write one checked member (a plain file or a directory, its path inside the scratch directory).
 
     Written here rather than by ``tar.extract``: nothing of the member's metadata (mode, owner, times) is
-    wanted, and extract's per-member system calls made 20,000 empty members cost 18 s. ``made`` are the
+    wanted, and extract's per-member system calls made many empty members cost seconds. ``made`` are the
     directories created so far. A name given twice is refused (``x`` mode): a dump has no reason to overwrite.
     """
     if member.isdir():

@@ -12,12 +12,13 @@
 
     config = zenoh_config(connect=["tcp/service-host:7447"], user="planner", password=zenoh_password)
     with ZenohPlanner(config, token=reader_key) as planner:
-        chair = planner.where("flat", object_id)             # the zenoh where-is queryable
-        chairs = planner.find("flat", label="chair")
+        chair = planner.where("flat", object_id)             # WhereRead, as HTTP answers it
+        chairs = planner.find("flat", label="chair", state=["present", "absent"], room="kitchen")
+        change_set = planner.changes("flat", session_id)     # ChangeSetRead, as HTTP answers it
 
-HTTP answers are the :mod:`react_sg_client.schemas` models; zenoh answers are the :mod:`react_sg_client.wire`
-models. Every refusal raises :class:`PlannerError`: from HTTP with the problem-details fields (``status``, ``title``,
-``detail``, ``problem``), from zenoh with the service's :class:`~react_sg_client.wire.ErrorReply` (``reply``, ``code``).
+Both transports answer with the :mod:`react_sg_client.schemas` models. Every refusal raises :class:`PlannerError`:
+from HTTP with the problem-details fields (``status``, ``title``, ``detail``, ``problem``), from zenoh with the
+service's :class:`~react_sg_client.wire.ErrorReply` (``reply``, ``code``).
 """
 
 from __future__ import annotations
@@ -47,19 +48,21 @@ from react_sg_client.schemas import (
     WhereRead,
 )
 from react_sg_client.wire import (
+    ChangeSetReply,
     Credentials,
     ErrorCode,
     ErrorReply,
     Keys,
-    ObjectWhere,
     WhereReply,
     WireError,
     decode,
     encode,
+    find_parameters,
 )
 from react_sg_client.zenoh_session import ZenohSessionOwner
 
 M = TypeVar("M", bound=BaseModel)
+R = TypeVar("R", ChangeSetReply, WhereReply)
 
 
 class PlannerError(ClientError):
@@ -274,10 +277,12 @@ class HttpPlanner:
 
 
 class ZenohPlanner(ZenohSessionOwner):
-    """Where-is queries over zenoh; use as a context manager (it owns its zenoh session).
+    """Where-is, find and change-set queries over zenoh; use as a context manager (it owns its zenoh session).
 
-    ``token`` (a reader key of the map at least) travels as each query's :class:`~react_sg_client.wire.Credentials`
-    payload.
+    The answers are HTTP's models (:class:`~react_sg_client.schemas.WhereRead`,
+    :class:`~react_sg_client.schemas.ChangeSetRead`) with the same values, and ``find`` takes the filters of
+    HTTP's object list. ``token`` (a reader key of the map at least) travels as each query's
+    :class:`~react_sg_client.wire.Credentials` payload.
     """
 
     def __init__(
@@ -288,28 +293,51 @@ class ZenohPlanner(ZenohSessionOwner):
         self._credentials = encode(Credentials(token=token))
         self._timeout_s = timeout_s
 
-    def where(self, map_name: str, object_id: uuid.UUID | str) -> ObjectWhere:
+    def where(self, map_name: str, object_id: uuid.UUID | str) -> WhereRead:
         """Where object ``object_id`` of ``map_name`` is now (raises PlannerError ``not_found`` if unknown)."""
-        reply = self._ask(self._keys.where(map_name, uuid.UUID(str(object_id))))
+        reply = self._ask(self._keys.where(map_name, uuid.UUID(str(object_id))), WhereReply)
         if len(reply.objects) != 1:
             raise PlannerError(f"where {object_id}: expected one object, the service sent {len(reply.objects)}")
         return reply.objects[0]
 
     def find(
-        self, map_name: str, *, label: str | None = None, state: ObjectStateName | None = None, limit: int = 100
-    ) -> list[ObjectWhere]:
-        """The objects of a map, optionally of one class and state (at most ``limit``)."""
-        parameters = [f"limit={limit}"]
-        if label is not None:
-            parameters.append(f"label={label}")
-        if state is not None:
-            parameters.append(f"state={state}")
-        return self._ask(f"{self._keys.where(map_name)}?{';'.join(parameters)}").objects
+        self,
+        map_name: str,
+        *,
+        label: str | None = None,
+        state: ObjectStateName | Sequence[ObjectStateName] | None = None,
+        room: str | None = None,
+        region: Sequence[float] | None = None,
+        as_of: datetime | None = None,
+        as_of_session: uuid.UUID | str | None = None,
+        limit: int = 1000,
+        offset: int = 0,
+    ) -> list[WhereRead]:
+        """Where each object of the map is that HTTP's object list keeps for the same filters, in id order.
 
-    def _ask(self, selector: str) -> WhereReply:
+        ``state`` one state or several; ``room`` a room symbol or label; ``region`` ``(x0, y0, z0, x1, y1, z1)``
+        in metres; ``as_of`` a time, ``as_of_session`` an applied session: the map as it was then.
+        """
+        parameters = find_parameters(
+            label=label,
+            state=state,
+            room=room,
+            region=region,
+            as_of=as_of,
+            as_of_session=as_of_session,
+            limit=limit,
+            offset=offset,
+        )
+        return self._ask(f"{self._keys.where(map_name)}?{parameters}", WhereReply).objects
+
+    def changes(self, map_name: str, session_id: uuid.UUID | str) -> ChangeSetRead:
+        """A session's change set: the applied one, or a provisional one while it is open."""
+        return self._ask(self._keys.change_set(map_name, uuid.UUID(str(session_id))), ChangeSetReply).change_set
+
+    def _ask(self, selector: str, model: type[R]) -> R:
         for reply in self.session.get(selector, payload=self._credentials, timeout=self._timeout_s):
             if reply.ok is not None:
-                return decode(WhereReply, reply.ok.payload.to_bytes(), limit=64 * 1024 * 1024)
+                return decode(model, reply.ok.payload.to_bytes(), limit=64 * 1024 * 1024)
             assert reply.err is not None  # a reply is either ok or an error
             try:
                 error = decode(ErrorReply, reply.err.payload.to_bytes())

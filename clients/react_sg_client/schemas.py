@@ -6,7 +6,9 @@ Families follow ``XCreate`` (what a client sends) and ``XRead`` (what the API re
 
 from __future__ import annotations
 
+import math
 import uuid
+from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
@@ -21,6 +23,32 @@ Float32 = Annotated[float, Field(ge=-3.4e38, le=3.4e38)]
 
 ObjectStateName = Literal["present", "absent", "unobserved"]
 ProvenanceName = Literal["measured", "transferred", "inherited"]
+#: An axis-aligned box ``((x0, y0, z0), (x1, y1, z1))`` in metres, as the objects' ``region`` filter takes it.
+Region = tuple[tuple[float, float, float], tuple[float, float, float]]
+
+
+def parse_region(text: str) -> Region:
+    """The box of a ``region=x0,y0,z0,x1,y1,z1`` filter (metres); raises ValueError naming the value."""
+    try:
+        numbers = [float(v) for v in text.split(",")]
+    except ValueError:
+        numbers = []
+    if len(numbers) != 6 or not all(math.isfinite(n) for n in numbers):
+        raise ValueError(f"region must be 6 finite numbers 'x0,y0,z0,x1,y1,z1', got {text!r}")
+    return (numbers[0], numbers[1], numbers[2]), (numbers[3], numbers[4], numbers[5])
+
+
+def region_text(region: Region | Sequence[float]) -> str:
+    """The ``region`` filter's text of a box given as two corners or six numbers (inverse of parse_region)."""
+    flat: list[float] = []
+    for item in region:
+        if isinstance(item, Sequence):
+            flat.extend(float(v) for v in item)
+        else:
+            flat.append(float(item))
+    if len(flat) != 6:
+        raise ValueError(f"region must be x0,y0,z0,x1,y1,z1, got {len(flat)} numbers")
+    return ",".join(repr(v) for v in flat)
 
 
 class Strict(BaseModel):
@@ -161,7 +189,8 @@ class ObjectRead(BaseModel):
 
 
 class WhereRead(BaseModel):
-    """Where an object is now: position, room, when it was last seen and how many sessions ago."""
+    """Where an object is now (or was, as of a past moment): position, room, when it was last seen and how many
+    of the map's sessions came after that sighting. HTTP's where-is and zenoh's where and find answer it."""
 
     object: ObjectRead
     room: RoomRead | None

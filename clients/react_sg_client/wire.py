@@ -20,8 +20,9 @@ Key layout under a configurable prefix (default ``react``), see :class:`Keys`::
     {prefix}/{map}/sessions/{robot}/{session}/end       get   SessionEnd → ChangeSetReply (final) | ErrorReply
     {prefix}/{map}/changes/{robot}/{session}            sub   ChangeSetReply (provisional, then final) | ErrorReply
     {prefix}/{map}/events                               sub   MapEvents (moved / returned / absent / new)
+    {prefix}/{map}/sessions/{session_id}/changes        get   ChangeSetReply | ErrorReply (by the session's UUID)
     {prefix}/{map}/where/{object_id}                    get   WhereReply | ErrorReply
-    {prefix}/{map}/where?label=chair[;state=present]    get   WhereReply | ErrorReply
+    {prefix}/{map}/where?label=chair[;state=present]    get   WhereReply | ErrorReply (HTTP's object filters)
 
 The change-set key carries the robot as well as the session because a session id is the robot's own name
 for its pass: only map × robot × session is unique. Inbound puts must be sent with
@@ -30,8 +31,8 @@ for its pass: only map × robot × session is unique. Inbound puts must be sent 
 Auth. Every inbound message carries the sender's API key: in the ``token`` field of :class:`SessionOpen`,
 :class:`FrameHeader` (so a frame's token travels in its attachment and is checked before the image is
 decoded) and :class:`SessionEnd`; as the :class:`Credentials` attachment of an :class:`ObjectLayerSnapshot`
-(:func:`encode_snapshot`), so a service checks it before reading a body of up to 128 MiB; a where query sends
-:class:`Credentials` as its payload (never in the selector, which routers may log). No message relies on an
+(:func:`encode_snapshot`), so a service checks it before reading a body of up to 128 MiB; a where or change-set
+query sends :class:`Credentials` as its payload (never in the selector, which routers may log). No message relies on an
 earlier one's token, so a revoked key stops working in the middle of a session. Refusals use codes
 ``unauthorized`` (no usable key) and ``forbidden`` (a key without the right). See docs/wire.md.
 """
@@ -49,6 +50,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from enum import StrEnum
 from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
+from urllib.parse import quote, unquote
 
 import numpy as np
 from PIL import Image
@@ -69,6 +71,7 @@ from pydantic import (
 
 from react_sg_client.errors import ClientError
 from react_sg_client.masks import encode_mask
+from react_sg_client.schemas import ChangeSetRead, Region, WhereRead, parse_region, region_text
 from react_sg_client.session import Frame, SessionData
 from react_sg_client.storable import storable_json, storable_text
 
@@ -391,41 +394,23 @@ class Credentials(WireMessage):
 # --------------------------------------------------------------------------------------------- outbound
 
 
-class MatchedEntry(_Strict):
-    """An observation recognised as an existing object."""
-
-    observation: Symbol
-    object_id: uuid.UUID
-    travel_distance: float
-    visual_distance: float | None = None
-
-
-class NewEntry(_Strict):
-    """An observation that starts an object (``object_id`` is None until the session is applied)."""
-
-    observation: Symbol
-    object_id: uuid.UUID | None = None
-    cluster: str | None = None
-
-
 class ChangeSetReply(WireMessage):
-    """A session's change set: provisional while it is open, final once applied (``final``)."""
+    """A session's change set in its zenoh envelope: provisional while the session is open, final once applied.
+
+    ``change_set`` is exactly what HTTP's ``GET /maps/{map}/sessions/{id}/changes`` answers; the envelope adds
+    who sent the session, whether this end applied it, which snapshot a provisional one reflects, and the
+    session's refused messages.
+    """
 
     kind: Literal["change_set"] = "change_set"
     map: Name
-    robot: Name
-    session: Name
-    session_uuid: uuid.UUID
+    # As the session was named: a session uploaded over HTTP may have a name no zenoh key chunk could carry.
+    robot: Annotated[str, Field(min_length=1, max_length=200)]
+    session: Annotated[str, Field(min_length=1, max_length=200)]
     final: bool
-    applied_now: bool | None = Field(default=None, description="final only: False when applied by an earlier end")
-    sequence: int | None = Field(default=None, description="the session's place in the map's applied order")
+    applied_now: bool | None = Field(default=None, description="an end's reply only: False when applied earlier")
     snapshot_sequence: int | None = Field(default=None, description="provisional only: the snapshot it reflects")
-    visual_threshold: float
-    matched: list[MatchedEntry]
-    absent: list[uuid.UUID]
-    new: list[NewEntry]
-    unobserved: list[uuid.UUID] = Field(default_factory=list)
-    total_travel_distance: float
+    change_set: ChangeSetRead
     warnings: list[str] = Field(default_factory=list, description="messages of this session that were refused")
 
 
@@ -438,44 +423,35 @@ class ErrorReply(WireMessage):
     key: str | None = None
 
 
+def _region_input(value: object) -> object:
+    return parse_region(value) if isinstance(value, str) else value
+
+
 class WhereQuery(_Strict):
-    """What a ``.../where`` query asks: one object by id, or the objects of a class, or all (up to ``limit``)."""
+    """What a ``.../where`` query asks: one object by id, or the objects a filter keeps.
+
+    The filters are HTTP's ``GET /maps/{map}/objects`` ones, with the same names and meanings: ``label``, ``state``
+    (one or more), ``room`` (symbol or label), ``region`` (``x0,y0,z0,x1,y1,z1``), ``as_of`` (a time),
+    ``as_of_session`` (a session id), ``limit``, ``offset``. See :func:`find_parameters`.
+    """
 
     object_id: uuid.UUID | None = None
     label: Label | None = None
-    state: ObjectStateName | None = None
-    limit: int = Field(default=100, ge=1, le=1000)
-
-
-class RoomRef(_Strict):
-    """The room an object was in when last seen."""
-
-    symbol: Symbol
-    semantic_label: str | None = None
-    position: Vec3
-
-
-class ObjectWhere(_Strict):
-    """Where an object is now, as far as the map knows."""
-
-    object_id: uuid.UUID
-    semantic_label: str
-    state: ObjectStateName
-    position: Vec3
-    cluster_id: uuid.UUID
-    room: RoomRef | None = None
-    last_seen_session: str
-    last_seen_robot: str
-    last_seen_at: datetime | None = None
-    sessions_since: int = Field(ge=0, description="applied sessions of the map since it was last seen")
+    state: list[ObjectStateName] | None = Field(default=None, max_length=3)
+    room: Annotated[str, Field(min_length=1, max_length=200), AfterValidator(_storable_text)] | None = None
+    region: Annotated[Region, BeforeValidator(_region_input)] | None = None
+    as_of: datetime | None = None
+    as_of_session: uuid.UUID | None = None
+    limit: int = Field(default=1000, ge=1, le=100_000)
+    offset: int = Field(default=0, ge=0, le=2**63 - 1)
 
 
 class WhereReply(WireMessage):
-    """The answer to a where query."""
+    """The answer to a where query: HTTP's where-is records (one for an object id), in object-id order."""
 
     kind: Literal["where"] = "where"
     map: Name
-    objects: list[ObjectWhere]
+    objects: list[WhereRead]
 
 
 class ObjectEvent(_Strict):
@@ -601,15 +577,68 @@ def decode_session_reply(payload: bytes) -> ChangeSetReply | ErrorReply:
         raise _describe(exc, "SessionReply") from None
 
 
-def where_query(object_id: str | None, parameters: Mapping[str, str]) -> WhereQuery:
-    """Validate a where query from its key's object id chunk and its selector parameters."""
-    given: dict[str, Any] = dict(parameters)
+def where_query(object_id: str | None, parameters: Mapping[str, str | Sequence[str]]) -> WhereQuery:
+    """Validate a where query from its key's object id chunk and its selector parameters (name → value or values,
+    as :func:`parse_parameters` gives them)."""
+    given: dict[str, Any] = {}
+    for name, value in parameters.items():
+        values = [value] if isinstance(value, str) else list(value)
+        if name == "state":
+            given[name] = list(values)
+        elif len(values) > 1:
+            raise WireError(f"WhereQuery.{name}: given {len(values)} times, expected once (got {list(values)!r})")
+        else:
+            given[name] = values[0]
     if object_id is not None:
         given["object_id"] = object_id
     try:
         return WhereQuery.model_validate(given)
     except ValidationError as exc:
         raise _describe(exc, "WhereQuery") from None
+
+
+def find_parameters(
+    *,
+    label: str | None = None,
+    state: str | Sequence[str] | None = None,
+    room: str | None = None,
+    region: Region | Sequence[float] | None = None,
+    as_of: datetime | None = None,
+    as_of_session: uuid.UUID | str | None = None,
+    limit: int = 1000,
+    offset: int = 0,
+) -> str:
+    """The selector parameters of a find (``limit=1000;label=chair;state=present|absent``), values
+    percent-encoded as in a URL (``;``, ``=`` and ``|`` are the selector's own)."""
+    pairs = [("limit", str(limit)), ("offset", str(offset))]
+    if label is not None:
+        pairs.append(("label", label))
+    states = [state] if isinstance(state, str) else list(state or ())
+    if states:
+        pairs.append(("state", "|".join(quote(s, safe="") for s in states)))
+    if room is not None:
+        pairs.append(("room", room))
+    if region is not None:
+        pairs.append(("region", region_text(region)))
+    if as_of is not None:
+        pairs.append(("as_of", as_of.isoformat()))
+    if as_of_session is not None:
+        pairs.append(("as_of_session", str(uuid.UUID(str(as_of_session)))))
+    return ";".join(f"{name}={value if name == 'state' else quote(value, safe='')}" for name, value in pairs)
+
+
+def parse_parameters(text: str) -> dict[str, list[str]]:
+    """A selector's parameters by name (repeated names and ``|``-separated values collect), zenoh's own ``_x``
+    ones left out; values are percent-decoded (inverse of :func:`find_parameters`)."""
+    out: dict[str, list[str]] = {}
+    for pair in text.split(";"):
+        if not pair:
+            continue
+        name, _, value = pair.partition("=")
+        if name.startswith("_"):
+            continue
+        out.setdefault(name, []).extend(unquote(v) for v in value.split("|"))
+    return out
 
 
 # --------------------------------------------------------------------------------------------- keys
@@ -675,6 +704,14 @@ class Keys:
         """What the service's where-is queryable serves (``**`` also matches the bare ``.../where``)."""
         return f"{self.prefix}/*/where/**"
 
+    def change_set(self, map_name: str, session_id: uuid.UUID | str) -> str:
+        """The change-set query of a session by its id (as HTTP's ``/maps/{map}/sessions/{id}/changes``)."""
+        return f"{self.prefix}/{_check_name(map_name, 'map')}/sessions/{session_id}/changes"
+
+    def change_set_queries(self) -> str:
+        """What the service's change-set queryable serves."""
+        return f"{self.prefix}/*/sessions/*/changes"
+
     def _chunks(self, key: str) -> list[str]:
         head = self.prefix + "/"
         if not key.startswith(head):
@@ -697,6 +734,19 @@ class Keys:
             raise WireError(f"key {key!r}: {exc}", ErrorCode.INVALID_KEY) from None
         part = next(p for p in SESSION_PARTS if p == chunks[4])
         return SessionKey(map_name, robot, session, part)
+
+    def parse_change_set(self, key: str) -> tuple[str, uuid.UUID]:
+        """``(map, session id)`` of a change-set query key; raises WireError (``invalid_key``)."""
+        chunks = self._chunks(key)
+        if len(chunks) != 4 or chunks[1] != "sessions" or chunks[3] != "changes":
+            raise WireError(
+                f"key {key!r}: expected {self.prefix}/MAP/sessions/SESSION_ID/changes", ErrorCode.INVALID_KEY
+            )
+        try:
+            _check_name(chunks[0], "map")
+            return chunks[0], uuid.UUID(chunks[2])
+        except (WireError, ValueError) as exc:
+            raise WireError(f"key {key!r}: {exc}", ErrorCode.INVALID_KEY) from None
 
     def parse_where(self, key: str) -> tuple[str, str | None]:
         """``(map, object id chunk or None)`` of a where key; raises WireError (``invalid_key``)."""
@@ -757,7 +807,7 @@ def zenoh_config(
 
 
 def encode_png(rgb: np.ndarray[Any, np.dtype[np.uint8]]) -> bytes:
-    """Lossless PNG bytes of an (H, W, 3) uint8 image (the same settings as the service's store)."""
+    """Lossless PNG bytes of an (H, W, 3) uint8 image (the service stores frames with this function too)."""
     buffer = io.BytesIO()
     Image.fromarray(rgb, mode="RGB").save(buffer, format="PNG", compress_level=6)
     return buffer.getvalue()

@@ -126,7 +126,7 @@ def _stream(args: argparse.Namespace, sessions: list[SessionData]) -> int:
         logger.error("streaming failed: %s", exc)
         return 1
     for data, outcome in zip(sessions, results, strict=True):
-        final = outcome.final
+        final = outcome.final.change_set
         print(  # noqa: T201
             f"{data.session_id}: {len(final.matched)} matched, {len(final.absent)} absent, {len(final.new)} new "
             f"(ΣD {final.total_travel_distance:.2f} m, {len(outcome.provisional)} provisional change sets)"

@@ -359,7 +359,7 @@ def _catalog() -> dict[str, ObjectType]:
     return {t.name: t for t in types}
 
 
-#: Colours of the assets that the identity scene family draws from (DESIGN.md's replicas use their own).
+#: Colours of the assets that the identity scene family draws from (the paper replicas use their own).
 PALETTE: Mapping[str, RGBA] = {
     "blue": (0.16, 0.3, 0.72, 1.0),
     "red": (0.75, 0.12, 0.1, 1.0),

@@ -5,7 +5,7 @@ physical object present. An object's ``instance`` key (``"chair_1#07"``) is its 
 which is the instance-level ground truth; its ``type_name`` says which objects look identical (the
 cluster-level ground truth of the reference evaluator).
 
-The replicas follow DESIGN.md §7 (Table I of the paper) exactly: the same counts per type in session 1, the
+The replicas follow Table I of the paper exactly: the same counts per type in session 1, the
 same new and absent objects in session 2. Every other object moves by a small, realistic amount (chairs most,
 beds and pictures least), a few identical instances swap places, and objects standing on a table move with it.
 Session 3 onwards (``sessions > 2``) evolves by :func:`evolve` with seeded random moves, additions, removals

@@ -1,4 +1,4 @@
-"""Initial schema: the vector extension and every table of DESIGN.md §8.
+"""Initial schema: the vector extension and every table of the scene graph.
 
 Revision ID: 0001
 Revises:

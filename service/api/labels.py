@@ -22,8 +22,8 @@ from react_sg_client.schemas import (
     ListRead,
 )
 from service.api.deps import MapDep, SessionDep
-from service.api.objects import object_read
 from service.auth import AuthorizedDep
+from service.where import object_read
 
 router = APIRouter(prefix="/maps/{map_name}/labels", tags=["labels"])
 

@@ -14,7 +14,7 @@ from PIL import Image
 from graph_store import queries
 from graph_store.attributes import add_attribute
 from graph_store.errors import InvalidDataError, NotFoundError
-from graph_store.models import ObjectStateDb, Provenance
+from graph_store.models import Provenance
 from graph_store.records import AttributeInfo, ObjectInfo
 from react_sg_client.schemas import (
     AttributeCreate,
@@ -25,30 +25,21 @@ from react_sg_client.schemas import (
     NeighbourRead,
     ObjectRead,
     ObjectStateName,
-    RoomRead,
+    Region,
     SearchCreate,
     WhereRead,
+    parse_region,
 )
 from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
 from service.upload import check_attribute_size
+from service.where import ObjectFilter, where_is
+from service.where import list_objects as list_map_objects
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
 
 #: Largest id or offset PostgreSQL's bigint holds: anything larger is refused as invalid input, not sent to SQL.
 MAX_BIGINT = 2**63 - 1
-
-
-def object_read(info: ObjectInfo) -> ObjectRead:
-    """The API view of an object."""
-    return ObjectRead(
-        id=info.id,
-        cluster_id=info.cluster_id,
-        semantic_label=info.semantic_label,
-        state=info.state.value,
-        position=info.position,
-        last_seen_session_id=info.last_seen_session_id,
-    )
 
 
 def _object_of_map(db: SessionDep, map_info: MapDep, object_id: uuid.UUID) -> ObjectInfo:
@@ -58,16 +49,13 @@ def _object_of_map(db: SessionDep, map_info: MapDep, object_id: uuid.UUID) -> Ob
     return info
 
 
-def _region(value: str | None) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+def _region(value: str | None) -> Region | None:
     if value is None:
         return None
     try:
-        numbers = [float(v) for v in value.split(",")]
-    except ValueError:
-        numbers = []
-    if len(numbers) != 6 or not all(np.isfinite(numbers)):
-        raise InvalidDataError(f"region must be 6 finite numbers 'x0,y0,z0,x1,y1,z1', got {value!r}")
-    return (numbers[0], numbers[1], numbers[2]), (numbers[3], numbers[4], numbers[5])
+        return parse_region(value)
+    except ValueError as exc:
+        raise InvalidDataError(str(exc)) from None
 
 
 @router.get("/objects", operation_id="list_objects")
@@ -84,19 +72,17 @@ def list_objects(
     offset: Annotated[int, Query(ge=0, le=MAX_BIGINT)] = 0,
 ) -> ListRead[ObjectRead]:
     """Objects of the map now, or as of a time or a session, filtered by class, state, room and box."""
-    found = queries.list_objects(
-        db,
-        map_id=map_info.id,
-        semantic_label=label,
-        states=tuple(ObjectStateDb(s) for s in state) if state else None,
+    filters = ObjectFilter(
+        label=label,
+        states=tuple(state or ()),
+        room=room,
+        region=_region(region),
         as_of=as_of,
         as_of_session=as_of_session,
-        region=_region(region),
-        room=room,
         limit=limit,
         offset=offset,
     )
-    data = [object_read(o) for o in found]
+    data = list_map_objects(db, map_id=map_info.id, filters=filters)
     return ListRead(data=data, count=len(data))
 
 
@@ -105,18 +91,9 @@ async def where_is_object(map_name: str, object_id: uuid.UUID, request: Request)
     """Where the object is now: position, state, room, when it was last seen, how many sessions since."""
     # Planners ask this at a high rate (benchmarks/api_load.py), so it runs on the event loop end to end: no
     # dependencies of its own and no worker thread (FastAPI runs each plain-def function on one, and under load
-    # the hand-offs between threads cost more than the queries), the repository function awaiting its one
-    # statement through the async pool, outside a transaction.
-    where = await get_resources(request).read(queries.get_where, map_name=map_name, object_id=object_id)
-    room = where.room
-    applied = where.map_applied_sessions
-    since = applied - (where.last_seen_sequence or applied)
-    return WhereRead(
-        object=object_read(where.object),
-        room=RoomRead(symbol=room.symbol, semantic_label=room.semantic_label) if room else None,
-        last_seen_at=where.last_seen_at,
-        sessions_since_seen=since,
-    )
+    # the hand-offs between threads cost more than the queries), the use case awaiting its one statement through
+    # the async pool, outside a transaction.
+    return await get_resources(request).read(where_is, map_name=map_name, object_id=object_id)
 
 
 @router.get("/objects/{object_id}/history", operation_id="get_object_history")

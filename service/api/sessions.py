@@ -9,16 +9,14 @@ import uuid
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response, status
-from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from graph_store import maps, queries, sessions
 from graph_store.errors import InvalidDataError, NotFoundError
-from graph_store.models import DecisionKindDb, Role
+from graph_store.models import Role
 from graph_store.records import SessionInfo
-from matcher import ChangeSet, Decision, DecisionKind
 from react_sg_client.errors import InvalidSessionError
-from react_sg_client.schemas import ChangeSetRead, ListRead, MatchedRead, NewRead, SessionRead
+from react_sg_client.schemas import ChangeSetRead, ListRead, SessionRead
 from react_sg_client.session import SessionData
 from react_sg_client.storable import map_name as valid_map_name
 from react_sg_client.storable import storable_text
@@ -46,96 +44,6 @@ def session_read(info: SessionInfo) -> SessionRead:
         applied_at=info.applied_at,
         sequence=info.sequence,
         error=info.error,
-    )
-
-
-def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
-    """An applied change set, rebuilt from its audit decisions."""
-    summary = queries.get_change_set(db, session_id=session_id)
-    decisions = queries.list_decisions(db, session_id=session_id)
-    return ChangeSetRead(
-        session_id=session_id,
-        provisional=False,
-        sequence=summary.sequence,
-        visual_threshold=summary.visual_threshold,
-        matched=[
-            MatchedRead(
-                object_id=d.object_id,
-                observation=d.observation_symbol or "",
-                travel_distance=d.travel_distance or 0.0,
-                visual_distance=d.visual_distance,
-                size_difference=d.size_difference,
-                unmatched_cost=d.unmatched_cost,
-                novelty=d.novelty,
-                reason=d.reason,
-            )
-            for d in decisions
-            if d.kind is DecisionKindDb.MATCHED and d.object_id is not None
-        ],
-        absent=[d.object_id for d in decisions if d.kind is DecisionKindDb.ABSENT and d.object_id is not None],
-        new=[
-            NewRead(
-                object_id=d.object_id,
-                observation=d.observation_symbol or "",
-                visual_distance=d.visual_distance,
-                size_difference=d.size_difference,
-                unmatched_cost=d.unmatched_cost,
-                nearest_travel_distance=d.nearest_travel_distance,
-                novelty=d.novelty,
-                reason=d.reason,
-            )
-            for d in decisions
-            if d.kind is DecisionKindDb.NEW
-        ],
-        unobserved=[d.object_id for d in decisions if d.kind is DecisionKindDb.UNOBSERVED and d.object_id is not None],
-        total_travel_distance=summary.total_travel_distance,
-    )
-
-
-def provisional_change_set(session_id: uuid.UUID, change_set: ChangeSet) -> ChangeSetRead:
-    """A change set computed for an open session; new objects have no identity yet."""
-    audit = {d.observation_id: d for d in change_set.decisions if d.observation_id is not None}
-    empty = Decision(DecisionKind.NEW, None, None)
-    matched = []
-    for m in change_set.matched:
-        d = audit.get(m.observation_id, empty)
-        matched.append(
-            MatchedRead(
-                object_id=uuid.UUID(m.object_id),
-                observation=m.observation_id,
-                travel_distance=m.travel_distance,
-                visual_distance=m.visual_distance,
-                size_difference=d.size_difference,
-                unmatched_cost=d.unmatched_cost,
-                novelty=d.novelty,
-                reason=d.reason or None,
-            )
-        )
-    new = []
-    for n in change_set.new:
-        d = audit.get(n.observation_id, empty)
-        new.append(
-            NewRead(
-                object_id=None,
-                observation=n.observation_id,
-                visual_distance=d.visual_distance,
-                size_difference=d.size_difference,
-                unmatched_cost=d.unmatched_cost,
-                nearest_travel_distance=d.nearest_travel_distance,
-                novelty=d.novelty,
-                reason=d.reason or None,
-            )
-        )
-    return ChangeSetRead(
-        session_id=session_id,
-        provisional=True,
-        sequence=None,
-        visual_threshold=change_set.visual_threshold,
-        matched=matched,
-        absent=[uuid.UUID(a) for a in change_set.absent],
-        new=new,
-        unobserved=[uuid.UUID(u) for u in change_set.unobserved],
-        total_travel_distance=change_set.total_travel_distance,
     )
 
 
@@ -222,8 +130,7 @@ def _ingest(
     outcome = resources.ingestor.ingest(data, parameters=parameters)
     if outcome.applied_now:
         metrics.sessions_applied.inc()
-    with resources.sessions.begin() as db:
-        return stored_change_set(db, outcome.session_id)
+    return outcome.change_set
 
 
 def _session_of_map(db: SessionDep, map_info: MapDep, session_id: uuid.UUID) -> SessionInfo:
@@ -251,10 +158,7 @@ def get_session_changes(
     session_id: uuid.UUID, map_info: MapDep, db: SessionDep, resources: ResourcesDep
 ) -> ChangeSetRead:
     """The session's change set: the applied one, or a provisional one while the session is open."""
-    info = _session_of_map(db, map_info, session_id)
-    if info.sequence is not None:
-        return stored_change_set(db, session_id)
-    return provisional_change_set(session_id, resources.ingestor.provisional(session_id))
+    return resources.ingestor.change_set(_session_of_map(db, map_info, session_id))
 
 
 @router.get(

@@ -123,8 +123,8 @@ def _zenoh_planner(
     with ZenohPlanner(zenoh_config(connect=[endpoint]), timeout_s=30.0) as planner:
         _plan(
             load,
-            lambda i: str(planner.where(map_name, uuid.UUID(i)).object_id),
-            lambda: [str(o.object_id) for o in planner.find(map_name, limit=1000)],
+            lambda i: str(planner.where(map_name, uuid.UUID(i)).object.id),
+            lambda: [str(o.object.id) for o in planner.find(map_name, limit=1000)],
             rate_hz,
             stop,
             seed,

@@ -121,5 +121,5 @@ def test_lock_map_held_new_session_of_map_opens_without_waiting(
         with db.begin() as other:
             # Fail fast instead of hanging if the insert's foreign-key check has to wait for the lock holder.
             other.execute(text("SET LOCAL lock_timeout = '5s'"))
-            opened = sessions.add_session(other, map_id=map_id, robot="robot-b", external_id="pass-0")
+            opened = sessions.ensure_session(other, map_id=map_id, robot="robot-b", external_id="pass-0")
         assert opened.map_id == map_id

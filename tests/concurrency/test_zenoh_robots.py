@@ -39,7 +39,7 @@ def test_zenoh_robots_under_where_load_equal_sequential_replay(
     run = run_fleet(process.url, process.zenoh_endpoint, per_robot, planners=2, rate_hz=10.0, timeout_s=120.0)
     finals = [r.final for mine in run.results for r in mine]
     assert all(f.applied_now for f in finals)
-    assert sorted(f.sequence for f in finals) == list(range(1, ROBOTS * PER_ROBOT + 1))
+    assert sorted(f.change_set.sequence or 0 for f in finals) == list(range(1, ROBOTS * PER_ROBOT + 1))
     check_sequential(url, create_database("conc_zenoh_replay"), per_robot)
     for load in run.planners:
         assert load.latencies_ms and not load.errors, (load.transport, load.errors)

@@ -88,8 +88,9 @@ def test_streamed_sessions_change_set_and_where_is_match_ground_truth(
 ) -> None:
     """Over zenoh, session 2's matched / absent / new are the simulator's truth, and where-is agrees."""
     map_name, results = streamed
-    first, second = results[0].final, results[1].final
-    assert first.final and second.final and not first.matched and len(first.new) == len(rendered[0].session.objects)
+    assert results[0].final.final and results[1].final.final
+    first, second = results[0].final.change_set, results[1].final.change_set
+    assert not first.matched and len(first.new) == len(rendered[0].session.objects)
     instance_of = {str(n.object_id): rendered[0].identities[n.observation] for n in first.new}
     before, after = set(rendered[0].identities.values()), set(rendered[1].identities.values())
     assert before & after and before - after and after - before  # the scene moves, removes and adds objects
@@ -121,11 +122,11 @@ def test_http_upload_of_the_same_sessions_gives_the_same_change_sets(
             planner.upload(map_name, write_dump(dataclasses.replace(r.session, map_name=map_name), tmp_path / str(i)))
             for i, r in enumerate(rendered)
         ]
-    streamed_first = {str(n.object_id): rendered[0].identities[n.observation] for n in results[0].final.new}
+    streamed_first = {str(n.object_id): rendered[0].identities[n.observation] for n in results[0].final.change_set.new}
     uploaded_first = {str(n.object_id): rendered[0].identities[n.observation] for n in uploaded[0].new}
     assert _by_instance(uploaded[1], rendered, uploaded_first) == _by_instance(
-        results[1].final, rendered, streamed_first
+        results[1].final.change_set, rendered, streamed_first
     )
     pairs = {(m.observation, uploaded_first[str(m.object_id)]) for m in uploaded[1].matched}
-    assert pairs == {(m.observation, streamed_first[str(m.object_id)]) for m in results[1].final.matched}
-    assert uploaded[1].total_travel_distance == pytest.approx(results[1].final.total_travel_distance)
+    assert pairs == {(m.observation, streamed_first[str(m.object_id)]) for m in results[1].final.change_set.matched}
+    assert uploaded[1].total_travel_distance == pytest.approx(results[1].final.change_set.total_travel_distance)

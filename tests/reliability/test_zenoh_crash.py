@@ -92,8 +92,9 @@ def _stored(service: ServiceProcess, map_name: str) -> dict[str, tuple[int, set[
     return {external_id: (sequence, set(frames)) for external_id, sequence, frames in rows}
 
 
-def _verdicts(change_set: ChangeSetReply | ChangeSetRead) -> tuple[Any, ...]:
+def _verdicts(answer: ChangeSetReply | ChangeSetRead) -> tuple[Any, ...]:
     """A change set's sequence and decisions, comparable between the end's reply and the HTTP API's record."""
+    change_set = answer.change_set if isinstance(answer, ChangeSetReply) else answer
     return (
         change_set.sequence,
         sorted((m.observation, str(m.object_id)) for m in change_set.matched),
@@ -103,7 +104,7 @@ def _verdicts(change_set: ChangeSetReply | ChangeSetRead) -> tuple[Any, ...]:
 
 
 def _recorded(service: ServiceProcess, map_name: str, reply: ChangeSetReply) -> tuple[Any, ...]:
-    response = httpx.get(f"{service.url}/maps/{map_name}/sessions/{reply.session_uuid}/changes", timeout=30.0)
+    response = httpx.get(f"{service.url}/maps/{map_name}/sessions/{reply.change_set.session_id}/changes", timeout=30.0)
     assert response.status_code == 200, response.text
     return _verdicts(ChangeSetRead.model_validate(response.json()))
 
@@ -172,7 +173,7 @@ def test_service_kill9_while_robot_streams_over_zenoh_resumes_loses_nothing_equa
     robot.join(timeout=1200)
     assert not robot.is_alive() and not failed, failed
     assert kills >= 2 and sorted(acked) == list(range(SESSIONS))
-    assert [a.sequence for a in acked.values()] == list(range(1, SESSIONS + 1))
+    assert [a.change_set.sequence for a in acked.values()] == list(range(1, SESSIONS + 1))
     _check_consistent(service, map_name)
     assert all(frames == {str(i) for i in range(FRAMES)} for _, frames in _stored(service, map_name).values())
     _assert_equals_uninterrupted(service, map_name, _sessions(reference))
@@ -203,7 +204,7 @@ def test_service_kill9_while_zenoh_end_applies_end_retried_applied_once_without_
             streaming.join(timeout=900)
             assert not streaming.is_alive() and len(outcome) == 1 and isinstance(outcome[0], PublishResult), outcome
             final = outcome[0].final
-            assert final.applied_now and final.sequence == index
+            assert final.applied_now and final.change_set.sequence == index
             _check_consistent(service, map_name)
             # The end after the restart found the frames and the snapshot stored before it: nothing was resent.
             counters = _stream_counters(service)

@@ -28,11 +28,11 @@ def test_parameters_for_map_gamma_on_defaults_session_overrides(db: Session) -> 
     """γ comes from the map, method and cues from the defaults, and a session's own parameters win."""
     model = maps.ensure_embedding_model(db, name="test-model", version="settings", dim=4)
     lab = maps.add_map(db, name="settings-lab", visual_threshold=0.41, embedding_model_id=model.id)
-    plain = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    plain = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     defaults = MatchingSettings(unmatched_cost=2.0).parameters()
     params = parameters_for(db, plain.id, defaults)
     assert (params.visual_threshold, params.unmatched_cost, params.method) == (0.41, 2.0, MatchMethod.REACT_SG)
-    chosen = sessions.add_session(
+    chosen = sessions.ensure_session(
         db, map_id=lab.id, robot="spot", external_id="s2", parameters={"method": "paper", "unmatched_cost": 3.0}
     )
     overridden = parameters_for(db, chosen.id, defaults)

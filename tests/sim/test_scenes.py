@@ -16,7 +16,7 @@ from react_sg_client.errors import SceneSpecError
 
 REFERENCE_GT = Path(__file__).resolve().parents[3] / "shared" / "data" / "react_gt"
 
-# DESIGN.md §7, Table I: session-1 counts per type, then what is new and absent in session 2.
+# The paper's Table I: session-1 counts per type, then what is new and absent in session 2.
 TABLE_I = {
     "flat": (
         {

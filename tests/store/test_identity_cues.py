@@ -47,7 +47,7 @@ def _observations(records: list[ObservationRecord]) -> list[Observation]:
 
 
 def _apply(db: Session, map_id: uuid.UUID, name: str, records: list[ObservationRecord]) -> uuid.UUID:
-    session_id = sessions.add_session(db, map_id=map_id, robot="spot", external_id=name).id
+    session_id = sessions.ensure_session(db, map_id=map_id, robot="spot", external_id=name).id
     sessions.replace_observations(db, session_id=session_id, observations=records)
     params = MatchParameters(unmatched_cost=1.5, size_tolerance=0.2)  # both off by default: the record is tested
     change_set = match_session(_observations(records), changes.get_map_state(db, map_id=map_id), params)

@@ -53,7 +53,7 @@ def _observation(
 
 
 def _open_session(db: Session, map_id: uuid.UUID, name: str, observations: list[ObservationRecord]) -> uuid.UUID:
-    info = sessions.add_session(db, map_id=map_id, robot="spot", external_id=name)
+    info = sessions.ensure_session(db, map_id=map_id, robot="spot", external_id=name)
     sessions.replace_observations(db, session_id=info.id, observations=observations)
     return info.id
 
@@ -96,19 +96,19 @@ def test_get_map_unknown_id_raises_not_found(db: Session) -> None:
         maps.get_map(db, map_id=missing)
 
 
-def test_add_session_twice_same_robot_and_name_raises_conflict(db: Session) -> None:
-    """A robot cannot open the same session twice on a map."""
+def test_ensure_session_twice_same_robot_and_name_one_session(db: Session) -> None:
+    """A robot opening the same session twice on a map gets the one session back, with its first values."""
     lab = _map(db)
-    sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
-    with pytest.raises(ConflictError):
-        sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
-    assert sessions.find_session(db, map_id=lab.id, robot="spot", external_id="s1") is not None
+    first = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1", parameters={"planar": True})
+    again = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    assert again == first and again.parameters == {"planar": True}
+    assert [s.id for s in sessions.list_sessions(db, map_id=lab.id)] == [first.id]
 
 
 def test_replace_observations_wrong_dimension_raises_naming_observation(db: Session) -> None:
     """An embedding whose size differs from the map's model is refused, naming the observation."""
     lab = _map(db)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     bad = _observation("O(7)", 0.0, embedding=(1, 0, 0))
     with pytest.raises(InvalidDataError, match=r"O\(7\).*dimension 3.*4"):
         sessions.replace_observations(db, session_id=info.id, observations=[bad])
@@ -117,7 +117,7 @@ def test_replace_observations_wrong_dimension_raises_naming_observation(db: Sess
 def test_replace_observations_nan_position_raises(db: Session) -> None:
     """A NaN position never reaches the table."""
     lab = _map(db)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     bad = ObservationRecord(symbol="O(1)", semantic_label="chair", position=(float("nan"), 0.0, 0.0))
     with pytest.raises(InvalidDataError, match="position"):
         sessions.replace_observations(db, session_id=info.id, observations=[bad])
@@ -126,7 +126,7 @@ def test_replace_observations_nan_position_raises(db: Session) -> None:
 def test_session_graph_with_frames_views_and_layers_round_trips(db: Session) -> None:
     """Frames, observations with views, places, rooms and edges come back exactly as stored."""
     lab = _map(db)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     frame = FrameRecord(
         external_id="f0", width=4, height=2, media_type="image/png", image=b"\x89PNG...", camera_pose=tuple(range(16))
     )
@@ -166,7 +166,7 @@ def test_session_graph_with_frames_views_and_layers_round_trips(db: Session) -> 
 def test_view_on_unknown_frame_raises_naming_frame(db: Session) -> None:
     """A view may only point at a frame the session sent."""
     lab = _map(db)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     view = ViewRecord(frame_external_id="nope", mask_box=(0, 0, 1, 1), mask=b"\x80")
     observation = ObservationRecord(symbol="O(1)", semantic_label="chair", position=(0.0, 0.0, 0.0), views=(view,))
     with pytest.raises(InvalidDataError, match="nope"):
@@ -328,7 +328,7 @@ def test_list_objects_as_of_time_and_session_gives_past_state(db: Session) -> No
 def test_find_room_object_through_place_returns_room(db: Session) -> None:
     """An object linked to a place that belongs to a room is in that room."""
     lab = _map(db)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     sessions.replace_observations(db, session_id=info.id, observations=[_observation("O(1)", 0.0)])
     sessions.replace_graph(
         db,

@@ -19,7 +19,7 @@ def _layer(mask: bytes, view_embedding: np.ndarray | None = None) -> list[Observ
 def _open(db: Session) -> uuid.UUID:
     model = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4)
     lab = maps.ensure_map(db, name=f"snap-{uuid.uuid4().hex[:6]}", visual_threshold=0.5, embedding_model_id=model.id)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     frame = FrameRecord(external_id="0", width=8, height=1, media_type="image/png", image=b"png")
     sessions.add_frames(db, session_id=info.id, frames=[frame])
     return info.id

@@ -20,7 +20,7 @@ def _applied_object(
 ) -> uuid.UUID:
     """One object O(1) in a session with the given upper layers and edges, applied; returns its id."""
     lab = maps.ensure_map(db, name=map_name or f"where-{uuid.uuid4().hex[:6]}", visual_threshold=0.5)
-    info = sessions.add_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
     observation = ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 2.0, 0.0))
     sessions.replace_observations(db, session_id=info.id, observations=[observation])
     sessions.replace_graph(db, session_id=info.id, nodes=nodes, edges=edges)

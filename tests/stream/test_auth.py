@@ -17,7 +17,7 @@ from react_sg_client import wire
 from react_sg_client.planner import PlannerError, ZenohPlanner
 from react_sg_client.publisher import RobotPublisher
 from service.stream import StreamWorker
-from service.stream_auth import TokenCache
+from service.stream.auth import TokenCache
 from tests.stream.conftest import PARAMETERS, Robot, on_map, robot_on, unique_map, wait_for
 
 
@@ -148,7 +148,7 @@ def test_auth_robot_key_streams_its_own_session(
     with RobotPublisher(_config(secured), token=mint(Role.ROBOT, robot=data.robot), snapshot_every=10) as robot:
         result = robot.publish(data, parameters=PARAMETERS)
     assert result.final.applied_now and not result.refusals
-    assert {n.observation for n in result.final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in result.final.change_set.new} == {o.symbol for o in data.objects}
 
 
 def test_token_cache_sees_revocation_after_ttl_and_expiry_at_once(

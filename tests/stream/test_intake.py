@@ -19,9 +19,9 @@ from lab.sim.robot import RenderedSession
 from react_sg_client import wire
 from react_sg_client.publisher import RobotPublisher
 from service.ingest import Ingestor
-from service.lanes import Lanes
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
+from service.stream.lanes import Lanes
 from tests.stream.conftest import BLOCK, KEYS, PARAMETERS, free_port, on_map, robot_on, unique_map, wait_for
 
 #: A backend of this process's database blocked on a lock, by the start of its statement.
@@ -120,7 +120,7 @@ def test_intake_flood_without_token_legit_robot_session_completes(
         finally:
             done.set()
             flooding.join(timeout=60)
-    assert result.final.applied_now and result.final.sequence == 1
+    assert result.final.applied_now and result.final.change_set.sequence == 1
     assert flooded > 0 and not flooding.is_alive()
     wait_for(
         lambda: _refused(secured, wire.ErrorCode.UNAUTHORIZED) >= before + sent[0] or None,
@@ -149,7 +149,7 @@ def test_intake_robot_stuck_in_store_other_robot_session_completes(
             wait_for(lambda: _waiting(engine, STUCK_SNAPSHOT) == 1 or None, what="A's snapshot on the lock")
             with RobotPublisher(_config(worker), snapshot_every=3, end_timeout_s=120.0) as robot_b:
                 result = robot_b.publish(other, parameters=PARAMETERS)
-            assert result.final.applied_now and result.final.new
+            assert result.final.applied_now and result.final.change_set.new
             assert _waiting(engine, STUCK_SNAPSHOT) == 1  # A was stuck the whole time
         end = robot_a.end(frame_count=len(stuck.frames), snapshot_sequence=1)
     assert isinstance(end, wire.ChangeSetReply) and end.final and end.applied_now, end

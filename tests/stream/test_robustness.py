@@ -63,7 +63,7 @@ def test_stream_malformed_messages_refused_worker_keeps_serving(
 
     with RobotPublisher(client_config(), snapshot_every=10) as publisher:
         result = publisher.publish(data, parameters=PARAMETERS)
-    assert {n.observation for n in result.final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in result.final.change_set.new} == {o.symbol for o in data.objects}
     assert len(result.final.warnings) >= 4  # the refusals of this session travel with its change set
 
 
@@ -95,9 +95,11 @@ def test_stream_duplicate_and_stale_messages_harmless(
         final = robot.end(frame_count=count, snapshot_sequence=2)
         again = robot.end(frame_count=count, snapshot_sequence=2)
     assert isinstance(final, wire.ChangeSetReply) and final.applied_now is True
-    assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
     assert isinstance(again, wire.ChangeSetReply) and again.applied_now is False
-    assert {(n.observation, n.object_id) for n in again.new} == {(n.observation, n.object_id) for n in final.new}
+    assert {(n.observation, n.object_id) for n in again.change_set.new} == {
+        (n.observation, n.object_id) for n in final.change_set.new
+    }
     stats = worker.stats.snapshot()
     assert (
         stats["frames_stored"] >= count and stats["duplicates"] >= count + 2
@@ -131,7 +133,7 @@ def test_stream_restart_open_session_keeps_accepting(
         final = robot.end(frame_count=count, snapshot_sequence=1)
         assert after.stats.snapshot()["frames_stored"] == count - half  # nothing was sent twice
     assert isinstance(final, wire.ChangeSetReply) and final.applied_now is True
-    assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
 
 
 def test_stream_restart_stored_snapshot_counts_toward_end_and_late_older_one_ignored(
@@ -162,7 +164,7 @@ def test_stream_restart_stored_snapshot_counts_toward_end_and_late_older_one_ign
         final = robot.end(frame_count=count, snapshot_sequence=2)
         assert after.stats.snapshot()["snapshots_stored"] == 0
     assert isinstance(final, wire.ChangeSetReply) and final.applied_now is True
-    assert {n.observation for n in final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
 
 
 def test_simulate_stream_prints_final_change_sets(

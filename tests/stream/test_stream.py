@@ -54,7 +54,7 @@ class Streamed:
     def instance_of_object(self) -> dict[uuid.UUID, str]:
         """Map object id → physical instance, from session 1's new objects."""
         identities = self.rendered[0].identities
-        return {n.object_id: identities[n.observation] for n in self.results[0].final.new if n.object_id}
+        return {n.object_id: identities[n.observation] for n in self.results[0].final.change_set.new if n.object_id}
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +100,9 @@ def _instances(reply: ChangeSetReply, streamed: Streamed) -> tuple[set[tuple[str
     """(observation instance, object instance) pairs matched, instances absent, instances new."""
     of_object = streamed.instance_of_object()
     seen = streamed.rendered[1].identities
-    matched = {(seen[m.observation], of_object[m.object_id]) for m in reply.matched}
-    return matched, {of_object[a] for a in reply.absent}, {seen[n.observation] for n in reply.new}
+    change_set = reply.change_set
+    matched = {(seen[m.observation], of_object[m.object_id]) for m in change_set.matched}
+    return matched, {of_object[a] for a in change_set.absent}, {seen[n.observation] for n in change_set.new}
 
 
 def _truth(streamed: Streamed) -> tuple[set[str], set[str], set[str]]:
@@ -111,8 +112,9 @@ def _truth(streamed: Streamed) -> tuple[set[str], set[str], set[str]]:
 
 def test_stream_first_session_applied_all_new(streamed: Streamed) -> None:
     """Session 1 on an empty map is applied first and every object in it is new, with an identity."""
-    final = streamed.results[0].final
-    assert final.final and final.applied_now and final.sequence == 1
+    reply = streamed.results[0].final
+    final = reply.change_set
+    assert reply.final and reply.applied_now and final.sequence == 1 and not final.provisional
     assert not final.matched and not final.absent
     assert {n.observation for n in final.new} == set(streamed.rendered[0].identities)
     assert all(n.object_id is not None for n in final.new)
@@ -125,7 +127,7 @@ def test_stream_second_session_matches_ground_truth_instances(streamed: Streamed
     assert all(observed == known for observed, known in matched)
     assert {observed for observed, _ in matched} == kept
     assert (absent, new) == (removed, added)
-    assert streamed.results[1].final.sequence == 2
+    assert streamed.results[1].final.change_set.sequence == 2
 
 
 def test_stream_provisional_change_sets_published_while_open(streamed: Streamed) -> None:
@@ -133,6 +135,7 @@ def test_stream_provisional_change_sets_published_while_open(streamed: Streamed)
     for result in streamed.results:
         assert result.provisional, "no provisional change set arrived"
         assert all(not p.final and p.snapshot_sequence is not None for p in result.provisional)
+        assert all(p.change_set.provisional and p.change_set.sequence is None for p in result.provisional)
         sequences = [p.snapshot_sequence for p in result.provisional]
         assert sequences == sorted(sequences)
     assert not any(r.refusals for r in streamed.results)
@@ -142,7 +145,7 @@ def test_stream_events_after_apply_name_absent_and_new(streamed: Streamed) -> No
     """The map's event key gets one message per applied session with its absent and new objects."""
     of_object = streamed.instance_of_object()
     seen = streamed.rendered[1].identities
-    new_ids = {n.object_id: seen[n.observation] for n in streamed.results[1].final.new}
+    new_ids = {n.object_id: seen[n.observation] for n in streamed.results[1].final.change_set.new}
     kinds: dict[str, set[str]] = {}
     for event in streamed.events.events:
         kinds.setdefault(event.kind, set()).add(of_object.get(event.object_id) or new_ids[event.object_id])
@@ -153,17 +156,17 @@ def test_stream_events_after_apply_name_absent_and_new(streamed: Streamed) -> No
 
 def test_planner_where_object_answers_state_room_last_seen(streamed: Streamed) -> None:
     """Where-is over zenoh gives a kept object's new position and room, and an absent one's last sighting."""
-    final = streamed.results[1].final
+    final = streamed.results[1].final.change_set
     kept = final.matched[0]
     observed = streamed.rendered[1].session.object(kept.observation)
     with streamed.planner() as planner:
         here = planner.where(streamed.map_name, kept.object_id)
         gone = planner.where(streamed.map_name, final.absent[0])
-    assert here.state == "present" and here.sessions_since == 0 and here.room is not None
-    assert here.last_seen_session == streamed.rendered[1].session.session_id
-    assert math.dist(here.position, observed.position.tolist()) < 1e-6
-    assert gone.state == "absent" and gone.sessions_since == 1
-    assert gone.last_seen_session == streamed.rendered[0].session.session_id
+    assert here.object.state == "present" and here.sessions_since_seen == 0 and here.room is not None
+    assert here.object.last_seen_session_id == final.session_id and here.last_seen_at is not None
+    assert math.dist(here.object.position, observed.position.tolist()) < 1e-6
+    assert gone.object.state == "absent" and gone.sessions_since_seen == 1
+    assert gone.object.last_seen_session_id == streamed.results[0].final.change_set.session_id
 
 
 def test_planner_find_by_label_lists_class(streamed: Streamed) -> None:
@@ -171,9 +174,8 @@ def test_planner_find_by_label_lists_class(streamed: Streamed) -> None:
     labels = [o.semantic_label for o in streamed.rendered[1].session.objects]
     with streamed.planner() as planner:
         machines = planner.find(streamed.map_name, label="coffee_machine", state="present")
-    assert len(machines) == labels.count("coffee_machine") and {m.semantic_label for m in machines} == {
-        "coffee_machine"
-    }
+    assert len(machines) == labels.count("coffee_machine")
+    assert {m.object.semantic_label for m in machines} == {"coffee_machine"}
 
 
 def test_planner_where_unknown_object_not_found(streamed: Streamed) -> None:
@@ -188,7 +190,7 @@ def test_stream_online_equals_offline(streamed: Streamed) -> None:
     for index, outcome in enumerate(streamed.offline):
         assert outcome.result is not None
         offline = outcome.result.change_set
-        online = streamed.results[index].final
+        online = streamed.results[index].final.change_set
         seen = streamed.rendered[index].identities
         assert {n.observation_id for n in offline.new} == {n.observation for n in online.new}
         assert {m.observation_id for m in offline.matched} == {m.observation for m in online.matched}
@@ -203,9 +205,9 @@ def test_stream_repeated_session_answers_stored_change_set(streamed: Streamed) -
     """Streaming an applied session again changes nothing and the end answers with the stored change set."""
     data = on_map(streamed.rendered[1].session, streamed.map_name)
     with RobotPublisher(streamed.config(), token=streamed.robot_token, snapshot_every=100) as robot:
-        again = robot.publish(data, parameters=PARAMETERS).final
-    first = streamed.results[1].final
-    assert again.applied_now is False and again.sequence == first.sequence
+        reply = robot.publish(data, parameters=PARAMETERS).final
+    again, first = reply.change_set, streamed.results[1].final.change_set
+    assert reply.applied_now is False and again.sequence == first.sequence
     assert {(m.observation, m.object_id) for m in again.matched} == {
         (m.observation, m.object_id) for m in first.matched
     }

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import uuid
+from datetime import UTC, datetime
 
 import pytest
 
@@ -171,3 +173,28 @@ def test_where_query_from_parameters_validated() -> None:
         wire.where_query("not-a-uuid", {})
     with pytest.raises(wire.WireError, match=r"WhereQuery\.colour"):
         wire.where_query(None, {"colour": "red"})
+    with pytest.raises(wire.WireError, match=r"WhereQuery\.region: .*6 finite numbers"):
+        wire.where_query(None, {"region": "0,0,1"})
+    with pytest.raises(wire.WireError, match=r"WhereQuery\.label: given 2 times"):
+        wire.where_query(None, {"label": ["chair", "table"]})
+
+
+def test_find_parameters_round_trip_every_filter() -> None:
+    """A find's selector parameters (HTTP's object filters) decode to the query they were made from."""
+    moment = datetime(2026, 12, 17, 10, 30, tzinfo=UTC)
+    session = uuid.uuid4()
+    text = wire.find_parameters(
+        label="chair; =|%",
+        state=["present", "absent"],
+        room="R(1)",
+        region=(0, 0, -1, 2.5, 3, 1),
+        as_of=moment,
+        as_of_session=session,
+        limit=7,
+        offset=2,
+    )
+    asked = wire.where_query(None, wire.parse_parameters(text + ";_anyke=1"))
+    assert (asked.label, asked.state, asked.room) == ("chair; =|%", ["present", "absent"], "R(1)")
+    assert asked.region == ((0.0, 0.0, -1.0), (2.5, 3.0, 1.0))
+    assert (asked.as_of, asked.as_of_session, asked.limit, asked.offset) == (moment, session, 7, 2)
+    assert wire.where_query(None, wire.parse_parameters(wire.find_parameters())) == wire.WhereQuery()

@@ -1,6 +1,6 @@
 """Lanes: per-robot FIFO queues of admitted zenoh messages, bounded by count and bytes, drained by a thread pool.
 
-The stream worker's intake is split in two (``service/stream.py``): one *gate* thread that only checks what is
+The stream worker's intake is split in two (:mod:`service.stream.intake`): one *gate* thread that only checks what is
 cheap to check (the key, the sender's token, the sizes) and a few threads that do the expensive part (decode,
 store). The gate puts each admitted message in its robot's lane. A lane is handled by one thread at a time, in
 arrival order, so a robot's frames stay ahead of the snapshot that references them; the lanes take turns (a lane

@@ -1,0 +1,183 @@
+"""What this process knows of the sessions robots stream, beyond the database: the session board.
+
+The intake, the provisional runs and the ends share it. Each open session has a :class:`SessionState` (its id,
+the frames stored so far, the latest snapshot stored and handled, the refusals kept as warnings). The board
+counts every admitted message of a session until it is handled (``pending``), keeps the sessions whose stored
+object layer wants a provisional run (``dirty``, latest snapshot only), and wakes whoever waits on progress
+(an end waiting for what its robot announced, the provisional thread waiting for work).
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store import maps, sessions
+from graph_store.models import SessionStatus
+from graph_store.records import SessionInfo
+from react_sg_client.errors import InvalidSessionError
+from react_sg_client.session import CoveredRegion as SessionRegion
+from react_sg_client.wire import ErrorCode, SessionKey, SessionOpen, WireError
+from service.convert import region_json
+from service.ingest import Ingestor
+
+_MAX_WARNINGS = 20
+SessionName = tuple[str, str, str]
+
+
+def session_name(where: SessionKey) -> SessionName:
+    """map × robot × session: what names a streamed session (a session id is only its robot's own name)."""
+    return (where.map, where.robot, where.session)
+
+
+@dataclass
+class SessionState:
+    """An open session as this process tracks it: progress for the end barrier, refusals for its answer."""
+
+    id: uuid.UUID
+    map_id: uuid.UUID
+    frames: set[str] = field(default_factory=set)
+    frames_refused: int = 0
+    snapshot_stored: int = 0
+    snapshot_handled: int = 0
+    closed: bool = False
+    warnings: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=_MAX_WARNINGS))
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+
+class SessionBoard:
+    """The sessions of this process, their progress, and the condition every job waits on."""
+
+    def __init__(self, ingestor: Ingestor, db: sessionmaker[Session], *, end_wait_s: float) -> None:
+        self._ingestor = ingestor
+        self._db = db
+        self._end_wait_s = end_wait_s
+        self._states: dict[SessionName, SessionState] = {}
+        self._states_lock = threading.Lock()
+        #: Woken when a session's progress moves (end barrier) or a provisional run is wanted.
+        self.progress = threading.Condition()
+        #: Sessions whose latest stored layer wants a provisional run, with that snapshot (under ``progress``).
+        self.dirty: dict[uuid.UUID, tuple[SessionKey, int]] = {}
+        # Admitted messages per session not yet handled (queued in a lane or being stored), under ``progress``:
+        # an end waits while its session has some, however long storing them takes (the first open of a map
+        # waits for the embedding model, say).
+        self._pending: collections.Counter[SessionName] = collections.Counter()
+        self.stopping = threading.Event()
+
+    def known(self, where: SessionKey) -> SessionState | None:
+        """The session's state if this process has seen it (open or closed), without asking the database."""
+        with self._states_lock:
+            return self._states.get(session_name(where))
+
+    def state(self, where: SessionKey, *, open_message: SessionOpen | None = None) -> SessionState | None:
+        """The session's state, from memory or the database (opening it with ``open_message``); None: applied.
+
+        Raises WireError ``unknown_session`` when the session was never opened.
+        """
+        name = session_name(where)
+        with self._states_lock:
+            found = self._states.get(name)
+        if found is not None:
+            return None if found.closed else found
+        info: SessionInfo | None
+        if open_message is not None:
+            info = self._open(open_message)
+        else:
+            with self._db.begin() as db:
+                map_info = maps.find_map_by_name(db, name=where.map)
+                info = (
+                    None
+                    if map_info is None
+                    else sessions.find_session(db, map_id=map_info.id, robot=where.robot, external_id=where.session)
+                )
+            if info is None:
+                raise WireError(
+                    f"session {where.session!r} of robot {where.robot!r} on map {where.map!r} was never opened: "
+                    f"put a SessionOpen on .../open first",
+                    ErrorCode.UNKNOWN_SESSION,
+                )
+        state = SessionState(
+            id=info.id,
+            map_id=info.map_id,
+            closed=info.status is SessionStatus.APPLIED,
+            snapshot_stored=info.snapshot_sequence,
+            snapshot_handled=info.snapshot_sequence,
+        )
+        if not state.closed:
+            # Frames and the snapshot stored before this process started (a restart) count toward the end
+            # barrier, so the robot need not resend them.
+            with self._db.begin() as db:
+                state.frames = sessions.list_frame_ids(db, session_id=info.id)
+        with self._states_lock:
+            state = self._states.setdefault(name, state)
+        return None if state.closed else state
+
+    def _open(self, message: SessionOpen) -> SessionInfo:
+        region = None
+        if message.covered_region is not None:
+            try:
+                region = [
+                    entry
+                    for polygon in message.covered_region
+                    for entry in region_json(SessionRegion(np.asarray(polygon, dtype=np.float64))) or []
+                ]
+            except InvalidSessionError as exc:
+                raise WireError(f"SessionOpen.covered_region: {exc}") from None
+        return self._ingestor.open_session(
+            map_name=message.map,
+            robot=message.robot,
+            external_id=message.session,
+            started_at=message.started_at,
+            with_images=message.with_images,
+            covered_region=region,
+            parameters=message.parameters.model_dump(exclude_none=True),
+        )
+
+    def admitted(self, name: SessionName) -> None:
+        """One more message of the session is queued (the gate let it through)."""
+        with self.progress:
+            self._pending[name] += 1
+
+    def settle(self, name: SessionName) -> None:
+        """One admitted message of the session is handled (or was not queued after all)."""
+        with self.progress:
+            self._pending[name] -= 1
+            if self._pending[name] <= 0:
+                del self._pending[name]
+            self.progress.notify_all()
+
+    def notify(self) -> None:
+        """Wake every waiter: something moved."""
+        with self.progress:
+            self.progress.notify_all()
+
+    def wait_idle(self, where: SessionKey, ready: Callable[[], bool], *, locked: bool) -> bool:
+        """Wait until ``ready()``; False once the session has been idle for ``end_wait_s``.
+
+        Idle: none of the session's messages is queued in a lane or being stored. While some are, the wait goes
+        on however long they take (a map's first open waits for the embedding model, a busy database is slow):
+        they are what the end waits for. ``locked``: ``ready`` reads only memory and may run under the lock
+        (else it may query the database, and runs outside it, once per wake-up).
+        """
+        name = session_name(where)
+        idle_since = time.monotonic()
+        while True:
+            if not locked and ready():
+                return True
+            with self.progress:
+                if locked and ready():
+                    return True
+                now = time.monotonic()
+                if self._pending[name] > 0:
+                    idle_since = now
+                left = self._end_wait_s - (now - idle_since)
+                if left <= 0 or self.stopping.is_set():
+                    return False
+                self.progress.wait(min(left, 0.2))
