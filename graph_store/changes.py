@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import uuid
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,7 @@ from graph_store.models import (
 from graph_store.records import AppliedChangeSet, AttributeWrite
 from graph_store.sessions import _require_open
 from graph_store.vectors import as_vector, ensure_hnsw_indexes
-from matcher import ChangeSet, MapCluster, MapObject, MapState, ObjectState
+from matcher import ChangeSet, MapCluster, MapObject, MapState, Match, NewObject, ObjectState
 
 
 def _vector_or_none(values: Any) -> np.ndarray[Any, np.dtype[np.float64]] | None:
@@ -108,69 +109,89 @@ def apply_change_set(
     The caller holds the map lock (``lock_map``) from before it read the map state, and owns the transaction:
     on any error raised here, rolling back leaves the database exactly as it was.
     """
-    # Lock and re-read the session row: another replica may have applied it since this transaction loaded it.
-    mapping_session = session.get(MappingSession, session_id, populate_existing=True, with_for_update=True)
-    if mapping_session is None:
-        raise NotFoundError(f"session {session_id} does not exist")
-    _require_open(mapping_session)
-    map_id = mapping_session.map_id
-    map_row = session.get(Map, map_id)
-    assert map_row is not None  # the foreign key guarantees it
-    sequence = map_row.applied_sessions + 1
+    apply = _Application.start(session, session_id)
+    apply.clusters(change_set)  # first: new objects need their cluster ids
+    apply.cluster_merges(change_set.cluster_merges)
+    apply.matched(change_set.matched)
+    apply.state_changes(ObjectStateDb.ABSENT, change_set.absent)
+    apply.state_changes(ObjectStateDb.UNOBSERVED, change_set.unobserved)
+    apply.new(change_set.new)
+    apply.history()
+    apply.attributes(attributes)
+    change_set_id = apply.audit(change_set, embedding_model_id, parameters)
+    apply.finish()
+    return AppliedChangeSet(
+        change_set_id=change_set_id,
+        session_id=session_id,
+        sequence=apply.sequence,
+        object_ids=apply.object_ids,
+        cluster_ids=apply.cluster_ids,
+    )
 
-    observations = {
-        o.symbol: o for o in session.scalars(select(Observation).where(Observation.session_id == session_id))
-    }
 
-    def observation(symbol: str) -> Observation:
-        found = observations.get(symbol)
+@dataclass
+class _Application:
+    """One change set being applied: the locked session and map rows, and what the steps have written so far."""
+
+    db: Session
+    session_id: uuid.UUID
+    mapping_session: MappingSession
+    map_row: Map
+    observations: dict[str, Observation]
+    map_objects: dict[uuid.UUID, MapObjectRow]
+    #: The session's place in the map's applied order.
+    sequence: int
+    cluster_ids: dict[str, uuid.UUID] = field(default_factory=dict)
+    object_ids: dict[str, uuid.UUID] = field(default_factory=dict)
+    history_rows: list[dict[str, Any]] = field(default_factory=list)
+    touched: set[uuid.UUID] = field(default_factory=set)
+
+    @classmethod
+    def start(cls, db: Session, session_id: uuid.UUID) -> _Application:
+        """Lock and re-read the session row (another replica may have applied it since this transaction loaded
+        it), then load the session's observations and the map's objects."""
+        mapping_session = db.get(MappingSession, session_id, populate_existing=True, with_for_update=True)
+        if mapping_session is None:
+            raise NotFoundError(f"session {session_id} does not exist")
+        _require_open(mapping_session)
+        map_row = db.get(Map, mapping_session.map_id)
+        assert map_row is not None  # the foreign key guarantees it
+        observations = {
+            o.symbol: o for o in db.scalars(select(Observation).where(Observation.session_id == session_id))
+        }
+        objects = {o.id: o for o in db.scalars(select(MapObjectRow).where(MapObjectRow.map_id == map_row.id))}
+        return cls(db, session_id, mapping_session, map_row, observations, objects, map_row.applied_sessions + 1)
+
+    @property
+    def map_id(self) -> uuid.UUID:
+        """The session's map."""
+        return self.map_row.id
+
+    def observation(self, symbol: str) -> Observation:
+        """The session's observation ``symbol`` (InvalidDataError when the session lacks it)."""
+        found = self.observations.get(symbol)
         if found is None:
-            raise InvalidDataError(f"change set names observation {symbol!r}, which session {session_id} lacks")
+            raise InvalidDataError(f"change set names observation {symbol!r}, which session {self.session_id} lacks")
         return found
 
-    map_objects = {o.id: o for o in session.scalars(select(MapObjectRow).where(MapObjectRow.map_id == map_id))}
-
-    def map_object(object_id: str) -> MapObjectRow:
-        found = map_objects.get(_uuid(object_id, "object id"))
+    def map_object(self, object_id: str) -> MapObjectRow:
+        """The map's object ``object_id`` (InvalidDataError when the map lacks it)."""
+        found = self.map_objects.get(_uuid(object_id, "object id"))
         if found is None:
-            raise InvalidDataError(f"change set names object {object_id}, which map {map_id} lacks")
+            raise InvalidDataError(f"change set names object {object_id}, which map {self.map_id} lacks")
         return found
 
-    # Clusters first: new objects need their cluster ids.
-    cluster_ids: dict[str, uuid.UUID] = {}
-    for update_ in change_set.clusters:
-        embedding = None if update_.embedding is None else as_vector(update_.embedding)
-        if update_.map_cluster_id is not None:
-            row = session.get(Cluster, _uuid(update_.map_cluster_id, "cluster id"))
-            if row is None or row.map_id != map_id:
-                raise InvalidDataError(f"change set names cluster {update_.map_cluster_id}, which map {map_id} lacks")
-        else:
-            row = Cluster(map_id=map_id, semantic_label=update_.semantic_label)
-            session.add(row)
-        row.embedding = embedding
-        row.embedding_dim = _dim_of(embedding)
-        row.view_count = update_.view_count
-        row.updated_session_id = session_id
-        session.flush()
-        cluster_ids[update_.key] = row.id
+    def _touch(self, obj: MapObjectRow) -> None:
+        if obj.id in self.touched:
+            raise InvalidDataError(f"change set decides object {obj.id} twice")
+        self.touched.add(obj.id)
 
-    for absorbed, into in change_set.cluster_merges:
-        absorbed_id, into_id = _uuid(absorbed, "cluster id"), _uuid(into, "cluster id")
-        session.execute(update(Cluster).where(Cluster.id == absorbed_id).values(merged_into_id=into_id))
-        session.execute(update(MapObjectRow).where(MapObjectRow.cluster_id == absorbed_id).values(cluster_id=into_id))
-        for obj in map_objects.values():
-            if obj.cluster_id == absorbed_id:
-                obj.cluster_id = into_id
-
-    object_ids: dict[str, uuid.UUID] = {}
-    history: list[dict[str, Any]] = []
-
-    def record(obj: MapObjectRow, state: ObjectStateDb, obs: Observation | None) -> None:
-        history.append(
+    def _record(self, obj: MapObjectRow, state: ObjectStateDb, obs: Observation | None) -> None:
+        self.history_rows.append(
             {
                 "object_id": obj.id,
-                "session_id": session_id,
-                "sequence": sequence,
+                "session_id": self.session_id,
+                "sequence": self.sequence,
                 "state": state,
                 "x": obj.x,
                 "y": obj.y,
@@ -179,124 +200,159 @@ def apply_change_set(
             }
         )
 
-    touched: set[uuid.UUID] = set()
+    def clusters(self, change_set: ChangeSet) -> None:
+        """Update the matched clusters and create the new ones (embedding, view count)."""
+        for update_ in change_set.clusters:
+            embedding = None if update_.embedding is None else as_vector(update_.embedding)
+            if update_.map_cluster_id is not None:
+                row = self.db.get(Cluster, _uuid(update_.map_cluster_id, "cluster id"))
+                if row is None or row.map_id != self.map_id:
+                    raise InvalidDataError(
+                        f"change set names cluster {update_.map_cluster_id}, which map {self.map_id} lacks"
+                    )
+            else:
+                row = Cluster(map_id=self.map_id, semantic_label=update_.semantic_label)
+                self.db.add(row)
+            row.embedding = embedding
+            row.embedding_dim = _dim_of(embedding)
+            row.view_count = update_.view_count
+            row.updated_session_id = self.session_id
+            self.db.flush()
+            self.cluster_ids[update_.key] = row.id
 
-    def touch(obj: MapObjectRow) -> None:
-        if obj.id in touched:
-            raise InvalidDataError(f"change set decides object {obj.id} twice")
-        touched.add(obj.id)
+    def cluster_merges(self, merges: Sequence[tuple[str, str]]) -> None:
+        """Fold each absorbed cluster into the one it joins, its members with it."""
+        for absorbed, into in merges:
+            absorbed_id, into_id = _uuid(absorbed, "cluster id"), _uuid(into, "cluster id")
+            self.db.execute(update(Cluster).where(Cluster.id == absorbed_id).values(merged_into_id=into_id))
+            self.db.execute(
+                update(MapObjectRow).where(MapObjectRow.cluster_id == absorbed_id).values(cluster_id=into_id)
+            )
+            for obj in self.map_objects.values():
+                if obj.cluster_id == absorbed_id:
+                    obj.cluster_id = into_id
 
-    for match in change_set.matched:
-        obs, obj = observation(match.observation_id), map_object(match.object_id)
-        touch(obj)
-        obj.state = ObjectStateDb.PRESENT
-        obj.x, obj.y, obj.z = obs.x, obs.y, obs.z
-        obj.embedding, obj.embedding_dim = obs.embedding, obs.embedding_dim
-        obj.view_count = obs.view_count
-        obj.extent = _extent(obs) or obj.extent
-        obj.last_seen_session_id = session_id
-        obj.updated_at = func.now()
-        obs.object_id = obj.id
-        object_ids[obs.symbol] = obj.id
-        record(obj, ObjectStateDb.PRESENT, obs)
+    def matched(self, matches: Sequence[Match]) -> None:
+        """Each matched object is present where its observation is, with the observation's embedding and size."""
+        for match in matches:
+            obs, obj = self.observation(match.observation_id), self.map_object(match.object_id)
+            self._touch(obj)
+            obj.state = ObjectStateDb.PRESENT
+            obj.x, obj.y, obj.z = obs.x, obs.y, obs.z
+            obj.embedding, obj.embedding_dim = obs.embedding, obs.embedding_dim
+            obj.view_count = obs.view_count
+            obj.extent = _extent(obs) or obj.extent
+            obj.last_seen_session_id = self.session_id
+            obj.updated_at = func.now()
+            obs.object_id = obj.id
+            self.object_ids[obs.symbol] = obj.id
+            self._record(obj, ObjectStateDb.PRESENT, obs)
 
-    for state, object_id_list in (
-        (ObjectStateDb.ABSENT, change_set.absent),
-        (ObjectStateDb.UNOBSERVED, change_set.unobserved),
-    ):
-        for object_id in object_id_list:
-            obj = map_object(object_id)
-            touch(obj)
+    def state_changes(self, state: ObjectStateDb, object_ids: Sequence[str]) -> None:
+        """Objects the session did not see become ``state`` (absent, or unobserved outside its region)."""
+        for object_id in object_ids:
+            obj = self.map_object(object_id)
+            self._touch(obj)
             obj.state = state
             obj.updated_at = func.now()
-            record(obj, state, None)
+            self._record(obj, state, None)
 
-    for new in change_set.new:
-        obs = observation(new.observation_id)
-        if obs.object_id is not None or obs.symbol in object_ids:
-            raise InvalidDataError(f"observation {obs.symbol} is both matched and new")
-        cluster_id = cluster_ids.get(new.cluster_key)
-        if cluster_id is None:
-            raise InvalidDataError(f"new object {obs.symbol} joins cluster {new.cluster_key!r}, not in the change set")
-        obj = MapObjectRow(
-            id=uuid.uuid4(),
-            map_id=map_id,
-            cluster_id=cluster_id,
-            semantic_label=obs.semantic_label,
-            state=ObjectStateDb.PRESENT,
-            x=obs.x,
-            y=obs.y,
-            z=obs.z,
-            embedding=obs.embedding,
-            embedding_dim=obs.embedding_dim,
-            view_count=obs.view_count,
-            extent=_extent(obs),
-            first_session_id=session_id,
-            last_seen_session_id=session_id,
+    def new(self, new_objects: Sequence[NewObject]) -> None:
+        """Each new observation starts an object of the map, in the cluster the change set puts it in."""
+        for new in new_objects:
+            obs = self.observation(new.observation_id)
+            if obs.object_id is not None or obs.symbol in self.object_ids:
+                raise InvalidDataError(f"observation {obs.symbol} is both matched and new")
+            cluster_id = self.cluster_ids.get(new.cluster_key)
+            if cluster_id is None:
+                raise InvalidDataError(
+                    f"new object {obs.symbol} joins cluster {new.cluster_key!r}, not in the change set"
+                )
+            obj = MapObjectRow(
+                id=uuid.uuid4(),
+                map_id=self.map_id,
+                cluster_id=cluster_id,
+                semantic_label=obs.semantic_label,
+                state=ObjectStateDb.PRESENT,
+                x=obs.x,
+                y=obs.y,
+                z=obs.z,
+                embedding=obs.embedding,
+                embedding_dim=obs.embedding_dim,
+                view_count=obs.view_count,
+                extent=_extent(obs),
+                first_session_id=self.session_id,
+                last_seen_session_id=self.session_id,
+            )
+            self.db.add(obj)
+            self.map_objects[obj.id] = obj
+            obs.object_id = obj.id
+            self.object_ids[obs.symbol] = obj.id
+            self._record(obj, ObjectStateDb.PRESENT, obs)
+        self.db.flush()
+
+    def history(self) -> None:
+        """One position-history row per object the session decided, in one statement."""
+        if self.history_rows:
+            self.db.execute(insert(PositionHistory), self.history_rows)
+
+    def attributes(self, writes: Sequence[AttributeWrite]) -> None:
+        """Store the attributes the session measured (vector indexes first, for new dimensions)."""
+        for dim in {_dim_of(as_vector(a.vector)) for a in writes if a.vector is not None}:
+            ensure_hnsw_indexes(self.db, dim=dim or 0, tables=("attribute",))
+        for write in writes:
+            self.db.add(
+                _attribute_row(write, self.map_id, self.session_id, self.object_ids, self.cluster_ids, self.map_objects)
+            )
+
+    def audit(self, change_set: ChangeSet, embedding_model_id: int | None, parameters: Mapping[str, Any] | None) -> int:
+        """The change-set row and one audit record per decision; returns the row's id."""
+        change_row = ChangeSetRow(
+            session_id=self.session_id,
+            map_id=self.map_id,
+            sequence=self.sequence,
+            visual_threshold=change_set.visual_threshold,
+            embedding_model_id=embedding_model_id,
+            matched_count=len(change_set.matched),
+            absent_count=len(change_set.absent),
+            new_count=len(change_set.new),
+            unobserved_count=len(change_set.unobserved),
+            total_travel_distance=change_set.total_travel_distance,
+            parameters=dict(parameters or {}),
         )
-        session.add(obj)
-        map_objects[obj.id] = obj
-        obs.object_id = obj.id
-        object_ids[obs.symbol] = obj.id
-        record(obj, ObjectStateDb.PRESENT, obs)
-    session.flush()
+        self.db.add(change_row)
+        self.db.flush()
+        observations, object_ids = self.observations, self.object_ids
+        decisions = [
+            {
+                "change_set_id": change_row.id,
+                "kind": DecisionKindDb(d.kind.value),
+                "observation_id": observations[d.observation_id].id if d.observation_id in observations else None,
+                "object_id": _uuid(d.object_id, "object id") if d.object_id else object_ids.get(d.observation_id or ""),
+                "visual_distance": d.visual_distance,
+                "travel_distance": d.travel_distance,
+                "cost": d.cost,
+                "reason": d.reason,
+                "size_difference": d.size_difference,
+                "unmatched_cost": d.unmatched_cost,
+                "nearest_travel_distance": d.nearest_travel_distance,
+                "novelty": d.novelty,
+            }
+            for d in change_set.decisions
+        ]
+        if decisions:
+            self.db.execute(insert(Decision), decisions)
+        return change_row.id
 
-    if history:
-        session.execute(insert(PositionHistory), history)
-
-    for dim in {_dim_of(as_vector(a.vector)) for a in attributes if a.vector is not None}:
-        ensure_hnsw_indexes(session, dim=dim or 0, tables=("attribute",))
-    for write in attributes:
-        session.add(_attribute_row(write, map_id, session_id, object_ids, cluster_ids, map_objects))
-
-    change_row = ChangeSetRow(
-        session_id=session_id,
-        map_id=map_id,
-        sequence=sequence,
-        visual_threshold=change_set.visual_threshold,
-        embedding_model_id=embedding_model_id,
-        matched_count=len(change_set.matched),
-        absent_count=len(change_set.absent),
-        new_count=len(change_set.new),
-        unobserved_count=len(change_set.unobserved),
-        total_travel_distance=change_set.total_travel_distance,
-        parameters=dict(parameters or {}),
-    )
-    session.add(change_row)
-    session.flush()
-    decisions = [
-        {
-            "change_set_id": change_row.id,
-            "kind": DecisionKindDb(d.kind.value),
-            "observation_id": observations[d.observation_id].id if d.observation_id in observations else None,
-            "object_id": _uuid(d.object_id, "object id") if d.object_id else object_ids.get(d.observation_id or ""),
-            "visual_distance": d.visual_distance,
-            "travel_distance": d.travel_distance,
-            "cost": d.cost,
-            "reason": d.reason,
-            "size_difference": d.size_difference,
-            "unmatched_cost": d.unmatched_cost,
-            "nearest_travel_distance": d.nearest_travel_distance,
-            "novelty": d.novelty,
-        }
-        for d in change_set.decisions
-    ]
-    if decisions:
-        session.execute(insert(Decision), decisions)
-
-    mapping_session.status = SessionStatus.APPLIED
-    mapping_session.sequence = sequence
-    mapping_session.applied_at = func.now()
-    mapping_session.ended_at = mapping_session.ended_at or func.now()
-    map_row.applied_sessions = sequence
-    session.flush()
-    return AppliedChangeSet(
-        change_set_id=change_row.id,
-        session_id=session_id,
-        sequence=sequence,
-        object_ids=object_ids,
-        cluster_ids=cluster_ids,
-    )
+    def finish(self) -> None:
+        """Mark the session applied at its place in the map's order."""
+        sequence = self.sequence
+        self.mapping_session.status = SessionStatus.APPLIED
+        self.mapping_session.sequence = sequence
+        self.mapping_session.applied_at = func.now()
+        self.mapping_session.ended_at = self.mapping_session.ended_at or func.now()
+        self.map_row.applied_sessions = sequence
+        self.db.flush()
 
 
 def _attribute_row(

@@ -14,7 +14,7 @@ import uuid
 import zenoh
 from sqlalchemy.orm import Session
 
-from graph_store import maps, sessions
+from graph_store import database, maps, sessions
 from graph_store.errors import NotFoundError
 from graph_store.records import SessionInfo
 from react_sg_client.wire import (
@@ -45,10 +45,16 @@ def _filter(asked: WhereQuery) -> ObjectFilter:
 
 
 class Reads:
-    """Answers where, find and change-set queries; each ``answer_*`` replies to one query."""
+    """Answers where, find and change-set queries; each ``answer_*`` replies to one query.
+
+    Where and find run their one statement outside a transaction, as HTTP's where-is does: no BEGIN and COMMIT
+    round trips in front of a planner's answer.
+    """
 
     def __init__(self, context: StreamContext) -> None:
         self._context = context
+        bind = context.db.kw["bind"]
+        self._statements = database.make_read_sessionmaker(bind)
 
     def _credentials(self, query: zenoh.Query, map_name: str) -> None:
         payload = query.payload.to_bytes() if query.payload is not None else b""
@@ -65,7 +71,7 @@ class Reads:
                 context.stats.count("received", "where")
                 self._credentials(query, map_name)
                 asked = where_query(object_id, parse_parameters(str(query.parameters)))
-                with context.db.begin() as db:
+                with self._statements() as db:
                     if asked.object_id is not None:
                         objects = [where_is(db, map_name=map_name, object_id=asked.object_id)]
                     else:

@@ -96,7 +96,8 @@ def test_auth_map_scoped_key_cannot_write_another_map(
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
 ) -> None:
-    """A key scoped to one map opens sessions there and is forbidden on any other map, which is not created."""
+    """A key scoped to one map opens sessions there and is forbidden on any other map, which is not created; a
+    reader key of the map reads its change sets, of another map is forbidden, and no key is unauthorized."""
     home, elsewhere = unique_map("home"), unique_map("elsewhere")
     token = mint(Role.ROBOT, map_name=home)
     with (
@@ -112,9 +113,14 @@ def test_auth_map_scoped_key_cannot_write_another_map(
     assert isinstance(end, wire.ChangeSetReply) and end.final
     with ZenohPlanner(_config(secured), token=mint(Role.READER, map_name=home)) as planner:
         assert planner.find(home) == []  # the session had no objects
-        with pytest.raises(PlannerError) as caught:
-            planner.find(elsewhere)
-    assert caught.value.code is wire.ErrorCode.FORBIDDEN
+        assert planner.changes(home, end.change_set.session_id) == end.change_set
+        for ask in (lambda: planner.find(elsewhere), lambda: planner.changes(elsewhere, end.change_set.session_id)):
+            with pytest.raises(PlannerError) as caught:
+                ask()
+            assert caught.value.code is wire.ErrorCode.FORBIDDEN
+    with ZenohPlanner(_config(secured)) as anonymous, pytest.raises(PlannerError) as caught:
+        anonymous.changes(home, end.change_set.session_id)
+    assert caught.value.code is wire.ErrorCode.UNAUTHORIZED
 
 
 def test_auth_missing_unknown_revoked_expired_keys_unauthorized(
