@@ -3,7 +3,7 @@
 :func:`map_events` makes them from the in-memory result of an apply (the map as the matcher saw it under the
 map's lock, and the session's object layer), whichever way the session arrived; :class:`MapEventHub` hands them
 to whoever follows the map: the zenoh worker publishes them on ``{prefix}/{map}/events``, and an HTTP route can
-stream them with :meth:`MapEventHub.follow`.
+stream them with :meth:`MapEventHub.follow` (``resources.ingestor.events.follow(map_name)`` on the event loop).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 import uuid
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import numpy as np
@@ -127,29 +127,50 @@ class MapEventHub:
             except Exception:
                 logger.exception("a listener of map %r's events failed", events.map)
 
-    async def follow(self, map_name: str, *, queue_size: int = FOLLOW_QUEUE_SIZE) -> AsyncIterator[MapEvents]:
-        """The map's events as they are published from now on, on the caller's event loop (e.g. an SSE route:
-        ``async for events in hub.follow(name): ...``); ends when the caller stops iterating.
+    def follow(self, map_name: str, *, queue_size: int = FOLLOW_QUEUE_SIZE) -> EventFollower:
+        """The map's events from now on, delivered on the calling event loop; call it on that loop.
+
+        For an HTTP event stream::
+
+            with hub.follow(map_name) as followed:
+                async for events in followed:
+                    yield f"data: {events.model_dump_json()}\n\n"
 
         A follower more than ``queue_size`` applied sessions behind loses the oldest (logged).
         """
-        loop = asyncio.get_running_loop()
-        queue: asyncio.Queue[MapEvents] = asyncio.Queue(maxsize=queue_size)
+        return EventFollower(self, map_name, asyncio.get_running_loop(), queue_size)
 
-        def offer(events: MapEvents) -> None:  # on the loop
-            if queue.full():
-                dropped = queue.get_nowait()
-                logger.warning(
-                    "a follower of map %r fell behind: dropped session %s's events", map_name, dropped.session
-                )
-            queue.put_nowait(events)
 
-        def listener(events: MapEvents) -> None:  # in the publishing thread
-            loop.call_soon_threadsafe(offer, events)
+class EventFollower:
+    """One map's events, queued on an event loop as the hub publishes them; stop following with :meth:`close`."""
 
-        unsubscribe = self.subscribe(map_name, listener)
-        try:
-            while True:
-                yield await queue.get()
-        finally:
-            unsubscribe()
+    def __init__(self, hub: MapEventHub, map_name: str, loop: asyncio.AbstractEventLoop, queue_size: int) -> None:
+        self._map_name = map_name
+        self._loop = loop
+        self._queue: asyncio.Queue[MapEvents] = asyncio.Queue(maxsize=queue_size)
+        self._unsubscribe = hub.subscribe(map_name, self._listen)
+
+    def _listen(self, events: MapEvents) -> None:  # in the publishing thread
+        self._loop.call_soon_threadsafe(self._offer, events)
+
+    def _offer(self, events: MapEvents) -> None:  # on the loop
+        if self._queue.full():
+            dropped = self._queue.get_nowait()
+            logger.warning("a follower of map %r fell behind: dropped %s's events", self._map_name, dropped.session)
+        self._queue.put_nowait(events)
+
+    def __aiter__(self) -> EventFollower:
+        return self
+
+    async def __anext__(self) -> MapEvents:
+        return await self._queue.get()
+
+    def close(self) -> None:
+        """Stop following (idempotent)."""
+        self._unsubscribe()
+
+    def __enter__(self) -> EventFollower:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
