@@ -96,7 +96,6 @@ def _ingest(args: argparse.Namespace) -> int:
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
 
-    from graph_store import queries
     from service.resources import Resources
 
     resources = Resources.open(_settings(args))
@@ -106,12 +105,12 @@ def _ingest(args: argparse.Namespace) -> int:
             overall = tqdm(total=len(sessions), desc="sessions", unit="session", disable=len(sessions) < 2)
             for data in sessions:
                 outcome = _ingest_one(resources.ingestor, data, parameters)
-                with resources.sessions.begin() as db:
-                    summary = queries.get_change_set(db, session_id=outcome.session_id)
+                change_set = outcome.change_set
+                again = "" if outcome.applied_now else " (applied before)"
                 tqdm.write(
                     f"{data.session_id}: session {outcome.session_id} on map {data.map_name!r}: "
-                    f"{summary.matched_count} matched, {summary.absent_count} absent, {summary.new_count} new, "
-                    f"ΣD {summary.total_travel_distance:.2f} m" + ("" if outcome.applied_now else " (applied before)"),
+                    f"{len(change_set.matched)} matched, {len(change_set.absent)} absent, {len(change_set.new)} new, "
+                    f"ΣD {change_set.total_travel_distance:.2f} m{again}",
                     file=sys.stdout,
                 )
                 overall.update()
@@ -260,9 +259,9 @@ def _publish(args: argparse.Namespace) -> int:
         print(f"react-sg publish: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     for data, outcome in zip(sessions, results, strict=True):
-        final = outcome.final
+        final = outcome.final.change_set
         print(
-            f"{data.session_id}: session {final.session_uuid} on map {data.map_name!r}: {len(final.matched)} matched, "
+            f"{data.session_id}: session {final.session_id} on map {data.map_name!r}: {len(final.matched)} matched, "
             f"{len(final.absent)} absent, {len(final.new)} new, ΣD {final.total_travel_distance:.2f} m "
             f"({len(outcome.provisional)} provisional change sets)"
         )

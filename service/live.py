@@ -101,20 +101,21 @@ class MapFeed:
 
 def change_set_message(reply: ChangeSetReply) -> FeedMessage:
     """The summary of a provisional or final change set (``changes``)."""
+    change_set = reply.change_set
     return FeedMessage(
         "changes",
         {
             "robot": reply.robot,
             "session": reply.session,
-            "session_id": str(reply.session_uuid),
+            "session_id": str(change_set.session_id),
             "final": reply.final,
-            "sequence": reply.sequence,
+            "sequence": change_set.sequence,
             "snapshot_sequence": reply.snapshot_sequence,
-            "matched": len(reply.matched),
-            "new": len(reply.new),
-            "absent": len(reply.absent),
-            "unobserved": len(reply.unobserved),
-            "total_travel_distance": reply.total_travel_distance,
+            "matched": len(change_set.matched),
+            "new": len(change_set.new),
+            "absent": len(change_set.absent),
+            "unobserved": len(change_set.unobserved),
+            "total_travel_distance": change_set.total_travel_distance,
         },
     )
 

@@ -22,7 +22,7 @@ from react_sg_client.dump import write_dump
 from react_sg_client.planner import PlannerError, ZenohPlanner
 from react_sg_client.publisher import PublishError, RobotPublisher
 from service.stream import StreamWorker
-from service.stream_auth import TokenCache
+from service.stream.auth import TokenCache
 from tests.stream.conftest import PARAMETERS, Robot, on_map, robot_on, unique_map, wait_for
 
 
@@ -101,7 +101,8 @@ def test_auth_map_scoped_key_cannot_write_another_map(
     sessionmaker_: sessionmaker[Session],
     tiny_rendered: list[RenderedSession],
 ) -> None:
-    """A key scoped to one map opens sessions there and is forbidden on any other map, which is not created."""
+    """A key scoped to one map opens sessions there and is forbidden on any other map, which is not created; a
+    reader key of the map reads its change sets, of another map is forbidden, and no key is unauthorized."""
     home, elsewhere = unique_map("home"), unique_map("elsewhere")
     token = mint(Role.ROBOT, map_name=home)
     with (
@@ -117,9 +118,14 @@ def test_auth_map_scoped_key_cannot_write_another_map(
     assert isinstance(end, wire.ChangeSetReply) and end.final
     with ZenohPlanner(_config(secured), token=mint(Role.READER, map_name=home)) as planner:
         assert planner.find(home) == []  # the session had no objects
-        with pytest.raises(PlannerError) as caught:
-            planner.find(elsewhere)
-    assert caught.value.code is wire.ErrorCode.FORBIDDEN
+        assert planner.changes(home, end.change_set.session_id) == end.change_set
+        for ask in (lambda: planner.find(elsewhere), lambda: planner.changes(elsewhere, end.change_set.session_id)):
+            with pytest.raises(PlannerError) as caught:
+                ask()
+            assert caught.value.code is wire.ErrorCode.FORBIDDEN
+    with ZenohPlanner(_config(secured)) as anonymous, pytest.raises(PlannerError) as caught:
+        anonymous.changes(home, end.change_set.session_id)
+    assert caught.value.code is wire.ErrorCode.UNAUTHORIZED
 
 
 def test_auth_missing_unknown_revoked_expired_keys_unauthorized(
@@ -153,7 +159,7 @@ def test_auth_robot_key_streams_its_own_session(
     with RobotPublisher(_config(secured), token=mint(Role.ROBOT, robot=data.robot), snapshot_every=10) as robot:
         result = robot.publish(data, parameters=PARAMETERS)
     assert result.final.applied_now and not result.refusals
-    assert {n.observation for n in result.final.new} == {o.symbol for o in data.objects}
+    assert {n.observation for n in result.final.change_set.new} == {o.symbol for o in data.objects}
 
 
 def test_token_cache_sees_revocation_after_ttl_and_expiry_at_once(
