@@ -52,7 +52,6 @@ const state = {
   compare: { on: false, from: null, to: null }, // two sessions picked on the timeline
   changeSets: new Map(), // session id -> its applied change set (never changes once applied)
   threshold: DEFAULT_MOVE_THRESHOLD_M,
-  trajectory: [],
   live: null, // the running subscription
   provisional: null, // the latest provisional change set heard while a robot streams
   view: "2d",
