@@ -10,7 +10,7 @@ and ``ground_truth`` (the paper's metrics), ``synthetic`` (scenes with known tru
 weighted mean).
 """
 
-from matcher.assignment import assign_pairs
+from matcher.assignment import assign_pairs, assign_sparse
 from matcher.clustering import ObservationCluster, cluster_embeddings, cluster_observations
 from matcher.embeddings import median_embedding, weighted_mean_embedding
 from matcher.errors import InvalidInputError, MatcherError
@@ -90,6 +90,7 @@ __all__ = [
     "TravelMetric",
     "apply_to_map_state",
     "assign_pairs",
+    "assign_sparse",
     "bbox_extent",
     "build_map_state",
     "cluster_embeddings",

@@ -104,6 +104,10 @@ def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -
     fails.
     """
     n = x.shape[0]
+    if n > _SPLIT_ABOVE and _within_one_ball(x, float(np.sqrt(threshold_sq))):
+        # Every pair is within γ, so every centroid is within γ of every other and whatever the order the
+        # class ends as one cluster: no (n, n) matrix needed (the common case of a hall of identical chairs).
+        return np.zeros(n, dtype=np.intp)
     # The Gram form runs in BLAS; it loses a little precision for nearly equal vectors, which only matters
     # far below any useful γ. Clipping removes the tiny negatives it can produce.
     dist_sq = _gram(x)
@@ -159,6 +163,21 @@ def _merge_closest_pairs(x: FloatArray, mass: FloatArray, threshold_sq: float) -
             members = np.flatnonzero(component == c)
             parent[members] = members
     return parent
+
+
+def _within_one_ball(x: FloatArray, gamma: float) -> bool:
+    """True when all rows of ``x`` (n, d) lie in one ball of radius γ/2 (then every pair is within γ).
+
+    The ball is centred on the mean; the distances are taken in chunks so no (n, d) temporary is made.
+    """
+    centre = x.mean(axis=0)
+    half_sq = (gamma / 2.0) ** 2
+    step = 4096
+    for lo in range(0, x.shape[0], step):
+        offset = x[lo : lo + step] - centre
+        if float(np.einsum("ij,ij->i", offset, offset).max()) > half_sq:
+            return False
+    return True
 
 
 #: Classes up to this size are merged on one matrix; the split's fixed cost only pays off above it.

@@ -28,8 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.sparse import csr_matrix
+from scipy.spatial import cKDTree
 
-from matcher.assignment import assign_pairs
+from matcher.assignment import assign_pairs, nearby_assignment
 from matcher.clustering import IndexCluster, cluster_prepared, pairwise_distances
 from matcher.geometry import median_extent, size_differences
 from matcher.novelty import split_variants
@@ -224,15 +225,26 @@ class _Run:
             col_plain = self.map.cluster_row[self.map.object_cluster[cols]] < 0
             if not row_plain.any() and not col_plain.any():
                 continue
-            self._assign(rows, cols, label, class_only=True, allowed=row_plain[:, None] | col_plain[None, :])
+            self._assign(rows, cols, label, class_only=True, allowed=(row_plain, col_plain))
 
     def _assign(
-        self, rows: IntArray, cols: IntArray, label: str, *, class_only: bool, allowed: np.ndarray | None = None
+        self,
+        rows: IntArray,
+        cols: IntArray,
+        label: str,
+        *,
+        class_only: bool,
+        allowed: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
+        """Assign observations ``rows`` to objects ``cols`` by travel distance; ``allowed`` = (row flags, column
+        flags): a pair is allowed where either is set (class-only step)."""
+        if rows.size * cols.size > _SPARSE_ABOVE and isinstance(self.travel, EuclideanTravel):
+            self._assign_nearby(rows, cols, label, class_only=class_only, allowed=allowed)
+            return
         distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
         ok = self._gate(distances)
         if allowed is not None:
-            ok &= allowed
+            ok &= allowed[0][:, None] | allowed[1][None, :]
         if self.params.paper:
             r, c = assign_pairs(distances, ok)
         else:
@@ -279,6 +291,64 @@ class _Run:
             if sizes is not None:
                 self.size_difference[rows[left]] = sizes[left][np.arange(near.size), near]
         return r, c
+
+    def _assign_nearby(
+        self,
+        rows: IntArray,
+        cols: IntArray,
+        label: str,
+        *,
+        class_only: bool,
+        allowed: tuple[np.ndarray, np.ndarray] | None,
+    ) -> None:
+        """``_assign`` for large problems under Euclidean travel, from candidate pairs instead of an n x m matrix.
+
+        Candidates are the pairs within reach: within the travel gate, and under react-sg's unmatched cost
+        closer than an Absent and a New together. ``assign_sparse`` then gives the dense solver's optimum
+        (cardinality and total cost; equal-cost ties may differ), since every pair the dense problem could
+        keep is a candidate. Without either bound every pair is allowed; assignment then runs by rings of
+        reach (``nearby_assignment``): exactly the dense optimum wherever that lies inside the first ring.
+        """
+        axes = 2 if self.params.planar else 3
+        origins = self.obs.positions[rows][:, :axes]
+        targets = self.map.positions[cols][:, :axes]
+        limits = [x for x in (self.params.max_travel_distance,) if x is not None]
+        cost = None if self.params.paper else self.params.unmatched_cost_for(label)
+        limit = None if cost is None else 2.0 * cost
+        if limit is not None:
+            limits.append(limit)
+        tolerance = self.params.size_tolerance_in_use()
+        sizes_known = tolerance is not None and self.obs.extents is not None and self.map.extents is not None
+        bound = float("inf") if tolerance is None else tolerance
+
+        def keep(r: IntArray, c: IntArray) -> np.ndarray:
+            ok = np.ones(r.size, dtype=bool)
+            if allowed is not None:
+                ok &= allowed[0][r] | allowed[1][c]
+            if sizes_known and self.obs.extents is not None and self.map.extents is not None:
+                ok &= _pair_size_differences(self.obs.extents[rows[r]], self.map.extents[cols[c]]) <= bound
+            return ok
+
+        r, c, d = nearby_assignment(origins, targets, min(limits) if limits else None, keep=keep, limit=limit)
+        if cost is not None:
+            self.unmatched_cost[rows] = cost
+        if sizes_known and self.obs.extents is not None and self.map.extents is not None:
+            self.size_difference[rows[r]] = _pair_size_differences(self.obs.extents[rows[r]], self.map.extents[cols[c]])
+        if not self.params.paper:
+            left = np.ones(rows.size, dtype=bool)
+            left[r] = False
+            if left.any():
+                near_d, near = cKDTree(targets).query(origins[left], k=1)
+                self.nearest_travel[rows[left]] = near_d
+                if sizes_known and self.obs.extents is not None and self.map.extents is not None:
+                    self.size_difference[rows[left]] = _pair_size_differences(
+                        self.obs.extents[rows[left]], self.map.extents[cols[near]]
+                    )
+        k, i = rows[r], cols[c]
+        self.matched_object[k] = i
+        self.travel_distance[k] = d
+        self.by_class_only[k] = class_only
+        self.taken[i] = True
 
     def _final_cluster(self, c: int) -> int:
         return self.merged_into.get(c, c)
@@ -520,6 +590,20 @@ class _Run:
                     Decision(DecisionKind.UNOBSERVED, None, obj.id, reason="outside the session's covered region")
                 )
         return tuple(absent), tuple(unobserved)
+
+
+#: Travel assignments with more (observations x objects) entries than this run from candidate pairs.
+_SPARSE_ABOVE = 1 << 20
+
+
+def _pair_size_differences(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``size_differences`` of row k of ``a`` (e, 3) with row k of ``b`` (e, 3) only; shape (e,)."""
+    out: FloatArray = np.empty(a.shape[0])
+    step = 64  # (64, 64) blocks: the diagonal is all that is kept
+    for lo in range(0, a.shape[0], step):
+        block = size_differences(a[lo : lo + step], b[lo : lo + step])
+        out[lo : lo + step] = np.diagonal(block)
+    return out
 
 
 def _optional(values: FloatArray) -> list[float | None]:
