@@ -1,0 +1,172 @@
+"""Storage: bytes per session by table, growth over many sessions of one map, history and as_of at the last.
+
+Sessions of ``--objects`` objects x ``--views`` views on ``--frames`` frames of 320x240 (real PNGs of smooth
+images with camera-like noise, real bit-packed masks, synthetic view embeddings of ``--dim`` under a
+registered model, as ``benchmarks/online_latency.py`` makes them) are stored and applied one after the
+other into one map of an embedded PostgreSQL in a temp dir, the way ``react-sg ingest`` does
+(``Ingestor.store`` then ``Ingestor.finish``); objects move a little from session to session.
+
+Figures: the growth of every table (``pg_total_relation_size``: heap, TOAST and indexes) per session,
+averaged over all sessions after the first; the database size at checkpoints; p99 of one object's history
+(``get_object_history``) and of the map as of its last session (``list_objects(as_of_session=...)``).
+Baselines in the same run: for bytes, the payload itself (PNG frames + packed masks + float32 embeddings),
+so the ratio is the store's overhead; for the queries, the same queries after the ``--early`` th session, so
+the ratio is what ``--sessions`` sessions of history cost. Goals: <= 10 MB per session, p99 <= 20 ms.
+
+The machine is shared and has 2 cores; expect noise.
+
+Run: ``.venv/bin/python benchmarks/storage.py [--sessions 1000] [--objects 50] [--views 20] [--frames 60]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from online_latency import MAP_NAME, _embed_views, _frames, _session
+from sqlalchemy import text
+from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store import database, maps, queries
+from graph_store.embedded import EmbeddedPostgres
+from service.convert import frame_record, observation_records
+from service.ingest import Ingestor
+from service.views import ViewEmbedder
+
+GOAL_MB_PER_SESSION = 10.0
+GOAL_P99_MS = 20.0
+
+
+def table_sizes(db: sessionmaker[Session]) -> dict[str, int]:
+    """Bytes of every table of the public schema, with its TOAST and indexes."""
+    with db() as s:
+        rows = s.execute(
+            text(
+                "SELECT c.relname, pg_total_relation_size(c.oid) FROM pg_class c "
+                "JOIN pg_namespace n ON n.oid = c.relnamespace WHERE n.nspname = 'public' AND c.relkind = 'r'"
+            )
+        ).all()
+    return {str(name): int(size) for name, size in rows}
+
+
+def p99_ms(call: Callable[[], object], n: int) -> float:
+    """p99 latency (ms) of ``n`` calls one after the other, after a few warm-up calls."""
+    for _ in range(min(5, n)):
+        call()
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - t0)
+    return float(np.percentile(times, 99)) * 1e3
+
+
+def query_p99(db: sessionmaker[Session], map_id: uuid.UUID, last: uuid.UUID, rng: np.random.Generator) -> tuple[float, float]:
+    """p99 ms of one random object's history, and of the whole map as of session ``last``."""
+    with db() as s:
+        ids = [o.id for o in queries.list_objects(s, map_id=map_id)]
+    picks = iter(rng.choice(len(ids), size=400).tolist())
+
+    def history() -> None:
+        with db() as s:
+            queries.get_object_history(s, object_id=ids[next(picks)])
+
+    def as_of() -> None:
+        with db() as s:
+            queries.list_objects(s, map_id=map_id, as_of_session=last)
+
+    return p99_ms(history, 200), p99_ms(as_of, 50)
+
+
+def main(args: argparse.Namespace) -> None:
+    rng = np.random.default_rng(args.seed)
+    root = Path(tempfile.mkdtemp(prefix="react-storage-"))
+    mib = 2**20
+    try:
+        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
+            database.upgrade(server.url)
+            engine = database.make_engine(server.url, pool_size=2)
+            db = database.make_sessionmaker(engine)
+            with db.begin() as s:
+                model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="storage-bench", dim=args.dim)
+                map_id = maps.ensure_map(s, name=MAP_NAME, visual_threshold=0.45, embedding_model_id=model.id).id
+            ingestor = Ingestor(db, ViewEmbedder("efficientnet-lite0"), default_visual_threshold=0.45)
+            sizes = [table_sizes(db)]
+            payload = 0
+            checkpoints: list[tuple[int, int, float]] = []
+            early: tuple[float, float] | None = None
+            t0 = time.perf_counter()
+            last = uuid.UUID(int=0)
+            for k in range(args.sessions):
+                data = _session(f"pass-{k:04d}", args.objects, args.views, _frames(args.frames, rng), rng, shift=0.2)
+                if k == 1:
+                    # The payload of one session as the store receives it: encoded frames, packed masks, vectors.
+                    payload = sum(len(frame_record(f).image) for f in data.frames) + sum(
+                        len(v.mask) + 4 * args.dim for r in observation_records(data) for v in r.views
+                    )
+                last = ingestor.store(data)
+                _embed_views(db, last, model.id, args.dim, seed=k)
+                ingestor.finish(last)
+                if k == 0:
+                    sizes.append(table_sizes(db))
+                if k + 1 == args.early:
+                    early = query_p99(db, map_id, last, rng)
+                if (k + 1) in {1, 10, 100, args.sessions // 2, args.sessions} or (k + 1) % 250 == 0:
+                    total = sum(table_sizes(db).values())
+                    checkpoints.append((k + 1, total, time.perf_counter() - t0))
+                    print(f"  after {k + 1:>5} sessions: database {total / mib:8.1f} MiB, {time.perf_counter() - t0:7.1f} s")
+            with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+                connection.execute(text("VACUUM ANALYZE"))
+            final = table_sizes(db)
+            late = query_p99(db, map_id, last, rng)
+            engine.dispose()
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+    after_first = sizes[1]
+    later = max(1, args.sessions - 1)
+    growth = {t: (final.get(t, 0) - after_first.get(t, 0)) / later for t in final}
+    print(
+        f"{args.sessions} sessions of {args.objects} objects x {args.views} views on {args.frames} frames "
+        f"320x240, dim {args.dim}; bytes per session after the first, by table:"
+    )
+    for table, grew in sorted(growth.items(), key=lambda item: -item[1]):
+        if grew > 0:
+            print(f"  {table:<22} {grew / mib:8.3f} MiB")
+    per_session = sum(growth.values())
+    first = sum(after_first.values()) - sum(sizes[0].values())
+    print(f"  {'total':<22} {per_session / mib:8.3f} MiB (the first session: {first / mib:.3f} MiB)")
+    print(f"baseline, the payload of one session: {payload / mib:.3f} MiB; stored / payload {per_session / payload:.2f}x")
+    if early is not None:
+        print(
+            f"history p99 {late[0]:.2f} ms, as_of p99 {late[1]:.2f} ms after {args.sessions} sessions; "
+            f"baseline after {args.early}: {early[0]:.2f} ms, {early[1]:.2f} ms"
+        )
+    ok_bytes = per_session / mib <= GOAL_MB_PER_SESSION
+    ok_query = max(late) <= GOAL_P99_MS
+    ratio = "" if early is None else f" ({late[0] / early[0]:.1f}x, {late[1] / early[1]:.1f}x session {args.early}'s)"
+    print(
+        f"summary: storage {per_session / mib:.2f} MiB per session ({'meets' if ok_bytes else 'MISSES'} "
+        f"<= {GOAL_MB_PER_SESSION:.0f} MB; {per_session / payload:.2f}x the payload), "
+        f"{checkpoints[-1][1] / mib:.0f} MiB after {args.sessions} sessions; history p99 {late[0]:.1f} ms, "
+        f"as_of p99 {late[1]:.1f} ms at session {args.sessions}{ratio} "
+        f"({'meets' if ok_query else 'MISSES'} <= {GOAL_P99_MS:.0f} ms)"
+    )
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=1000)
+    parser.add_argument("--objects", type=int, default=50)
+    parser.add_argument("--views", type=int, default=20, help="views per object")
+    parser.add_argument("--frames", type=int, default=60, help="frames per session")
+    parser.add_argument("--dim", type=int, default=1280)
+    parser.add_argument("--early", type=int, default=10, help="session after which the query baseline is taken")
+    parser.add_argument("--seed", type=int, default=11)
+    main(parser.parse_args())
