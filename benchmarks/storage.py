@@ -67,7 +67,9 @@ def p99_ms(call: Callable[[], object], n: int) -> float:
     return float(np.percentile(times, 99)) * 1e3
 
 
-def query_p99(db: sessionmaker[Session], map_id: uuid.UUID, last: uuid.UUID, rng: np.random.Generator) -> tuple[float, float]:
+def query_p99(
+    db: sessionmaker[Session], map_id: uuid.UUID, last: uuid.UUID, rng: np.random.Generator
+) -> tuple[float, float]:
     """p99 ms of one random object's history, and of the whole map as of session ``last``."""
     with db() as s:
         ids = [o.id for o in queries.list_objects(s, map_id=map_id)]
@@ -120,7 +122,8 @@ def main(args: argparse.Namespace) -> None:
                 if (k + 1) in {1, 10, 100, args.sessions // 2, args.sessions} or (k + 1) % 250 == 0:
                     total = sum(table_sizes(db).values())
                     checkpoints.append((k + 1, total, time.perf_counter() - t0))
-                    print(f"  after {k + 1:>5} sessions: database {total / mib:8.1f} MiB, {time.perf_counter() - t0:7.1f} s")
+                    elapsed = time.perf_counter() - t0
+                    print(f"  after {k + 1:>5} sessions: database {total / mib:8.1f} MiB, {elapsed:7.1f} s")
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                 connection.execute(text("VACUUM ANALYZE"))
             final = table_sizes(db)
@@ -142,7 +145,9 @@ def main(args: argparse.Namespace) -> None:
     per_session = sum(growth.values())
     first = sum(after_first.values()) - sum(sizes[0].values())
     print(f"  {'total':<22} {per_session / mib:8.3f} MiB (the first session: {first / mib:.3f} MiB)")
-    print(f"baseline, the payload of one session: {payload / mib:.3f} MiB; stored / payload {per_session / payload:.2f}x")
+    print(
+        f"baseline, the payload of one session: {payload / mib:.3f} MiB; stored / payload {per_session / payload:.2f}x"
+    )
     if early is not None:
         print(
             f"history p99 {late[0]:.2f} ms, as_of p99 {late[1]:.2f} ms after {args.sessions} sessions; "

@@ -43,7 +43,9 @@ VIEWS_PER_OBSERVATION = 20
 NOISE = 0.02  # per dimension, against kind centres of 0.03 per dimension
 
 
-def seed(db: sessionmaker[Session], *, n: int, maps_count: int, dim: int, kinds: int, seed_value: int) -> list[uuid.UUID]:
+def seed(
+    db: sessionmaker[Session], *, n: int, maps_count: int, dim: int, kinds: int, seed_value: int
+) -> list[uuid.UUID]:
     """``n`` views over ``maps_count`` maps; returns the map ids. Vectors are made by the server."""
     with db.begin() as s:
         model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="vector-bench", dim=dim)
@@ -116,7 +118,9 @@ def seed(db: sessionmaker[Session], *, n: int, maps_count: int, dim: int, kinds:
 def query_vectors(db: sessionmaker[Session], count: int, kinds: int, rng: np.random.Generator) -> np.ndarray:
     """``count`` fresh vectors near random kind centres (the way a new view of a known kind looks)."""
     with db() as s:
-        centres = {int(k): np.asarray(c, dtype=np.float32) for k, c in s.execute(text("SELECT k, centre FROM bench_kind"))}
+        centres = {
+            int(k): np.asarray(c, dtype=np.float32) for k, c in s.execute(text("SELECT k, centre FROM bench_kind"))
+        }
     picks = rng.integers(kinds, size=count)
     dim = centres[0].shape[0]
     noise = rng.uniform(-0.5, 0.5, size=(count, dim)).astype(np.float32) * NOISE * np.float32(3.4641)
@@ -160,7 +164,9 @@ def main(args: argparse.Namespace) -> None:
             build_s = time.perf_counter() - t0
             with db() as s:
                 name = index_name("view", "embedding", args.dim)
-                index_bytes = int(s.execute(text("SELECT pg_relation_size(CAST(:n AS regclass))"), {"n": name}).scalar_one())
+                index_bytes = int(
+                    s.execute(text("SELECT pg_relation_size(CAST(:n AS regclass))"), {"n": name}).scalar_one()
+                )
                 table_bytes = int(s.execute(text("SELECT pg_total_relation_size('view')")).scalar_one())
                 ef_search = str(s.execute(text("SHOW hnsw.ef_search")).scalar_one())
             vectors = query_vectors(db, args.queries, args.kinds, rng)
