@@ -10,11 +10,20 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
-from matcher_scenes import brute_force_assignment
+from matcher_scenes import brute_force_assignment, obs
 from scipy.spatial.distance import cdist
 
 import matcher.assignment
-from matcher import InvalidInputError, assign_pairs, assign_sparse
+import matcher.matching
+from matcher import (
+    InvalidInputError,
+    MatchMethod,
+    MatchParameters,
+    assign_pairs,
+    assign_sparse,
+    build_map_state,
+    match_session,
+)
 from matcher.assignment import nearby_assignment
 
 # The fixtures only set a module constant for the whole test; nothing needs resetting between examples.
@@ -186,3 +195,39 @@ def test_nearby_assignment_keep_turns_down_pairs() -> None:
     targets = np.array([[0.1, 0.0], [10.1, 0.0], [0.2, 0.0]])
     rows, cols, _ = nearby_assignment(origins, targets, 1.0, keep=lambda r, c: c != 0)
     assert dict(zip(rows.tolist(), cols.tolist(), strict=True)) == {0: 2, 1: 1}
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=_FIXTURE_OK)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 40),
+    m=st.integers(1, 40),
+    gate=st.floats(0.5, 6.0),
+    method=st.sampled_from([MatchMethod.PAPER, MatchMethod.REACT_SG]),
+    unmatched=st.one_of(st.none(), st.floats(0.5, 3.0)),
+)
+def test_match_session_candidate_pairs_same_change_set_totals_as_dense(
+    monkeypatch: pytest.MonkeyPatch,
+    seed: int,
+    n: int,
+    m: int,
+    gate: float,
+    method: MatchMethod,
+    unmatched: float | None,
+) -> None:
+    """A gated session through the candidate-pair path: as many matches and the same ΣD as the dense path."""
+    rng = np.random.default_rng(seed)
+    look = [1.0, 0.0]
+    old = [obs(f"m{k}", "chair", [*rng.uniform(0, 12, 2), 0], look) for k in range(m)]
+    new = [obs(f"o{k}", "chair", [*rng.uniform(0, 12, 2), 0], look) for k in range(n)]
+    params = MatchParameters(
+        visual_threshold=0.5, max_travel_distance=gate, method=method, unmatched_cost=unmatched
+    )
+    state = build_map_state(old, params)
+    dense = match_session(new, state, params)
+    monkeypatch.setattr(matcher.matching, "_SPARSE_ABOVE", 0)
+    sparse = match_session(new, state, params)
+    assert len(sparse.matched) == len(dense.matched)
+    assert len(sparse.absent) == len(dense.absent) and len(sparse.new) == len(dense.new)
+    assert sparse.total_travel_distance == pytest.approx(dense.total_travel_distance, abs=1e-9)
+    assert all(match.travel_distance <= gate for match in sparse.matched)
