@@ -9,10 +9,10 @@ import uuid
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
-from sqlalchemy import delete, func, select, text, update
+from sqlalchemy import Table, bindparam, delete, func, select, text, update
 from sqlalchemy.dialects.postgresql import insert
 from sqlalchemy.orm import Session, defer
 
@@ -603,12 +603,21 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
     dim = session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one_or_none()
     if dim is None:
         raise NotFoundError(f"embedding model {model_id} does not exist")
-    for view_id, vector in embeddings.items():
-        array = _checked_vector(vector, dim, f"view {view_id} embedding")
+    rows = [
+        {"view_id": view_id, "vector": _checked_vector(vector, dim, f"view {view_id} embedding")}
+        for view_id, vector in embeddings.items()
+    ]
+    if rows:
+        # One executemany instead of a statement per view: a session has hundreds to thousands of views, and
+        # each statement was a round trip of its own. Core, not the ORM's bulk update, so that a view deleted
+        # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch.
+        table = cast(Table, View.__table__)
         session.execute(
-            update(View)
-            .where(View.id == view_id)
-            .values(embedding=array, embedding_dim=dim, embedding_model_id=model_id)
+            update(table)
+            .where(table.c.id == bindparam("view_id"))
+            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=dim,
+                    embedding_model_id=model_id),
+            rows,
         )
 
 

@@ -51,3 +51,25 @@ def test_replace_observations_changed_view_clears_node_embedding(db: Session) ->
     (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True, symbols=["O(1)"])
     assert observation.embedding is None and observation.views[0].embedding is None
     assert sessions.list_observations(db, session_id=session_id, symbols=["O(2)"]) == []
+
+
+def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Session) -> None:
+    """Every pending view gets its vector and the model in one batch; an id no longer stored is skipped."""
+    session_id = _open(db)
+    model_id = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4).id
+    extra = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in "12"]
+    sessions.add_frames(db, session_id=session_id, frames=extra)
+    views = tuple(
+        ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012"
+    )
+    layer = [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
+    sessions.replace_observations(db, session_id=session_id, observations=layer)
+    pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
+    assert len(pending) == 3
+    vectors = {v.view_id: np.full(4, float(k), dtype=np.float32) for k, v in enumerate(pending)}
+    missing = max(vectors) + 1000
+    sessions.set_view_embeddings(db, model_id=model_id, embeddings={**vectors, missing: np.ones(4, np.float32)})
+    assert sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id) == []
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
+    stored = sorted(float(v.embedding[0]) for v in observation.views if v.embedding is not None)
+    assert stored == [0.0, 1.0, 2.0]
