@@ -12,6 +12,7 @@ in time and memory that grow with their number instead of with n x m.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 
 import numpy as np
@@ -144,7 +145,21 @@ def assign_sparse(
         edge_bounds = np.flatnonzero(np.diff(label[by_label])) + 1
         row_groups = np.split(rest_rows, row_bounds)
         col_groups = np.split(rest_cols, col_bounds)
-        for pick, sub_rows, sub_cols in zip(np.split(by_label, edge_bounds), row_groups, col_groups, strict=True):
+        edge_groups = np.split(by_label, edge_bounds)
+        sizes = np.array([[g.size for g in row_groups], [g.size for g in col_groups]])
+        tiny = np.flatnonzero(sizes.max(axis=0) <= _TINY)
+        if tiny.size:
+            kr, kc = _assign_tiny(
+                [edge_groups[t] for t in tiny], r, c, w, row_local, col_local, [row_groups[t] for t in tiny],
+                [col_groups[t] for t in tiny], limit,
+            )
+            out_rows.append(kr)
+            out_cols.append(kc)
+        large = np.flatnonzero(sizes.max(axis=0) > _TINY).tolist()
+        for pick, sub_rows, sub_cols in zip(
+            [edge_groups[t] for t in large], [row_groups[t] for t in large], [col_groups[t] for t in large],
+            strict=True,
+        ):
             kr, kc = _assign_component(
                 sub_rows.size, sub_cols.size, row_local[r[pick]], col_local[c[pick]], w[pick], limit
             )
@@ -172,6 +187,60 @@ def _local_indices(items: IntArray, labels: IntArray) -> tuple[IntArray, IntArra
     local = np.zeros(int(items.max()) + 1, dtype=np.intp)
     local[items] = np.arange(items.size) - group_start
     return items, local, bounds
+
+
+#: Components of at most this many rows and columns are solved all at once, by trying every permutation.
+_TINY = 5
+_PERMUTATIONS = np.array(list(itertools.permutations(range(_TINY))), dtype=np.intp)
+#: The cost of a padding entry no permutation may use (far above any sum of real ones).
+_CLOSED = 1e300
+
+
+def _assign_tiny(
+    edge_groups: list[IntArray],
+    r: IntArray,
+    c: IntArray,
+    w: NDArray[np.float64],
+    row_local: IntArray,
+    col_local: IntArray,
+    row_groups: list[IntArray],
+    col_groups: list[IntArray],
+    limit: float | None,
+) -> tuple[IntArray, IntArray]:
+    """Many components of at most ``_TINY`` rows and columns, solved together; returns global (rows, cols).
+
+    Each is padded to ``_TINY`` x ``_TINY`` so that its permutations are exactly the rectangular problem's
+    assignments, and a missing pair of a real row and column costs what the dense solver charges it
+    (``limit``, or more than any set of real pairs): the cheapest permutation is the dense optimum.
+    """
+    count = len(edge_groups)
+    lengths = np.array([g.size for g in edge_groups])
+    component = np.repeat(np.arange(count), lengths)
+    edges = np.concatenate(edge_groups)
+    n_rows = np.array([g.size for g in row_groups])
+    n_cols = np.array([g.size for g in col_groups])
+    missing = limit if limit is not None else _TINY * float(w.max()) + 1.0
+    # Inside the k x k corner (k = the larger side) dummies of the shorter side cost 0, as a rectangular
+    # assignment leaves those rows or columns over; outside it only the padding's own diagonal block is open,
+    # so a real row is never sent to padding it does not need.
+    side = np.maximum(n_rows, n_cols)[:, None, None]
+    i = np.arange(_TINY)[None, :, None]
+    j = np.arange(_TINY)[None, None, :]
+    block = np.where((i < side) == (j < side), 0.0, _CLOSED)
+    block[(i < n_rows[:, None, None]) & (j < n_cols[:, None, None])] = missing
+    is_edge = np.zeros((count, _TINY, _TINY), dtype=bool)
+    lr, lc = row_local[r[edges]], col_local[c[edges]]
+    block[component, lr, lc] = w[edges]
+    is_edge[component, lr, lc] = True
+    totals = block[:, np.arange(_TINY), _PERMUTATIONS].sum(axis=2)  # (count, permutations)
+    best = _PERMUTATIONS[np.argmin(totals, axis=1)]  # (count, _TINY): column of each local row
+    which, local_row = np.nonzero(is_edge[np.arange(count)[:, None], np.arange(_TINY)[None, :], best])
+    local_col = best[which, local_row]
+    first_row = np.cumsum(np.concatenate([[0], n_rows[:-1]]))
+    first_col = np.cumsum(np.concatenate([[0], n_cols[:-1]]))
+    all_rows = np.concatenate(row_groups)[first_row[which] + local_row]
+    all_cols = np.concatenate(col_groups)[first_col[which] + local_col]
+    return all_rows.astype(np.intp), all_cols.astype(np.intp)
 
 
 #: Components with at most this many (rows x columns) entries are solved as a dense matrix.
