@@ -98,13 +98,14 @@ def seed(
                 {"sid": session_id, "views": VIEWS_PER_OBSERVATION, "obs": max(1, per_map // VIEWS_PER_OBSERVATION)},
             )
             # Each observation is one object of a random kind; its views scatter around the kind's centre.
+            # (unnest reads the centre once per view; subscripting it per dimension would detoast it each time.)
             s.execute(
                 text(
                     "INSERT INTO view (observation_id, frame_id, mask_box, mask, embedding, embedding_dim, "
                     "embedding_model_id) "
                     "SELECT o.id, f.id, '{0,0,1,1}', '\\x01', "
-                    "(SELECT array_agg(c.centre[d] + (random() - 0.5) * :noise * 3.4641 + 0 * o.id) "
-                    " FROM generate_series(1, :dim) d)::real[]::vector, :dim, :model "
+                    "(SELECT array_agg(u.x + (random() - 0.5) * :noise * 3.4641 + 0 * o.id ORDER BY u.d) "
+                    " FROM unnest(c.centre) WITH ORDINALITY AS u(x, d))::real[]::vector, :dim, :model "
                     "FROM observation o JOIN frame f ON f.session_id = o.session_id "
                     "JOIN bench_kind c ON c.k = (hashint8(o.id) & 2147483647) % :kinds "
                     "WHERE o.session_id = :sid"
