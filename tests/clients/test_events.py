@@ -32,7 +32,7 @@ def test_map_event_subscriber_hears_absent_and_moved_of_a_streamed_session(live_
         RobotPublisher(zenoh_config(connect=endpoint), token=live_service.tokens[Role.ADMIN]) as robot,
     ):
         robot.publish(first)
-        final = robot.publish(second).final
+        final = robot.publish(second).final.change_set
         events = _events_of(subscriber, sequence=2)
     assert events.map == map_name and events.session == second.session_id
     by_kind: dict[str, set[uuid.UUID]] = {}
