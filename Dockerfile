@@ -1,4 +1,10 @@
 # The service image for docker-compose.yml: the runtime subset of the pinned environment, no test tools.
+# three.js for the viewer's 3D tab, exactly as package-lock.json pins it (npm in a throw-away stage).
+FROM node:22-slim AS three
+WORKDIR /build
+COPY package.json package-lock.json ./
+RUN npm ci --ignore-scripts --no-audit --no-fund
+
 FROM python:3.11-slim
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PYTHONDONTWRITEBYTECODE=1
 WORKDIR /app
@@ -15,6 +21,8 @@ COPY clients clients
 COPY lab lab
 COPY migrations migrations
 RUN pip install --no-deps ./clients .
+COPY --from=three /build/node_modules/three /app/three
+ENV REACT_VIEWER_THREE_DIR=/app/three
 # The state directory (admin.token, trained models) belongs to the unprivileged user that runs the service.
 RUN useradd --create-home react && mkdir -p /app/var && chown react:react /app/var
 USER react

@@ -76,5 +76,5 @@ def create_app(settings: Settings) -> FastAPI:
     for router in secured:
         app.include_router(router, dependencies=[Depends(authorize)])
     # The viewer's page is public (it holds no data); what it fetches goes through the secured routers above.
-    viewer.install(app)
+    viewer.install(app, three_dir=settings.viewer_three_dir or viewer.THREE_DIR)
     return app

@@ -151,6 +151,9 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(default=8000, ge=0, le=65535)
     log_level: str = "INFO"
+    viewer_three_dir: Path | None = Field(
+        default=None, description="three.js package folder for the 3D view; unset: node_modules/three of the checkout"
+    )
     # Four simulated replicas (docs/evaluation.md), ImageNet-only efficientnet-lite0 at 160 px (V in [0, 2]):
     # identical objects reach V 0.39, the armrest / no-armrest chair pair comes as close as 0.26, so no γ
     # separates all; 0.34..0.40 scores best on all four scenes, 0.38 is its middle.

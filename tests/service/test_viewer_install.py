@@ -52,3 +52,16 @@ def test_viewer_three_pin_exact_and_locked() -> None:
     assert wanted[0].isdigit() and all(part.isdigit() for part in wanted.split("."))  # no ^, ~ or range
     locked = json.loads((root / "package-lock.json").read_text())["packages"]["node_modules/three"]
     assert locked["version"] == wanted and locked["integrity"].startswith("sha512-")
+
+
+def test_viewer_three_dir_setting_reaches_the_app(tmp_path: Path) -> None:
+    """REACT_VIEWER_THREE_DIR (the Docker image's three.js, outside any checkout) is where the app serves three from."""
+    from service.app import create_app
+    from service.settings import Settings
+
+    three = tmp_path / "three"
+    (three / "build").mkdir(parents=True)
+    (three / "build" / "three.module.js").write_text("export const REVISION = 'image';\n")
+    app = create_app(Settings(state_dir=tmp_path / "var", viewer_three_dir=three))
+    client = TestClient(app)  # no lifespan: the routes are mounted at creation, no database is started
+    assert client.get("/vendor/three/build/three.module.js").text == "export const REVISION = 'image';\n"
