@@ -16,9 +16,9 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from tests.reliability.sessions import tarball, tiny_session
 
 from graph_store.errors import InvalidDataError
+from lab.fleet.sessions import tiny_session
 from lab.sim.react_layout import write_react_folder
 from react_sg_client.dump import write_dump
 from react_sg_client.errors import InvalidSessionError
@@ -27,6 +27,7 @@ from service.app import create_app
 from service.problems import TooLarge
 from service.settings import AuthSettings, Settings
 from service.upload import UploadLimits, UploadReader, _extract, scan_tar
+from tests.helpers import tarball
 
 LIMITS = UploadLimits(
     unpacked_bytes=1 << 30, member_bytes=1 << 26, members=60, pixels=10**9, objects=20_000, read_seconds=60.0
