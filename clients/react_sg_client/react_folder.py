@@ -152,6 +152,7 @@ def read_react_folder(
     if not isinstance(entries, list):
         raise InvalidSessionError(f"{instance_source}: expected a list of instances")
     by_node, by_class = _class_names(entries, instance_source)
+    _check_paths(root, map_views, map_views_source, entries, instance_source)
     graph = read_spark_dsg(graph_path)
     if max_objects is not None and len(graph.objects) > max_objects:
         raise DumpTooLargeError(
@@ -183,3 +184,17 @@ def read_react_folder(
         "read REACT folder %s: %d frames, %d objects, %d views", root, len(frames), len(objects), session.view_count
     )
     return session
+
+
+def _check_paths(
+    root: Path, map_views: object, map_views_source: str, entries: list[Any], instance_source: str
+) -> None:
+    """Every frame and mask path stays inside the folder: refused before the graph or any image is read."""
+    for index, entry in enumerate(map_views if isinstance(map_views, list) else ()):
+        if isinstance(entry, dict):
+            resolve_inside(root, entry.get("file"), f"{map_views_source}: [{index}].file")
+    for index, entry in enumerate(entries):
+        masks = entry.get("masks") if isinstance(entry, dict) else None
+        for mask_index, mask in enumerate(masks if isinstance(masks, list) else ()):
+            if isinstance(mask, dict):
+                resolve_inside(root, mask.get("file"), f"{instance_source}: [{index}].masks[{mask_index}].file")
