@@ -230,9 +230,6 @@ def main() -> int:
 
 
 def _soak(args: argparse.Namespace) -> int:
-    # The soak's service process and robot fleet are the tests' harness (tests/reliability, tests/concurrency):
-    # imported here, so that --abuse-only imports nothing of tests/.
-
     rng = random.Random(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-soak-"))
     service = ServiceProcess(root / "state", free_port())
