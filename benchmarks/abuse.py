@@ -58,6 +58,8 @@ import numpy as np  # noqa: E402
 import psutil  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from lab.fleet.service_process import free_port  # noqa: E402
+from lab.fleet.sessions import tar_folder  # noqa: E402
 from react_sg_client.dump import write_dump  # noqa: E402
 from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View  # noqa: E402
 
@@ -72,19 +74,13 @@ MIB = 1024 * 1024
 # ------------------------------------------------------------------------------------------------ the service
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @dataclass
 class Service:
     """One ``react-sg serve`` process with auth on, its state (embedded Postgres) in ``state_dir``."""
 
     state_dir: Path
-    port: int = field(default_factory=_free_port)
-    zenoh_port: int = field(default_factory=_free_port)
+    port: int = field(default_factory=free_port)
+    zenoh_port: int = field(default_factory=free_port)
     process: subprocess.Popen[bytes] | None = None
 
     @property
@@ -260,20 +256,13 @@ def small_session(map_name: str, session_id: str, *, objects: int = 6, frames: i
     )
 
 
-def _tar_gz_dir(root: Path) -> bytes:
-    buffer = io.BytesIO()
-    with tarfile.open(fileobj=buffer, mode="w:gz") as tar:
-        tar.add(root, arcname=root.name)
-    return buffer.getvalue()
-
-
 def tarball(session: SessionData, edit: Callable[[Path], None] | None = None) -> bytes:
     """The session's dump as the tar.gz a robot uploads; ``edit`` may change the dump directory first."""
     with tempfile.TemporaryDirectory(prefix="react-abuse-") as scratch:
         root = write_dump(session, Path(scratch) / session.session_id)
         if edit is not None:
             edit(root)
-        return _tar_gz_dir(root)
+        return tar_folder(root)
 
 
 def member_bomb(size: int) -> bytes:
