@@ -9,7 +9,8 @@ the true ΣD and how many γ of a fixed grid give F1_all = 1; then the issue's g
 error as a ratio of the baseline's (measured in the same run), the wrong pairs, and one summary line.
 
 Renders are cached under ``--sim-out`` and view embeddings under ``--cache`` (keyed by render and model), so a
-re-run only matches and scores. Report numbers from ``--set heldout`` only; ``--set tuning`` is for choosing.
+re-run only matches and scores. Report numbers from ``--set heldout`` only; ``--set tuning`` is for choosing;
+``--set replicas`` runs the paper's four replicas (two sessions each) through the same methods.
 
 Usage: .venv/bin/python benchmarks/identity_accuracy.py [--set heldout|tuning] [--scenes N] [--model NAME]
 """
@@ -27,7 +28,7 @@ from lab.identity import (
     BASELINE,
     DEFAULT_SCENES,
     METHODS,
-    SETS,
+    SET_NAMES,
     SceneOutcome,
     benchmark,
     describe,
@@ -40,7 +41,13 @@ from lab.identity import (
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark as the arguments say; exit status 0, or 2 on bad arguments."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--set", dest="set_name", choices=sorted(SETS), default="heldout", help="seed set")
+    parser.add_argument(
+        "--set",
+        dest="set_name",
+        choices=SET_NAMES,
+        default="heldout",
+        help="seed set (replicas: the paper's four scenes)",
+    )
     parser.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help=f"scenes (default {DEFAULT_SCENES})")
     parser.add_argument("--model", default=None, help="embedding model (default: the service's default)")
     parser.add_argument(

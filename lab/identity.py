@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from lab.evaluation import session_places
 from lab.sim.output import SimulatedScene, cache_key, simulate_scene
 from lab.sim.robot import RobotSettings
-from lab.sim.scenes import GeneratorSpec, SceneSpec, identity_scene
+from lab.sim.scenes import REPLICAS, GeneratorSpec, SceneSpec, identity_scene, replica
 from matcher import (
     BoundingBox,
     ChangeSet,
@@ -78,6 +78,10 @@ TUNING_SEEDS = range(0, 100)
 #: Seeds whose scenes are only ever reported on. Fixed before any tuning; disjoint from TUNING_SEEDS.
 HELDOUT_SEEDS = range(1000, 1100)
 SETS: Mapping[str, range] = {"tuning": TUNING_SEEDS, "heldout": HELDOUT_SEEDS}
+#: A benchmark scene: a seed of the identity family, or the name of one of the paper's four replicas (which
+#: the settings must keep at F1 = 1, so they run through the same methods; they are neither set).
+Scene = int | str
+SET_NAMES: tuple[str, ...] = (*SETS, "replicas")
 DEFAULT_SCENES = 20
 #: Objects in session 1 of each benchmark scene, and sessions per scene.
 SCENE_OBJECTS = 20
@@ -96,15 +100,23 @@ GOAL_F1_ALL = 0.99
 VIEW_CACHE_VERSION = 1
 
 
-def scene_spec(seed: int) -> SceneSpec:
-    """The benchmark scene of ``seed``: the identity family, :data:`SCENE_OBJECTS` objects, 3 sessions."""
+def scene_spec(seed: Scene) -> SceneSpec:
+    """The benchmark scene of ``seed``: the identity family, :data:`SCENE_OBJECTS` objects, 3 sessions; or, for
+    a replica's name (:data:`lab.sim.scenes.REPLICAS`), that replica's two sessions."""
+    if isinstance(seed, str):
+        if seed not in REPLICAS:
+            raise ValueError(f"scene must be a seed or one of {', '.join(REPLICAS)}, got {seed!r}")
+        return replica(seed, sessions=2)
     return identity_scene(GeneratorSpec(objects=SCENE_OBJECTS, sessions=SCENE_SESSIONS, seed=seed, family="identity"))
 
 
-def seeds_of(set_name: str, scenes: int) -> list[int]:
-    """The first ``scenes`` seeds of ``tuning`` or ``heldout``."""
+def seeds_of(set_name: str, scenes: int) -> list[Scene]:
+    """The first ``scenes`` seeds of ``tuning`` or ``heldout``; for ``replicas``, the four replicas (at most)."""
+    if set_name == "replicas":
+        replicas: list[Scene] = list(REPLICAS)
+        return replicas[: max(1, scenes)]
     if set_name not in SETS:
-        raise ValueError(f"set must be one of {', '.join(SETS)}, got {set_name!r}")
+        raise ValueError(f"set must be one of {', '.join(SET_NAMES)}, got {set_name!r}")
     seeds = SETS[set_name]
     if not 1 <= scenes <= len(seeds):
         raise ValueError(f"scenes must be 1..{len(seeds)}, got {scenes}")
@@ -257,7 +269,7 @@ class SceneTruth:
 class PreparedScene:
     """A benchmark scene ready to match: its sessions as the service holds them, and its truth."""
 
-    seed: int
+    seed: Scene
     name: str
     sessions: tuple[SessionInput, ...]
     truth: SceneTruth
@@ -353,7 +365,7 @@ def session_input(index: int, data: SessionData, views: Mapping[str, Float32Arra
 
 
 def prepare_scene(
-    seed: int,
+    seed: Scene,
     embedder: Embedder,
     *,
     sim_out: Path,
@@ -704,7 +716,7 @@ def run_benchmark(
 class SceneOutcome:
     """What one scene gave: its size, how its views were embedded, and per method (results, perfect γ, seconds)."""
 
-    seed: int
+    seed: Scene
     name: str
     nodes: tuple[int, ...]
     views_embedded: int
@@ -723,7 +735,7 @@ def _init_worker(model: str, num_threads: int | None) -> None:
     _worker_embedder = load_embedder(model, num_threads=num_threads)
 
 
-def _scene_job(job: tuple[int, Path, Path, tuple[str, ...], bool]) -> SceneOutcome:
+def _scene_job(job: tuple[Scene, Path, Path, tuple[str, ...], bool]) -> SceneOutcome:
     """Prepare one scene and run every named method on it (and over the γ grid when ``sweep``)."""
     seed, sim_out, cache_dir, names, sweep = job
     if _worker_embedder is None:
@@ -749,7 +761,7 @@ def _scene_job(job: tuple[int, Path, Path, tuple[str, ...], bool]) -> SceneOutco
 
 
 def benchmark(
-    seeds: Sequence[int],
+    seeds: Sequence[Scene],
     names: Sequence[str],
     model: str,
     *,
@@ -811,7 +823,7 @@ def _ratio(value: float, baseline: float) -> str:
 def format_report(reports: Sequence[MethodReport], *, set_name: str, scene_count: int, wrong_limit: int = 20) -> str:
     """The benchmark's tables, goals with verdicts and wrong pairs, as Markdown-ish text."""
     lines = [
-        f"identity benchmark: {set_name} set, {scene_count} scenes × {SCENE_SESSIONS} sessions "
+        f"identity benchmark: {set_name} set, {scene_count} scenes "
         f"({sum(len(r.results) for r in reports[:1])} scored sessions per method)",
         "",
         "| method | F1 M/N/A (ref.) | F1_all (ref.) | F1 M/N/A (inst.) | pair acc. mean / pooled | wrong pairs "

@@ -5,6 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 
 import numpy as np
+import pytest
 
 from lab.identity import (
     HELDOUT_SEEDS,
@@ -15,10 +16,13 @@ from lab.identity import (
     SessionInput,
     paper_method,
     run_scene,
+    scene_spec,
     score_session,
+    seeds_of,
     session_input,
     viewpoint_method,
 )
+from lab.sim.scenes import REPLICAS
 from matcher import ChangeSet, MapObject, MapState, Match, NewObject
 from react_sg_client.session import CoveredRegion as SessionRegion
 from react_sg_client.session import ObjectNode, SessionData
@@ -198,3 +202,12 @@ def test_seed_sets_disjoint_and_fixed() -> None:
     """Tuning and held-out seeds never overlap, and each holds at least the 20 scenes the benchmark needs."""
     assert not set(TUNING_SEEDS) & set(HELDOUT_SEEDS)
     assert len(HELDOUT_SEEDS) >= 20 and len(TUNING_SEEDS) >= 20
+
+
+def test_seeds_of_replicas_are_the_four_paper_scenes() -> None:
+    """``--set replicas`` names the paper's four replicas, whose specs are their two Table I sessions."""
+    scenes = seeds_of("replicas", 20)
+    assert scenes == list(REPLICAS)
+    assert all(len(scene_spec(name).sessions) == 2 for name in scenes)
+    with pytest.raises(ValueError, match="one of"):
+        scene_spec("kitchen")
