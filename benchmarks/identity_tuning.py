@@ -6,7 +6,8 @@ pooled pair accuracy, New / Absent F1 (instance level), F1_all (reference counti
 held-out set is refused. Renders and view embeddings are read from (or written to) the same caches.
 
 Usage: .venv/bin/python benchmarks/identity_tuning.py --seeds 0 1 2 --gamma 0.38 --cost none 1.5 \\
-    --size none 0.2 --novelty none 1.2 --whitening none 3 --calibrated 1.25 --class-cost none chair=0.5
+    --size none 0.2 --novelty none 1.2 --whitening none 3 --calibrated 1.25 --class-cost none chair=0.5 \\
+    --large-cost none 0.5 --large-extent 0.5
 """
 
 from __future__ import annotations
@@ -60,6 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--class-cost", nargs="+", default=["none"], help="per-class Absent/New costs: LABEL=M[,LABEL=M] (or none)"
     )
+    parser.add_argument(
+        "--large-cost", nargs="+", default=["none"], help="Absent/New cost of large objects' classes (or none)"
+    )
+    parser.add_argument("--large-extent", type=float, nargs="+", default=[0.5], help="what counts as large (m)")
     parser.add_argument("--sim-out", type=Path, default=Path("var/sim/identity"))
     parser.add_argument("--cache", type=Path, default=Path("var/eval/identity"))
     args = parser.parse_args(argv)
@@ -71,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         costs, sizes, novelties = _optional(args.cost), _optional(args.size), _optional(args.novelty)
         whitenings, calibrated = _optional(args.whitening), _optional(args.calibrated)
         class_costs = [_class_costs(v) for v in args.class_cost]
+        large_costs = _optional(args.large_cost)
     except ValueError as exc:
         print(f"identity_tuning: {exc}", file=sys.stderr)
         return 2
@@ -82,8 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     scenes = [prepare_scene(s, embedder, sim_out=args.sim_out, cache_dir=args.cache) for s in args.seeds]
     (baseline,) = run_benchmark(scenes, [paper_method()], sweep=False)
     print(_line("paper, γ 0.38", baseline))
-    grid = list(itertools.product(args.gamma, costs, sizes, novelties, whitenings, calibrated, class_costs))
-    for gamma, cost, size, novelty, whitening, calibrated_gamma, by_class in grid:
+    grid = list(
+        itertools.product(
+            args.gamma, costs, sizes, novelties, whitenings, calibrated, class_costs, large_costs, args.large_extent
+        )
+    )
+    for gamma, cost, size, novelty, whitening, calibrated_gamma, by_class, large_cost, large_extent in grid:
         params = MatchParameters(
             visual_threshold=gamma,
             unmatched_cost=cost,
@@ -92,10 +102,14 @@ def main(argv: list[str] | None = None) -> int:
             whitening=whitening,
             calibrated_threshold=calibrated_gamma,
             unmatched_cost_by_class=by_class,
+            unmatched_cost_large=large_cost,
+            large_extent=large_extent,
         )
         method: Method = react_sg_method(params)
         (report,) = run_benchmark(scenes, [method], sweep=False)
         label = f"γ {gamma} cost {cost} size {size} novelty {novelty} white {whitening} γσ {calibrated_gamma}"
+        if large_cost is not None:
+            label += f" large≥{large_extent} {large_cost}"
         print(_line(label + (f" {dict(by_class)}" if by_class else ""), report))
     count = len(grid)
     print(f"summary: {count} settings on tuning seeds {args.seeds}")

@@ -166,6 +166,8 @@ class _Run:
     novelty: FloatArray = field(init=False)
     # Session clusters that had a map cluster within γ which only the size cue turned down.
     size_blocked: set[int] = field(default_factory=set)
+    # Class -> its Absent/New cost (None: off), worked out once per class.
+    class_costs: dict[str, float | None] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         n = len(self.obs.observations)
@@ -180,6 +182,25 @@ class _Run:
         self.objects_of_cluster = [[] for _ in self.map.clusters]
         for i, c in enumerate(self.map.object_cluster.tolist()):
             self.objects_of_cluster[c].append(i)
+
+    def _unmatched_cost(self, label: str) -> float | None:
+        """The Absent/New cost of class ``label`` (None: off), its size judged from the class's own boxes."""
+        if label not in self.class_costs:
+            extent = None
+            if self.params.unmatched_cost_large is not None:
+                sides = [
+                    e[rows].max(axis=1)
+                    for e, rows in (
+                        (self.obs.extents, self.obs.by_class.get(label, [])),
+                        (self.map.extents, self.map.objects_by_class.get(label, [])),
+                    )
+                    if e is not None and len(rows)
+                ]
+                known = np.concatenate(sides) if sides else np.empty(0)
+                known = known[np.isfinite(known)]
+                extent = float(np.median(known)) if known.size else None
+            self.class_costs[label] = self.params.unmatched_cost_for(label, extent)
+        return self.class_costs[label]
 
     def _gate(self, distances: FloatArray) -> np.ndarray:
         """Which pairs the maximum travel distance allows (all finite ones without a gate)."""
@@ -327,7 +348,11 @@ class _Run:
         if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
             sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
             ok = ok & (sizes <= tolerance)
-        cost = self.params.unmatched_cost_for(label)
+        cost = self._unmatched_cost(label)
+        if rows.size == 1 and cols.size == 1 and self.map.objects[int(cols[0])].state == ObjectState.ABSENT:
+            # An object that had left, the only one of its kind on both sides, is back: it has no place to
+            # jitter around, and no twin is there to have been removed, so it is itself wherever it returned.
+            cost = None
         if cost is None:
             r, c = assign_pairs(distances, ok)
         else:
@@ -370,7 +395,7 @@ class _Run:
         origins = self.obs.positions[rows][:, :axes]
         targets = self.map.positions[cols][:, :axes]
         limits = [x for x in (self.params.max_travel_distance,) if x is not None]
-        cost = None if self.params.paper else self.params.unmatched_cost_for(label)
+        cost = None if self.params.paper else self._unmatched_cost(label)
         limit = None if cost is None else 2.0 * cost
         if limit is not None:
             limits.append(limit)
@@ -638,7 +663,7 @@ class _Run:
                         None,
                         obj.id,
                         reason="no observation matched it",
-                        unmatched_cost=self.params.unmatched_cost_for(obj.semantic_label),
+                        unmatched_cost=self._unmatched_cost(obj.semantic_label),
                     )
                 )
             elif not seen_possible and obj.state == ObjectState.PRESENT:

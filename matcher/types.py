@@ -185,7 +185,13 @@ class MatchParameters:
     - ``unmatched_cost`` (metres, None: off): what leaving an object Absent costs, and likewise an observation
       New, in the travel assignment (dummy rows and columns). A pair is kept only when its travel distance is
       less than the two together, so a twin removed and another added far away is Absent + New, not one long
-      move. ``unmatched_cost_by_class`` overrides it per semantic class (pairs ``(label, metres)``).
+      move. ``unmatched_cost_by_class`` overrides it per semantic class (pairs ``(label, metres)``), and
+      ``unmatched_cost_large`` sets it for every class of *large* objects, label-free: a class whose boxes'
+      largest side (the median over the map's and the session's objects of that class) is at least
+      ``large_extent`` metres. Furniture jitters where it stands while cups and books travel between tables,
+      so the cost is for the classes whose far moves are rather a twin removed and another added. An object
+      already absent that is the only one of its kind on both sides is exempt: it left, so it may come back
+      anywhere, and no twin is there to have been replaced.
     - ``size_tolerance`` (relative, None: off): observations and objects whose bounding boxes differ by more
       than this (height, and the yaw-invariant bounds on the footprint an axis-aligned box allows) are never
       the same object, never one instance cluster, and session and map clusters of different sizes never match.
@@ -212,6 +218,8 @@ class MatchParameters:
     # was not checked on the replicas at the defaults, and the Absent/New cost alone trades errors.
     unmatched_cost: float | None = None
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
+    unmatched_cost_large: float | None = None
+    large_extent: float = 0.5
     size_tolerance: float | None = None
     novelty_ratio: float | None = None
     whitening: float | None = None
@@ -233,6 +241,8 @@ class MatchParameters:
             raise InvalidInputError(f"method must be one of {choices}, got {self.method!r}") from None
         for name, cost in (
             ("unmatched_cost", self.unmatched_cost),
+            ("unmatched_cost_large", self.unmatched_cost_large),
+            ("large_extent", self.large_extent),
             ("size_tolerance", self.size_tolerance),
             ("novelty_ratio", self.novelty_ratio),
             ("whitening", self.whitening),
@@ -255,13 +265,19 @@ class MatchParameters:
         """True when the paper's method runs exactly, without this project's cues."""
         return self.method == MatchMethod.PAPER
 
-    def unmatched_cost_for(self, semantic_label: str) -> float | None:
-        """The Absent (or New) cost of one class in react-sg mode; None when the cue is off or in paper mode."""
+    def unmatched_cost_for(self, semantic_label: str, extent: float | None = None) -> float | None:
+        """The Absent (or New) cost of one class in react-sg mode; None when the cue is off or in paper mode.
+
+        ``extent`` is the class's typical largest box side (metres; None: unknown), which decides whether
+        ``unmatched_cost_large`` applies. A cost named for the class wins over both.
+        """
         if self.paper:
             return None
         for label, cost in self.unmatched_cost_by_class:
             if label == semantic_label:
                 return float(cost)
+        if self.unmatched_cost_large is not None and extent is not None and extent >= self.large_extent:
+            return float(self.unmatched_cost_large)
         return None if self.unmatched_cost is None else float(self.unmatched_cost)
 
     def size_tolerance_in_use(self) -> float | None:

@@ -229,7 +229,7 @@ def test_match_session_unobserved_is_not_absent_and_comes_back() -> None:
     second = [obs("in2", "chair", [1.2, 1, 0], look)]
     cs = match_session(second, state, covered_region=region)
     assert cs.absent == () and cs.unobserved == ("out",)
-    state = apply_to_map_state(state, second, cs)
+    state = apply_to_map_state(state, second, cs, new_object_id=_own_id)
     third = [obs("in3", "chair", [1.2, 1, 0], look), obs("out3", "chair", [9, 9.2, 0], look)]
     assert {m.object_id for m in match_session(third, state).matched} == {"in", "out"}
 
@@ -335,3 +335,51 @@ def test_match_session_view_embeddings_wrong_shape_raise_naming_field() -> None:
     bad = dataclasses.replace(obs("a", "chair", [0, 0, 0], [1.0, 0.0]), view_embeddings=np.ones((2, 3)))
     with pytest.raises(InvalidInputError, match=r"observations\[0\]\.view_embeddings \(id 'a'\) must have shape"):
         match_session([bad], MapState())
+
+
+def _own_id(o: Observation) -> str:
+    return o.id
+
+
+def test_match_session_unmatched_cost_large_only_for_large_classes() -> None:
+    """The large objects' cost splits a chair's 5 m 'move' among twins but lets a mug travel between tables."""
+    look = [1.0, 0.0]
+    mug = np.array([0.1, 0.1, 0.15])
+    chairs = [_boxed(obs(f"c{k}", "chair", [k * 1.0, 0, 0], look)) for k in range(3)]
+    mugs = [_boxed(obs(f"m{k}", "mug", [k * 1.0, 3, 0.8], [0, 1]), mug) for k in range(2)]
+    map_state = build_map_state(chairs + mugs)
+    session = [_boxed(obs("s0", "chair", [0.1, 0, 0], look)), _boxed(obs("s1", "chair", [1.1, 0, 0], look))]
+    session += [_boxed(obs("far", "chair", [2.0, 5.0, 0], look))]
+    session += [
+        _boxed(obs("n0", "mug", [0.0, 3, 0.8], [0, 1]), mug),
+        _boxed(obs("n1", "mug", [5.0, 6, 0.8], [0, 1]), mug),
+    ]
+    params = MatchParameters(unmatched_cost_large=0.5, large_extent=0.5)
+    cs = match_session(session, map_state, params)
+    pairs = {m.observation_id: m.object_id for m in cs.matched}
+    assert "far" not in pairs and [n.observation_id for n in cs.new] == ["far"]
+    assert pairs["n1"] == "m1"  # 5.8 m, but mugs are small: a move, not Absent + New
+    (absent,) = [d for d in cs.decisions if d.kind == DecisionKind.ABSENT]
+    assert absent.object_id == "c2" and absent.unmatched_cost == 0.5
+    # A cost named for the class wins over the size rule.
+    named = dataclasses.replace(params, unmatched_cost_by_class=(("chair", 4.0),))
+    assert ("far", "c2") in {(m.observation_id, m.object_id) for m in match_session(session, map_state, named).matched}
+
+
+def test_match_session_absent_only_object_of_its_kind_returns_far_matched() -> None:
+    """An object that left (absent) and comes back 4 m away, the only one of its kind, keeps its identity."""
+    params = MatchParameters(unmatched_cost_large=0.5)
+    lamp = np.array([0.4, 0.4, 1.6])
+    first = [_boxed(obs("lamp", "lamp", [0, 0, 0], [0, 1]), lamp), _boxed(obs("c", "chair", [3, 0, 0], [1, 0]))]
+    state = apply_to_map_state(MapState(), first, match_session(first, MapState(), params), new_object_id=_own_id)
+    second = [_boxed(obs("c2", "chair", [3, 0.1, 0], [1, 0]))]
+    cs = match_session(second, state, params)
+    assert cs.absent == ("lamp",)
+    state = apply_to_map_state(state, second, cs, new_object_id=_own_id)
+    third = [*second, _boxed(obs("back", "lamp", [4, 0, 0], [0, 1]), lamp)]
+    cs = match_session(third, state, params)
+    assert {m.observation_id: m.object_id for m in cs.matched}["back"] == "lamp"
+    # Had it been present, the same 4 m jump would be Absent + New: the cost is waived for returns only.
+    present = apply_to_map_state(MapState(), first, match_session(first, MapState(), params), new_object_id=_own_id)
+    jumped = match_session(third, present, params)
+    assert jumped.absent == ("lamp",) and "back" in [n.observation_id for n in jumped.new]
