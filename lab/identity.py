@@ -204,46 +204,30 @@ def _react_sg_match(params: MatchParameters) -> MatchFunction:
 
 
 def react_sg_method(params: MatchParameters | None = None) -> Method:
-    """react-sg at the service's defaults: ``MatchParameters()``'s cues at the γ of new maps (service settings)."""
-    from service.settings import Settings
+    """react-sg at ``params``, by default the service's: its matching settings at the γ of new maps.
 
-    base = params or MatchParameters(visual_threshold=Settings().default_visual_threshold)
-    return Method(
-        "react-sg default",
-        _react_sg_match(base),
-        at_gamma=lambda gamma: _react_sg_match(replace(base, visual_threshold=gamma)),
-    )
-
-
-#: react-sg with the cues chosen on the tuning seeds 0-3 (docs/evaluation.md, "Viewpoint whitening"): viewpoint
-#: whitening (regulariser 3) with γ calibrated at 1.25 σ, and an Absent/New cost of 0.5 m for chairs (a chair
-#: more than 1 m from every free chair of its kind is Absent + New, not a move). Not the service default: the
-#: replicas were not re-run with it.
-VIEWPOINT_PARAMETERS = MatchParameters(
-    visual_threshold=PAPER_GAMMA,
-    whitening=3.0,
-    calibrated_threshold=1.25,
-    unmatched_cost_by_class=(("chair", 0.5),),
-)
-
-
-def viewpoint_method(params: MatchParameters = VIEWPOINT_PARAMETERS) -> Method:
-    """react-sg with viewpoint whitening, calibrated γ and the chairs' Absent/New cost (:data:`VIEWPOINT_PARAMETERS`).
-
-    The γ sweep varies the calibrated γ over the grid scaled by 1/0.4 (so the grid's 0.5 is 1.25 σ).
+    With viewpoint whitening on, γ is the calibrated one, in units of σ: the sweep varies it over the grid
+    scaled by 1/0.4 (so the grid's 0.5 is 1.25 σ); otherwise the sweep varies γ itself.
     """
-    return Method(
-        "react-sg viewpoint",
-        _react_sg_match(params),
-        at_gamma=lambda gamma: _react_sg_match(replace(params, calibrated_threshold=max(gamma, 0.01) / 0.4)),
-    )
+    if params is None:
+        from service.settings import Settings
+
+        service = Settings()
+        params = replace(service.matching.parameters(), visual_threshold=service.default_visual_threshold)
+    base = params
+
+    def at_gamma(gamma: float) -> MatchFunction:
+        if base.whitening is not None and base.calibrated_threshold is not None:
+            return _react_sg_match(replace(base, calibrated_threshold=max(gamma, 0.01) / 0.4))
+        return _react_sg_match(replace(base, visual_threshold=gamma))
+
+    return Method("react-sg default", _react_sg_match(base), at_gamma=at_gamma)
 
 
 #: The methods the benchmark runs, by name; the first is the baseline. Add a matcher here to benchmark it.
 METHODS: dict[str, Callable[[], Method]] = {
     "paper": paper_method,
     "react-sg default": react_sg_method,
-    "react-sg viewpoint": viewpoint_method,
 }
 BASELINE = "paper"
 

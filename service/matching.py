@@ -79,6 +79,8 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "method": params.method.value,
         "unmatched_cost": params.unmatched_cost,
         "unmatched_cost_by_class": [list(entry) for entry in params.unmatched_cost_by_class],
+        "unmatched_cost_large": params.unmatched_cost_large,
+        "large_extent": params.large_extent,
         "size_tolerance": params.size_tolerance,
         "novelty_ratio": params.novelty_ratio,
         "whitening": params.whitening,

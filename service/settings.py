@@ -95,10 +95,11 @@ class ZenohSettings(BaseModel):
 class MatchingSettings(BaseModel):
     """How sessions are matched when they do not say (``matcher.MatchParameters``; docs/evaluation.md).
 
-    The defaults are react-sg's with every cue off: on the identity benchmark's tuning scenes the size cue
-    changed nothing and the Absent/New cost and view novelty made things worse (docs/evaluation.md), and a size
-    gate could split one object whose boxes were seen from different sides. ``method="paper"`` runs the
-    paper's REACT exactly.
+    The defaults are react-sg's as chosen on the identity benchmark's tuning scenes: viewpoint whitening with γ
+    calibrated at 1.25 σ of the session's own view spread, and an Absent/New cost of 0.5 m for the classes of
+    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel).
+    The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
+    a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
     """
 
     method: Literal["paper", "react-sg"] = "react-sg"
@@ -106,11 +107,15 @@ class MatchingSettings(BaseModel):
     unmatched_cost: float | None = Field(default=None, gt=0, description="metres per Absent or New; None: off")
     novelty_ratio: float | None = Field(default=None, gt=1, description="view novelty ratio; None: off")
     unmatched_cost_by_class: dict[str, float] = Field(
-        default_factory=dict, description="metres per Absent or New for these classes (overrides unmatched_cost)"
+        default_factory=dict, description="metres per Absent or New for these classes (overrides the others)"
     )
-    whitening: float | None = Field(default=None, gt=0, description="viewpoint whitening regulariser; None: off")
+    unmatched_cost_large: float | None = Field(
+        default=0.5, gt=0, description="metres per Absent or New for classes of large objects; None: off"
+    )
+    large_extent: float = Field(default=0.5, gt=0, description="largest box side (m) from which a class is large")
+    whitening: float | None = Field(default=3.0, gt=0, description="viewpoint whitening regulariser; None: off")
     calibrated_threshold: float | None = Field(
-        default=None, gt=0, description="γ in units of the session's own spread σ when whitening runs"
+        default=1.25, gt=0, description="γ in units of the session's own spread σ when whitening runs"
     )
 
     @field_validator("unmatched_cost_by_class")
@@ -130,6 +135,8 @@ class MatchingSettings(BaseModel):
             size_tolerance=self.size_tolerance,
             unmatched_cost=self.unmatched_cost,
             unmatched_cost_by_class=tuple(sorted(self.unmatched_cost_by_class.items())),
+            unmatched_cost_large=self.unmatched_cost_large,
+            large_extent=self.large_extent,
             novelty_ratio=self.novelty_ratio,
             whitening=self.whitening,
             calibrated_threshold=self.calibrated_threshold,

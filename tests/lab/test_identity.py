@@ -15,24 +15,33 @@ from lab.identity import (
     SceneTruth,
     SessionInput,
     paper_method,
+    react_sg_method,
     run_scene,
     scene_spec,
     score_session,
     seeds_of,
     session_input,
-    viewpoint_method,
 )
 from lab.sim.scenes import REPLICAS
 from matcher import ChangeSet, MapObject, MapState, Match, NewObject
+from react_sg_client.session import BoundingBox, ObjectNode, SessionData
 from react_sg_client.session import CoveredRegion as SessionRegion
-from react_sg_client.session import ObjectNode, SessionData
 
 STARTED = datetime(2026, 1, 5, 9, 0, tzinfo=UTC)
 
 
 def _session(index: int, nodes: list[tuple[str, str, tuple[float, float]]], region: list | None = None) -> SessionInput:
-    """A session of image-less nodes ``(symbol, label, (x, y))``; ``region`` a floor polygon, if partial."""
-    objects = tuple(ObjectNode(symbol, label, np.array([x, y, 0.4])) for symbol, label, (x, y) in nodes)
+    """A session of image-less, chair-sized nodes ``(symbol, label, (x, y))``; ``region`` a floor polygon, if
+    partial."""
+    objects = tuple(
+        ObjectNode(
+            symbol,
+            label,
+            np.array([x, y, 0.4]),
+            BoundingBox(np.array([x - 0.25, y - 0.25, 0.0]), np.array([x + 0.25, y + 0.25, 0.9])),
+        )
+        for symbol, label, (x, y) in nodes
+    )
     covered = None if region is None else SessionRegion(np.asarray(region, dtype=np.float64))
     data = SessionData("m", "r", f"s{index + 1}", STARTED, objects=objects, covered_region=covered)
     return session_input(index, data, {})
@@ -179,9 +188,9 @@ def test_run_scene_three_sessions_object_returns_with_identity() -> None:
     assert seen[2].sightings["s1:O(1)"] == ((0, "O(1)"),) and len(seen[2].sessions) == 2
 
 
-def test_run_scene_viewpoint_method_twin_replaced_far_is_absent_and_new() -> None:
-    """react-sg viewpoint (the chairs' Absent/New cost) calls a chair removed and a twin added 3 m away Absent +
-    New, where the paper's method matches them as one long move."""
+def test_run_scene_default_method_twin_replaced_far_is_absent_and_new() -> None:
+    """react-sg at the service's defaults (large objects' Absent/New cost) calls a chair removed and a twin added
+    3 m away Absent + New, where the paper's method matches them as one long move."""
     s1 = _session(0, [("O(0)", "chair", (1.0, 1.0)), ("O(1)", "chair", (2.0, 1.0))])
     s2 = _session(1, [("O(0)", "chair", (1.1, 1.0)), ("O(1)", "chair", (5.0, 1.0))])
     truth = SceneTruth(
@@ -193,9 +202,9 @@ def test_run_scene_viewpoint_method_twin_replaced_far_is_absent_and_new() -> Non
     scene = PreparedScene(0, "toy", (s1, s2), truth, views_embedded=0, embed_seconds=0.0)
     (paper,) = run_scene(scene, paper_method().match)
     assert [w.kind for w in paper.wrong] == ["new object matched to a removed twin"]
-    (viewpoint,) = run_scene(scene, viewpoint_method().match)
-    assert not viewpoint.wrong and viewpoint.pairs_right == 1
-    assert viewpoint.instance.new.f1 == 1.0 and viewpoint.instance.absent.f1 == 1.0
+    (default,) = run_scene(scene, react_sg_method().match)
+    assert not default.wrong and default.pairs_right == 1
+    assert default.instance.new.f1 == 1.0 and default.instance.absent.f1 == 1.0
 
 
 def test_seed_sets_disjoint_and_fixed() -> None:

@@ -11,11 +11,17 @@ from service.matching import parameters_for, recorded_parameters
 from service.settings import MatchingSettings, Settings
 
 
-def test_settings_matching_defaults_are_react_sg_with_every_cue_off() -> None:
-    """A new service matches with react-sg, no cue switched on (none helped on the tuning scenes yet)."""
+def test_settings_matching_defaults_are_react_sg_with_the_tuned_cues() -> None:
+    """A new service matches with react-sg: viewpoint whitening at a calibrated 1.25 σ and the large objects'
+    Absent/New cost on (chosen on the tuning scenes), the size cue and view novelty off."""
     params = Settings().matching.parameters()
     assert params.method is MatchMethod.REACT_SG
+    assert (params.whitening, params.calibrated_threshold) == (3.0, 1.25)
+    assert (params.unmatched_cost_large, params.large_extent) == (0.5, 0.5)
     assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (None, None, None)
+    assert params.unmatched_cost_for("chair", 0.9) == 0.5 and params.unmatched_cost_for("mug", 0.18) is None
+    recorded = recorded_parameters(params)
+    assert (recorded["unmatched_cost_large"], recorded["large_extent"]) == (0.5, 0.5)
 
 
 def test_settings_matching_from_environment_selects_paper(monkeypatch: pytest.MonkeyPatch) -> None:
