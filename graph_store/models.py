@@ -306,6 +306,16 @@ class PositionHistory(Base):
     """Where an object stood (and in which state) after each applied session of its map."""
 
     __tablename__ = "position_history"
+    # An object's entries in session order, with what "as of" reads: the latest entry up to a session is one
+    # index-only probe, however many sessions the map has seen.
+    __table_args__ = (
+        Index(
+            "ix_position_history_object_id_sequence",
+            "object_id",
+            "sequence",
+            postgresql_include=["state", "x", "y", "z", "session_id"],
+        ),
+    )
 
     object_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("object.id", ondelete="CASCADE"), primary_key=True)
     session_id: Mapped[uuid.UUID] = mapped_column(

@@ -124,59 +124,26 @@ def list_objects(
     objects first seen later do not exist yet. ``room`` (a room symbol or label) keeps the objects whose room
     is that one where they were last seen (the room where-is gives).
     """
+    # Columns, not ORM rows: an object row carries its embedding, and parsing 1,280 floats of text per object
+    # was most of an as_of answer's time (and of a plain listing's) though no caller reads it here.
     if as_of is None and as_of_session is None:
-        query: Select[Any] = select(MapObjectRow).where(MapObjectRow.map_id == map_id)
-        x, y, z, state = MapObjectRow.x, MapObjectRow.y, MapObjectRow.z, MapObjectRow.state
-        if semantic_label is not None:
-            query = query.where(MapObjectRow.semantic_label == semantic_label)
-        query = query.order_by(MapObjectRow.id)
-        if states:
-            query = query.where(state.in_(states))
-        if region is not None:
-            (x0, y0, z0), (x1, y1, z1) = region
-            query = query.where(x.between(x0, x1), y.between(y0, y1), z.between(z0, z1))
-        if room is not None:
-            query = query.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
-        query = query.offset(offset).limit(limit)
-        return [_object_info(row) for row in session.scalars(query)]
-    sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
-    latest = (
-        select(PositionHistory)
-        .join(MapObjectRow, MapObjectRow.id == PositionHistory.object_id)
-        .where(MapObjectRow.map_id == map_id, PositionHistory.sequence <= sequence)
-        .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
-        .ext(distinct_on(PositionHistory.object_id))
-        .subquery()
-    )
-    past = (
-        select(MapObjectRow, latest.c.state, latest.c.x, latest.c.y, latest.c.z, latest.c.session_id)
-        .join(latest, latest.c.object_id == MapObjectRow.id)
-        .order_by(MapObjectRow.id)
-    )
-    if semantic_label is not None:
-        past = past.where(MapObjectRow.semantic_label == semantic_label)
-    if states:
-        past = past.where(latest.c.state.in_(states))
-    if region is not None:
-        (x0, y0, z0), (x1, y1, z1) = region
-        past = past.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
-    if room is not None:
-        past = past.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
-    past = past.offset(offset).limit(limit)
-    last_seen = _last_seen_as_of(session, map_id, sequence)
+        query = _objects_now(map_id, semantic_label, states, region, room)
+    else:
+        sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
+        query = _objects_then(map_id, sequence, semantic_label, states, region, room)
     return [
         ObjectInfo(
             id=row.id,
             map_id=row.map_id,
             cluster_id=row.cluster_id,
             semantic_label=row.semantic_label,
-            state=ObjectStateDb(state),
-            position=(px, py, pz),
+            state=ObjectStateDb(row.state),
+            position=(row.x, row.y, row.z),
             view_count=row.view_count,
             first_session_id=row.first_session_id,
-            last_seen_session_id=last_seen.get(row.id, row.first_session_id),
+            last_seen_session_id=row.last_seen_session_id,
         )
-        for row, state, px, py, pz, _ in session.execute(past)
+        for row in session.execute(query.offset(offset).limit(limit))
     ]
 
 
@@ -268,24 +235,10 @@ def list_object_rooms(
     }
 
 
-def _last_seen_as_of(session: Session, map_id: uuid.UUID, sequence: int) -> dict[uuid.UUID, uuid.UUID]:
-    rows = session.execute(
-        select(PositionHistory.object_id, PositionHistory.session_id)
-        .join(MapObjectRow, MapObjectRow.id == PositionHistory.object_id)
-        .where(
-            MapObjectRow.map_id == map_id,
-            PositionHistory.sequence <= sequence,
-            PositionHistory.state == ObjectStateDb.PRESENT,
-        )
-        .order_by(PositionHistory.object_id, PositionHistory.sequence.desc())
-        .ext(distinct_on(PositionHistory.object_id))
-    )
-    return dict(rows.all())
-
-
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
     """Every applied session's verdict on one object, oldest first."""
-    if session.get(MapObjectRow, object_id) is None:
+    # Only whether it exists: loading the row would parse its embedding too.
+    if session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
         raise NotFoundError(f"object {object_id} does not exist")
     rows = session.execute(
         select(PositionHistory, Observation.symbol)
@@ -671,13 +624,15 @@ def _objects_then(
     """The map's objects as the session ``sequence`` left them (as :func:`list_objects` has them), in id order:
     state and position of each one's latest history entry up to then, last seen in its latest sighting."""
     o, history = MapObjectRow.__table__, PositionHistory.__table__
+    # One probe per object into ix_position_history_object_id_sequence (its latest entry up to then, read from
+    # the index alone), instead of reading and sorting every entry of the map's history: after a year of
+    # sessions that history is a thousand times the map.
     latest = (
-        select(history.c.object_id, history.c.state, history.c.x, history.c.y, history.c.z)
-        .join(o, o.c.id == history.c.object_id)
-        .where(o.c.map_id == map_id, history.c.sequence <= sequence)
-        .order_by(history.c.object_id, history.c.sequence.desc())
-        .ext(distinct_on(history.c.object_id))
-        .subquery("latest")
+        select(history.c.state, history.c.x, history.c.y, history.c.z)
+        .where(history.c.object_id == o.c.id, history.c.sequence <= sequence)
+        .order_by(history.c.sequence.desc())
+        .limit(1)
+        .lateral("latest")
     )
     seen = (
         select(history.c.session_id)
@@ -699,7 +654,8 @@ def _objects_then(
             latest.c.z,
             func.coalesce(seen, o.c.first_session_id).label("last_seen_session_id"),
         )
-        .join(latest, latest.c.object_id == o.c.id)
+        .select_from(o)
+        .join(latest, true())
         .where(o.c.map_id == map_id)
     )
     if semantic_label is not None:

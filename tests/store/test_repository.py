@@ -325,6 +325,40 @@ def test_list_objects_as_of_time_and_session_gives_past_state(db: Session) -> No
     assert {o.semantic_label for o in in_box} == {"chair", "lamp"}
 
 
+def test_list_objects_as_of_every_session_equals_history_oracle(db: Session) -> None:
+    """As of each of many sessions, every object stands where its latest history entry up to then put it."""
+    lab = _map(db)
+    first, ids = _first_session(db, lab.id)
+    rng = np.random.default_rng(7)
+    applied = [first]
+    for k in range(2, 12):
+        # Each object, by chance, moves (matched), goes absent or is not covered: histories of uneven shapes.
+        fate = {symbol: str(rng.choice(["matched", "absent", "unobserved"])) for symbol in ids}
+        seen = [s for s in ids if fate[s] == "matched"]
+        moved = {s: float(rng.uniform(-5, 5)) for s in seen}
+        session_id = _open_session(db, lab.id, f"s{k}", [_observation(s, moved[s]) for s in seen])
+        change_set = ChangeSet(
+            matched=tuple(Match(s, str(ids[s]), abs(moved[s]), 0.0) for s in seen),
+            absent=tuple(str(ids[s]) for s in ids if fate[s] == "absent"),
+            new=(),
+            unobserved=tuple(str(ids[s]) for s in ids if fate[s] == "unobserved"),
+            clusters=(),
+            visual_threshold=0.5,
+        )
+        changes.apply_change_set(db, session_id=session_id, change_set=change_set)
+        applied.append(session_id)
+    histories = {i: queries.get_object_history(db, object_id=i) for i in ids.values()}
+    for sequence, session_id in enumerate(applied, start=1):
+        expected = {}
+        for object_id, history in histories.items():
+            upto = [h for h in history if h.sequence <= sequence]
+            present = [h for h in upto if h.state is ObjectStateDb.PRESENT]
+            expected[object_id] = (upto[-1].state, upto[-1].position, present[-1].session_id if present else first)
+        found = queries.list_objects(db, map_id=lab.id, as_of_session=session_id)
+        assert [o.id for o in found] == sorted(expected), sequence
+        assert {o.id: (o.state, o.position, o.last_seen_session_id) for o in found} == expected, sequence
+
+
 def test_find_room_object_through_place_returns_room(db: Session) -> None:
     """An object linked to a place that belongs to a room is in that room."""
     lab = _map(db)
