@@ -54,7 +54,7 @@ from graph_store.records import (
     SceneNodeRecord,
     WhereInfo,
 )
-from graph_store.vectors import as_vector, l2_distance_to
+from graph_store.vectors import as_vector, l2_distance_to, nearest_by_half_index
 from react_sg_client.session import LAYER_PLACES, LAYER_ROOMS
 
 
@@ -307,6 +307,23 @@ def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int 
         .limit(k)
     )
     return [Neighbour(id=object_id, distance=float(d)) for object_id, d in rows]
+
+
+def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
+    """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first.
+
+    Through the view table's half-precision HNSW index (``graph_store.vectors``), the distances float32.
+    """
+    query = _query_vector(vector)
+    _use_filtered_hnsw(session)
+    allowed = (
+        select(View.id)
+        .join(Observation, Observation.id == View.observation_id)
+        .join(MappingSession, MappingSession.id == Observation.session_id)
+        .where(MappingSession.map_id == map_id)
+    )
+    rows = session.execute(nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, query, k))
+    return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
 
 
 def nearest_by_attribute(session: Session, *, map_id: uuid.UUID, key: str, vector: Any, k: int = 10) -> list[Neighbour]:

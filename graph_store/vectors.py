@@ -4,35 +4,54 @@ Vector columns are dimensionless so that maps with different embedding models sh
 index a fixed dimension, so each (table, column, dimension) gets a partial expression index
 ``USING hnsw ((col::vector(d)) vector_l2_ops) WHERE col_dim = d``; queries must use the same cast and predicate
 (with the dimension as a literal, so the planner can prove the predicate) to be answered from the index.
+
+The tables that hold a row per view or per observation, the bulk of a map's vectors, index a half-precision
+copy instead (``col::halfvec(d)``, ``halfvec_l2_ops``): an HNSW element holds its vector, and at 1,280 float32
+dimensions one element filled most of an 8 KB index page. The columns themselves stay float32, so everything
+that reads vectors (node medians, the matcher's cues) reads what it always read; a search through a half index
+ranks its candidates again by the float32 distance (:func:`nearest_by_half_index`).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
+from pgvector.sqlalchemy import HALFVEC
 from pgvector.sqlalchemy import Vector as VectorType
-from sqlalchemy import ColumnElement, cast, literal_column, text
+from sqlalchemy import ColumnElement, Select, cast, literal_column, select, text
 from sqlalchemy.orm import Session
 
 from graph_store.models import HNSW_INDEX_PREFIX
 
-# (table, vector column, dimension column) of every indexed vector.
-INDEXED_VECTORS: tuple[tuple[str, str, str], ...] = (
-    ("view", "embedding", "embedding_dim"),
-    ("observation", "embedding", "embedding_dim"),
-    ("object", "embedding", "embedding_dim"),
-    ("cluster", "embedding", "embedding_dim"),
-    ("attribute", "vector", "vector_dim"),
+Precision = Literal["vector", "halfvec"]
+
+# (table, vector column, dimension column, what the HNSW index holds) of every indexed vector.
+INDEXED_VECTORS: tuple[tuple[str, str, str, Precision], ...] = (
+    ("view", "embedding", "embedding_dim", "halfvec"),
+    ("observation", "embedding", "embedding_dim", "halfvec"),
+    ("object", "embedding", "embedding_dim", "vector"),
+    ("cluster", "embedding", "embedding_dim", "vector"),
+    ("attribute", "vector", "vector_dim", "vector"),
 )
 
-# pgvector's HNSW limit for the vector type.
-MAX_INDEXED_DIM = 2000
+# pgvector's HNSW limits: 2,000 dimensions for vector, 4,000 for halfvec.
+MAX_INDEXED_DIM: dict[Precision, int] = {"vector": 2000, "halfvec": 4000}
+
+# Candidates a half-precision index search fetches per result asked, before the float32 ranking picks the best:
+# half precision moves a distance by about 1e-3 of itself, enough to swap near ties, not to drop a true
+# neighbour far below the k-th.
+RERANK_FACTOR = 4
 
 
 def index_name(table: str, column: str, dim: int) -> str:
-    """Name of the HNSW index of ``table.column`` for vectors of dimension ``dim``."""
-    return f"{HNSW_INDEX_PREFIX}{table}_{column}_{dim}"
+    """Name of the HNSW index of ``table.column`` for vectors of dimension ``dim`` (``_half_`` for halfvec)."""
+    half = "half_" if _precision(table, column) == "halfvec" else ""
+    return f"{HNSW_INDEX_PREFIX}{table}_{column}_{half}{dim}"
+
+
+def _precision(table: str, column: str) -> Precision:
+    return next((p for t, c, _, p in INDEXED_VECTORS if (t, c) == (table, column)), "vector")
 
 
 def ensure_hnsw_indexes(session: Session, *, dim: int, tables: tuple[str, ...] | None = None) -> list[str]:
@@ -40,11 +59,11 @@ def ensure_hnsw_indexes(session: Session, *, dim: int, tables: tuple[str, ...] |
 
     Checks the catalogue first so that the common case (indexes exist) takes no lock on the tables.
     """
-    if not 0 < dim <= MAX_INDEXED_DIM:
-        return []
     created = []
-    for table, column, dim_column in INDEXED_VECTORS:
+    for table, column, dim_column, precision in INDEXED_VECTORS:
         if tables is not None and table not in tables:
+            continue
+        if not 0 < dim <= MAX_INDEXED_DIM[precision]:
             continue
         name = index_name(table, column, dim)
         exists = session.execute(text("SELECT to_regclass(:name)"), {"name": name}).scalar_one()
@@ -53,7 +72,7 @@ def ensure_hnsw_indexes(session: Session, *, dim: int, tables: tuple[str, ...] |
         session.execute(
             text(
                 f'CREATE INDEX IF NOT EXISTS {name} ON "{table}" USING hnsw '
-                f"(({column}::vector({dim})) vector_l2_ops) WHERE {dim_column} = {dim}"
+                f"(({column}::{precision}({dim})) {precision}_l2_ops) WHERE {dim_column} = {dim}"
             )
         )
         created.append(name)
@@ -71,3 +90,32 @@ def l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any]) ->
     distance = cast(column, VectorType(dim)).l2_distance(as_vector(query))
     predicate = dim_column == literal_column(str(dim))
     return distance, predicate
+
+
+def half_l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any]) -> tuple[ColumnElement[Any], Any]:
+    """As :func:`l2_distance_to`, in half precision: the expression a ``halfvec`` HNSW index answers."""
+    dim = int(query.shape[0])
+    distance = cast(column, HALFVEC(dim)).l2_distance(cast(as_vector(query), HALFVEC(dim)))
+    predicate = dim_column == literal_column(str(dim))
+    return distance, predicate
+
+
+def nearest_by_half_index(
+    candidates: Select[Any], key: Any, column: Any, dim_column: Any, query: np.ndarray[Any, Any], k: int
+) -> Select[Any]:
+    """``(key, float32 distance)`` of the ``k`` nearest rows of ``candidates`` (a select of the rows allowed, from
+    a table with a half index on ``column``), nearest first, ties by ``key``.
+
+    The half index orders ``RERANK_FACTOR * k`` candidates; their float32 distances order the answer, so the
+    distances returned are exact.
+    """
+    half, same_dim = half_l2_distance_to(column, dim_column, query)
+    exact, _ = l2_distance_to(column, dim_column, query)
+    near = (
+        candidates.add_columns(exact.label("distance"))
+        .where(same_dim)
+        .order_by(half)
+        .limit(RERANK_FACTOR * k)
+        .subquery("near")
+    )
+    return select(near.c[key.name], near.c.distance).order_by(near.c.distance, near.c[key.name]).limit(k)

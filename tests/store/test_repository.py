@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import uuid
 from datetime import UTC, datetime, timedelta
 
@@ -10,15 +11,17 @@ import pytest
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
-from graph_store import changes, maps, queries, sessions
+from graph_store import changes, maps, queries, sessions, vectors
 from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
 from graph_store.models import (
     ChangeSetRow,
+    Frame,
     MapObjectRow,
     ObjectStateDb,
     PositionHistory,
     Provenance,
     SessionStatus,
+    View,
 )
 from graph_store.models import Decision as DecisionRow
 from graph_store.records import (
@@ -425,6 +428,52 @@ def test_nearest_objects_query_uses_hnsw_index(db: Session) -> None:
     assert f"ix_hnsw_object_embedding_{DIM}" in plan
 
 
+def _views_at(db: Session, lab: MapInfo, points: list[tuple[float, ...]], name: str) -> dict[str, int]:
+    """One observation of a new session of ``lab`` with a view on frame ``f{i}`` embedded at each point; view ids
+    by frame."""
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id=name)
+    frames = [
+        FrameRecord(external_id=f"f{i}", width=4, height=2, media_type="image/png", image=b"\x89PNG")
+        for i in range(len(points))
+    ]
+    sessions.add_frames(db, session_id=info.id, frames=frames)
+    views = tuple(
+        ViewRecord(frame_external_id=f"f{i}", mask_box=(0, 0, 2, 2), mask=b"\xf0", embedding=_vector(*p))
+        for i, p in enumerate(points)
+    )
+    observation = _observation("O(1)", 0.0, embedding=points[0])
+    sessions.replace_observations(db, session_id=info.id, observations=[dataclasses.replace(observation, views=views)])
+    rows = db.execute(
+        select(View.id, Frame.external_id).join(Frame, Frame.id == View.frame_id).where(Frame.session_id == info.id)
+    )
+    return {frame: view_id for view_id, frame in rows}
+
+
+def test_nearest_views_tiny_fixture_returns_known_order_float32_distances(db: Session) -> None:
+    """Views at 0.3337, 1, 2 and 5 from the query come back nearest first with float32 distances; other maps' never."""
+    lab = _map(db)
+    other = _map(db, "other")
+    ids = _views_at(db, lab, [(5, 0, 0, 0), (0, 1, 0, 0), (0.3337, 0, 0, 0), (0, 0, 2, 0)], "s1")
+    _views_at(db, other, [(0, 0, 0, 0)], "s1")
+    hits = queries.nearest_views(db, map_id=lab.id, vector=_vector(0, 0, 0, 0), k=3)
+    assert [h.id for h in hits] == [ids["f2"], ids["f1"], ids["f3"]]
+    # Half precision would put the first at 0.3337 +- 1.2e-4: the distances are the float32 column's.
+    assert [h.distance for h in hits] == pytest.approx([float(np.float32(0.3337)), 1.0, 2.0], abs=1e-6)
+
+
+def test_nearest_views_query_uses_half_precision_hnsw_index(db: Session) -> None:
+    """EXPLAIN shows the view table's per-dimension halfvec HNSW index answering the nearest-view query."""
+    lab = _map(db)
+    _views_at(db, lab, [(1, 0, 0, 0), (0, 1, 0, 0)], "s1")
+    db.execute(text("SET LOCAL enable_seqscan = off"))
+    db.execute(text("SET LOCAL enable_sort = off"))
+    allowed = select(View.id)
+    query = vectors.nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, _vector(0, 0, 0, 1), 2)
+    compiled = query.compile(db.get_bind(), compile_kwargs={"literal_binds": True})
+    plan = "\n".join(db.execute(text(f"EXPLAIN {compiled}")).scalars())
+    assert f"ix_hnsw_view_embedding_half_{DIM}" in plan
+
+
 def test_two_maps_different_dims_coexist_and_search_separately(db: Session) -> None:
     """A 4-d map and a 3-d map store and search their own vectors, each through its own index."""
     small = _map(db, "small", dim=3)
@@ -440,4 +489,4 @@ def test_two_maps_different_dims_coexist_and_search_separately(db: Session) -> N
         large_ids["O(1)"],
     ]
     indexes = set(db.execute(text("SELECT indexname FROM pg_indexes WHERE indexname LIKE 'ix_hnsw_%'")).scalars())
-    assert {"ix_hnsw_object_embedding_3", "ix_hnsw_object_embedding_4", "ix_hnsw_view_embedding_3"} <= indexes
+    assert {"ix_hnsw_object_embedding_3", "ix_hnsw_object_embedding_4", "ix_hnsw_view_embedding_half_3"} <= indexes
