@@ -89,10 +89,16 @@ def _session(
     )
 
 
-def _embed_views(db: sessionmaker[Session], session_id: uuid.UUID, model_id: int, dim: int, seed: int) -> int:
-    """Store synthetic embeddings for every pending view of the session: what a model run would have cached."""
+def _embed_views(
+    db: sessionmaker[Session], session_id: uuid.UUID, model_id: int, dim: int, seed: int, kinds_seed: int | None = None
+) -> int:
+    """Store synthetic embeddings for every pending view of the session: what a model run would have cached.
+
+    The 8 kinds' centres come from ``kinds_seed`` when given (so that sessions seeded differently show the same
+    objects), else from ``seed`` with the views' noise.
+    """
     rng = np.random.default_rng(seed)
-    kinds = rng.normal(size=(8, dim))
+    kinds = (rng if kinds_seed is None else np.random.default_rng(kinds_seed)).normal(size=(8, dim))
     with db.begin() as s:
         pending = sessions.list_views_to_embed(s, session_id=session_id, model_id=model_id)
         vectors = {}

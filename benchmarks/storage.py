@@ -113,7 +113,8 @@ def main(args: argparse.Namespace) -> None:
                         len(v.mask) + 4 * args.dim for r in observation_records(data) for v in r.views
                     )
                 last = ingestor.store(data)
-                _embed_views(db, last, model.id, args.dim, seed=k)
+                # The same kinds every session: the map's 50 objects come back (and move), as a map's do.
+                _embed_views(db, last, model.id, args.dim, seed=k, kinds_seed=args.seed)
                 ingestor.finish(last)
                 if k == 0:
                     sizes.append(table_sizes(db))
@@ -127,6 +128,8 @@ def main(args: argparse.Namespace) -> None:
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                 connection.execute(text("VACUUM ANALYZE"))
             final = table_sizes(db)
+            with db() as s:
+                map_objects = sum(queries.count_objects_by_label(s, map_id=map_id).values())
             late = query_p99(db, map_id, last, rng)
             engine.dispose()
     finally:
@@ -137,7 +140,7 @@ def main(args: argparse.Namespace) -> None:
     growth = {t: (final.get(t, 0) - after_first.get(t, 0)) / later for t in final}
     print(
         f"{args.sessions} sessions of {args.objects} objects x {args.views} views on {args.frames} frames "
-        f"320x240, dim {args.dim}; bytes per session after the first, by table:"
+        f"320x240, dim {args.dim}; the map holds {map_objects} objects; bytes per session after the first, by table:"
     )
     for table, grew in sorted(growth.items(), key=lambda item: -item[1]):
         if grew > 0:
