@@ -13,9 +13,14 @@ Baselines in the same run: for bytes, the payload itself (PNG frames + packed ma
 so the ratio is the store's overhead; for the queries, the same queries after the ``--early`` th session, so
 the ratio is what ``--sessions`` sessions of history cost. Goals: <= 10 MB per session, p99 <= 20 ms.
 
+``--history-sessions N`` takes the query figures after N sessions where ingesting them all would take hours:
+the sessions beyond ``--sessions`` are appended in SQL (``extend_history``: a session, an observation and a
+history entry per object, as an applied session leaves them), so that as_of and history read a map's year.
+
 The machine is shared and has 2 cores; expect noise.
 
-Run: ``.venv/bin/python benchmarks/storage.py [--sessions 1000] [--objects 50] [--views 20] [--frames 60]``
+Run: ``.venv/bin/python benchmarks/storage.py [--sessions 1000] [--objects 50] [--views 20] [--frames 60]
+[--history-sessions 1000]``
 """
 
 from __future__ import annotations
@@ -86,6 +91,57 @@ def query_p99(
     return p99_ms(history, 200), p99_ms(as_of, 50)
 
 
+def extend_history(db: sessionmaker[Session], map_id: uuid.UUID, count: int) -> uuid.UUID:
+    """Append ``count`` applied sessions to the map in SQL, each seeing every object of the last real session
+    again a little moved (an observation per object, no views or frames); returns the last one's id.
+
+    What as_of and history read (sessions, observations, position history) grows as ``count`` sessions of
+    ingest would grow it, in seconds instead of hours; the bytes per session are not measured on these.
+    """
+    with db.begin() as s:
+        first = int(s.execute(text("SELECT applied_sessions FROM map WHERE id = :m"), {"m": map_id}).scalar_one())
+        s.execute(
+            text(
+                "INSERT INTO session (id, map_id, robot_id, external_id, status, started_at, ended_at, applied_at, "
+                "sequence, parameters, snapshot_sequence) "
+                "SELECT gen_random_uuid(), :m, (SELECT robot_id FROM session WHERE map_id = :m LIMIT 1), "
+                "'history-' || g, 'applied', now(), now(), now(), :first + g, '{}', 0 FROM generate_series(1, :n) g"
+            ),
+            {"m": map_id, "first": first, "n": count},
+        )
+        # The objects as the last real session saw them, each under the symbol it had there.
+        s.execute(
+            text(
+                "CREATE TEMP TABLE seen ON COMMIT DROP AS SELECT o.id, ob.symbol, ob.semantic_label, o.x, o.y, o.z "
+                "FROM object o JOIN observation ob ON ob.object_id = o.id JOIN session ss ON ss.id = ob.session_id "
+                "WHERE o.map_id = :m AND ss.sequence = :first"
+            ),
+            {"m": map_id, "first": first},
+        )
+        s.execute(
+            text(
+                "INSERT INTO observation (session_id, symbol, semantic_label, x, y, z, view_count, attributes, "
+                "object_id) SELECT ss.id, seen.symbol, seen.semantic_label, seen.x + (random() - 0.5) * 0.4, "
+                "seen.y + (random() - 0.5) * 0.4, seen.z, 0, '{}', seen.id FROM seen CROSS JOIN session ss "
+                "WHERE ss.map_id = :m AND ss.sequence > :first"
+            ),
+            {"m": map_id, "first": first},
+        )
+        s.execute(
+            text(
+                "INSERT INTO position_history (object_id, session_id, sequence, state, x, y, z, observation_id) "
+                "SELECT ob.object_id, ss.id, ss.sequence, 'present', ob.x, ob.y, ob.z, ob.id FROM observation ob "
+                "JOIN session ss ON ss.id = ob.session_id WHERE ss.map_id = :m AND ss.sequence > :first"
+            ),
+            {"m": map_id, "first": first},
+        )
+        s.execute(text("UPDATE map SET applied_sessions = :last WHERE id = :m"), {"m": map_id, "last": first + count})
+        last = s.execute(
+            text("SELECT id FROM session WHERE map_id = :m AND sequence = :last"), {"m": map_id, "last": first + count}
+        ).scalar_one()
+    return uuid.UUID(str(last))
+
+
 def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-storage-"))
@@ -130,6 +186,12 @@ def main(args: argparse.Namespace) -> None:
             final = table_sizes(db)
             with db() as s:
                 map_objects = sum(queries.count_objects_by_label(s, map_id=map_id).values())
+            queried_at = args.sessions
+            if args.history_sessions > args.sessions:
+                last = extend_history(db, map_id, args.history_sessions - args.sessions)
+                queried_at = args.history_sessions
+                with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+                    connection.execute(text("VACUUM ANALYZE"))
             late = query_p99(db, map_id, last, rng)
             engine.dispose()
     finally:
@@ -151,9 +213,10 @@ def main(args: argparse.Namespace) -> None:
     print(
         f"baseline, the payload of one session: {payload / mib:.3f} MiB; stored / payload {per_session / payload:.2f}x"
     )
+    extended = f" ({queried_at - args.sessions} of them appended in SQL)" if queried_at > args.sessions else ""
     if early is not None:
         print(
-            f"history p99 {late[0]:.2f} ms, as_of p99 {late[1]:.2f} ms after {args.sessions} sessions; "
+            f"history p99 {late[0]:.2f} ms, as_of p99 {late[1]:.2f} ms after {queried_at} sessions{extended}; "
             f"baseline after {args.early}: {early[0]:.2f} ms, {early[1]:.2f} ms"
         )
     ok_bytes = per_session / mib <= GOAL_MB_PER_SESSION
@@ -163,7 +226,7 @@ def main(args: argparse.Namespace) -> None:
         f"summary: storage {per_session / mib:.2f} MiB per session ({'meets' if ok_bytes else 'MISSES'} "
         f"<= {GOAL_MB_PER_SESSION:.0f} MB; {per_session / payload:.2f}x the payload), "
         f"{checkpoints[-1][1] / mib:.0f} MiB after {args.sessions} sessions; history p99 {late[0]:.1f} ms, "
-        f"as_of p99 {late[1]:.1f} ms at session {args.sessions}{ratio} "
+        f"as_of p99 {late[1]:.1f} ms at session {queried_at}{ratio} "
         f"({'meets' if ok_query else 'MISSES'} <= {GOAL_P99_MS:.0f} ms)"
     )
 
@@ -175,6 +238,12 @@ if __name__ == "__main__":
     parser.add_argument("--views", type=int, default=20, help="views per object")
     parser.add_argument("--frames", type=int, default=60, help="frames per session")
     parser.add_argument("--dim", type=int, default=1280)
+    parser.add_argument(
+        "--history-sessions",
+        type=int,
+        default=0,
+        help="take the query figures after this many sessions, those beyond --sessions appended in SQL",
+    )
     parser.add_argument("--early", type=int, default=10, help="session after which the query baseline is taken")
     parser.add_argument("--seed", type=int, default=11)
     main(parser.parse_args())

@@ -240,22 +240,25 @@ def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[Histor
     # Only whether it exists: loading the row would parse its embedding too.
     if session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
         raise NotFoundError(f"object {object_id} does not exist")
+    # Columns, not ORM rows (an object's history after a year is a thousand entries), and the symbol looked up
+    # per entry: a join let the planner hash the whole observation table, every session's, for one object.
+    h = PositionHistory
+    symbol = select(Observation.symbol).where(Observation.id == h.observation_id).scalar_subquery()
     rows = session.execute(
-        select(PositionHistory, Observation.symbol)
-        .outerjoin(Observation, Observation.id == PositionHistory.observation_id)
-        .where(PositionHistory.object_id == object_id)
-        .order_by(PositionHistory.sequence)
+        select(h.session_id, h.sequence, h.state, h.x, h.y, h.z, h.recorded_at, symbol.label("symbol"))
+        .where(h.object_id == object_id)
+        .order_by(h.sequence)
     )
     return [
         HistoryEntry(
-            session_id=h.session_id,
-            sequence=h.sequence,
-            state=h.state,
-            position=(h.x, h.y, h.z),
-            observation_symbol=symbol,
-            recorded_at=h.recorded_at,
+            session_id=session_id,
+            sequence=sequence,
+            state=state,
+            position=(x, y, z),
+            observation_symbol=observation_symbol,
+            recorded_at=recorded_at,
         )
-        for h, symbol in rows
+        for session_id, sequence, state, x, y, z, recorded_at, observation_symbol in rows
     ]
 
 
