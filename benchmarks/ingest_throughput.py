@@ -78,11 +78,12 @@ def main(args: argparse.Namespace) -> None:
     rgb_of = {f.id: f.rgb for f in second.frames}
     views = [(rgb_of[v.frame_id], v.mask) for node in second.objects for v in node.views]
     model.embed_views(views[:16])
-    e2e = 0.0
+    passes = []
     for _ in range(3):
         t0 = time.perf_counter()
         model.embed_views(views)
-        e2e = max(e2e, len(views) / (time.perf_counter() - t0))
+        passes.append(len(views) / (time.perf_counter() - t0))
+    e2e = max(passes)
     rate = len(views) / whole
     print(
         f"session: {args.objects} objects, {len(views)} views on {args.frames} frames 320x240; model "
@@ -92,7 +93,12 @@ def main(args: argparse.Namespace) -> None:
         f"ingest, upload to change set: {whole:.2f} s = store {store:.2f} s + embed {embed:.2f} s + match and "
         f"apply {apply:.2f} s: {rate:.1f} views/s (embedding step alone {len(views) / embed:.1f} views/s)"
     )
-    print(f"baseline, the embedder end to end on the same views in memory: {e2e:.1f} crops/s")
+    # Every pass, not only the best: on this machine one pass of the same views right after another runs up to
+    # half again as fast, and the ingest's embedding step is one pass.
+    print(
+        f"baseline, the embedder end to end on the same views in memory: {e2e:.1f} crops/s, the best of passes "
+        f"at {', '.join(f'{r:.1f}' for r in passes)} crops/s"
+    )
     verdict = "meets" if rate >= GOAL_RATIO * e2e else "MISSES"
     print(
         f"summary: ingest {rate:.1f} views/s, {rate / e2e:.2f}x the embedder's end-to-end {e2e:.1f} crops/s "
