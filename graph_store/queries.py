@@ -319,13 +319,19 @@ def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 
     """
     query = _query_vector(vector)
     _use_filtered_hnsw(session)
+    # The planner prices sorting every view of the map below the iterative index scan, and at thousands of views
+    # a map it picks the sort, which detoasts and compares each one: several times slower than the index. Sorts
+    # are off for this statement only (the re-rank of the candidates still sorts; nothing else can do it).
+    sort_was = session.execute(text("SELECT current_setting('enable_sort')")).scalar_one()
+    session.execute(text("SELECT set_config('enable_sort', 'off', true)"))
     allowed = (
         select(View.id)
         .join(Observation, Observation.id == View.observation_id)
         .join(MappingSession, MappingSession.id == Observation.session_id)
         .where(MappingSession.map_id == map_id)
     )
-    rows = session.execute(nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, query, k))
+    rows = session.execute(nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, query, k)).all()
+    session.execute(text("SELECT set_config('enable_sort', :was, true)"), {"was": sort_was})
     return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
 
 

@@ -38,10 +38,11 @@ INDEXED_VECTORS: tuple[tuple[str, str, str, Precision], ...] = (
 # pgvector's HNSW limits: 2,000 dimensions for vector, 4,000 for halfvec.
 MAX_INDEXED_DIM: dict[Precision, int] = {"vector": 2000, "halfvec": 4000}
 
-# Candidates a half-precision index search fetches per result asked, before the float32 ranking picks the best:
-# half precision moves a distance by about 1e-3 of itself, enough to swap near ties, not to drop a true
-# neighbour far below the k-th.
-RERANK_FACTOR = 4
+# Candidates a half-precision index search fetches per result asked, before the float32 ranking picks the best.
+# Measured on benchmarks/vector_search.py's views (20,000, 5 maps, default ef_search 40), recall@10 against exact
+# search was 0.90 with 4 and 0.97 with 10, where the float32 index asked for 10 alone gave 0.78: the graph's
+# search, not half precision, loses the neighbours, and more candidates find them.
+RERANK_FACTOR = 10
 
 
 def index_name(table: str, column: str, dim: int) -> str:

@@ -459,6 +459,8 @@ def test_nearest_views_tiny_fixture_returns_known_order_float32_distances(db: Se
     assert [h.id for h in hits] == [ids["f2"], ids["f1"], ids["f3"]]
     # Half precision would put the first at 0.3337 +- 1.2e-4: the distances are the float32 column's.
     assert [h.distance for h in hits] == pytest.approx([float(np.float32(0.3337)), 1.0, 2.0], abs=1e-6)
+    # It turns sorts off for its own statement only.
+    assert db.execute(text("SELECT current_setting('enable_sort')")).scalar_one() == "on"
 
 
 def test_nearest_views_query_uses_half_precision_hnsw_index(db: Session) -> None:
