@@ -5,7 +5,7 @@ from __future__ import annotations
 import uuid
 from collections.abc import Iterable
 from datetime import datetime
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 from sqlalchemy import (
@@ -50,6 +50,7 @@ from graph_store.records import (
     HistoryEntry,
     Neighbour,
     ObjectInfo,
+    ObjectQuery,
     ObjectRoom,
     SceneNodeRecord,
     WhereInfo,
@@ -105,40 +106,38 @@ def _sequence_as_of(
     return int(sequence or 0)
 
 
-def list_objects(
-    session: Session,
-    *,
-    map_id: uuid.UUID,
-    semantic_label: str | None = None,
-    states: tuple[ObjectStateDb, ...] | None = None,
-    as_of: datetime | None = None,
-    as_of_session: uuid.UUID | None = None,
-    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
-    room: str | None = None,
-    limit: int | None = None,
-    offset: int = 0,
-) -> list[ObjectInfo]:
+def _filtered(query: Select[Any], map_id: Any, filters: ObjectQuery, stood: tuple[Any, Any, Any, Any]) -> Select[Any]:
+    """``query`` (of the map's objects) keeping what ``filters`` keeps: class, states, box and room.
+
+    ``stood`` is the ``(state, x, y, z)`` columns the state and box are read from: the object's row now, or its
+    history entry of a past moment.
+    """
+    o = MapObjectRow.__table__
+    state, x, y, z = stood
+    if (label := filters.get("semantic_label")) is not None:
+        query = query.where(o.c.semantic_label == label)
+    if states := filters.get("states"):
+        query = query.where(state.in_(states))
+    if (region := filters.get("region")) is not None:
+        (x0, y0, z0), (x1, y1, z1) = region
+        query = query.where(x.between(x0, x1), y.between(y0, y1), z.between(z0, z1))
+    if (room := filters.get("room")) is not None:
+        query = query.where(o.c.id.in_(_objects_in_room(map_id, room)))
+    return query.offset(filters.get("offset", 0)).limit(filters.get("limit"))
+
+
+def list_objects(session: Session, *, map_id: uuid.UUID, **filters: Unpack[ObjectQuery]) -> list[ObjectInfo]:
     """Objects of a map, now or as of a time / an applied session, filtered by class, state, box region and room.
 
     As of a past moment, each object is where its latest history entry at or before that moment put it, and
     objects first seen later do not exist yet. ``room`` (a room symbol or label) keeps the objects whose room
     is that one where they were last seen (the room where-is gives).
     """
+    as_of, as_of_session = filters.get("as_of"), filters.get("as_of_session")
     if as_of is None and as_of_session is None:
-        query: Select[Any] = select(MapObjectRow).where(MapObjectRow.map_id == map_id)
-        x, y, z, state = MapObjectRow.x, MapObjectRow.y, MapObjectRow.z, MapObjectRow.state
-        if semantic_label is not None:
-            query = query.where(MapObjectRow.semantic_label == semantic_label)
-        query = query.order_by(MapObjectRow.id)
-        if states:
-            query = query.where(state.in_(states))
-        if region is not None:
-            (x0, y0, z0), (x1, y1, z1) = region
-            query = query.where(x.between(x0, x1), y.between(y0, y1), z.between(z0, z1))
-        if room is not None:
-            query = query.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
-        query = query.offset(offset).limit(limit)
-        return [_object_info(row) for row in session.scalars(query)]
+        now: Select[Any] = select(MapObjectRow).where(MapObjectRow.map_id == map_id).order_by(MapObjectRow.id)
+        stood = (MapObjectRow.state, MapObjectRow.x, MapObjectRow.y, MapObjectRow.z)
+        return [_object_info(row) for row in session.scalars(_filtered(now, map_id, filters, stood))]
     sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
     latest = (
         select(PositionHistory)
@@ -153,16 +152,7 @@ def list_objects(
         .join(latest, latest.c.object_id == MapObjectRow.id)
         .order_by(MapObjectRow.id)
     )
-    if semantic_label is not None:
-        past = past.where(MapObjectRow.semantic_label == semantic_label)
-    if states:
-        past = past.where(latest.c.state.in_(states))
-    if region is not None:
-        (x0, y0, z0), (x1, y1, z1) = region
-        past = past.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
-    if room is not None:
-        past = past.where(MapObjectRow.id.in_(_objects_in_room(map_id, room)))
-    past = past.offset(offset).limit(limit)
+    past = _filtered(past, map_id, filters, (latest.c.state, latest.c.x, latest.c.y, latest.c.z))
     last_seen = _last_seen_as_of(session, map_id, sequence)
     return [
         ObjectInfo(
@@ -577,19 +567,7 @@ def get_where(session: Session, *, map_name: str, object_id: uuid.UUID) -> Where
     return _where_info(found, found.applied_sessions)
 
 
-def list_where(
-    session: Session,
-    *,
-    map_name: str,
-    semantic_label: str | None = None,
-    states: tuple[ObjectStateDb, ...] | None = None,
-    as_of: datetime | None = None,
-    as_of_session: uuid.UUID | None = None,
-    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
-    room: str | None = None,
-    limit: int | None = None,
-    offset: int = 0,
-) -> list[WhereInfo]:
+def list_where(session: Session, *, map_name: str, **filters: Unpack[ObjectQuery]) -> list[WhereInfo]:
     """Where-is of every object :func:`list_objects` keeps for the same filters, in the same (id) order.
 
     Now: one statement, however many objects (map, objects, last sighting and room joined). As of a time or an
@@ -598,9 +576,10 @@ def list_where(
     Raises NotFoundError when the map does not exist.
     """
     m, last_seen = Map.__table__, MappingSession.__table__
+    as_of, as_of_session = filters.get("as_of"), filters.get("as_of_session")
     if as_of is None and as_of_session is None:
         the_map: Any = select(Map.id).where(Map.name == map_name).scalar_subquery()
-        chosen = _objects_now(the_map, semantic_label, states, region, room).offset(offset).limit(limit).subquery("o")
+        chosen = _objects_now(the_map, filters).subquery("o")
         room_row = _room_statement(chosen.c.id).lateral("room")
         statement = (
             select(*_where_columns(m, chosen, last_seen, room_row))
@@ -619,8 +598,7 @@ def list_where(
     if map_id is None:
         raise NotFoundError(f"map {map_name!r} does not exist")
     sequence = _sequence_as_of(session, map_id, as_of, as_of_session)
-    then = _objects_then(map_id, sequence, semantic_label, states, region, room).offset(offset).limit(limit)
-    chosen_sq = then.subquery("o")
+    chosen_sq = _objects_then(map_id, sequence, filters).subquery("o")
     room_row = _room_statement(chosen_sq.c.id, sequence).lateral("room")
     statement = (
         select(*_where_columns(m, chosen_sq, last_seen, room_row))
@@ -636,40 +614,19 @@ def list_where(
 _OBJECT_COLUMNS = ("id", "map_id", "cluster_id", "semantic_label", "view_count", "first_session_id")
 
 
-def _objects_now(
-    map_id: Any,
-    semantic_label: str | None,
-    states: tuple[ObjectStateDb, ...] | None,
-    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
-    room: str | None,
-) -> Select[Any]:
-    """The map's objects as they stand, filtered as :func:`list_objects` filters them, in id order."""
+def _objects_now(map_id: Any, filters: ObjectQuery) -> Select[Any]:
+    """The map's objects as they stand, filtered (and paged) as :func:`list_objects` filters them, in id order."""
     o = MapObjectRow.__table__
     query = select(*(o.c[c] for c in _OBJECT_COLUMNS), o.c.state, o.c.x, o.c.y, o.c.z, o.c.last_seen_session_id).where(
         o.c.map_id == map_id
     )
-    if semantic_label is not None:
-        query = query.where(o.c.semantic_label == semantic_label)
-    if states:
-        query = query.where(o.c.state.in_(states))
-    if region is not None:
-        (x0, y0, z0), (x1, y1, z1) = region
-        query = query.where(o.c.x.between(x0, x1), o.c.y.between(y0, y1), o.c.z.between(z0, z1))
-    if room is not None:
-        query = query.where(o.c.id.in_(_objects_in_room(map_id, room)))
-    return query.order_by(o.c.id)
+    return _filtered(query.order_by(o.c.id), map_id, filters, (o.c.state, o.c.x, o.c.y, o.c.z))
 
 
-def _objects_then(
-    map_id: uuid.UUID,
-    sequence: int,
-    semantic_label: str | None,
-    states: tuple[ObjectStateDb, ...] | None,
-    region: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
-    room: str | None,
-) -> Select[Any]:
-    """The map's objects as the session ``sequence`` left them (as :func:`list_objects` has them), in id order:
-    state and position of each one's latest history entry up to then, last seen in its latest sighting."""
+def _objects_then(map_id: uuid.UUID, sequence: int, filters: ObjectQuery) -> Select[Any]:
+    """The map's objects as the session ``sequence`` left them (as :func:`list_objects` has them), filtered and
+    paged, in id order: state and position of each one's latest history entry up to then, last seen in its
+    latest sighting."""
     o, history = MapObjectRow.__table__, PositionHistory.__table__
     latest = (
         select(history.c.object_id, history.c.state, history.c.x, history.c.y, history.c.z)
@@ -701,17 +658,9 @@ def _objects_then(
         )
         .join(latest, latest.c.object_id == o.c.id)
         .where(o.c.map_id == map_id)
+        .order_by(o.c.id)
     )
-    if semantic_label is not None:
-        query = query.where(o.c.semantic_label == semantic_label)
-    if states:
-        query = query.where(latest.c.state.in_(states))
-    if region is not None:
-        (x0, y0, z0), (x1, y1, z1) = region
-        query = query.where(latest.c.x.between(x0, x1), latest.c.y.between(y0, y1), latest.c.z.between(z0, z1))
-    if room is not None:
-        query = query.where(o.c.id.in_(_objects_in_room(map_id, room)))
-    return query.order_by(o.c.id)
+    return _filtered(query, map_id, filters, (latest.c.state, latest.c.x, latest.c.y, latest.c.z))
 
 
 def list_decisions(session: Session, *, session_id: uuid.UUID) -> list[DecisionInfo]:

@@ -1,4 +1,4 @@
-"""Plain values going into and out of the graph store: frozen dataclasses, never ORM rows.
+"""Plain values going into and out of the graph store: frozen dataclasses (and one keyword set), never ORM rows.
 
 Positions are ``(x, y, z)`` tuples of floats; vectors are float32 NumPy arrays of shape (d,).
 """
@@ -9,7 +9,7 @@ import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -191,6 +191,25 @@ class ObjectInfo:
     view_count: int
     first_session_id: uuid.UUID
     last_seen_session_id: uuid.UUID
+
+
+class ObjectQuery(TypedDict, total=False):
+    """Which of a map's objects a list keeps, and which page: the keywords of ``queries.list_objects`` and
+    ``queries.list_where`` (a key left out, or None, filters nothing).
+
+    ``states`` any of these; ``region`` a box ``((x0, y0, z0), (x1, y1, z1))``; ``room`` a room symbol or
+    label (of the object's last sighting); ``as_of`` a time or ``as_of_session`` an applied session: the map
+    as it was then; ``limit`` and ``offset`` a page in object-id order.
+    """
+
+    semantic_label: str | None
+    states: tuple[ObjectStateDb, ...] | None
+    room: str | None
+    region: tuple[Position, Position] | None
+    as_of: datetime | None
+    as_of_session: uuid.UUID | None
+    limit: int | None
+    offset: int
 
 
 @dataclass(frozen=True)
