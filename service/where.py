@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 
 from graph_store import queries
 from graph_store.models import ObjectStateDb
-from graph_store.records import ObjectInfo, WhereInfo
+from graph_store.records import ObjectInfo, ObjectQuery, WhereInfo
 from react_sg_client.schemas import ObjectRead, ObjectStateName, Region, RoomRead, WhereRead
 
 
@@ -33,9 +33,18 @@ class ObjectFilter:
     limit: int = 1000
     offset: int = 0
 
-    def db_states(self) -> tuple[ObjectStateDb, ...] | None:
-        """The states as the store names them (None: every state)."""
-        return tuple(ObjectStateDb(s) for s in self.states) or None
+    def query(self) -> ObjectQuery:
+        """The same filter as the store's list functions take it (states by their stored names)."""
+        return ObjectQuery(
+            semantic_label=self.label,
+            states=tuple(ObjectStateDb(s) for s in self.states) or None,
+            room=self.room,
+            region=self.region,
+            as_of=self.as_of,
+            as_of_session=self.as_of_session,
+            limit=self.limit,
+            offset=self.offset,
+        )
 
 
 def object_read(info: ObjectInfo) -> ObjectRead:
@@ -69,35 +78,9 @@ def where_is(db: Session, *, map_name: str, object_id: uuid.UUID) -> WhereRead:
 
 def find_objects(db: Session, *, map_name: str, filters: ObjectFilter) -> list[WhereRead]:
     """Where each object that ``filters`` keeps is, in id order (raises NotFoundError for an unknown map)."""
-    f = filters
-    found = queries.list_where(
-        db,
-        map_name=map_name,
-        semantic_label=f.label,
-        states=f.db_states(),
-        room=f.room,
-        region=f.region,
-        as_of=f.as_of,
-        as_of_session=f.as_of_session,
-        limit=f.limit,
-        offset=f.offset,
-    )
-    return [where_read(w) for w in found]
+    return [where_read(w) for w in queries.list_where(db, map_name=map_name, **filters.query())]
 
 
 def list_objects(db: Session, *, map_id: uuid.UUID, filters: ObjectFilter) -> list[ObjectRead]:
     """The map's objects that ``filters`` keeps, in id order."""
-    f = filters
-    found = queries.list_objects(
-        db,
-        map_id=map_id,
-        semantic_label=f.label,
-        states=f.db_states(),
-        room=f.room,
-        region=f.region,
-        as_of=f.as_of,
-        as_of_session=f.as_of_session,
-        limit=f.limit,
-        offset=f.offset,
-    )
-    return [object_read(o) for o in found]
+    return [object_read(o) for o in queries.list_objects(db, map_id=map_id, **filters.query())]
