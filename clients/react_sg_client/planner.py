@@ -39,6 +39,7 @@ from __future__ import annotations
 import asyncio
 import email.utils
 import io
+import itertools
 import tarfile
 import time
 import urllib.parse
@@ -48,7 +49,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Protocol, Self, TypeVar, runtime_checkable
+from typing import TYPE_CHECKING, Any, Generic, Protocol, Self, TypeVar, runtime_checkable
 
 import httpx
 from pydantic import BaseModel, ValidationError
@@ -248,7 +249,6 @@ def _tar_gz(dump_dir: Path) -> bytes:
 
 
 def _object_params(
-    *,
     label: str | None,
     state: ObjectStateName | Sequence[ObjectStateName] | None,
     room: str | None,
@@ -277,12 +277,37 @@ def _object_params(
     return params
 
 
+def _parse(model: type[M], body: Any) -> M:
+    """The answer as ``model`` (PlannerError when it is not one)."""
+    try:
+        return model.model_validate(body)
+    except ValidationError as exc:
+        raise PlannerError(f"the service answered something that is not a {model.__name__}: {exc}") from exc
+
+
+def _parse_list(model: type[M], body: Any) -> list[M]:
+    """The items of a ``{"data": [...], "count": n}`` envelope."""
+    items = body.get("data") if isinstance(body, dict) else None
+    if not isinstance(items, list):
+        raise PlannerError(f"the service answered something that is not a list of {model.__name__}")
+    return [_parse(model, item) for item in items]
+
+
+def _one(model: type[M]) -> Callable[[Any], M]:
+    return lambda body: _parse(model, body)
+
+
+def _many(model: type[M]) -> Callable[[Any], list[M]]:
+    return lambda body: _parse_list(model, body)
+
+
 @dataclass(frozen=True)
-class _Call:
-    """One HTTP request of the API, built once for the sync and the async planner."""
+class _Call(Generic[T]):
+    """One HTTP request of the API and how its answer reads, built once for the sync and the async planner."""
 
     method: str
     url: str
+    parse: Callable[[Any], T]
     params: Sequence[tuple[str, str]] = ()
     json_body: Any = None
     content: bytes | None = None
@@ -291,12 +316,19 @@ class _Call:
 
 
 class _HttpApi:
-    """What both HTTP planners share: URLs, the retry policy, and reading answers and refusals."""
+    """What both HTTP planners share: the requests, the retry policy, and reading answers and refusals.
 
-    def __init__(self, base_url: str, token: str | None, retry: Retry | None) -> None:
+    Each planner only sends a :class:`_Call` (blocking or awaited) and retries it as :meth:`_wait_s` says.
+    """
+
+    def __init__(
+        self, base_url: str, token: str | None, retry: Retry | None, *, owned: bool, upload_timeout_s: float
+    ) -> None:
         self._base = base_url.rstrip("/")
         self._headers = {"authorization": f"Bearer {token}"} if token else {}
         self._retry = Retry() if retry is None else retry
+        self._owned = owned  # a supplied client is not closed here, and its own timeouts apply
+        self._upload_timeout = httpx.Timeout(upload_timeout_s) if owned else None
 
     def _map(self, map_name: str) -> str:
         return f"{self._base}/maps/{urllib.parse.quote(map_name, safe='')}"
@@ -304,23 +336,37 @@ class _HttpApi:
     def _object_url(self, map_name: str, object_id: uuid.UUID | str) -> str:
         return f"{self._map(map_name)}/objects/{uuid.UUID(str(object_id))}"
 
-    def _changes_url(self, map_name: str, session_id: uuid.UUID | str) -> str:
-        return f"{self._map(map_name)}/sessions/{uuid.UUID(str(session_id))}/changes"
+    def _where_call(self, map_name: str, object_id: uuid.UUID | str) -> _Call[WhereRead]:
+        return _Call("GET", self._object_url(map_name, object_id), _one(WhereRead))
 
-    def _search_call(self, map_name: str, vector: Sequence[float], k: int, attribute: str | None) -> _Call:
+    def _objects_call(self, map_name: str, params: list[tuple[str, str]]) -> _Call[list[ObjectRead]]:
+        return _Call("GET", f"{self._map(map_name)}/objects", _many(ObjectRead), params)
+
+    def _history_call(self, map_name: str, object_id: uuid.UUID | str) -> _Call[list[HistoryEntryRead]]:
+        return _Call("GET", f"{self._object_url(map_name, object_id)}/history", _many(HistoryEntryRead))
+
+    def _changes_call(self, map_name: str, session_id: uuid.UUID | str) -> _Call[ChangeSetRead]:
+        url = f"{self._map(map_name)}/sessions/{uuid.UUID(str(session_id))}/changes"
+        return _Call("GET", url, _one(ChangeSetRead))
+
+    def _search_call(
+        self, map_name: str, vector: Sequence[float], k: int, attribute: str | None
+    ) -> _Call[list[NeighbourRead]]:
         body = SearchCreate(vector=[float(v) for v in vector], k=k, attribute=attribute)
-        return _Call("POST", f"{self._map(map_name)}/search", json_body=body.model_dump(mode="json"))
+        url = f"{self._map(map_name)}/search"
+        return _Call("POST", url, _many(NeighbourRead), json_body=body.model_dump(mode="json"))
 
-    def _upload_call(self, map_name: str, dump_dir: Path | str) -> _Call:
+    def _upload_call(self, map_name: str, dump_dir: Path | str) -> _Call[ChangeSetRead]:
         return _Call(
             "POST",
             f"{self._map(map_name)}/sessions",
+            _one(ChangeSetRead),
             content=_tar_gz(Path(dump_dir)),
             headers={"content-type": "application/gzip"},
             upload=True,
         )
 
-    def _kwargs(self, call: _Call, upload_timeout: httpx.Timeout | None) -> dict[str, Any]:
+    def _kwargs(self, call: _Call[Any], upload_timeout: httpx.Timeout | None) -> dict[str, Any]:
         extra: dict[str, Any] = {"timeout": upload_timeout} if call.upload and upload_timeout is not None else {}
         return {
             "params": list(call.params),
@@ -331,11 +377,19 @@ class _HttpApi:
         }
 
     @staticmethod
-    def _transport_error(call: _Call, exc: httpx.HTTPError) -> PlannerError:
+    def _transport_error(call: _Call[Any], exc: httpx.HTTPError) -> PlannerError:
         return PlannerError(f"{call.method} {call.url}: {type(exc).__name__}: {exc}")
 
+    def _wait_s(self, call: _Call[Any], response: httpx.Response, retry: int) -> float:
+        """Seconds to wait before retry number ``retry`` (from 1) of a refused call; raises the refusal instead
+        when the policy does not retry it."""
+        wait = self._retry.wait_s(response, retry)
+        if wait is None:
+            raise self._refusal(call, response)
+        return wait
+
     @staticmethod
-    def _refusal(call: _Call, response: httpx.Response) -> PlannerError:
+    def _refusal(call: _Call[Any], response: httpx.Response) -> PlannerError:
         try:
             problem = response.json()
         except ValueError:
@@ -352,21 +406,6 @@ class _HttpApi:
             problem=problem,
             retry_after_s=retry_after_s(response.headers.get("retry-after")),
         )
-
-    @staticmethod
-    def _parse(model: type[M], body: Any) -> M:
-        try:
-            return model.model_validate(body)
-        except ValidationError as exc:
-            raise PlannerError(f"the service answered something that is not a {model.__name__}: {exc}") from exc
-
-    @classmethod
-    def _parse_list(cls, model: type[M], body: Any) -> list[M]:
-        """The items of a ``{"data": [...], "count": n}`` envelope."""
-        items = body.get("data") if isinstance(body, dict) else None
-        if not isinstance(items, list):
-            raise PlannerError(f"the service answered something that is not a list of {model.__name__}")
-        return [cls._parse(model, item) for item in items]
 
 
 class HttpPlanner(_HttpApi):
@@ -388,9 +427,7 @@ class HttpPlanner(_HttpApi):
         retry: Retry | None = None,
         client: httpx.Client | None = None,
     ) -> None:
-        super().__init__(base_url, token, retry)
-        self._owned = client is None
-        self._upload_timeout = httpx.Timeout(upload_timeout_s) if self._owned else None
+        super().__init__(base_url, token, retry, owned=client is None, upload_timeout_s=upload_timeout_s)
         self._client = client if client is not None else httpx.Client(timeout=httpx.Timeout(timeout_s))
 
     def __enter__(self) -> Self:
@@ -406,24 +443,20 @@ class HttpPlanner(_HttpApi):
         if self._owned:
             self._client.close()
 
-    def _send(self, call: _Call) -> Any:
-        retry = 0
-        while True:
+    def _send(self, call: _Call[T]) -> T:
+        for retry in itertools.count(1):
             try:
                 response = self._client.request(call.method, call.url, **self._kwargs(call, self._upload_timeout))
             except httpx.HTTPError as exc:
                 raise self._transport_error(call, exc) from exc
             if response.is_success:
-                return response.json()
-            retry += 1
-            wait = self._retry.wait_s(response, retry)
-            if wait is None:
-                raise self._refusal(call, response)
-            time.sleep(wait)
+                return call.parse(response.json())
+            time.sleep(self._wait_s(call, response, retry))
+        raise AssertionError("unreachable")  # itertools.count never ends
 
     def where(self, map_name: str, object_id: uuid.UUID | str) -> WhereRead:
         """Where the object is now: position, state, room, when last seen, sessions since."""
-        return self._parse(WhereRead, self._send(_Call("GET", self._object_url(map_name, object_id))))
+        return self._send(self._where_call(map_name, object_id))
 
     def find(
         self,
@@ -443,17 +476,7 @@ class HttpPlanner(_HttpApi):
         The object list, then where-is for each object: one request per object. With ``as_of`` or
         ``as_of_session`` the objects are the map's then and room and last sighting are now's.
         """
-        found = self.objects(
-            map_name,
-            label=label,
-            state=state,
-            room=room,
-            region=region,
-            as_of=as_of,
-            as_of_session=as_of_session,
-            limit=limit,
-            offset=offset,
-        )
+        found = self.objects(map_name, label, state, as_of, as_of_session, room, region, limit=limit, offset=offset)
         return [_as_of(self.where(map_name, o.id), o) for o in found]
 
     def objects(
@@ -470,36 +493,26 @@ class HttpPlanner(_HttpApi):
         offset: int = 0,
     ) -> list[ObjectRead]:
         """The map's objects alone, in one request (the list :meth:`find` starts from; kept for older callers)."""
-        params = _object_params(
-            label=label,
-            state=state,
-            room=room,
-            region=region,
-            as_of=as_of,
-            as_of_session=as_of_session,
-            limit=limit,
-            offset=offset,
-        )
-        return self._parse_list(ObjectRead, self._send(_Call("GET", f"{self._map(map_name)}/objects", params)))
+        params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
+        return self._send(self._objects_call(map_name, params))
 
     def history(self, map_name: str, object_id: uuid.UUID | str) -> list[HistoryEntryRead]:
         """Every applied session's verdict on the object, oldest first."""
-        url = f"{self._object_url(map_name, object_id)}/history"
-        return self._parse_list(HistoryEntryRead, self._send(_Call("GET", url)))
+        return self._send(self._history_call(map_name, object_id))
 
     def changes(self, map_name: str, session_id: uuid.UUID | str) -> ChangeSetRead:
         """A session's change set: the applied one, or a provisional one while it is open."""
-        return self._parse(ChangeSetRead, self._send(_Call("GET", self._changes_url(map_name, session_id))))
+        return self._send(self._changes_call(map_name, session_id))
 
     def search(
         self, map_name: str, vector: Sequence[float], k: int = 10, attribute: str | None = None
     ) -> list[NeighbourRead]:
         """The ``k`` objects nearest to ``vector``: by visual embedding, or by the named attribute's vectors."""
-        return self._parse_list(NeighbourRead, self._send(self._search_call(map_name, vector, k, attribute)))
+        return self._send(self._search_call(map_name, vector, k, attribute))
 
     def upload(self, map_name: str, dump_dir: Path | str) -> ChangeSetRead:
         """Upload a session dump directory (tarred and gzipped here), applied; returns its change set."""
-        return self._parse(ChangeSetRead, self._send(self._upload_call(map_name, dump_dir)))
+        return self._send(self._upload_call(map_name, dump_dir))
 
 
 def _as_of(where: WhereRead, listed: ObjectRead) -> WhereRead:
@@ -524,9 +537,7 @@ class AsyncHttpPlanner(_HttpApi):
         retry: Retry | None = None,
         client: httpx.AsyncClient | None = None,
     ) -> None:
-        super().__init__(base_url, token, retry)
-        self._owned = client is None
-        self._upload_timeout = httpx.Timeout(upload_timeout_s) if self._owned else None
+        super().__init__(base_url, token, retry, owned=client is None, upload_timeout_s=upload_timeout_s)
         self._client = client if client is not None else httpx.AsyncClient(timeout=httpx.Timeout(timeout_s))
 
     async def __aenter__(self) -> Self:
@@ -542,26 +553,21 @@ class AsyncHttpPlanner(_HttpApi):
         if self._owned:
             await self._client.aclose()
 
-    async def _send(self, call: _Call) -> Any:
-        retry = 0
-        while True:
+    async def _send(self, call: _Call[T]) -> T:
+        for retry in itertools.count(1):
             try:
-                response = await self._client.request(
-                    call.method, call.url, **self._kwargs(call, self._upload_timeout)
-                )
+                kwargs = self._kwargs(call, self._upload_timeout)
+                response = await self._client.request(call.method, call.url, **kwargs)
             except httpx.HTTPError as exc:
                 raise self._transport_error(call, exc) from exc
             if response.is_success:
-                return response.json()
-            retry += 1
-            wait = self._retry.wait_s(response, retry)
-            if wait is None:
-                raise self._refusal(call, response)
-            await asyncio.sleep(wait)
+                return call.parse(response.json())
+            await asyncio.sleep(self._wait_s(call, response, retry))
+        raise AssertionError("unreachable")  # itertools.count never ends
 
     async def where(self, map_name: str, object_id: uuid.UUID | str) -> WhereRead:
         """Where the object is now: position, state, room, when last seen, sessions since."""
-        return self._parse(WhereRead, await self._send(_Call("GET", self._object_url(map_name, object_id))))
+        return await self._send(self._where_call(map_name, object_id))
 
     async def find(
         self,
@@ -577,17 +583,8 @@ class AsyncHttpPlanner(_HttpApi):
         offset: int = 0,
     ) -> list[WhereRead]:
         """Where each object is that the filters keep, in object-id order (as :meth:`HttpPlanner.find`)."""
-        found = await self.objects(
-            map_name,
-            label=label,
-            state=state,
-            room=room,
-            region=region,
-            as_of=as_of,
-            as_of_session=as_of_session,
-            limit=limit,
-            offset=offset,
-        )
+        params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
+        found = await self._send(self._objects_call(map_name, params))
         gate = asyncio.Semaphore(_FIND_CONCURRENCY)
 
         async def where(object_id: uuid.UUID) -> WhereRead:
@@ -611,37 +608,26 @@ class AsyncHttpPlanner(_HttpApi):
         offset: int = 0,
     ) -> list[ObjectRead]:
         """The map's objects alone, in one request."""
-        params = _object_params(
-            label=label,
-            state=state,
-            room=room,
-            region=region,
-            as_of=as_of,
-            as_of_session=as_of_session,
-            limit=limit,
-            offset=offset,
-        )
-        answer = await self._send(_Call("GET", f"{self._map(map_name)}/objects", params))
-        return self._parse_list(ObjectRead, answer)
+        params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
+        return await self._send(self._objects_call(map_name, params))
 
     async def history(self, map_name: str, object_id: uuid.UUID | str) -> list[HistoryEntryRead]:
         """Every applied session's verdict on the object, oldest first."""
-        url = f"{self._object_url(map_name, object_id)}/history"
-        return self._parse_list(HistoryEntryRead, await self._send(_Call("GET", url)))
+        return await self._send(self._history_call(map_name, object_id))
 
     async def changes(self, map_name: str, session_id: uuid.UUID | str) -> ChangeSetRead:
         """A session's change set: the applied one, or a provisional one while it is open."""
-        return self._parse(ChangeSetRead, await self._send(_Call("GET", self._changes_url(map_name, session_id))))
+        return await self._send(self._changes_call(map_name, session_id))
 
     async def search(
         self, map_name: str, vector: Sequence[float], k: int = 10, attribute: str | None = None
     ) -> list[NeighbourRead]:
         """The ``k`` objects nearest to ``vector``."""
-        return self._parse_list(NeighbourRead, await self._send(self._search_call(map_name, vector, k, attribute)))
+        return await self._send(self._search_call(map_name, vector, k, attribute))
 
     async def upload(self, map_name: str, dump_dir: Path | str) -> ChangeSetRead:
         """Upload a session dump directory, applied; returns its change set."""
-        return self._parse(ChangeSetRead, await self._send(self._upload_call(map_name, dump_dir)))
+        return await self._send(self._upload_call(map_name, dump_dir))
 
 
 class ThreadedPlanner:
