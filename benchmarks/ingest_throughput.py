@@ -26,11 +26,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from online_latency import MAP_NAME, _frames, _session
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
+from lab.camera_sessions import MAP_NAME
+from lab.camera_sessions import box_session as _session
+from lab.camera_sessions import smooth_frames as _frames
 from matcher.embedding import DEFAULT_BACKBONE
 from service.ingest import Ingestor
 from service.views import ViewEmbedder

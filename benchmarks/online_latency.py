@@ -27,82 +27,21 @@ import shutil
 import statistics
 import tempfile
 import time
-import uuid
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy.orm import Session, sessionmaker
 from threadpoolctl import ThreadpoolController
 
 from graph_store import changes, database, maps, sessions
 from graph_store.embedded import EmbeddedPostgres
 from graph_store.records import ObservationRecord
+from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view_embeddings
 from matcher import MatchParameters, match_session
-from react_sg_client.session import CameraIntrinsics, Frame, ObjectNode, SessionData, View
 from service.convert import frame_record, matcher_observations, observation_records
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
 
-MAP_NAME = "online-bench"
-WIDTH, HEIGHT = 320, 240
 GOAL_MS = 150.0
-
-
-def _frames(count: int, rng: np.random.Generator) -> tuple[Frame, ...]:
-    intrinsics = CameraIntrinsics(width=WIDTH, height=HEIGHT, fx=250.0, fy=250.0, cx=WIDTH / 2, cy=HEIGHT / 2)
-    # Smooth images (a gradient plus noise) compress like camera frames, not like pure noise.
-    base = np.linspace(0, 200, WIDTH, dtype=np.float64)[None, :, None] + np.zeros((HEIGHT, 1, 3))
-    return tuple(
-        Frame(
-            id=i,
-            rgb=np.clip(base + rng.normal(0, 8, (HEIGHT, WIDTH, 3)), 0, 255).astype(np.uint8),
-            world_T_camera=np.eye(4),
-            intrinsics=intrinsics,
-            stamp=float(i),
-        )
-        for i in range(count)
-    )
-
-
-def _session(
-    external_id: str, objects: int, views: int, frames: tuple[Frame, ...], rng: np.random.Generator, shift: float
-) -> SessionData:
-    """``objects`` objects (symbols O(0).. with fixed classes), each with ``views`` box masks on random frames."""
-    nodes = []
-    for k in range(objects):
-        masks = []
-        for f in sorted(rng.choice(len(frames), size=min(views, len(frames)), replace=False).tolist()):
-            mask = np.zeros((HEIGHT, WIDTH), dtype=np.bool_)
-            x0, y0 = int(rng.integers(0, WIDTH - 60)), int(rng.integers(0, HEIGHT - 60))
-            mask[y0 : y0 + int(rng.integers(20, 60)), x0 : x0 + int(rng.integers(20, 60))] = True
-            masks.append(View(frame_id=f, mask=mask))
-        position = np.array([(k % 10) * 1.5, (k // 10) * 1.5, 0.4]) + rng.normal(0, shift, 3) * (1, 1, 0)
-        nodes.append(ObjectNode(symbol=f"O({k})", semantic_label=f"class-{k % 8}", position=position, views=masks))
-    return SessionData(
-        map_name=MAP_NAME,
-        robot="robot-0",
-        session_id=external_id,
-        started_at=datetime(2025, 1, 1, tzinfo=UTC),
-        frames=frames,
-        objects=tuple(nodes),
-    )
-
-
-def _embed_views(db: sessionmaker[Session], session_id: uuid.UUID, model_id: int, dim: int, seed: int) -> int:
-    """Store synthetic embeddings for every pending view of the session: what a model run would have cached."""
-    rng = np.random.default_rng(seed)
-    kinds = rng.normal(size=(8, dim))
-    with db.begin() as s:
-        pending = sessions.list_views_to_embed(s, session_id=session_id, model_id=model_id)
-        vectors = {}
-        for view in pending:
-            k = int(view.observation_symbol[2:-1])
-            # Objects of one class look alike; every fifth one differs more (another design of the same class).
-            vector = kinds[k % 8] + rng.normal(0, 0.05, dim) + (0 if k % 5 else rng.normal(0, 0.2, dim))
-            vectors[view.view_id] = (vector / np.linalg.norm(vector)).astype(np.float32)
-        sessions.set_view_embeddings(s, model_id=model_id, embeddings=vectors)
-    return len(vectors)
 
 
 def main(args: argparse.Namespace) -> None:
@@ -119,18 +58,18 @@ def main(args: argparse.Namespace) -> None:
                 maps.ensure_map(s, name=MAP_NAME, visual_threshold=0.45, embedding_model_id=model.id)
             ingestor = Ingestor(db, ViewEmbedder("efficientnet-lite0"), default_visual_threshold=0.45)
 
-            frames = _frames(args.frames, rng)
-            first = _session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
+            frames = smooth_frames(args.frames, rng)
+            first = box_session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
             first_id = ingestor.store(first)
-            _embed_views(db, first_id, model.id, args.dim, seed=1)
+            store_view_embeddings(db, first_id, model.id, args.dim, seed=1)
             ingestor.finish(first_id)
 
-            second = _session("pass-1", args.objects, args.views, frames, rng, shift=0.3)
+            second = box_session("pass-1", args.objects, args.views, frames, rng, shift=0.3)
             info = ingestor.open_session(map_name=MAP_NAME, robot="robot-0", external_id="pass-1")
             ingestor.add_frames(info.id, [frame_record(f) for f in second.frames])
             layer = observation_records(second)
             ingestor.replace_layers(info.id, layer)
-            _embed_views(db, info.id, model.id, args.dim, seed=1)
+            store_view_embeddings(db, info.id, model.id, args.dim, seed=1)
             ingestor.provisional(info.id)  # node embeddings from the cached views
 
             def snapshot(cycle: int) -> list[ObservationRecord]:

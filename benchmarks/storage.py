@@ -29,12 +29,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from online_latency import MAP_NAME, _embed_views, _frames, _session
 from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
 from graph_store.embedded import EmbeddedPostgres
+from lab.camera_sessions import MAP_NAME
+from lab.camera_sessions import box_session as _session
+from lab.camera_sessions import smooth_frames as _frames
+from lab.camera_sessions import store_view_embeddings as _embed_views
 from service.convert import frame_record, observation_records
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
