@@ -84,9 +84,6 @@ if TYPE_CHECKING:
 M = TypeVar("M", bound=BaseModel)
 T = TypeVar("T")
 
-#: Where-is requests one async ``find`` keeps in flight at once (a page may hold 100,000 objects).
-_FIND_CONCURRENCY = 16
-
 R = TypeVar("R", ChangeSetReply, WhereReply)
 
 
@@ -342,6 +339,9 @@ class _HttpApi:
     def _objects_call(self, map_name: str, params: list[tuple[str, str]]) -> _Call[list[ObjectRead]]:
         return _Call("GET", f"{self._map(map_name)}/objects", _many(ObjectRead), params)
 
+    def _find_call(self, map_name: str, params: list[tuple[str, str]]) -> _Call[list[WhereRead]]:
+        return _Call("GET", f"{self._map(map_name)}/where", _many(WhereRead), params)
+
     def _history_call(self, map_name: str, object_id: uuid.UUID | str) -> _Call[list[HistoryEntryRead]]:
         return _Call("GET", f"{self._object_url(map_name, object_id)}/history", _many(HistoryEntryRead))
 
@@ -471,13 +471,12 @@ class HttpPlanner(_HttpApi):
         limit: int = 1000,
         offset: int = 0,
     ) -> list[WhereRead]:
-        """Where each object is that the filters keep (see :class:`Planner`), in object-id order.
-
-        The object list, then where-is for each object: one request per object. With ``as_of`` or
-        ``as_of_session`` the objects are the map's then and room and last sighting are now's.
+        """Where each object is that the filters keep (see :class:`Planner`), in object-id order: one request
+        (``GET /maps/{map}/where``), the records zenoh's find answers. With ``as_of`` or ``as_of_session`` the
+        objects, their rooms, last sightings and sessions since are the map's then.
         """
-        found = self.objects(map_name, label, state, as_of, as_of_session, room, region, limit=limit, offset=offset)
-        return [_as_of(self.where(map_name, o.id), o) for o in found]
+        params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
+        return self._send(self._find_call(map_name, params))
 
     def objects(
         self,
@@ -492,7 +491,7 @@ class HttpPlanner(_HttpApi):
         limit: int = 1000,
         offset: int = 0,
     ) -> list[ObjectRead]:
-        """The map's objects alone, in one request (the list :meth:`find` starts from; kept for older callers)."""
+        """The map's objects alone (``GET /maps/{map}/objects``): the list :meth:`find` answers where-is records of."""
         params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
         return self._send(self._objects_call(map_name, params))
 
@@ -515,16 +514,10 @@ class HttpPlanner(_HttpApi):
         return self._send(self._upload_call(map_name, dump_dir))
 
 
-def _as_of(where: WhereRead, listed: ObjectRead) -> WhereRead:
-    """Where-is with the object as the list gave it (the list may be of a past moment)."""
-    return where if where.object == listed else where.model_copy(update={"object": listed})
-
-
 class AsyncHttpPlanner(_HttpApi):
     """:class:`HttpPlanner` on ``httpx.AsyncClient`` (an :class:`AsyncPlanner`); use with ``async with``.
 
-    The same arguments, answers, errors and retries; ``find`` asks where-is for its objects concurrently
-    (``_FIND_CONCURRENCY`` at a time).
+    The same arguments, answers, errors and retries.
     """
 
     def __init__(
@@ -582,17 +575,9 @@ class AsyncHttpPlanner(_HttpApi):
         limit: int = 1000,
         offset: int = 0,
     ) -> list[WhereRead]:
-        """Where each object is that the filters keep, in object-id order (as :meth:`HttpPlanner.find`)."""
+        """Where each object is that the filters keep, in object-id order: one request (as :meth:`HttpPlanner.find`)."""
         params = _object_params(label, state, room, region, as_of, as_of_session, limit, offset)
-        found = await self._send(self._objects_call(map_name, params))
-        gate = asyncio.Semaphore(_FIND_CONCURRENCY)
-
-        async def where(object_id: uuid.UUID) -> WhereRead:
-            async with gate:
-                return await self.where(map_name, object_id)
-
-        wheres = await asyncio.gather(*(where(o.id) for o in found))
-        return [_as_of(w, o) for w, o in zip(wheres, found, strict=True)]
+        return await self._send(self._find_call(map_name, params))
 
     async def objects(
         self,

@@ -1,4 +1,4 @@
-"""``/maps/{map}/objects``, clusters, views and search: what planners, robots and auditors ask about objects."""
+"""``/maps/{map}/objects`` and ``/where``, clusters, views, search: what planners, robots, auditors ask of objects."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Path, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from PIL import Image
 
 from graph_store import queries
@@ -34,6 +34,7 @@ from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
 from service.upload import check_attribute_size
 from service.where import ObjectFilter, where_is
+from service.where import find_objects as find_where
 from service.where import list_objects as list_map_objects
 
 router = APIRouter(prefix="/maps/{map_name}", tags=["objects"])
@@ -58,10 +59,7 @@ def _region(value: str | None) -> Region | None:
         raise InvalidDataError(str(exc)) from None
 
 
-@router.get("/objects", operation_id="list_objects")
-def list_objects(
-    map_info: MapDep,
-    db: SessionDep,
+def object_filter(
     label: str | None = None,
     state: Annotated[list[ObjectStateName] | None, Query()] = None,
     room: Annotated[str | None, Query(description="room symbol or semantic label, e.g. R(1) or kitchen")] = None,
@@ -70,9 +68,9 @@ def list_objects(
     as_of_session: Annotated[uuid.UUID | None, Query(description="state right after this session")] = None,
     limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
     offset: Annotated[int, Query(ge=0, le=MAX_BIGINT)] = 0,
-) -> ListRead[ObjectRead]:
-    """Objects of the map now, or as of a time or a session, filtered by class, state, room and box."""
-    filters = ObjectFilter(
+) -> ObjectFilter:
+    """The object filters of the query string, shared by the object list and find."""
+    return ObjectFilter(
         label=label,
         states=tuple(state or ()),
         room=room,
@@ -82,7 +80,26 @@ def list_objects(
         limit=limit,
         offset=offset,
     )
+
+
+ObjectFilterDep = Annotated[ObjectFilter, Depends(object_filter)]
+
+
+@router.get("/objects", operation_id="list_objects")
+def list_objects(map_info: MapDep, db: SessionDep, filters: ObjectFilterDep) -> ListRead[ObjectRead]:
+    """Objects of the map now, or as of a time or a session, filtered by class, state, room and box."""
     data = list_map_objects(db, map_id=map_info.id, filters=filters)
+    return ListRead(data=data, count=len(data))
+
+
+@router.get("/where", operation_id="find_objects")
+def find_objects(map_name: str, db: SessionDep, filters: ObjectFilterDep) -> ListRead[WhereRead]:
+    """Where each object is that the object list keeps for the same filters, in id order: one request.
+
+    The same records zenoh's find answers; as of a time or a session, each object's room, last sighting and
+    sessions since are those of that moment.
+    """
+    data = find_where(db, map_name=map_name, filters=filters)
     return ListRead(data=data, count=len(data))
 
 

@@ -23,8 +23,8 @@ from service.ingest import Ingestor
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
 from tests.stream.conftest import free_port, wait_for
 
-#: What each session sees: symbol → (label, position, room symbol). Session 2 moves chair O(0), loses the lamp
-#: and finds a box; session 3 (left open) brings the lamp back.
+#: What each session sees: symbol → (label, position, room symbol). Session 2 moves chair O(0), sees chair O(1)
+#: where it stood but linked to the hall, loses the lamp and finds a box; session 3 (left open) brings the lamp back.
 SESSIONS: list[dict[str, tuple[str, tuple[float, float, float], str]]] = [
     {
         "O(0)": ("chair", (0.0, 0.0, 0.0), "R(1)"),
@@ -34,7 +34,7 @@ SESSIONS: list[dict[str, tuple[str, tuple[float, float, float], str]]] = [
     },
     {
         "O(0)": ("chair", (0.6, 0.0, 0.0), "R(1)"),
-        "O(1)": ("chair", (3.0, 0.0, 0.0), "R(1)"),
+        "O(1)": ("chair", (3.0, 0.0, 0.0), "R(2)"),
         "O(2)": ("table", (1.0, 1.0, 0.0), "R(1)"),
         "O(4)": ("box", (4.0, 3.0, 0.0), "R(2)"),
     },
@@ -128,7 +128,7 @@ def test_parity_where_every_object_equal(parity: Parity) -> None:
 
 
 def test_parity_find_each_filter_equal(parity: Parity) -> None:
-    """Find over zenoh keeps exactly the objects HTTP's list keeps for each filter, each as HTTP's where-is."""
+    """Find answers the same records over HTTP and zenoh for each filter: the objects HTTP's list keeps."""
     first = parity.uploads[0].session_id
     filters: list[dict[str, Any]] = [
         {},
@@ -146,11 +146,28 @@ def test_parity_find_each_filter_equal(parity: Parity) -> None:
     seen_counts = []
     for given in filters:
         found = parity.zenoh.find(parity.map_name, **given)
+        assert parity.http.find(parity.map_name, **given) == found, given
         assert [w.object for w in found] == parity.http.objects(parity.map_name, **given), given
         if "as_of" not in given and "as_of_session" not in given:
             assert found == [parity.http.where(parity.map_name, w.object.id) for w in found], given
         seen_counts.append(len(found))
-    assert seen_counts == [5, 2, 1, 5, 2, 3, 2, 4, 4, 1, 2]
+    assert seen_counts == [5, 2, 1, 5, 3, 2, 2, 4, 4, 1, 2]
+
+
+def test_parity_find_as_of_rooms_of_then_equal(parity: Parity) -> None:
+    """As of session 1, find over either transport gives the room, sighting and count of then, not now's."""
+    first = parity.uploads[0].session_id
+    for moment in ({"as_of_session": first}, {"as_of": parity.between}):
+        then = {w.object.position: w for w in parity.http.find(parity.map_name, **moment)}
+        assert list(then.values()) == parity.zenoh.find(parity.map_name, **moment), moment
+        chair = then[(3.0, 0.0, 0.0)]
+        assert chair.room is not None and chair.room.symbol == "R(1)", moment
+        assert chair.object.last_seen_session_id == first and chair.sessions_since_seen == 0, moment
+    now = {w.object.position: w for w in parity.http.find(parity.map_name)}
+    assert now == {w.object.position: w for w in parity.zenoh.find(parity.map_name)}
+    chair_now = now[(3.0, 0.0, 0.0)]
+    assert chair_now.room is not None and chair_now.room.symbol == "R(2)"
+    assert chair_now.object.last_seen_session_id == parity.uploads[1].session_id
 
 
 def test_parity_change_sets_stored_and_provisional_equal(parity: Parity) -> None:
