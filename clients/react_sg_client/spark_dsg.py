@@ -33,7 +33,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, NotRequired, TypedDict, Unpack
 
 import numpy as np
 
@@ -292,19 +292,31 @@ def _react_metadata(attributes: Any, where: str) -> dict[str, Any]:
     return dict(_expect(react, dict, f"{where}.metadata.{METADATA_KEY}"))
 
 
+class DsgSessionFields(TypedDict):
+    """What a Spark-DSG graph does not say about its session: the keywords of :func:`session_from_dsg` and
+    :func:`session_from_spark_dsg` besides ``source``.
+
+    ``label_names`` (label id → name) name the labels of a graph without a labelspace; ``frames`` and ``views``
+    (symbol → tuple of :class:`react_sg_client.session.View`) are instance memory read beside the graph;
+    ``covered_region`` the part of the map the session covered.
+    """
+
+    map_name: str
+    robot: str
+    session_id: str
+    started_at: datetime
+    label_names: NotRequired[Mapping[int, str] | None]
+    frames: NotRequired[tuple[Frame, ...]]
+    views: NotRequired[Mapping[str, tuple[Any, ...]] | None]
+    covered_region: NotRequired[CoveredRegion | None]
+
+
 def session_from_dsg(
     graph: Any,
     *,
     source: str,
-    map_name: str,
-    robot: str,
-    session_id: str,
-    started_at: datetime,
-    label_names: Mapping[int, str] | None = None,
-    frames: tuple[Frame, ...] = (),
-    views: Mapping[str, tuple[Any, ...]] | None = None,
-    covered_region: CoveredRegion | None = None,
     legacy_attributes: Mapping[int, Mapping[str, Any]] | None = None,
+    **fields: Unpack[DsgSessionFields],
 ) -> SessionData:
     """Build a session from a loaded ``spark_dsg.DynamicSceneGraph``; ``source`` prefixes every error message.
 
@@ -312,16 +324,7 @@ def session_from_dsg(
     the order. ``legacy_attributes`` (node id → attributes) are the ``react_attributes`` of older files.
     """
     try:
-        return _session_from_dsg(
-            graph,
-            source=source,
-            names=(map_name, robot, session_id, started_at),
-            label_names=label_names,
-            frames=frames,
-            views=views,
-            covered_region=covered_region,
-            legacy_attributes=legacy_attributes,
-        )
+        return _session_from_dsg(graph, source=source, fields=fields, legacy_attributes=legacy_attributes)
     except InvalidSessionError:
         raise
     except (RuntimeError, ValueError) as exc:  # spark-dsg parses labelspaces and metadata only when asked
@@ -332,14 +335,10 @@ def _session_from_dsg(
     graph: Any,
     *,
     source: str,
-    names: tuple[str, str, str, datetime],
-    label_names: Mapping[int, str] | None,
-    frames: tuple[Frame, ...],
-    views: Mapping[str, tuple[Any, ...]] | None,
-    covered_region: CoveredRegion | None,
+    fields: DsgSessionFields,
     legacy_attributes: Mapping[int, Mapping[str, Any]] | None,
 ) -> SessionData:
-    map_name, robot, session_id, started_at = names
+    label_names, views = fields.get("label_names"), fields.get("views")
     tolerated = _Tolerated(source)
     no_label_value = int(import_spark_dsg().SemanticNodeAttributes.NO_SEMANTIC_LABEL)
     graph_metadata = dict(graph.metadata.get())
@@ -411,54 +410,30 @@ def _session_from_dsg(
     tolerated.log()
     try:
         return SessionData(
-            map_name=map_name,
-            robot=robot,
-            session_id=session_id,
-            started_at=started_at,
-            frames=frames,
+            map_name=fields["map_name"],
+            robot=fields["robot"],
+            session_id=fields["session_id"],
+            started_at=fields["started_at"],
+            frames=fields.get("frames", ()),
             objects=tuple(objects),
             places=tuple(upper[LAYER_PLACES]),
             rooms=tuple(upper[LAYER_ROOMS]),
             buildings=tuple(upper[LAYER_BUILDINGS]),
             edges=tuple(edges),
-            covered_region=covered_region,
+            covered_region=fields.get("covered_region"),
         )
     except InvalidSessionError as exc:
         raise InvalidSessionError(f"{source}: {exc}") from exc
 
 
-def session_from_spark_dsg(
-    data: Mapping[str, Any],
-    *,
-    source: str,
-    map_name: str,
-    robot: str,
-    session_id: str,
-    started_at: datetime,
-    label_names: Mapping[int, str] | None = None,
-    frames: tuple[Frame, ...] = (),
-    views: Mapping[str, tuple[Any, ...]] | None = None,
-    covered_region: CoveredRegion | None = None,
-) -> SessionData:
+def session_from_spark_dsg(data: Mapping[str, Any], *, source: str, **fields: Unpack[DsgSessionFields]) -> SessionData:
     """Build a session from parsed Spark-DSG JSON (any version); ``source`` (a file name) prefixes every error.
 
     ``frames`` and ``views`` (symbol → tuple of :class:`react_sg_client.session.View`) let the dump reader attach the
     instance memory it read beside the graph.
     """
     graph, legacy = _graph_of_document(data, source)
-    return session_from_dsg(
-        graph,
-        source=source,
-        map_name=map_name,
-        robot=robot,
-        session_id=session_id,
-        started_at=started_at,
-        label_names=label_names,
-        frames=frames,
-        views=views,
-        covered_region=covered_region,
-        legacy_attributes=legacy,
-    )
+    return session_from_dsg(graph, source=source, legacy_attributes=legacy, **fields)
 
 
 def read_spark_dsg(
@@ -483,13 +458,13 @@ def read_spark_dsg(
         when = datetime.fromtimestamp(path.stat().st_mtime, tz=UTC)
     except OSError as exc:
         raise InvalidSessionError(f"{path}: cannot read Spark-DSG file: {exc}"[:500]) from exc
-    names: dict[str, Any] = {
-        "map_name": map_name or path.stem,
-        "robot": robot,
-        "session_id": session_id or path.stem,
-        "started_at": started_at or when,
-        "label_names": label_names,
-    }
+    names = DsgSessionFields(
+        map_name=map_name or path.stem,
+        robot=robot,
+        session_id=session_id or path.stem,
+        started_at=started_at or when,
+        label_names=label_names,
+    )
     if not content.lstrip().startswith(b"{"):  # JSON is an object; the binary encoding starts with its header
         if path.suffix.lower() == BINARY_SUFFIX:
             graph = _load(path, source)
