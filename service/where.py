@@ -1,8 +1,9 @@
 """Where is X, and which objects match a filter: the object read model, whichever transport asks.
 
 HTTP's ``GET /maps/{map}/objects/{id}`` and zenoh's ``{prefix}/{map}/where/{id}`` answer :func:`where_is`;
-``GET /maps/{map}/objects`` answers :func:`list_objects` and zenoh's find query :func:`find_objects`, with the
-same :class:`ObjectFilter` (the find's items are where-is records of exactly the objects the list keeps).
+``GET /maps/{map}/objects`` answers :func:`list_objects`, and HTTP's ``GET /maps/{map}/where`` and zenoh's find
+query answer :func:`find_objects`, with the same :class:`ObjectFilter` (the find's items are where-is records of
+exactly the objects the list keeps).
 Each is one repository call on a session the adapter opens (HTTP "where is" on the event loop's pool).
 """
 

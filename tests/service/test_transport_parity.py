@@ -14,10 +14,10 @@ import zenoh
 from fastapi.testclient import TestClient
 
 from react_sg_client.dump import write_dump
-from react_sg_client.planner import HttpPlanner, ZenohPlanner
+from react_sg_client.planner import HttpPlanner, PlannerError, ZenohPlanner
 from react_sg_client.schemas import ChangeSetRead
 from react_sg_client.session import LAYER_ROOMS, Edge, ObjectNode, SceneNode, SessionData
-from react_sg_client.wire import Keys, MapEvents, decode, zenoh_config
+from react_sg_client.wire import ErrorCode, Keys, MapEvents, decode, zenoh_config
 from service.app import create_app
 from service.ingest import Ingestor
 from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
@@ -189,3 +189,20 @@ def test_parity_events_zenoh_equal_application_layer(parity: Parity) -> None:
     assert len(parity.published[1].events) == 3
     assert {kind: e.semantic_label for kind, e in kinds.items()} == {"moved": "chair", "absent": "lamp", "new": "box"}
     assert kinds["moved"].previous_position == (0.0, 0.0, 0.0) and kinds["moved"].position == (0.6, 0.0, 0.0)
+
+
+def test_parity_find_refusals_equal(parity: Parity) -> None:
+    """Find on an unknown map is not found on both transports; a bad state is refused as invalid on both."""
+    with pytest.raises(PlannerError) as over_http:
+        parity.http.find("no-such-map")
+    with pytest.raises(PlannerError) as over_zenoh:
+        parity.zenoh.find("no-such-map")
+    assert over_http.value.status == 404 and "no-such-map" in str(over_http.value.detail)
+    assert over_zenoh.value.code is ErrorCode.NOT_FOUND and "no-such-map" in str(over_zenoh.value.detail)
+    with pytest.raises(PlannerError) as bad_http:
+        parity.http.find(parity.map_name, state="everywhere")  # type: ignore[arg-type]
+    with pytest.raises(PlannerError) as bad_zenoh:
+        parity.zenoh.find(parity.map_name, state="everywhere")  # type: ignore[arg-type]
+    assert bad_http.value.status == 422 and "state" in str(bad_http.value.detail)
+    assert [e["input"] for e in bad_http.value.problem["errors"]] == ["everywhere"]
+    assert bad_zenoh.value.code is ErrorCode.INVALID_MESSAGE and "everywhere" in str(bad_zenoh.value.detail)
