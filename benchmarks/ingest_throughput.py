@@ -26,11 +26,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-from online_latency import MAP_NAME, _frames, _session
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
+from lab.camera_sessions import MAP_NAME, box_session, smooth_frames
 from matcher.embedding import DEFAULT_BACKBONE
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
@@ -66,10 +66,10 @@ def main(args: argparse.Namespace) -> None:
                 info = embedder.register(s)
                 maps.ensure_map(s, name=MAP_NAME, visual_threshold=0.45, embedding_model_id=info.id)
             ingestor = Ingestor(db, embedder, default_visual_threshold=0.45)
-            frames = _frames(args.frames, rng)
-            first = _session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
+            frames = smooth_frames(args.frames, rng)
+            first = box_session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
             ingestor.ingest(first)
-            second = _session("pass-1", args.objects, args.views, _frames(args.frames, rng), rng, shift=0.2)
+            second = box_session("pass-1", args.objects, args.views, smooth_frames(args.frames, rng), rng, shift=0.2)
             whole, store, embed, apply = timed_ingest(ingestor, db, second)
             engine.dispose()
     finally:

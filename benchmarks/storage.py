@@ -34,12 +34,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from online_latency import MAP_NAME, _embed_views, _frames, _session
 from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
 from graph_store.embedded import EmbeddedPostgres
+from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view_embeddings
 from service.convert import frame_record, observation_records
 from service.ingest import Ingestor
 from service.views import ViewEmbedder
@@ -162,7 +162,9 @@ def main(args: argparse.Namespace) -> None:
             t0 = time.perf_counter()
             last = uuid.UUID(int=0)
             for k in range(args.sessions):
-                data = _session(f"pass-{k:04d}", args.objects, args.views, _frames(args.frames, rng), rng, shift=0.2)
+                data = box_session(
+                    f"pass-{k:04d}", args.objects, args.views, smooth_frames(args.frames, rng), rng, shift=0.2
+                )
                 if k == 1:
                     # The payload of one session as the store receives it: encoded frames, packed masks, vectors.
                     payload = sum(len(frame_record(f).image) for f in data.frames) + sum(
@@ -170,7 +172,7 @@ def main(args: argparse.Namespace) -> None:
                     )
                 last = ingestor.store(data)
                 # The same kinds every session: the map's 50 objects come back (and move), as a map's do.
-                _embed_views(db, last, model.id, args.dim, seed=k, kinds_seed=args.seed)
+                store_view_embeddings(db, last, model.id, args.dim, seed=k, kinds_seed=args.seed)
                 ingestor.finish(last)
                 if k == 0:
                     sizes.append(table_sizes(db))
