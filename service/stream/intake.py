@@ -5,6 +5,8 @@
   never from a body of megabytes) and the sizes. A refused put costs no decoding; an admitted one goes to its
   robot's lane (:mod:`service.stream.lanes`, bounded by count and bytes; a full lane refuses with
   ``overloaded``). What waits for the gate is bounded too (``channel_capacity`` samples, ``gate_bytes``).
+  A put counts toward its session's end barrier from the moment it arrives, while it still waits for the gate,
+  until it is stored, refused or dropped (:meth:`service.stream.sessions.SessionBoard.arrived`).
 - The *intake* threads (``intake_threads``) drain the lanes, each robot's messages in arrival order: open
   sessions, store frames and object-layer snapshots as they arrive (so a restart loses nothing; an open session
   in the database keeps accepting messages after one), then mark the session for a provisional run. One robot's
@@ -40,7 +42,7 @@ from react_sg_client.wire import (
 )
 from service.stream.context import StreamContext
 from service.stream.lanes import Lanes
-from service.stream.sessions import session_name
+from service.stream.sessions import SessionName, session_name
 
 logger = logging.getLogger(__name__)
 
@@ -103,7 +105,7 @@ class Intake:
         self._gate = self._new_gate()
         self._lanes = self._new_lanes()
 
-    def _new_gate(self) -> Lanes[None, zenoh.Sample]:
+    def _new_gate(self) -> Lanes[None, tuple[SessionName | None, zenoh.Sample]]:
         settings = self._context.settings
         return Lanes(
             max_messages=settings.channel_capacity, max_bytes=settings.gate_bytes, total_bytes=settings.gate_bytes
@@ -136,28 +138,48 @@ class Intake:
         """zenoh's callback for every inbound put: queue it for the gate, or drop it when the gate is full.
 
         A callback, not a FifoChannel: it only measures the sample and queues it (never blocks, never calls
-        zenoh), so what waits for the gate is bounded in bytes as well as in count.
+        zenoh), so what waits for the gate is bounded in bytes as well as in count. The put counts toward its
+        session's end barrier from here on (an end must not answer ``incomplete`` while it waits for the gate);
+        the gate settles it unless it reaches a lane, whose intake thread then does.
         """
-        full = self._gate.offer(None, sample, _sample_size(sample))
+        name = self._arrived(str(sample.key_expr))
+        full = self._gate.offer(None, (name, sample), _sample_size(sample))
         if full is not None:
+            if name is not None:
+                self._context.board.settle(name)
             # Only logged and counted: a callback must not publish. A robot whose message this was learns it from
             # its end (incomplete), and resends.
             self._context.stats.count("refused", ErrorCode.OVERLOADED)
             logger.warning("dropped %s before the gate: %s", sample.key_expr, full)
 
+    def _arrived(self, key: str) -> SessionName | None:
+        """Count an arriving put as pending for its session; its session's name, or None for a key of none."""
+        try:
+            name = session_name(self._context.keys.parse_session(key))
+        except WireError:
+            return None  # the gate refuses it; no session waits for it
+        self._context.board.arrived(name)
+        return name
+
     def gate_loop(self) -> None:
         """The gate thread: admit or refuse every put, in arrival order, until the gate closes."""
         while (taken := self._gate.take()) is not None:
-            _, sample, size = taken
+            _, (name, sample), size = taken
+            queued = False
             try:
-                self._admit(sample)
+                queued = self._admit(sample)
             except Exception:
                 self._context.internal("at the gate")  # the last line that keeps the gate alive
             finally:
                 self._gate.done(None, size)
+                if name is not None and not queued:
+                    self._context.board.settle(name)
 
-    def _admit(self, sample: zenoh.Sample) -> None:
-        """Check a put's key, sender and size without decoding its body, then queue it on its robot's lane."""
+    def _admit(self, sample: zenoh.Sample) -> bool:
+        """Check a put's key, sender and size without decoding its body, then queue it on its robot's lane.
+
+        True: queued (the intake thread that handles it settles it on the board); False: refused or dropped.
+        """
         context = self._context
         key = str(sample.key_expr)
         where: SessionKey | None = None
@@ -171,14 +193,13 @@ class Intake:
             # wait on anybody's subscriber.
             publish = context.auth is None
             context.refuse(key, where, exc.code, str(exc), publish=publish, congestion=zenoh.CongestionControl.DROP)
-            return
-        name = session_name(where)
-        context.board.admitted(name)
+            return False
         full = self._lanes.offer((where.map, where.robot), admitted, admitted.size)
-        if full is not None:
-            context.board.settle(name)
-            detail = f"dropped, not stored: {full}; send it again (an end answers incomplete until it is stored)"
-            context.refuse(key, where, ErrorCode.OVERLOADED, detail, congestion=zenoh.CongestionControl.DROP)
+        if full is None:
+            return True
+        detail = f"dropped, not stored: {full}; send it again (an end answers incomplete until it is stored)"
+        context.refuse(key, where, ErrorCode.OVERLOADED, detail, congestion=zenoh.CongestionControl.DROP)
+        return False
 
     def _screen(self, where: SessionKey, sample: zenoh.Sample) -> Admitted:
         """What the intake will do with an admitted put; raises WireError for a refusal (nothing decoded)."""

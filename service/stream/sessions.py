@@ -2,9 +2,9 @@
 
 The intake, the provisional runs and the ends share it. Each open session has a :class:`SessionState` (its id,
 the frames stored so far, the latest snapshot stored and handled, the refusals kept as warnings). The board
-counts every admitted message of a session until it is handled (``pending``), keeps the sessions whose stored
-object layer wants a provisional run (``dirty``, latest snapshot only), and wakes whoever waits on progress
-(an end waiting for what its robot announced, the provisional thread waiting for work).
+counts every message of a session from its arrival (before the gate) until it is handled (``pending``), keeps
+the sessions whose stored object layer wants a provisional run (``dirty``, latest snapshot only), and wakes
+whoever waits on progress (an end waiting for what its robot announced, the provisional thread waiting for work).
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ class SessionBoard:
         self.progress = threading.Condition()
         #: Sessions whose latest stored layer wants a provisional run, with that snapshot (under ``progress``).
         self.dirty: dict[uuid.UUID, tuple[SessionKey, int]] = {}
-        # Admitted messages per session not yet handled (queued in a lane or being stored), under ``progress``:
-        # an end waits while its session has some, however long storing them takes (the first open of a map
-        # waits for the embedding model, say).
+        # Arrived messages per session not yet handled (waiting for the gate, queued in a lane or being stored),
+        # under ``progress``: an end waits while its session has some, however long the gate or storing takes
+        # (the first open of a map waits for the embedding model, say).
         self._pending: collections.Counter[SessionName] = collections.Counter()
         self.stopping = threading.Event()
 
@@ -140,13 +140,13 @@ class SessionBoard:
             parameters=message.parameters.model_dump(exclude_none=True),
         )
 
-    def admitted(self, name: SessionName) -> None:
-        """One more message of the session is queued (the gate let it through)."""
+    def arrived(self, name: SessionName) -> None:
+        """One more message of the session is on its way: waiting for the gate, queued in a lane, or being stored."""
         with self.progress:
             self._pending[name] += 1
 
     def settle(self, name: SessionName) -> None:
-        """One admitted message of the session is handled (or was not queued after all)."""
+        """One arrived message of the session is handled, refused or dropped."""
         with self.progress:
             self._pending[name] -= 1
             if self._pending[name] <= 0:
@@ -161,10 +161,10 @@ class SessionBoard:
     def wait_idle(self, where: SessionKey, ready: Callable[[], bool], *, locked: bool) -> bool:
         """Wait until ``ready()``; False once the session has been idle for ``end_wait_s``.
 
-        Idle: none of the session's messages is queued in a lane or being stored. While some are, the wait goes
-        on however long they take (a map's first open waits for the embedding model, a busy database is slow):
-        they are what the end waits for. ``locked``: ``ready`` reads only memory and may run under the lock
-        (else it may query the database, and runs outside it, once per wake-up).
+        Idle: none of the session's messages waits for the gate, is queued in a lane or is being stored. While
+        some do, the wait goes on however long they take (a map's first open waits for the embedding model, a
+        busy database is slow): they are what the end waits for. ``locked``: ``ready`` reads only memory and may
+        run under the lock (else it may query the database, and runs outside it, once per wake-up).
         """
         name = session_name(where)
         idle_since = time.monotonic()

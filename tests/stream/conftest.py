@@ -89,8 +89,8 @@ def zenoh_settings() -> ZenohSettings:
     """The worker's zenoh settings: a peer listening on a free loopback port, the default end barrier.
 
     An end of a complete session is answered once its messages are stored, so a long barrier costs these tests
-    nothing; a short one (2 s) let a busy machine turn an end ``incomplete`` while a put still waited for the
-    intake's gate (messages there do not yet count as the session's; see END_WAIT_S).
+    nothing. (A short one, 2 s, once let a busy machine turn an end ``incomplete`` while a put still waited for
+    the intake's gate; puts now count from their arrival, see test_intake.py.)
     """
     return ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=END_WAIT_S)
 

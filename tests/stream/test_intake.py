@@ -186,6 +186,45 @@ def test_end_while_open_waits_on_database_not_refused_unknown_session(
     assert isinstance(final, wire.ChangeSetReply) and final.final and final.applied_now
 
 
+#: A token of the shape keys mint whose key does not exist: looking it up reads the api_key table.
+STRANGER_TOKEN = "rsg_0badc0de_" + "x" * 32
+
+
+def test_end_while_snapshot_waits_for_gate_waits_not_incomplete(
+    ingestor: Ingestor, engine: Engine, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """An end whose snapshot still waits for the gate (behind a stranger's token lookup) waits for it, then applies."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3, token_cache_s=600.0)
+    data = on_map(tiny_rendered[0].session, unique_map("gate-end"))
+    token = mint(Role.ROBOT, robot=data.robot)
+    with (
+        StreamWorker(ingestor, worker_sessions(engine), settings, auth=True) as worker,
+        robot_on(_config(worker), data, token=token) as robot,
+    ):
+        robot.open()
+        robot.frames()  # the robot's key is looked up once and cached: nothing of its own waits on the lock
+        wait_for(lambda: worker.stats.snapshot()["frames_stored"] == len(data.frames) or None, what="frames stored")
+        with _locked(engine, "LOCK TABLE api_key IN ACCESS EXCLUSIVE MODE"):
+            stranger = wire.object_layer_snapshot(data, sequence=1, token=STRANGER_TOKEN)
+            robot.put("objects", *wire.encode_snapshot(stranger))
+            wait_for(lambda: _waiting(engine, "SELECT api_key.") == 1 or None, what="the gate on the lock")
+            robot.snapshot(1)  # arrives behind the stranger's put: it waits for the gate, not yet admitted
+            end = wire.SessionEnd(frame_count=len(data.frames), snapshot_sequence=1, token=token)
+            replies = robot.session.get(robot.key("end"), payload=wire.encode(end), timeout=120.0)
+            wait_for(lambda: worker.stats.snapshot()["received"].get("end") or None, what="the end received")
+            try:
+                early = wait_for(replies.try_recv, timeout_s=10 * settings.end_wait_s, what="no reply")
+            except AssertionError:
+                early = None  # the end still waits: what this test expects
+            answered = None if early is None else early.ok or early.err
+            assert answered is None, f"answered while its snapshot waited for the gate: {answered.payload.to_bytes()!r}"
+        reply = wait_for(replies.try_recv, timeout_s=120.0, what="the end's reply")
+    assert reply.ok is not None, wire.decode_session_reply(reply.err.payload.to_bytes()) if reply.err else reply
+    final = wire.decode_session_reply(reply.ok.payload.to_bytes())
+    assert isinstance(final, wire.ChangeSetReply) and final.final and final.applied_now
+    assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
+
+
 def worker_sessions(engine: Engine) -> sessionmaker[Session]:
     """Committing sessions on the suite's database."""
     return database.make_sessionmaker(engine)
