@@ -93,6 +93,22 @@ def snapshot_records(
     return observations, nodes, edges
 
 
+def _keyless(part: str) -> tuple[ErrorCode, str] | None:
+    """The gate's refusal of a ``part`` put that has no attachment, with auth on (None: it may have none).
+
+    Code and text, not the exception: its traceback would reach the caller's frame, and through it keep the
+    sample (100 MB, say) alive until the cyclic garbage collector ran (measured: 2 GB held after a flood).
+    """
+    try:
+        if part == "objects":
+            decode_credentials(None, _MESSAGE_NAMES[part])
+        elif part == "frames":
+            decode_frame_header(None)
+    except WireError as exc:
+        return exc.code, str(exc)
+    return None
+
+
 def _sample_size(sample: zenoh.Sample) -> int:
     return len(sample.payload) + (0 if sample.attachment is None else len(sample.attachment))
 
@@ -141,25 +157,33 @@ class Intake:
         zenoh), so what waits for the gate is bounded in bytes as well as in count. The put counts toward its
         session's end barrier from here on (an end must not answer ``incomplete`` while it waits for the gate);
         the gate settles it unless it reaches a lane, whose intake thread then does.
+
+        With auth on, a frame or snapshot without an attachment carries no token, so it is refused here, before
+        it takes room in the gate: a keyless flood of 100 MB snapshots must not crowd the robots' puts out of it.
         """
-        name = self._arrived(str(sample.key_expr))
+        context, key = self._context, str(sample.key_expr)
+        try:
+            where: SessionKey | None = context.keys.parse_session(key)
+        except WireError:
+            where = None  # the gate refuses it; no session waits for it
+        if where is not None and sample.attachment is None and context.auth is not None:
+            keyless = _keyless(where.part)
+            if keyless is not None:
+                # Only logged and counted, as the gate would (a refusal of a sender not known is not published).
+                context.stats.count("received", where.part)
+                context.refuse(key, where, *keyless, publish=False)
+                return
+        name = None if where is None else session_name(where)
+        if name is not None:
+            context.board.arrived(name)
         full = self._gate.offer(None, (name, sample), _sample_size(sample))
         if full is not None:
             if name is not None:
-                self._context.board.settle(name)
+                context.board.settle(name)
             # Only logged and counted: a callback must not publish. A robot whose message this was learns it from
             # its end (incomplete), and resends.
-            self._context.stats.count("refused", ErrorCode.OVERLOADED)
-            logger.warning("dropped %s before the gate: %s", sample.key_expr, full)
-
-    def _arrived(self, key: str) -> SessionName | None:
-        """Count an arriving put as pending for its session; its session's name, or None for a key of none."""
-        try:
-            name = session_name(self._context.keys.parse_session(key))
-        except WireError:
-            return None  # the gate refuses it; no session waits for it
-        self._context.board.arrived(name)
-        return name
+            context.stats.count("refused", ErrorCode.OVERLOADED)
+            logger.warning("dropped %s before the gate: %s", key, full)
 
     def gate_loop(self) -> None:
         """The gate thread: admit or refuse every put, in arrival order, until the gate closes."""

@@ -225,6 +225,41 @@ def test_end_while_snapshot_waits_for_gate_waits_not_incomplete(
     assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
 
 
+def test_intake_keyless_put_while_gate_busy_refused_on_arrival_robot_snapshot_admitted(
+    ingestor: Ingestor, engine: Engine, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """With auth on, a put without credentials is refused on arrival: it takes no room from a robot's puts."""
+    settings = ZenohSettings(
+        listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3, token_cache_s=600.0, gate_bytes=1024 * 1024
+    )
+    data = on_map(tiny_rendered[0].session, unique_map("keyless"))
+    token = mint(Role.ROBOT, robot=data.robot)
+    with (
+        StreamWorker(ingestor, worker_sessions(engine), settings, auth=True) as worker,
+        robot_on(_config(worker), data, token=token) as robot,
+    ):
+        robot.open()
+        robot.frames()
+        wait_for(lambda: worker.stats.snapshot()["frames_stored"] == len(data.frames) or None, what="frames stored")
+        before = _refused(worker, wire.ErrorCode.UNAUTHORIZED), _refused(worker, wire.ErrorCode.OVERLOADED)
+        with _locked(engine, "LOCK TABLE api_key IN ACCESS EXCLUSIVE MODE"):
+            stranger = wire.encode_snapshot(wire.object_layer_snapshot(data, sequence=1, token=STRANGER_TOKEN))
+            robot.put("objects", *stranger)
+            wait_for(lambda: _waiting(engine, "SELECT api_key.") == 1 or None, what="the gate on the lock")
+            # Exactly what the gate has room left for while it holds the stranger's put: queued there, it would
+            # leave none for the robot's snapshot, which would be dropped before the gate.
+            robot.put("objects", b"x" * (settings.gate_bytes - sum(map(len, stranger))))
+            wait_for(
+                lambda: _refused(worker, wire.ErrorCode.UNAUTHORIZED) > before[0] or None,
+                what="the keyless put refused while the gate still waits",
+            )
+            robot.snapshot(1)
+        end = robot.end(frame_count=len(data.frames), snapshot_sequence=1)
+    assert isinstance(end, wire.ChangeSetReply) and end.applied_now, end
+    assert {n.observation for n in end.change_set.new} == {o.symbol for o in data.objects}
+    assert _refused(worker, wire.ErrorCode.OVERLOADED) == before[1]
+
+
 def worker_sessions(engine: Engine) -> sessionmaker[Session]:
     """Committing sessions on the suite's database."""
     return database.make_sessionmaker(engine)
