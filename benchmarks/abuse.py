@@ -4,7 +4,10 @@ Starts ``react-sg serve`` (auth on, zenoh on loopback with zenoh's login require
 section says a deployment beyond one machine must) on an embedded PostgreSQL in a fresh temporary directory,
 seeds two maps (``lab`` and ``flat``, one small image session each) and keys (a reader scoped to ``lab``, an
 unscoped robot key), then runs each attack in turn while a prober asks ``/health`` every 20 ms and a sampler
-reads the RSS of the service's processes (the service and its upload reader, not PostgreSQL) every 20 ms. Per
+reads the RSS of the service's processes (the service and its upload reader, not PostgreSQL) every 20 ms. The
+prober is a process of its own (``--prober process``, the default): a thread of this process (``--prober
+thread``) shares its interpreter lock with the attacks, and a zenoh put of 100 MB held that lock for 70-130 ms
+(measured), so such a prober measured the attacker's pauses as the service's (README, Reliability). Per
 attack it prints: the status answered, the time to answer, the /health p99 while the attack ran, the peak RSS
 growth over the RSS just before it, the leaks it found (unauthenticated or cross-map reads, maps made that
 should not be) and a verdict against the goals:
@@ -15,11 +18,15 @@ should not be) and a verdict against the goals:
 - zero cross-map or unauthenticated reads.
 
 The baseline, measured in the same run, is /health's p99 on the idle service before the first attack. The
-zenoh attacks (5: large snapshots with no token from a peer that may log in to zenoh; 8: a peer with neither a
-zenoh login nor a key subscribing to ``react/**``, and an end query with no key) only attack and measure. A
-benchmark never imports tests/: the sessions here are built by this file. Loopback only; every loop is bounded.
+zenoh attacks (5: large snapshots with no token, or with an unknown one, from a peer that may log in to zenoh;
+8: a peer with neither a zenoh login nor a key subscribing to ``react/**``, and an end query with no key) only
+attack and measure. A benchmark never imports tests/: the sessions here are built by this file. Loopback only;
+every loop is bounded.
 
-    python benchmarks/abuse.py [--only NAME ...] [--keep]
+    python benchmarks/abuse.py [--only NAME ...] [--prober process|thread] [--service-env NAME=VALUE ...] [--keep]
+
+``--service-env`` sets a ``REACT_*`` setting of the service (say ``REACT_ZENOH__GATE_BYTES=33554432``) to
+measure it against the defaults.
 """
 
 from __future__ import annotations
@@ -82,6 +89,8 @@ class Service:
     port: int = field(default_factory=free_port)
     zenoh_port: int = field(default_factory=free_port)
     process: subprocess.Popen[bytes] | None = None
+    #: ``REACT_*`` settings of the service on top of the ones :meth:`start` sets (``--service-env``).
+    extra_env: dict[str, str] = field(default_factory=dict)
 
     @property
     def url(self) -> str:
@@ -104,7 +113,7 @@ class Service:
             "REACT_ZENOH__USER": "service",
             "REACT_ZENOH__PASSWORD": ZENOH_USERS["service"],
             "REACT_TORCH_THREADS": "1",
-        }
+        } | self.extra_env
         command = [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port)]
         with log.open("ab") as out:
             self.process = subprocess.Popen(
@@ -143,18 +152,43 @@ class Service:
         return out.stdout.strip().splitlines()[-1]
 
 
-class Monitor:
-    """/health every 20 ms and the service's RSS every 20 ms, each in its own thread, until stopped."""
+#: The prober process (``--prober process``): GET ``argv[1]`` every 20 ms until its stdin closes, printing
+#: ``start seconds`` per probe (``time.monotonic`` is the machine's monotonic clock, the same in both processes).
+PROBER = """
+import sys, threading, time
+import httpx
+stop = threading.Event()
+threading.Thread(target=lambda: (sys.stdin.read(), stop.set()), daemon=True).start()
+with httpx.Client(timeout=60.0) as client:
+    while not stop.is_set():
+        started = time.monotonic()
+        try:
+            client.get(sys.argv[1])
+        except httpx.HTTPError:
+            pass
+        print(f"{started!r} {time.monotonic() - started!r}", flush=True)
+        stop.wait(max(0.0, 0.02 - (time.monotonic() - started)))
+"""
+PROBERS = ("process", "thread")
 
-    def __init__(self, service: Service) -> None:
+
+class Monitor:
+    """/health every 20 ms (from a prober process, or a thread here) and the service's RSS every 20 ms."""
+
+    def __init__(self, service: Service, prober: str = "process") -> None:
         self._url = f"{service.url}/health"
-        assert service.process is not None
+        assert service.process is not None and prober in PROBERS
         self._process = psutil.Process(service.process.pid)
         self.health: list[tuple[float, float]] = []  # (start, seconds)
         self.rss: list[tuple[float, int]] = []
         self._stop = threading.Event()
+        self._prober: subprocess.Popen[str] | None = None
+        if prober == "process":
+            self._prober = subprocess.Popen(
+                [sys.executable, "-c", PROBER, self._url], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+            )
         self._threads = [
-            threading.Thread(target=self._probe, daemon=True),
+            threading.Thread(target=self._read_prober if self._prober else self._probe, daemon=True),
             threading.Thread(target=self._sample, daemon=True),
         ]
 
@@ -165,6 +199,14 @@ class Monitor:
 
     def __exit__(self, *_: object) -> None:
         self._stop.set()
+        if self._prober is not None:
+            assert self._prober.stdin is not None
+            self._prober.stdin.close()
+            try:
+                self._prober.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                self._prober.kill()
+                self._prober.wait(timeout=30)
         for thread in self._threads:
             thread.join(timeout=60)
 
@@ -176,6 +218,12 @@ class Monitor:
                     client.get(self._url)
                 self.health.append((started, time.monotonic() - started))
                 self._stop.wait(max(0.0, 0.02 - (time.monotonic() - started)))
+
+    def _read_prober(self) -> None:
+        assert self._prober is not None and self._prober.stdout is not None
+        for line in self._prober.stdout:
+            started, seconds = line.split()
+            self.health.append((float(started), float(seconds)))
 
     def _sample(self) -> None:
         while not self._stop.wait(0.02):
@@ -532,11 +580,17 @@ def attack_concurrent_resend(ctx: Context) -> Outcome:
     return Outcome("/".join(map(str, sorted(set(statuses)))), slowest, ok, note="" if equal else "answers differ")
 
 
-def attack_zenoh_snapshots(ctx: Context) -> Outcome:
-    """Item 5: 30 object-layer snapshots of ~100 MB each with ``token: null`` (no answer is expected)."""
+def attack_zenoh_snapshots(ctx: Context, *, bad_tokens: bool = False) -> Outcome:
+    """Item 5: 30 object-layer snapshots of ~100 MB each with ``token: null`` (no answer is expected).
+
+    ``bad_tokens``: each with a credentials attachment holding a token of the right shape that no key has, a
+    new one each time, so that the gate holds every one while it looks its token up in the database.
+    """
+    import secrets
+
     import zenoh
 
-    from react_sg_client.wire import zenoh_config
+    from react_sg_client.wire import Credentials, encode, zenoh_config
 
     blob = b"x" * (100 * 1000 * 1000)
     # A peer that may join the zenoh network (a planner's login) but holds no API key: its puts must be refused
@@ -552,7 +606,11 @@ def attack_zenoh_snapshots(ctx: Context) -> Outcome:
             head = f'{{"schema_version": 1, "sequence": {sequence}, "token": null, "objects": [{{"symbol": "O(1)", '
             payload = (head + '"semantic_label": "chair", "position": [0, 0, 0], "attributes": {"blob": "').encode()
             payload += blob + b'"}}]}'
-            publisher.put(payload)
+            if bad_tokens:
+                token = f"rsg_{secrets.token_hex(8)}_{secrets.token_urlsafe(32)}"
+                publisher.put(payload, attachment=encode(Credentials(token=token)))
+            else:
+                publisher.put(payload)
         publisher.undeclare()
     return Outcome("—", time.monotonic() - started, True, note="30 × 100 MB put")
 
@@ -613,6 +671,7 @@ ATTACKS: dict[str, tuple[str, str, Callable[[Context], Outcome]]] = {
     "zenoh-eavesdrop": ("8", "-", attack_zenoh_eavesdrop),
     # Last: what it leaves behind (queued snapshots, memory) would be charged to the attacks after it.
     "zenoh-30x100MB-no-token": ("5", "-", attack_zenoh_snapshots),
+    "zenoh-30x100MB-bad-token": ("5", "-", lambda c: attack_zenoh_snapshots(c, bad_tokens=True)),
 }
 
 
@@ -676,21 +735,22 @@ class Row:
         return out
 
 
-def run(names: list[str], keep: bool) -> int:
+def run(names: list[str], keep: bool, *, prober: str = "process", service_env: dict[str, str] | None = None) -> int:
     root = Path(tempfile.mkdtemp(prefix="react-abuse-"))
-    service = Service(root / "state")
+    service = Service(root / "state", extra_env=service_env or {})
     log = root / "service.log"
     rows: list[Row] = []
     try:
         service.start(log)
         ctx = seed(service)
-        with Monitor(service) as monitor:
+        with Monitor(service, prober) as monitor:
             time.sleep(3.0)
             now = time.monotonic()
             idle_p99 = monitor.health_p99_ms(now - 3.0, now)
             print(
                 f"baseline: idle /health p99 {idle_p99:.1f} ms, service RSS {monitor.rss_now() / MIB:.0f} MiB, "
-                f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+                f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; /health prober: {prober}"
+                + "".join(f"; {name}={value}" for name, value in sorted((service_env or {}).items()))
             )
             for name in names:
                 item, expected, attack = ATTACKS[name]
@@ -748,8 +808,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="+", choices=sorted(ATTACKS), help="run only these attacks")
     parser.add_argument("--keep", action="store_true", help="keep the state directory and the service log")
+    parser.add_argument(
+        "--prober", choices=PROBERS, default="process", help="where /health is probed from (default: a process)"
+    )
+    parser.add_argument(
+        "--service-env", nargs="+", default=[], metavar="NAME=VALUE", help="REACT_* settings of the service"
+    )
     args = parser.parse_args(argv)
-    return run(args.only or list(ATTACKS), args.keep)
+    service_env = {}
+    for setting in args.service_env:
+        name, _, value = setting.partition("=")
+        if not name.startswith("REACT_") or not _:
+            parser.error(f"--service-env: expected REACT_NAME=VALUE, got {setting!r}")
+        service_env[name] = value
+    return run(args.only or list(ATTACKS), args.keep, prober=args.prober, service_env=service_env)
 
 
 if __name__ == "__main__":
