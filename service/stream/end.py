@@ -1,10 +1,10 @@
 """Ends: a robot's ``.../end`` query applies its session and is answered with the final change set.
 
 The end waits until the session's announced frames and snapshots are stored (for as long as messages of the
-session are still queued or being stored, then ``end_wait_s`` more), applies it in one transaction
-(:meth:`service.ingest.Ingestor.finish`, which also hands the map's events to whoever follows them), publishes
-the change set on the session's change-set key and then replies with it. A repeated end gets the stored change
-set; an end that fails leaves the session open, and the robot may end again.
+session still wait for the gate, are queued or are being stored, then ``end_wait_s`` more), applies it in one
+transaction (:meth:`service.ingest.Ingestor.finish`, which also hands the map's events to whoever follows them),
+publishes the change set on the session's change-set key and then replies with it. A repeated end gets the
+stored change set; an end that fails leaves the session open, and the robot may end again.
 """
 
 from __future__ import annotations
