@@ -13,6 +13,10 @@ class ConflictError(StoreError):
     """The request contradicts stored state (a duplicate name, a session already applied)."""
 
 
+class GoneError(StoreError):
+    """A row that exists but whose data retention dropped (a frame's image once its map's policy passed it)."""
+
+
 class InvalidDataError(StoreError, ValueError):
     """Data that cannot be stored as given (wrong embedding dimension, unknown reference)."""
 

@@ -31,6 +31,7 @@ def _map_info(session: Session, row: Map) -> MapInfo:
         applied_sessions=row.applied_sessions,
         created_at=row.created_at,
         max_travel_distance=row.max_travel_distance,
+        retention_sessions=row.retention_sessions,
     )
 
 
@@ -69,8 +70,10 @@ def add_map(
     description: str = "",
     embedding_model_id: int | None = None,
     max_travel_distance: float | None = None,
+    retention_sessions: int | None = None,
 ) -> MapInfo:
-    """Create a map; its name must be new. ``max_travel_distance`` is its sessions' default gate (None: none)."""
+    """Create a map; its name must be new. ``max_travel_distance`` is its sessions' default gate (None: none),
+    ``retention_sessions`` its retention policy (None: keep every frame)."""
     if session.scalars(select(Map.id).where(Map.name == name)).first() is not None:
         raise ConflictError(f"a map named {name!r} already exists")
     if embedding_model_id is not None and session.get(EmbeddingModel, embedding_model_id) is None:
@@ -82,6 +85,7 @@ def add_map(
         embedding_model_id=embedding_model_id,
         applied_sessions=0,
         max_travel_distance=max_travel_distance,
+        retention_sessions=_checked_retention(retention_sessions),
     )
     session.add(row)
     session.flush()
@@ -90,7 +94,12 @@ def add_map(
 
 
 def ensure_map(
-    session: Session, *, name: str, visual_threshold: float, embedding_model_id: int | None = None
+    session: Session,
+    *,
+    name: str,
+    visual_threshold: float,
+    embedding_model_id: int | None = None,
+    retention_sessions: int | None = None,
 ) -> MapInfo:
     """The map called ``name``, created with these parameters if there is none yet.
 
@@ -113,10 +122,27 @@ def ensure_map(
             visual_threshold=visual_threshold,
             embedding_model_id=embedding_model_id,
             applied_sessions=0,
+            retention_sessions=_checked_retention(retention_sessions),
         )
         .on_conflict_do_nothing(index_elements=["name"])
     )
     row = session.scalars(select(Map).where(Map.name == name).execution_options(populate_existing=True)).one()
+    return _map_info(session, row)
+
+
+def _checked_retention(keep_sessions: int | None) -> int | None:
+    if keep_sessions is not None and keep_sessions < 0:
+        raise InvalidDataError(f"retention_sessions must be 0 or more (or None: keep every frame), got {keep_sessions}")
+    return keep_sessions
+
+
+def set_retention(session: Session, *, map_id: uuid.UUID, keep_sessions: int | None) -> MapInfo:
+    """Make the map keep the frame images of its last ``keep_sessions`` applied sessions (None: every frame)."""
+    row = session.get(Map, map_id)
+    if row is None:
+        raise NotFoundError(f"map {map_id} does not exist")
+    row.retention_sessions = _checked_retention(keep_sessions)
+    session.flush()
     return _map_info(session, row)
 
 

@@ -44,6 +44,8 @@ class MapInfo:
     created_at: datetime
     #: Default maximum travel distance of its sessions (metres); None: no gate.
     max_travel_distance: float | None = None
+    #: Retention: keep the frame images of its last this many applied sessions; None: keep every frame.
+    retention_sessions: int | None = None
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,23 @@ class FrameRecord:
     image: bytes
     captured_at: datetime | None = None
     camera_pose: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class ViewPixels:
+    """Where one stored view's pixels are: its whole frame, or (once retention dropped the frame) its crop.
+
+    ``crop`` is a PNG of the frame over ``mask_box`` with every pixel outside the mask black: all that the
+    view's image, its embedding and training ever read of the frame.
+    """
+
+    view_id: int
+    width: int
+    height: int
+    mask_box: tuple[int, int, int, int]
+    mask: bytes
+    frame_image: bytes | None
+    crop: bytes | None
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,18 @@ from fastapi_offline import FastAPIOffline
 
 from react_sg_client.wire import Keys
 from service import __version__, boundary, guard, live, metrics, problems, stream, viewer
-from service.api import evaluations, events, graphs, health, labels, maps, objects, sessions, training
+from service.api import (
+    evaluations,
+    events,
+    graphs,
+    health,
+    labels,
+    maps,
+    objects,
+    retention,
+    sessions,
+    training,
+)
 from service.auth import authorize, ensure_admin_key
 from service.resources import Resources
 from service.settings import Settings
@@ -68,6 +79,7 @@ def create_app(settings: Settings) -> FastAPI:
         labels.router,
         evaluations.router,
         events.router,
+        retention.router,
     ]
     # Authenticate and cap the body before any route reads it (inside the timing, so refusals are counted too).
     app.add_middleware(guard.RequestGuard, secured=secured)

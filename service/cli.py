@@ -314,6 +314,79 @@ def _keys(args: argparse.Namespace) -> int:
     return 0
 
 
+def _retention_request(args: argparse.Namespace) -> int | None:
+    """The policy ``set`` asks for (None: keep every frame), checked before any database starts (ValueError)."""
+    if not args.map:
+        raise ValueError("--map: required (the map whose retention to show, set or apply)")
+    if args.action == "apply" and args.batch_frames < 1:
+        raise ValueError(f"--batch-frames {args.batch_frames}: must be 1 or more")
+    if args.action != "set":
+        return None
+    if (args.keep_sessions is None) == (not args.keep_all):
+        raise ValueError("set: give --keep-sessions N or --keep-all (one of them)")
+    if args.keep_all:
+        return None
+    try:
+        keep = int(args.keep_sessions)
+    except ValueError:
+        raise ValueError(f"--keep-sessions {args.keep_sessions!r}: expected a whole number of sessions") from None
+    if keep < 0:
+        raise ValueError(f"--keep-sessions {keep}: must be 0 or more (or --keep-all to keep every frame)")
+    return keep
+
+
+def _retention(args: argparse.Namespace) -> int:
+    try:
+        keep = _retention_request(args)
+    except ValueError as exc:
+        print(f"react-sg retention: {exc}", file=sys.stderr)
+        return 2
+    from graph_store import maps
+    from service import retention
+    from service.resources import Resources
+
+    resources = Resources.open(_settings(args, preload_model=False))
+    try:
+        with resources.sessions.begin() as db:
+            found = maps.find_map_by_name(db, name=args.map)
+            if found is None:
+                print(f"react-sg retention: --map {args.map!r}: no such map", file=sys.stderr)
+                return 2
+            if args.action == "set":
+                status = retention.set_policy(db, map_id=found.id, keep_sessions=keep)
+            else:
+                status = retention.get_status(db, map_id=found.id)
+        if args.action == "apply":
+            run = retention.apply_retention(resources.sessions, map_id=found.id, batch_frames=args.batch_frames)
+            print(
+                f"map {args.map!r}: {run.frames_dropped} frames dropped ({_size(run.bytes_dropped)}), "
+                f"{run.crops_kept} view crops kept ({_size(run.crop_bytes)})"
+            )
+            with resources.sessions.begin() as db:
+                status = retention.get_status(db, map_id=found.id)
+        print(_retention_line(args.map, status))
+    finally:
+        resources.close()
+    return 0
+
+
+def _retention_line(name: str, status: Any) -> str:
+    usage = status.usage
+    policy = (
+        "keeps every frame"
+        if status.keep_sessions is None
+        else f"keeps the frames of the last {status.keep_sessions} of {status.applied_sessions} sessions"
+    )
+    return (
+        f"map {name!r}: {policy}; {usage.frames_kept} frames kept ({_size(usage.frame_bytes)}), "
+        f"{usage.frames_dropped} dropped, view crops {_size(usage.crop_bytes)}, {usage.frames_due} frames due"
+    )
+
+
+def _size(count: int) -> str:
+    return f"{count / 1e6:.1f} MB" if count >= 100_000 else f"{count} bytes"
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from lab.sim import cli as sim_cli
 
@@ -431,6 +504,25 @@ def build_parser() -> argparse.ArgumentParser:
     revoke = key_actions.add_parser("revoke", help="revoke a key by its prefix")
     revoke.add_argument("prefix")
     keys.set_defaults(handler=_keys)
+
+    kept = commands.add_parser(
+        "retention", help="a map's retention policy: keep the frames of its last N sessions, beyond them the crops"
+    )
+    kept.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
+    kept_actions = kept.add_subparsers(dest="action", required=True)
+    for action, text in (
+        ("show", "the policy, the frames and crops kept, and how many frames the next apply drops"),
+        ("set", "set the policy (drops nothing until apply)"),
+        ("apply", "drop the frame images the policy lets go, keeping their views' crops (idempotent)"),
+    ):
+        sub = kept_actions.add_parser(action, help=text)
+        sub.add_argument("--map", default=None, help="the map")
+        if action == "set":
+            sub.add_argument("--keep-sessions", default=None, metavar="N", help="keep the last N sessions' frames")
+            sub.add_argument("--keep-all", action="store_true", help="keep every frame (no retention)")
+        if action == "apply":
+            sub.add_argument("--batch-frames", type=int, default=64, help="frames per transaction")
+    kept.set_defaults(handler=_retention)
 
     from lab.sim import cli as sim_cli
 

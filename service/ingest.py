@@ -71,10 +71,12 @@ class Ingestor:
         default_visual_threshold: float,
         matching: MatchParameters | None = None,
         min_move_distance: float = 0.1,
+        default_retention_sessions: int | None = None,
     ) -> None:
         self._db = db
         self._embedder = embedder
         self._default_gamma = default_visual_threshold
+        self._default_retention = default_retention_sessions
         # Method and cues of sessions that do not choose their own (γ comes from each map).
         self._matching = matching or MatchParameters()
         # Provisional change sets by session, with the stored state they were computed from (LRU order).
@@ -90,6 +92,11 @@ class Ingestor:
         """γ given to maps created without one."""
         return self._default_gamma
 
+    @property
+    def default_retention_sessions(self) -> int | None:
+        """Retention policy given to new maps (None: keep every frame)."""
+        return self._default_retention
+
     def register_model(self, db: Session) -> ModelInfo:
         """The stored row of this process's embedding model (loads the model on first use)."""
         return self._embedder.register(db)
@@ -100,7 +107,13 @@ class Ingestor:
         if found is not None:
             return found
         model_id = self._embedder.register(db).id if with_images else None
-        return maps.ensure_map(db, name=name, visual_threshold=self._default_gamma, embedding_model_id=model_id)
+        return maps.ensure_map(
+            db,
+            name=name,
+            visual_threshold=self._default_gamma,
+            embedding_model_id=model_id,
+            retention_sessions=self._default_retention,
+        )
 
     def open_session(
         self,

@@ -1,7 +1,7 @@
 """RFC 9457 problem details for every error the API returns.
 
-Store and matcher errors map to 404 / 409 / 422; anything unexpected is logged with its traceback and answered
-with a generic 500 that leaks nothing.
+Store and matcher errors map to 404 / 410 (dropped by retention) / 409 / 422; anything unexpected is logged with
+its traceback and answered with a generic 500 that leaks nothing.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException
 
-from graph_store.errors import ConflictError, InvalidDataError, NotFoundError, StoreError
+from graph_store.errors import ConflictError, GoneError, InvalidDataError, NotFoundError, StoreError
 from matcher.errors import MatcherError
 
 logger = logging.getLogger(__name__)
@@ -45,6 +45,7 @@ def problem(
 
 _STATUS_OF: tuple[tuple[type[Exception], int], ...] = (
     (NotFoundError, 404),
+    (GoneError, 410),
     (ConflictError, 409),
     (InvalidDataError, 422),
     (MatcherError, 422),

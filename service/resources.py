@@ -78,6 +78,7 @@ class Resources:
             default_visual_threshold=settings.default_visual_threshold,
             matching=settings.matching.parameters(),
             min_move_distance=settings.zenoh.min_move_distance,
+            default_retention_sessions=settings.default_retention_sessions,
         )
         training = TrainingJobs(sessions, embedder, settings.state_dir.resolve() / "models")
         resources = cls(

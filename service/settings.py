@@ -158,6 +158,11 @@ class Settings(BaseSettings):
     # identical objects reach V 0.39, the armrest / no-armrest chair pair comes as close as 0.26, so no γ
     # separates all; 0.34..0.40 scores best on all four scenes, 0.38 is its middle.
     default_visual_threshold: float = Field(default=0.38, gt=0, description="γ of new maps")
+    default_retention_sessions: int | None = Field(
+        default=None,
+        ge=0,
+        description="retention policy of new maps: keep the frames of their last N applied sessions; None: all",
+    )
     embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     preload_model: bool = Field(

@@ -110,6 +110,39 @@ class MapRead(BaseModel):
     created_at: datetime
 
 
+class RetentionUpdate(Strict):
+    """A map's retention policy: how many of its latest applied sessions keep their whole frames."""
+
+    keep_sessions: int | None = Field(
+        ge=0,
+        le=2**31 - 1,
+        description="keep the frame images of the last this many applied sessions (older ones keep only their "
+        "views' crops); null: keep every frame",
+    )
+
+
+class RetentionRead(BaseModel):
+    """A map's retention policy and what its frames hold now."""
+
+    keep_sessions: int | None
+    applied_sessions: int
+    frames_kept: int = Field(description="frames that still have their image")
+    frames_dropped: int = Field(description="frames whose image retention dropped (their views keep crops)")
+    frame_bytes: int = Field(description="bytes of the frame images kept")
+    crop_bytes: int = Field(description="bytes of the crops kept for views on dropped frames")
+    frames_due: int = Field(description="frames the policy drops on its next application")
+
+
+class RetentionRunRead(BaseModel):
+    """What one application of a map's retention policy dropped."""
+
+    keep_sessions: int | None
+    frames_dropped: int
+    bytes_dropped: int = Field(description="bytes of the frame images dropped")
+    crops_kept: int = Field(description="crops written for the views on those frames")
+    crop_bytes: int
+
+
 class SessionRead(BaseModel):
     """A mapping session."""
 

@@ -30,7 +30,8 @@ def map_read(info: MapInfo) -> MapRead:
 
 @router.post("", operation_id="create_map", status_code=status.HTTP_201_CREATED, dependencies=[Depends(require_admin)])
 def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapRead:
-    """Create a map; it uses the service's embedding model and, unless given, its default γ.
+    """Create a map; it uses the service's embedding model and, unless given, its default γ; its retention
+    policy is the service's default (``/maps/{map}/retention`` changes it).
 
     ``max_travel_distance`` is the default gate of the map's sessions; a session's own value wins.
     """
@@ -42,6 +43,7 @@ def create_map(body: MapCreate, db: SessionDep, resources: ResourcesDep) -> MapR
         visual_threshold=body.visual_threshold or resources.ingestor.default_visual_threshold,
         embedding_model_id=model.id,
         max_travel_distance=body.max_travel_distance,
+        retention_sessions=resources.ingestor.default_retention_sessions,
     )
     return map_read(info)
 

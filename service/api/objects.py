@@ -32,6 +32,7 @@ from react_sg_client.schemas import (
 )
 from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
+from service.pixels import frame_image, view_png
 from service.upload import check_attribute_size
 from service.where import ObjectFilter, where_is
 from service.where import list_objects as list_map_objects
@@ -200,15 +201,9 @@ def list_object_views(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) ->
     responses={200: {"content": {"image/png": {}}}},
 )
 def get_view_image(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
-    """One view as a PNG: the frame cropped to the mask's box, background blacked out."""
-    image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
-    rgb = decode_image(image)
-    mask = view_mask(box, packed, width, height)
-    x0, y0, x1, y1 = box
-    crop = np.where(mask[y0:y1, x0:x1, None], rgb[y0:y1, x0:x1], 0).astype(np.uint8)
-    buffer = io.BytesIO()
-    Image.fromarray(crop).save(buffer, format="PNG")
-    return Response(buffer.getvalue(), media_type="image/png")
+    """One view as a PNG: the frame cropped to the mask's box, background blacked out (kept under retention)."""
+    pixels = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
+    return Response(view_png(pixels), media_type="image/png")
 
 
 #: RGB of the mask's outline on a full frame (the viewer's "moved" orange, readable on most scenes).
@@ -219,13 +214,13 @@ OUTLINE_RGB = (255, 96, 0)
     "/views/{view_id}/frame.png",
     operation_id="get_view_frame",
     response_class=Response,
-    responses={200: {"content": {"image/png": {}}}},
+    responses={200: {"content": {"image/png": {}}}, 410: {"description": "the map's retention dropped the frame"}},
 )
 def get_view_frame(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
-    """The whole frame a view was cut from, as a PNG, with the view's mask outlined."""
-    image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
-    rgb = decode_image(image).copy()
-    mask = view_mask(box, packed, width, height)
+    """The whole frame a view was cut from, as a PNG, with the view's mask outlined (410 once retention dropped it)."""
+    pixels = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
+    rgb = decode_image(frame_image(pixels)).copy()
+    mask = view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
     # The outline: mask pixels with a 4-neighbour outside it, thickened by one pixel so it shows when scaled.
     inner = mask.copy()
     inner[1:, :] &= mask[:-1, :]

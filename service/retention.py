@@ -1,0 +1,129 @@
+"""Retention: apply a map's policy, keeping the frame images of its last N applied sessions and beyond them only
+the crops of the views.
+
+What a "crop kept" means: each view on a dropped frame keeps the frame's pixels under its mask, over the mask's
+box, as a PNG (``view.crop``; :mod:`service.pixels`). That is all that the view's image, the cluster galleries,
+the viewer's image library, training and re-embedding with a new model ever read of a frame, so they answer as
+before; only ``GET .../views/{id}/frame.png`` (the whole frame) answers 410 Gone for such a view. Every view's
+crop is kept, not only the few a gallery shows: switching a map to a newly trained model re-embeds every view.
+History, identities, positions, observations with their masks and embeddings, change sets and decisions are
+never touched, nor the frame rows themselves (size, pose: the robot's trajectory stays).
+
+Applying is idempotent and runs in bounded batches of frames, one transaction each, so a map of a year of
+sessions is never held in one transaction or in memory; a run that stops half-way leaves every batch it
+finished done and the next run goes on from there.
+"""
+
+from __future__ import annotations
+
+import logging
+import uuid
+from dataclasses import dataclass
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store import maps, retention
+from graph_store.errors import InvalidDataError
+from service.convert import decode_image
+from service.pixels import encode_crop, masked_crop
+
+logger = logging.getLogger(__name__)
+
+#: Frames per transaction: at 320×240 about 10 MB of images read and rewritten at a time.
+DEFAULT_BATCH_FRAMES = 64
+
+
+@dataclass(frozen=True)
+class RetentionOutcome:
+    """What one application of a map's policy did."""
+
+    map_id: uuid.UUID
+    #: The policy applied (None: keep everything, so nothing was dropped).
+    keep_sessions: int | None
+    frames_dropped: int
+    #: Bytes of the frame images dropped.
+    bytes_dropped: int
+    #: Crops written for the views on those frames, and their bytes.
+    crops_kept: int
+    crop_bytes: int
+
+
+@dataclass(frozen=True)
+class RetentionStatus:
+    """A map's policy and what its frames hold now (``graph_store.retention.RetentionUsage``)."""
+
+    map_id: uuid.UUID
+    keep_sessions: int | None
+    applied_sessions: int
+    usage: retention.RetentionUsage
+
+
+def get_status(db: Session, *, map_id: uuid.UUID) -> RetentionStatus:
+    """The map's retention policy and what it keeps."""
+    info = maps.get_map(db, map_id=map_id)
+    usage = retention.get_usage(db, map_id=map_id, keep_sessions=info.retention_sessions)
+    return RetentionStatus(map_id, info.retention_sessions, info.applied_sessions, usage)
+
+
+def set_policy(db: Session, *, map_id: uuid.UUID, keep_sessions: int | None) -> RetentionStatus:
+    """Make the map keep the frames of its last ``keep_sessions`` applied sessions (None: every frame).
+
+    Nothing is dropped here: that is :func:`apply_retention`'s, so setting a policy is instant and reversible
+    until it is applied.
+    """
+    maps.set_retention(db, map_id=map_id, keep_sessions=keep_sessions)
+    logger.info("map %s: retention set to %s", map_id, _policy(keep_sessions))
+    return get_status(db, map_id=map_id)
+
+
+def apply_retention(
+    sessions: sessionmaker[Session], *, map_id: uuid.UUID, batch_frames: int = DEFAULT_BATCH_FRAMES
+) -> RetentionOutcome:
+    """Drop the frame images the map's policy lets go (keeping their views' crops); returns what was dropped.
+
+    Idempotent: a second run, or one racing with this one, drops nothing more. Runs while sessions are applied:
+    a session applied meanwhile moves the cut-off at most, and the next run takes the frames it passed.
+    """
+    if batch_frames < 1:
+        raise InvalidDataError(f"batch_frames must be 1 or more, got {batch_frames}")
+    with sessions.begin() as db:
+        info = maps.get_map(db, map_id=map_id)
+        keep = info.retention_sessions
+        due = 0 if keep is None else retention.get_usage(db, map_id=map_id, keep_sessions=keep).frames_due
+    if keep is None or due == 0:
+        logger.info("map %s: retention %s: no frame to drop", info.name, _policy(keep))
+        return RetentionOutcome(map_id, keep, 0, 0, 0, 0)
+    logger.info("map %s: retention %s: %d frames to drop", info.name, _policy(keep), due)
+    frames = bytes_dropped = crops = crop_bytes = 0
+    after = 0
+    while True:
+        with sessions.begin() as db:
+            batch = retention.list_frames_due(db, map_id=map_id, keep_sessions=keep, after_id=after, limit=batch_frames)
+            if not batch:
+                break
+            after = batch[-1]
+            locked = retention.lock_frames(db, frame_ids=batch)
+            written = {
+                view_id: encode_crop(masked_crop(rgb, box, packed))
+                for frame in locked
+                for rgb in (decode_image(frame.image),)
+                for view_id, box, packed in frame.views
+            }
+            bytes_dropped += retention.drop_frame_images(db, frame_ids=[f.frame_id for f in locked], crops=written)
+        frames += len(locked)
+        crops += len(written)
+        crop_bytes += sum(len(c) for c in written.values())
+        logger.info(
+            "map %s: retention: %d of %d frames dropped (%d bytes), %d crops kept (%d bytes)",
+            info.name,
+            frames,
+            due,
+            bytes_dropped,
+            crops,
+            crop_bytes,
+        )
+    return RetentionOutcome(map_id, keep, frames, bytes_dropped, crops, crop_bytes)
+
+
+def _policy(keep: int | None) -> str:
+    return "off (keep every frame)" if keep is None else f"keeps the frames of the last {keep} sessions"
