@@ -17,6 +17,7 @@ from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]  # s
 from graph_store import database
 from graph_store.embedded import EmbeddedPostgres
 from service.ingest import Ingestor
+from service.retention import RetentionWorker
 from service.settings import Settings
 from service.training import TrainingJobs
 from service.upload import UploadReader
@@ -44,6 +45,8 @@ class Resources:
     reads: async_sessionmaker[AsyncSession]
     # Uploads are unpacked and read in a process of their own (started at start-up, or on the first upload).
     uploads: UploadReader
+    # Applies maps' retention after their sessions are applied (setting ``retention_after_apply``), or None.
+    retention: RetentionWorker | None = None
     _watching: threading.Event = field(default_factory=threading.Event, repr=False)
     _watchdog: threading.Thread | None = field(default=None, repr=False)
 
@@ -92,6 +95,8 @@ class Resources:
             reads=database.make_async_read_sessionmaker(read_engine),
             uploads=UploadReader(),
         )
+        if settings.retention_after_apply:
+            resources.retention = RetentionWorker(sessions, ingestor.events)
         if settings.start_upload_reader:
             resources.uploads.start()  # its imports take seconds: not in the first upload's time
         if embedded is not None and settings.database.embedded_watchdog_s > 0:
@@ -139,6 +144,8 @@ class Resources:
     def close(self) -> None:
         """Stop the upload reader, release connections, then stop the embedded server (a clean shutdown)."""
         self.uploads.close()
+        if self.retention is not None:
+            self.retention.close()
         self._watching.set()
         if self._watchdog is not None:
             self._watchdog.join()

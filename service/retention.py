@@ -17,14 +17,19 @@ finished done and the next run goes on from there.
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import maps, retention
 from graph_store.errors import InvalidDataError
+from react_sg_client.wire import MapEvents
 from service.convert import decode_image
+from service.events import MapEventHub
 from service.pixels import encode_crop, masked_crop
 
 logger = logging.getLogger(__name__)
@@ -77,12 +82,17 @@ def set_policy(db: Session, *, map_id: uuid.UUID, keep_sessions: int | None) -> 
 
 
 def apply_retention(
-    sessions: sessionmaker[Session], *, map_id: uuid.UUID, batch_frames: int = DEFAULT_BATCH_FRAMES
+    sessions: sessionmaker[Session],
+    *,
+    map_id: uuid.UUID,
+    batch_frames: int = DEFAULT_BATCH_FRAMES,
+    stopping: Callable[[], bool] | None = None,
 ) -> RetentionOutcome:
     """Drop the frame images the map's policy lets go (keeping their views' crops); returns what was dropped.
 
     Idempotent: a second run, or one racing with this one, drops nothing more. Runs while sessions are applied:
     a session applied meanwhile moves the cut-off at most, and the next run takes the frames it passed.
+    ``stopping()`` true ends the run between two batches (a shutdown), every finished batch done.
     """
     if batch_frames < 1:
         raise InvalidDataError(f"batch_frames must be 1 or more, got {batch_frames}")
@@ -96,7 +106,7 @@ def apply_retention(
     logger.info("map %s: retention %s: %d frames to drop", info.name, _policy(keep), due)
     frames = bytes_dropped = crops = crop_bytes = 0
     after = 0
-    while True:
+    while stopping is None or not stopping():
         with sessions.begin() as db:
             batch = retention.list_frames_due(db, map_id=map_id, keep_sessions=keep, after_id=after, limit=batch_frames)
             if not batch:
@@ -127,3 +137,56 @@ def apply_retention(
 
 def _policy(keep: int | None) -> str:
     return "off (keep every frame)" if keep is None else f"keeps the frames of the last {keep} sessions"
+
+
+class RetentionWorker:
+    """Applies a map's policy after each of its sessions is applied, in a thread of its own (``retention_after_apply``).
+
+    It listens to the applied sessions' events of every transport and only queues the map's name there, so the
+    request or zenoh end that applied the session never waits for it; maps without a policy cost one read.
+    """
+
+    def __init__(self, sessions: sessionmaker[Session], hub: MapEventHub) -> None:
+        self._db = sessions
+        self._queue: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._idle = threading.Condition()
+        self._pending = 0
+        self._unsubscribe = hub.subscribe(None, self._applied)
+        self._thread = threading.Thread(target=self._run, name="retention", daemon=True)
+        self._thread.start()
+
+    def _applied(self, events: MapEvents) -> None:  # in the thread that applied the session: never block
+        with self._idle:
+            self._pending += 1
+        self._queue.put(events.map)
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait until every queued map was handled; False when ``timeout_s`` passed first (tests, shutdown)."""
+        with self._idle:
+            return self._idle.wait_for(lambda: self._pending == 0, timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            name = self._queue.get()
+            if name is None:
+                return
+            try:
+                if not self._stop.is_set():
+                    with self._db.begin() as db:
+                        found = maps.find_map_by_name(db, name=name)
+                    if found is not None and found.retention_sessions is not None:
+                        apply_retention(self._db, map_id=found.id, stopping=self._stop.is_set)
+            except Exception:  # the next applied session tries again; the worker must live on
+                logger.exception("retention of map %r after an applied session failed", name)
+            finally:
+                with self._idle:
+                    self._pending -= 1
+                    self._idle.notify_all()
+
+    def close(self) -> None:
+        """Stop listening, end a running application between two batches, and join the thread."""
+        self._unsubscribe()
+        self._stop.set()
+        self._queue.put(None)
+        self._thread.join()

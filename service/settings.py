@@ -163,6 +163,9 @@ class Settings(BaseSettings):
         ge=0,
         description="retention policy of new maps: keep the frames of their last N applied sessions; None: all",
     )
+    retention_after_apply: bool = Field(
+        default=False, description="apply a map's retention policy in the background after each applied session"
+    )
     embedding_model: str = Field(default="efficientnet-lite0", description="backbone name or checkpoint path")
     torch_threads: int | None = Field(default=None, ge=1, description="intra-op threads of the embedding model")
     preload_model: bool = Field(

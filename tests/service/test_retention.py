@@ -346,3 +346,27 @@ def test_cli_retention_set_show_apply_and_unknown_map(
     assert cli.main([*state, "show", "--map", "no-such-map"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "--map 'no-such-map': no such map" in err
+
+
+def test_retention_after_apply_setting_drops_old_frames_in_background(
+    app_settings: Callable[..., Settings], uploads: list[bytes]
+) -> None:
+    """New maps take the default policy; with ``retention_after_apply`` each applied session triggers it."""
+    settings = app_settings(auth=AuthSettings(enabled=False), default_retention_sessions=1, retention_after_apply=True)
+    with TestClient(create_app(settings)) as client:
+        created = f"ret-{uuid.uuid4().hex[:8]}"
+        assert client.post("/maps", json={"name": created}).status_code == 201
+        assert client.get(f"/maps/{created}/retention").json()["keep_sessions"] == 1
+        worker = client.app.state.resources.retention  # type: ignore[attr-defined]
+        assert worker is not None
+        name = _map(client, uploads, 1)
+        assert worker.wait_idle(timeout_s=120)
+        first = client.get(f"/maps/{name}/retention").json()
+        assert first["keep_sessions"] == 1 and first["frames_dropped"] == 0 and first["frames_kept"] > 0
+        response = client.post(
+            f"/maps/{name}/sessions", content=uploads[1], headers={"content-type": "application/gzip"}
+        )
+        assert response.status_code == 201, response.text
+        assert worker.wait_idle(timeout_s=120)
+        second = client.get(f"/maps/{name}/retention").json()
+        assert second["frames_dropped"] == first["frames_kept"] and second["frames_due"] == 0
