@@ -768,7 +768,12 @@ function enlarge(viewId) {
   fill($("#image-dialog-body"),
     h("div", { class: "dialog-images" }, frame, crop),
     h("p", { class: "muted" }, `view ${viewId} · the mask outlined in orange on the whole frame; right: the crop that was embedded`));
-  imageUrl(mapPath(`/views/${viewId}/frame.png`)).then((url) => { if (url) frame.src = url; }).catch(() => frame.classList.add("broken"));
+  imageUrl(mapPath(`/views/${viewId}/frame.png`)).then((url) => { if (url) frame.src = url; }).catch((error) => {
+    // 410: the map's retention policy dropped the whole frame; the view's crop is kept.
+    if (error instanceof ApiError && error.status === 410) {
+      frame.replaceWith(h("p", { class: "muted frame-dropped" }, "the whole frame was dropped by the map's retention policy; its crop is kept"));
+    } else frame.classList.add("broken");
+  });
   imageUrl(mapPath(`/views/${viewId}.png`)).then((url) => { if (url) crop.src = url; }).catch(() => crop.classList.add("broken"));
   if (!dialog.open) dialog.showModal();
 }
