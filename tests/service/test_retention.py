@@ -7,6 +7,7 @@ import logging
 import re
 import uuid
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ from react_sg_client.wire import encode_png
 from service import cli
 from service.app import create_app
 from service.pixels import view_input, view_png
+from service.rerun_export import RecordingSummary, write_map_recording
 from service.retention import apply_retention
 from service.settings import AuthSettings, Settings
 from tests.helpers import TINY_SCENE, tarball
@@ -98,10 +100,22 @@ def _answers(client: TestClient, name: str) -> dict[str, Any]:
     return answers
 
 
-def test_retention_apply_history_views_and_galleries_answer_as_before(client: TestClient, uploads: list[bytes]) -> None:
+def _recording(client: TestClient, name: str, out: Path) -> RecordingSummary:
+    """The map's rerun recording written to ``out`` (it crops each object's largest view from its frame)."""
+    resources = client.app.state.resources  # type: ignore[attr-defined]
+    with resources.sessions.begin() as db:
+        info = maps.find_map_by_name(db, name=name)
+        assert info is not None
+        return write_map_recording(db, map_info=info, out=out)
+
+
+def test_retention_apply_history_views_and_galleries_answer_as_before(
+    client: TestClient, uploads: list[bytes], tmp_path: Path
+) -> None:
     """Keeping one session's frames: every history, as_of, change set, gallery and view PNG is byte-identical."""
     name = _map(client, uploads, 2)
     before = _answers(client, name)
+    recorded = _recording(client, name, tmp_path / "before.rrd")
     policy = client.get(f"/maps/{name}/retention").json()
     assert policy["keep_sessions"] is None and policy["frames_due"] == 0 and policy["frames_dropped"] == 0
     off = client.post(f"/maps/{name}/retention/apply").json()
@@ -123,6 +137,7 @@ def test_retention_apply_history_views_and_galleries_answer_as_before(client: Te
     assert run["frames_dropped"] == len(first_frames) and run["keep_sessions"] == 1
     assert 0 < run["crop_bytes"] < run["bytes_dropped"]
     assert _answers(client, name) == before
+    assert _recording(client, name, tmp_path / "after.rrd") == recorded and recorded.images > 0
 
     views = _views(client, name)
     old = next(v for v, s in views.items() if s == "s0")
