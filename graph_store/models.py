@@ -131,7 +131,7 @@ class Map(Base):
     # Count of applied sessions; the next applied change set gets sequence = this + 1.
     applied_sessions: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
-    # Retention: keep the frame images of the last this many applied sessions (None: keep every frame).
+    # Retention: the last this many applied sessions keep their whole frames (None: every session does).
     retention_sessions: Mapped[int | None] = mapped_column(
         Integer, CheckConstraint("retention_sessions >= 0", name="retention_sessions_non_negative")
     )
@@ -179,10 +179,7 @@ class Frame(Base):
     """One RGB image of the scene, as captured (encoded PNG/JPEG bytes)."""
 
     __tablename__ = "frame"
-    __table_args__ = (
-        UniqueConstraint("session_id", "external_id"),
-        CheckConstraint("(image IS NULL) = (image_dropped_at IS NOT NULL)", name="image_or_dropped"),
-    )
+    __table_args__ = (UniqueConstraint("session_id", "external_id"),)
 
     id: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("session.id", ondelete="CASCADE"))
@@ -191,9 +188,10 @@ class Frame(Base):
     width: Mapped[int] = mapped_column(Integer)
     height: Mapped[int] = mapped_column(Integer)
     media_type: Mapped[str] = mapped_column(String(50))
-    # None once retention dropped it (its views keep their crops); the row, its size and pose stay.
-    image: Mapped[bytes | None] = mapped_column(LargeBinary)
-    image_dropped_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    image: Mapped[bytes] = mapped_column(LargeBinary)
+    # Set when retention reduced ``image`` to the pixels under its views' masks (a PNG, black elsewhere): all
+    # that views, galleries, embedding and training read of a frame. The whole frame is gone from then on.
+    image_reduced_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     # world_T_camera, row-major 4x4.
     camera_pose: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
 
@@ -236,9 +234,6 @@ class View(Base):
     embedding: Mapped[Any | None] = mapped_column(Vector())
     embedding_dim: Mapped[int | None] = mapped_column(Integer)
     embedding_model_id: Mapped[int | None] = mapped_column(ForeignKey("embedding_model.id"))
-    # The frame's pixels under the mask, over the mask's box, background black (PNG): written by retention
-    # when it drops the frame's image, so the view can still be shown, embedded and trained on.
-    crop: Mapped[bytes | None] = mapped_column(LargeBinary)
 
 
 class SceneNode(Base):

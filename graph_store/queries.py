@@ -781,28 +781,28 @@ def list_object_views(session: Session, *, object_id: uuid.UUID, limit: int = 50
 
 
 def get_view_pixels(session: Session, *, map_id: uuid.UUID, view_id: int) -> ViewPixels:
-    """Where one stored view of the map has its pixels: its frame's image, or its crop once retention dropped it.
+    """One stored view of the map: its frame's image (reduced to masked pixels once retention passed it), its mask.
 
     A view of another map is not found: view ids are sequential, so without the map in the query every map's
     images would read through any map's URL.
     """
     found = session.execute(
-        select(Frame.image, Frame.width, Frame.height, View.mask_box, View.mask, View.crop)
+        select(Frame.image, Frame.width, Frame.height, View.mask_box, View.mask, Frame.image_reduced_at)
         .join(Frame, Frame.id == View.frame_id)
         .join(MappingSession, MappingSession.id == Frame.session_id)
         .where(View.id == view_id, MappingSession.map_id == map_id)
     ).one_or_none()
     if found is None:
         raise NotFoundError(f"view {view_id} is not a view of map {map_id}")
-    image, width, height, box, mask, crop = found
+    image, width, height, box, mask, reduced_at = found
     return ViewPixels(
         view_id=view_id,
         width=width,
         height=height,
         mask_box=(box[0], box[1], box[2], box[3]),
         mask=mask,
-        frame_image=image,
-        crop=crop,
+        image=image,
+        frame_reduced=reduced_at is not None,
     )
 
 

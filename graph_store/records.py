@@ -83,19 +83,15 @@ class FrameRecord:
 
 @dataclass(frozen=True)
 class ViewPixels:
-    """Where one stored view's pixels are: its whole frame, or (once retention dropped the frame) its crop.
-
-    ``crop`` is a PNG of the frame over ``mask_box`` with every pixel outside the mask black: all that the
-    view's image, its embedding and training ever read of the frame.
-    """
+    """One stored view's frame (encoded) and mask; ``frame_reduced`` once retention kept only its masked pixels."""
 
     view_id: int
     width: int
     height: int
     mask_box: tuple[int, int, int, int]
     mask: bytes
-    frame_image: bytes | None
-    crop: bytes | None
+    image: bytes
+    frame_reduced: bool
 
 
 @dataclass(frozen=True)

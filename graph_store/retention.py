@@ -1,8 +1,7 @@
-"""Repository functions of retention: which frame images a map's policy lets go, and dropping them.
+"""Repository functions of retention: which frames a map's policy reduces, and reducing them.
 
-A map's policy keeps the frame images of its last N applied sessions. Beyond them a frame's image is dropped
-and each of its views keeps its crop instead (``view.crop``: the pixels under the mask, over the mask's box),
-written in the same statement batch as the image is set to NULL, so a reader always finds one or the other.
+A map's policy keeps the whole frames of its last N applied sessions. Beyond them each frame's image is replaced
+by the same frame with every pixel outside its views' masks black (``frame.image_reduced_at`` says when).
 Frame rows (size, pose, capture time), observations, views with their masks and embeddings, objects, position
 history, change sets and decisions are never touched.
 """
@@ -17,12 +16,12 @@ from sqlalchemy import ColumnElement, Table, bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from graph_store.errors import NotFoundError
-from graph_store.models import Frame, Map, MappingSession, Observation, SessionStatus, View
+from graph_store.models import Frame, Map, MappingSession, SessionStatus, View
 
 
 @dataclass(frozen=True)
 class FrameViews:
-    """One frame whose image is to be dropped, with what its views' crops are cut from."""
+    """One frame to reduce, with its views' masks."""
 
     frame_id: int
     width: int
@@ -34,13 +33,13 @@ class FrameViews:
 
 @dataclass(frozen=True)
 class RetentionUsage:
-    """What a map keeps now: frames with their image and without, and the bytes of each kind of image."""
+    """What a map keeps now: whole frames and reduced ones, and the bytes of each."""
 
     frames_kept: int
-    frames_dropped: int
+    frames_reduced: int
     frame_bytes: int
-    crop_bytes: int
-    #: Frames that the map's policy would drop and that still have their image (0 once applied).
+    reduced_bytes: int
+    #: Whole frames that the map's policy would reduce (0 once applied).
     frames_due: int
 
 
@@ -53,19 +52,19 @@ def _cutoff(session: Session, map_id: uuid.UUID, keep_sessions: int) -> int:
 
 
 def _due(map_id: uuid.UUID, cutoff: int) -> list[ColumnElement[bool]]:
-    """Conditions of a frame of the map whose image the policy drops and which still has it."""
+    """Conditions of a frame of the map that the policy reduces and that is still whole."""
     return [
         MappingSession.map_id == map_id,
         MappingSession.status == SessionStatus.APPLIED,
         MappingSession.sequence <= cutoff,
-        Frame.image.is_not(None),
+        Frame.image_reduced_at.is_(None),
     ]
 
 
 def list_frames_due(
     session: Session, *, map_id: uuid.UUID, keep_sessions: int, after_id: int = 0, limit: int = 100
 ) -> list[int]:
-    """Ids (ascending, above ``after_id``, at most ``limit``) of frames whose image the policy drops.
+    """Ids (ascending, above ``after_id``, at most ``limit``) of whole frames that the policy reduces.
 
     Those of applied sessions older than the map's last ``keep_sessions``; open and failed sessions keep theirs.
     """
@@ -84,15 +83,15 @@ def list_frames_due(
 
 
 def lock_frames(session: Session, *, frame_ids: Sequence[int]) -> list[FrameViews]:
-    """The frames of ``frame_ids`` that still have their image, locked until the transaction ends, with views.
+    """The frames of ``frame_ids`` that are still whole, locked until the transaction ends, with their views.
 
-    A second run of retention waits here for the first and then finds the image gone: each image is dropped once.
+    A second run of retention waits here for the first and then finds them reduced: each is reduced once.
     """
     if not frame_ids:
         return []
     frames = session.execute(
         select(Frame.id, Frame.width, Frame.height, Frame.image)
-        .where(Frame.id.in_(list(frame_ids)), Frame.image.is_not(None))
+        .where(Frame.id.in_(list(frame_ids)), Frame.image_reduced_at.is_(None))
         .order_by(Frame.id)
         .with_for_update()
     ).all()
@@ -106,53 +105,43 @@ def lock_frames(session: Session, *, frame_ids: Sequence[int]) -> list[FrameView
     return [
         FrameViews(frame_id=i, width=w, height=h, image=image, views=tuple(views.get(i, ())))
         for i, w, h, image in frames
-        if image is not None
     ]
 
 
-def drop_frame_images(session: Session, *, frame_ids: Sequence[int], crops: Mapping[int, bytes]) -> int:
-    """Write the views' ``crops`` (by view id) and drop the frames' images; returns the image bytes dropped.
+def reduce_frames(session: Session, *, images: Mapping[int, bytes]) -> int:
+    """Replace the frames' images (by frame id) with their reduced PNGs; returns the bytes the old ones took.
 
-    The caller holds the frames' locks (``lock_frames``) and gives a crop for every view on them.
+    The caller holds the frames' locks (``lock_frames``).
     """
-    if not frame_ids:
+    if not images:
         return 0
-    if crops:
-        table = View.__table__
-        assert isinstance(table, Table)
-        session.execute(
-            update(table).where(table.c.id == bindparam("view_id")).values(crop=bindparam("crop")),
-            [{"view_id": view_id, "crop": crop} for view_id, crop in crops.items()],
-        )
-    dropped = session.scalars(
-        select(func.coalesce(func.sum(func.octet_length(Frame.image)), 0)).where(Frame.id.in_(list(frame_ids)))
+    before = session.scalars(
+        select(func.coalesce(func.sum(func.octet_length(Frame.image)), 0)).where(Frame.id.in_(list(images)))
     ).one()
+    table = Frame.__table__
+    assert isinstance(table, Table)
     session.execute(
-        update(Frame)
-        .where(Frame.id.in_(list(frame_ids)), Frame.image.is_not(None))
-        .values(image=None, image_dropped_at=func.now())
+        update(table)
+        .where(table.c.id == bindparam("frame_id"))
+        .values(image=bindparam("image"), media_type="image/png", image_reduced_at=func.now()),
+        [{"frame_id": frame_id, "image": image} for frame_id, image in images.items()],
     )
-    return int(dropped)
+    return int(before)
 
 
 def get_usage(session: Session, *, map_id: uuid.UUID, keep_sessions: int | None) -> RetentionUsage:
-    """What the map's frames and crops hold now, and how many frames ``keep_sessions`` would still drop."""
-    of_map = (
-        select(Frame.id)
-        .join(MappingSession, MappingSession.id == Frame.session_id)
-        .where(MappingSession.map_id == map_id)
-    )
-    kept, dropped, frame_bytes = session.execute(
+    """What the map's frames hold now, and how many ``keep_sessions`` would still reduce."""
+    reduced = Frame.image_reduced_at.is_not(None)
+    size = func.octet_length(Frame.image)
+    kept, done, frame_bytes, reduced_bytes = session.execute(
         select(
-            func.count(Frame.image),
-            func.count(Frame.image_dropped_at),
-            func.coalesce(func.sum(func.octet_length(Frame.image)), 0),
-        ).where(Frame.id.in_(of_map.scalar_subquery()))
-    ).one()
-    crop_bytes = session.scalars(
-        select(func.coalesce(func.sum(func.octet_length(View.crop)), 0))
-        .join(Observation, Observation.id == View.observation_id)
-        .join(MappingSession, MappingSession.id == Observation.session_id)
+            func.count().filter(~reduced),
+            func.count().filter(reduced),
+            func.coalesce(func.sum(size).filter(~reduced), 0),
+            func.coalesce(func.sum(size).filter(reduced), 0),
+        )
+        .select_from(Frame)
+        .join(MappingSession, MappingSession.id == Frame.session_id)
         .where(MappingSession.map_id == map_id)
     ).one()
     due = 0
@@ -167,26 +156,8 @@ def get_usage(session: Session, *, map_id: uuid.UUID, keep_sessions: int | None)
             ).one()
     return RetentionUsage(
         frames_kept=int(kept),
-        frames_dropped=int(dropped),
+        frames_reduced=int(done),
         frame_bytes=int(frame_bytes),
-        crop_bytes=int(crop_bytes),
+        reduced_bytes=int(reduced_bytes),
         frames_due=int(due),
     )
-
-
-def get_view_crop(session: Session, *, session_id: uuid.UUID, symbol: str, frame_external_id: str) -> bytes:
-    """The kept crop of observation ``symbol``'s view on a frame whose image was dropped (raises NotFoundError)."""
-    crop = session.scalars(
-        select(View.crop)
-        .join(Observation, Observation.id == View.observation_id)
-        .join(Frame, Frame.id == View.frame_id)
-        .where(
-            Observation.session_id == session_id,
-            Observation.symbol == symbol,
-            Frame.session_id == session_id,
-            Frame.external_id == frame_external_id,
-        )
-    ).one_or_none()
-    if crop is None:
-        raise NotFoundError(f"session {session_id} has no kept crop of {symbol} on frame {frame_external_id!r}")
-    return crop

@@ -16,7 +16,7 @@ from sqlalchemy import Table, bindparam, delete, select, text, update
 from sqlalchemy.dialects.postgresql import insert
 from sqlalchemy.orm import Session, defer
 
-from graph_store.errors import ConflictError, GoneError, InvalidDataError, NotFoundError
+from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
 from graph_store.maps import ensure_robot
 from graph_store.models import (
     EmbeddingModel,
@@ -498,16 +498,12 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
 
 
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
-    """One stored frame of a session (raises NotFoundError; GoneError once retention dropped its image)."""
+    """One stored frame of a session (raises NotFoundError); once retention reduced it, only its masked pixels."""
     row = session.scalars(
         select(Frame).where(Frame.session_id == session_id, Frame.external_id == external_id)
     ).one_or_none()
     if row is None:
         raise NotFoundError(f"session {session_id} has no frame {external_id!r}")
-    if row.image is None:
-        raise GoneError(
-            f"frame {external_id!r} of session {session_id}: its image was dropped by the map's retention policy"
-        )
     return FrameRecord(
         external_id=row.external_id,
         width=row.width,

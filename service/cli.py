@@ -359,8 +359,8 @@ def _retention(args: argparse.Namespace) -> int:
         if args.action == "apply":
             run = retention.apply_retention(resources.sessions, map_id=found.id, batch_frames=args.batch_frames)
             print(
-                f"map {args.map!r}: {run.frames_dropped} frames dropped ({_size(run.bytes_dropped)}), "
-                f"{run.crops_kept} view crops kept ({_size(run.crop_bytes)})"
+                f"map {args.map!r}: {run.frames_dropped} frames reduced to their views' pixels, "
+                f"{_size(run.bytes_dropped)} freed ({_size(run.kept_bytes)} kept)"
             )
             with resources.sessions.begin() as db:
                 status = retention.get_status(db, map_id=found.id)
@@ -375,11 +375,11 @@ def _retention_line(name: str, status: Any) -> str:
     policy = (
         "keeps every frame"
         if status.keep_sessions is None
-        else f"keeps the frames of the last {status.keep_sessions} of {status.applied_sessions} sessions"
+        else f"keeps the whole frames of the last {status.keep_sessions} of {status.applied_sessions} sessions"
     )
     return (
-        f"map {name!r}: {policy}; {usage.frames_kept} frames kept ({_size(usage.frame_bytes)}), "
-        f"{usage.frames_dropped} dropped, view crops {_size(usage.crop_bytes)}, {usage.frames_due} frames due"
+        f"map {name!r}: {policy}; {usage.frames_kept} whole frames ({_size(usage.frame_bytes)}), "
+        f"{usage.frames_reduced} reduced ({_size(usage.reduced_bytes)}), {usage.frames_due} frames due"
     )
 
 
@@ -506,20 +506,20 @@ def build_parser() -> argparse.ArgumentParser:
     keys.set_defaults(handler=_keys)
 
     kept = commands.add_parser(
-        "retention", help="a map's retention policy: keep the frames of its last N sessions, beyond them the crops"
+        "retention", help="a map's retention policy: whole frames for its last N sessions, then only the views' pixels"
     )
     kept.add_argument("--state-dir", type=Path, default=None, help="embedded database directory")
     kept_actions = kept.add_subparsers(dest="action", required=True)
     for action, text in (
-        ("show", "the policy, the frames and crops kept, and how many frames the next apply drops"),
+        ("show", "the policy, the whole and reduced frames kept, and how many frames the next apply reduces"),
         ("set", "set the policy (drops nothing until apply)"),
-        ("apply", "drop the frame images the policy lets go, keeping their views' crops (idempotent)"),
+        ("apply", "reduce the frames the policy lets go to the pixels under their views' masks (idempotent)"),
     ):
         sub = kept_actions.add_parser(action, help=text)
         sub.add_argument("--map", default=None, help="the map")
         if action == "set":
-            sub.add_argument("--keep-sessions", default=None, metavar="N", help="keep the last N sessions' frames")
-            sub.add_argument("--keep-all", action="store_true", help="keep every frame (no retention)")
+            sub.add_argument("--keep-sessions", default=None, metavar="N", help="the last N sessions keep whole frames")
+            sub.add_argument("--keep-all", action="store_true", help="keep every frame whole (no retention)")
         if action == "apply":
             sub.add_argument("--batch-frames", type=int, default=64, help="frames per transaction")
     kept.set_defaults(handler=_retention)

@@ -1,16 +1,16 @@
-"""A stored view's pixels, from its whole frame or, once retention dropped the frame's image, from its crop.
+"""A stored view's pixels: its crop, its frame, and a frame reduced by retention to its views' masked pixels.
 
-The crop is the frame over the mask's box with every pixel outside the mask black: the view's PNG
-(``GET /maps/{map}/views/{id}.png``) is exactly that image, and the embedding's preprocessing
-(``matcher.embedding.preprocessing.crop_view``) reads nothing else of the frame, since it blacks out the
-background and pads with black. Embedding the box-sized crop with its box-sized mask therefore gives the same
-square, pixel for pixel, as embedding the whole frame with its whole mask (``tests/service/test_retention.py``).
+Everything that reads a view's pixels — its PNG (``GET /maps/{map}/views/{id}.png``), the galleries, the
+embedding's preprocessing (``matcher.embedding.preprocessing.crop_view``, which blacks out the background and
+pads with black), training and re-embedding — reads only the pixels under that view's mask. A frame with every
+pixel outside the union of its views' masks set to black therefore gives each of them exactly what the whole
+frame gave (``tests/service/test_retention.py`` checks it); only the whole frame itself is gone.
 """
 
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +18,6 @@ from PIL import Image
 
 from graph_store.errors import GoneError
 from graph_store.records import ViewPixels
-from react_sg_client.masks import decode_mask
 from service.convert import decode_image, view_mask
 
 
@@ -31,44 +30,33 @@ def masked_crop(rgb: NDArray[np.uint8], box: Sequence[int], packed: bytes) -> ND
     return crop
 
 
-def encode_crop(crop: NDArray[np.uint8]) -> bytes:
-    """The PNG of a crop, as the view's image route serves it."""
+def encode_png(pixels: NDArray[np.uint8]) -> bytes:
+    """PNG bytes of an (h, w, 3) image, as the image routes serve them."""
     buffer = io.BytesIO()
-    Image.fromarray(crop).save(buffer, format="PNG")
+    Image.fromarray(pixels).save(buffer, format="PNG")
     return buffer.getvalue()
 
 
-def box_mask(box: Sequence[int], packed: bytes) -> NDArray[np.bool_]:
-    """The (h, w) mask over its own box."""
-    x0, y0, x1, y1 = (int(v) for v in box)
-    return decode_mask((0, 0, x1 - x0, y1 - y0), packed, width=x1 - x0, height=y1 - y0)
-
-
 def view_png(pixels: ViewPixels) -> bytes:
-    """The view's image: its kept crop as stored, or the crop cut from its frame (the same bytes)."""
-    if pixels.frame_image is None:
-        return _kept_crop(pixels)
-    return encode_crop(masked_crop(decode_image(pixels.frame_image), pixels.mask_box, pixels.mask))
+    """The view's image: its frame over the mask's box, black outside the mask (the same from a reduced frame)."""
+    return encode_png(masked_crop(decode_image(pixels.image), pixels.mask_box, pixels.mask))
 
 
-def view_input(pixels: ViewPixels) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
-    """``(rgb, mask)`` to embed or train on: the whole frame and mask, or the crop and the mask over its box.
-
-    Both give ``crop_view`` the same square (see the module docstring).
-    """
-    if pixels.frame_image is None:
-        return decode_image(_kept_crop(pixels)), box_mask(pixels.mask_box, pixels.mask)
-    return decode_image(pixels.frame_image), view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
-
-
-def frame_image(pixels: ViewPixels) -> bytes:
-    """The view's whole frame (raises GoneError once retention dropped it)."""
-    if pixels.frame_image is None:
-        raise GoneError(f"view {pixels.view_id}: its frame's image was dropped by the map's retention policy")
-    return pixels.frame_image
+def whole_frame(pixels: ViewPixels) -> bytes:
+    """The view's whole frame (raises GoneError once retention reduced it to its views' masked pixels)."""
+    if pixels.frame_reduced:
+        raise GoneError(
+            f"view {pixels.view_id}: its whole frame was dropped by the map's retention policy "
+            "(only the pixels under its views' masks are kept: the view's image is)"
+        )
+    return pixels.image
 
 
-def _kept_crop(pixels: ViewPixels) -> bytes:
-    if pixels.crop is None:  # the migration's check and retention's single batch statement rule this out
-        raise GoneError(f"view {pixels.view_id}: neither its frame's image nor its crop is stored")
-    return pixels.crop
+def reduced_frame(image: bytes, views: Iterable[tuple[Sequence[int], bytes]]) -> bytes:
+    """The frame ``image`` as a PNG with every pixel outside the views' masks (``(box, packed)`` each) black."""
+    rgb = decode_image(image)
+    height, width = rgb.shape[:2]
+    keep = np.zeros((height, width), dtype=bool)
+    for box, packed in views:
+        keep |= view_mask(box, packed, width, height)
+    return encode_png(np.where(keep[..., None], rgb, 0).astype(np.uint8))

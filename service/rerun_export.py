@@ -27,12 +27,10 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
-from graph_store import queries, retention, sessions
-from graph_store.errors import GoneError
+from graph_store import queries, sessions
 from graph_store.models import ObjectStateDb, SessionStatus
 from graph_store.records import MapInfo, ObservationRecord, SessionInfo, ViewRecord
-from service.convert import decode_image
-from service.pixels import masked_crop
+from service.convert import decode_image, view_mask
 
 #: What to run when rerun-sdk is missing (the extra of pyproject.toml pins the version).
 INSTALL_HINT = "pip install 'rerun-sdk==0.46.*' (or the project's extra: pip install '.[rerun]')"
@@ -97,25 +95,18 @@ def _largest_view(observation: ObservationRecord) -> ViewRecord | None:
 
 
 def _crop(
-    db: Session, session_id: uuid.UUID, symbol: str, view: ViewRecord, frames: dict[str, NDArray[np.uint8] | None]
+    db: Session, session_id: uuid.UUID, view: ViewRecord, frames: dict[str, NDArray[np.uint8]]
 ) -> NDArray[np.uint8]:
-    """The view's frame cropped to its mask's box, background black; ``frames`` caches the decoded frames.
-
-    A frame whose image retention dropped (cached as None) gives the crop the view kept instead: the same pixels.
-    """
-    if view.frame_external_id not in frames:
-        try:
-            frame = sessions.get_frame(db, session_id=session_id, external_id=view.frame_external_id)
-            frames[view.frame_external_id] = decode_image(frame.image)
-        except GoneError:
-            frames[view.frame_external_id] = None
-    rgb = frames[view.frame_external_id]
+    """The view's frame cropped to its mask's box, background black; ``frames`` caches the decoded frames."""
+    rgb = frames.get(view.frame_external_id)
     if rgb is None:
-        kept = retention.get_view_crop(
-            db, session_id=session_id, symbol=symbol, frame_external_id=view.frame_external_id
-        )
-        return decode_image(kept)
-    return masked_crop(rgb, view.mask_box, view.mask)
+        frame = sessions.get_frame(db, session_id=session_id, external_id=view.frame_external_id)
+        rgb = frames[view.frame_external_id] = decode_image(frame.image)
+    height, width = rgb.shape[:2]
+    mask = view_mask(view.mask_box, view.mask, width, height)
+    x0, y0, x1, y1 = view.mask_box
+    crop: NDArray[np.uint8] = np.where(mask[y0:y1, x0:x1, None], rgb[y0:y1, x0:x1], 0).astype(np.uint8)
+    return crop
 
 
 def applied_sessions(db: Session, *, map_id: uuid.UUID) -> list[SessionInfo]:
@@ -178,12 +169,11 @@ def write_map_recording(db: Session, *, map_info: MapInfo, out: Path) -> Recordi
         recording.log("world/moves", moves)
         places = [n.position for n in graph.nodes if n.layer == 3]
         recording.log("world/places", rr.Points3D(np.reshape(places, (-1, 3)), radii=0.05))
-        frames: dict[str, NDArray[np.uint8] | None] = {}
+        frames: dict[str, NDArray[np.uint8]] = {}
         for object_id, observation in seen.items():
             view = _largest_view(observation)
             if view is not None:
-                crop = _crop(db, info.id, observation.symbol, view, frames)
-                recording.log(f"views/{object_id}", rr.Image(crop))
+                recording.log(f"views/{object_id}", rr.Image(_crop(db, info.id, view, frames)))
                 images += 1
     recording.flush()
     recording.disconnect()

@@ -1,13 +1,15 @@
-"""Retention: apply a map's policy, keeping the frame images of its last N applied sessions and beyond them only
-the crops of the views.
+"""Retention: apply a map's policy, keeping the whole frames of its last N applied sessions and, beyond them,
+only the pixels of each frame that its views use.
 
-What a "crop kept" means: each view on a dropped frame keeps the frame's pixels under its mask, over the mask's
-box, as a PNG (``view.crop``; :mod:`service.pixels`). That is all that the view's image, the cluster galleries,
-the viewer's image library, training and re-embedding with a new model ever read of a frame, so they answer as
-before; only ``GET .../views/{id}/frame.png`` (the whole frame) answers 410 Gone for such a view. Every view's
-crop is kept, not only the few a gallery shows: switching a map to a newly trained model re-embeds every view.
-History, identities, positions, observations with their masks and embeddings, change sets and decisions are
-never touched, nor the frame rows themselves (size, pose: the robot's trajectory stays).
+What "the crops kept" means here: a frame of an older session is replaced by the same frame with every pixel
+outside the union of its views' masks black (a PNG; ``frame.image_reduced_at`` set). The view's image, the
+cluster galleries, the viewer's image library, training and re-embedding with a new model read only the pixels
+under a view's own mask (:mod:`service.pixels`), so they answer exactly as before, for every view: switching a
+map to a newly trained model re-embeds every view, not only the few a gallery shows. Keeping the masked frame
+rather than a crop per view stores each pixel once, where the views of one frame overlap (the README's
+Retention section has the sizes of both). Only the whole frame is gone: ``GET .../views/{id}/frame.png``
+answers 410 Gone. History, identities, positions, observations with their masks and embeddings, change sets and
+decisions are never touched, nor the frame rows' size and pose (the robot's trajectory stays).
 
 Applying is idempotent and runs in bounded batches of frames, one transaction each, so a map of a year of
 sessions is never held in one transaction or in memory; a run that stops half-way leaves every batch it
@@ -28,13 +30,12 @@ from sqlalchemy.orm import Session, sessionmaker
 from graph_store import maps, retention
 from graph_store.errors import InvalidDataError
 from react_sg_client.wire import MapEvents
-from service.convert import decode_image
 from service.events import MapEventHub
-from service.pixels import encode_crop, masked_crop
+from service.pixels import reduced_frame
 
 logger = logging.getLogger(__name__)
 
-#: Frames per transaction: at 320×240 about 10 MB of images read and rewritten at a time.
+#: Frames per transaction: at 320×240 a few MB of images read and rewritten at a time.
 DEFAULT_BATCH_FRAMES = 64
 
 
@@ -43,14 +44,14 @@ class RetentionOutcome:
     """What one application of a map's policy did."""
 
     map_id: uuid.UUID
-    #: The policy applied (None: keep everything, so nothing was dropped).
+    #: The policy applied (None: keep everything, so nothing was reduced).
     keep_sessions: int | None
+    #: Frames reduced to their views' masked pixels.
     frames_dropped: int
-    #: Bytes of the frame images dropped.
+    #: Bytes freed: the whole frames' images less the reduced ones that replaced them.
     bytes_dropped: int
-    #: Crops written for the views on those frames, and their bytes.
-    crops_kept: int
-    crop_bytes: int
+    #: Bytes of the reduced images kept.
+    kept_bytes: int
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ def get_status(db: Session, *, map_id: uuid.UUID) -> RetentionStatus:
 def set_policy(db: Session, *, map_id: uuid.UUID, keep_sessions: int | None) -> RetentionStatus:
     """Make the map keep the frames of its last ``keep_sessions`` applied sessions (None: every frame).
 
-    Nothing is dropped here: that is :func:`apply_retention`'s, so setting a policy is instant and reversible
+    Nothing is reduced here: that is :func:`apply_retention`'s, so setting a policy is instant and reversible
     until it is applied.
     """
     maps.set_retention(db, map_id=map_id, keep_sessions=keep_sessions)
@@ -88,9 +89,9 @@ def apply_retention(
     batch_frames: int = DEFAULT_BATCH_FRAMES,
     stopping: Callable[[], bool] | None = None,
 ) -> RetentionOutcome:
-    """Drop the frame images the map's policy lets go (keeping their views' crops); returns what was dropped.
+    """Reduce the frames the map's policy lets go to their views' masked pixels; returns what was dropped.
 
-    Idempotent: a second run, or one racing with this one, drops nothing more. Runs while sessions are applied:
+    Idempotent: a second run, or one racing with this one, reduces nothing more. Runs while sessions are applied:
     a session applied meanwhile moves the cut-off at most, and the next run takes the frames it passed.
     ``stopping()`` true ends the run between two batches (a shutdown), every finished batch done.
     """
@@ -101,42 +102,37 @@ def apply_retention(
         keep = info.retention_sessions
         due = 0 if keep is None else retention.get_usage(db, map_id=map_id, keep_sessions=keep).frames_due
     if keep is None or due == 0:
-        logger.info("map %s: retention %s: no frame to drop", info.name, _policy(keep))
-        return RetentionOutcome(map_id, keep, 0, 0, 0, 0)
-    logger.info("map %s: retention %s: %d frames to drop", info.name, _policy(keep), due)
-    frames = bytes_dropped = crops = crop_bytes = 0
-    after = 0
+        logger.info("map %s: retention %s: no frame to reduce", info.name, _policy(keep))
+        return RetentionOutcome(map_id, keep, 0, 0, 0)
+    logger.info("map %s: retention %s: %d frames to reduce", info.name, _policy(keep), due)
+    frames = before = after = 0
+    last = 0
     while stopping is None or not stopping():
         with sessions.begin() as db:
-            batch = retention.list_frames_due(db, map_id=map_id, keep_sessions=keep, after_id=after, limit=batch_frames)
+            batch = retention.list_frames_due(db, map_id=map_id, keep_sessions=keep, after_id=last, limit=batch_frames)
             if not batch:
                 break
-            after = batch[-1]
-            locked = retention.lock_frames(db, frame_ids=batch)
-            written = {
-                view_id: encode_crop(masked_crop(rgb, box, packed))
-                for frame in locked
-                for rgb in (decode_image(frame.image),)
-                for view_id, box, packed in frame.views
+            last = batch[-1]
+            reduced = {
+                f.frame_id: reduced_frame(f.image, [(box, packed) for _, box, packed in f.views])
+                for f in retention.lock_frames(db, frame_ids=batch)
             }
-            bytes_dropped += retention.drop_frame_images(db, frame_ids=[f.frame_id for f in locked], crops=written)
-        frames += len(locked)
-        crops += len(written)
-        crop_bytes += sum(len(c) for c in written.values())
+            before += retention.reduce_frames(db, images=reduced)
+        frames += len(reduced)
+        after += sum(len(image) for image in reduced.values())
         logger.info(
-            "map %s: retention: %d of %d frames dropped (%d bytes), %d crops kept (%d bytes)",
+            "map %s: retention: %d of %d frames reduced to their views' pixels, %d bytes freed (%d kept)",
             info.name,
             frames,
             due,
-            bytes_dropped,
-            crops,
-            crop_bytes,
+            before - after,
+            after,
         )
-    return RetentionOutcome(map_id, keep, frames, bytes_dropped, crops, crop_bytes)
+    return RetentionOutcome(map_id, keep, frames, before - after, after)
 
 
 def _policy(keep: int | None) -> str:
-    return "off (keep every frame)" if keep is None else f"keeps the frames of the last {keep} sessions"
+    return "off (keep every frame)" if keep is None else f"keeps the whole frames of the last {keep} sessions"
 
 
 class RetentionWorker:

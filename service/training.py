@@ -22,9 +22,8 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import maps, queries, reembed, sessions
-from graph_store.errors import ConflictError, GoneError, InvalidDataError
+from graph_store.errors import ConflictError, InvalidDataError
 from service.convert import decode_image, view_mask
-from service.pixels import view_input
 from service.views import ViewEmbedder, register_model
 
 logger = logging.getLogger(__name__)
@@ -139,7 +138,9 @@ class TrainingJobs:
         views: list[tuple[np.ndarray, np.ndarray]] = []
         for object_id in object_ids:
             for view_id in queries.list_object_views(db, object_id=object_id, limit=limit - len(views)):
-                views.append(view_input(queries.get_view_pixels(db, map_id=map_id, view_id=view_id)))
+                pixels = queries.get_view_pixels(db, map_id=map_id, view_id=view_id)
+                mask = view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
+                views.append((decode_image(pixels.image), mask))
             if len(views) == limit:
                 break
         return views
@@ -177,23 +178,15 @@ class TrainingJobs:
             stored = reembed.list_map_views(db, map_id=map_id)
             current_gamma = maps.get_map(db, map_id=map_id).visual_threshold
         vectors: dict[int, np.ndarray] = {}
-        frame: tuple[tuple[uuid.UUID, str], np.ndarray | None, int, int] | None = None
+        frame: tuple[tuple[uuid.UUID, str], np.ndarray, int, int] | None = None
         batch: list[tuple[int, tuple[np.ndarray, np.ndarray]]] = []
         for index, view in enumerate(stored):
             key = (view.session_id, view.frame_external_id)
             if frame is None or frame[0] != key:
                 with self._db.begin() as db:
-                    try:
-                        record = sessions.get_frame(db, session_id=view.session_id, external_id=view.frame_external_id)
-                        frame = (key, decode_image(record.image), record.width, record.height)
-                    except GoneError:  # retention dropped the frame's image: its views kept their crops
-                        frame = (key, None, 0, 0)
-            if frame[1] is None:
-                with self._db.begin() as db:
-                    pixels = view_input(queries.get_view_pixels(db, map_id=map_id, view_id=view.view_id))
-            else:
-                pixels = (frame[1], view_mask(view.mask_box, view.mask, frame[2], frame[3]))
-            batch.append((view.view_id, pixels))
+                    record = sessions.get_frame(db, session_id=view.session_id, external_id=view.frame_external_id)
+                frame = (key, decode_image(record.image), record.width, record.height)
+            batch.append((view.view_id, (frame[1], view_mask(view.mask_box, view.mask, frame[2], frame[3]))))
             if len(batch) == 64 or index == len(stored) - 1:
                 embedded = embedder.embed_views([v for _, v in batch])
                 vectors.update({view_id: embedded[i] for i, (view_id, _) in enumerate(batch)})

@@ -116,8 +116,8 @@ class RetentionUpdate(Strict):
     keep_sessions: int | None = Field(
         ge=0,
         le=2**31 - 1,
-        description="keep the frame images of the last this many applied sessions (older ones keep only their "
-        "views' crops); null: keep every frame",
+        description="the last this many applied sessions keep their whole frames; older ones keep only the pixels "
+        "under their views' masks; null: keep every frame whole",
     )
 
 
@@ -126,21 +126,20 @@ class RetentionRead(BaseModel):
 
     keep_sessions: int | None
     applied_sessions: int
-    frames_kept: int = Field(description="frames that still have their image")
-    frames_dropped: int = Field(description="frames whose image retention dropped (their views keep crops)")
-    frame_bytes: int = Field(description="bytes of the frame images kept")
-    crop_bytes: int = Field(description="bytes of the crops kept for views on dropped frames")
-    frames_due: int = Field(description="frames the policy drops on its next application")
+    frames_kept: int = Field(description="frames kept whole")
+    frames_dropped: int = Field(description="frames reduced to the pixels under their views' masks")
+    frame_bytes: int = Field(description="bytes of the whole frames")
+    kept_bytes: int = Field(description="bytes of the reduced frames")
+    frames_due: int = Field(description="whole frames the policy reduces on its next application")
 
 
 class RetentionRunRead(BaseModel):
     """What one application of a map's retention policy dropped."""
 
     keep_sessions: int | None
-    frames_dropped: int
-    bytes_dropped: int = Field(description="bytes of the frame images dropped")
-    crops_kept: int = Field(description="crops written for the views on those frames")
-    crop_bytes: int
+    frames_dropped: int = Field(description="frames reduced to the pixels under their views' masks")
+    bytes_dropped: int = Field(description="bytes freed: the whole frames less the reduced ones")
+    kept_bytes: int = Field(description="bytes of the reduced frames that replaced them")
 
 
 class SessionRead(BaseModel):

@@ -1,5 +1,5 @@
-"""Retention: a map's policy (keep the frames of its last N sessions), frames whose image was dropped, and the
-masked crop each view keeps once its frame's image is gone.
+"""Retention: a map's policy (keep the whole frames of its last N sessions), and when a frame of an older session
+was reduced to the pixels under its views' masks.
 
 Revision ID: 0006
 Revises: 0005
@@ -20,20 +20,11 @@ depends_on: str | Sequence[str] | None = None
 def upgrade() -> None:
     op.add_column("map", sa.Column("retention_sessions", sa.Integer(), nullable=True))
     op.create_check_constraint(op.f("ck_map_retention_sessions_non_negative"), "map", "retention_sessions >= 0")
-    op.alter_column("frame", "image", existing_type=sa.LargeBinary(), nullable=True)
-    op.add_column("frame", sa.Column("image_dropped_at", sa.DateTime(timezone=True), nullable=True))
-    op.create_check_constraint(
-        op.f("ck_frame_image_or_dropped"), "frame", "(image IS NULL) = (image_dropped_at IS NOT NULL)"
-    )
-    op.add_column("view", sa.Column("crop", sa.LargeBinary(), nullable=True))
+    op.add_column("frame", sa.Column("image_reduced_at", sa.DateTime(timezone=True), nullable=True))
 
 
 def downgrade() -> None:
-    # A frame whose image was dropped cannot get it back: downgrading a database that retention ran on fails
-    # here (NOT NULL) rather than inventing pixels.
-    op.drop_column("view", "crop")
-    op.drop_constraint(op.f("ck_frame_image_or_dropped"), "frame", type_="check")
-    op.drop_column("frame", "image_dropped_at")
-    op.alter_column("frame", "image", existing_type=sa.LargeBinary(), nullable=False)
+    # A reduced frame stays reduced: its dropped pixels are gone, and without the column it reads as whole.
+    op.drop_column("frame", "image_reduced_at")
     op.drop_constraint(op.f("ck_map_retention_sessions_non_negative"), "map", type_="check")
     op.drop_column("map", "retention_sessions")

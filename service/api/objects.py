@@ -32,7 +32,7 @@ from react_sg_client.schemas import (
 )
 from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
-from service.pixels import frame_image, view_png
+from service.pixels import view_png, whole_frame
 from service.upload import check_attribute_size
 from service.where import ObjectFilter, where_is
 from service.where import list_objects as list_map_objects
@@ -201,7 +201,7 @@ def list_object_views(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) ->
     responses={200: {"content": {"image/png": {}}}},
 )
 def get_view_image(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
-    """One view as a PNG: the frame cropped to the mask's box, background blacked out (kept under retention)."""
+    """One view as a PNG: the frame cropped to the mask's box, background blacked out (kept by retention)."""
     pixels = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
     return Response(view_png(pixels), media_type="image/png")
 
@@ -219,7 +219,7 @@ OUTLINE_RGB = (255, 96, 0)
 def get_view_frame(view_id: Annotated[int, Path(ge=0, le=MAX_BIGINT)], map_info: MapDep, db: SessionDep) -> Response:
     """The whole frame a view was cut from, as a PNG, with the view's mask outlined (410 once retention dropped it)."""
     pixels = queries.get_view_pixels(db, map_id=map_info.id, view_id=view_id)
-    rgb = decode_image(frame_image(pixels)).copy()
+    rgb = decode_image(whole_frame(pixels)).copy()
     mask = view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
     # The outline: mask pixels with a 4-neighbour outside it, thickened by one pixel so it shows when scaled.
     inner = mask.copy()

@@ -19,22 +19,22 @@ def retention_read(status: retention.RetentionStatus) -> RetentionRead:
         keep_sessions=status.keep_sessions,
         applied_sessions=status.applied_sessions,
         frames_kept=usage.frames_kept,
-        frames_dropped=usage.frames_dropped,
+        frames_dropped=usage.frames_reduced,
         frame_bytes=usage.frame_bytes,
-        crop_bytes=usage.crop_bytes,
+        kept_bytes=usage.reduced_bytes,
         frames_due=usage.frames_due,
     )
 
 
 @router.get("", operation_id="get_retention")
 def get_retention(map_info: MapDep, db: SessionDep) -> RetentionRead:
-    """The map's retention policy, the frames and crops it keeps, and how many frames its next run drops."""
+    """The map's retention policy, the whole and reduced frames it keeps, and how many its next run reduces."""
     return retention_read(retention.get_status(db, map_id=map_info.id))
 
 
 @router.put("", operation_id="set_retention")
 def set_retention(body: RetentionUpdate, map_info: MapDep, db: SessionDep) -> RetentionRead:
-    """Set the policy (``keep_sessions``: the last N applied sessions keep their frames; null: all). Drops nothing."""
+    """Set the policy (``keep_sessions``: the last N applied sessions keep whole frames; null: all). Drops nothing."""
     return retention_read(retention.set_policy(db, map_id=map_info.id, keep_sessions=body.keep_sessions))
 
 
@@ -46,6 +46,5 @@ def apply_retention(map_info: MapDep, resources: ResourcesDep) -> RetentionRunRe
         keep_sessions=outcome.keep_sessions,
         frames_dropped=outcome.frames_dropped,
         bytes_dropped=outcome.bytes_dropped,
-        crops_kept=outcome.crops_kept,
-        crop_bytes=outcome.crop_bytes,
+        kept_bytes=outcome.kept_bytes,
     )

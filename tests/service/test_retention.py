@@ -26,7 +26,8 @@ from react_sg_client.masks import encode_mask
 from react_sg_client.wire import encode_png
 from service import cli
 from service.app import create_app
-from service.pixels import view_input, view_png
+from service.convert import decode_image, view_mask
+from service.pixels import reduced_frame, view_png
 from service.rerun_export import RecordingSummary, write_map_recording
 from service.retention import apply_retention
 from service.settings import AuthSettings, Settings
@@ -135,7 +136,7 @@ def test_retention_apply_history_views_and_galleries_answer_as_before(
 
     run = client.post(f"/maps/{name}/retention/apply").json()
     assert run["frames_dropped"] == len(first_frames) and run["keep_sessions"] == 1
-    assert 0 < run["crop_bytes"] < run["bytes_dropped"]
+    assert run["bytes_dropped"] > 0 and run["kept_bytes"] > 0
     assert _answers(client, name) == before
     assert _recording(client, name, tmp_path / "after.rrd") == recorded and recorded.images > 0
 
@@ -148,7 +149,7 @@ def test_retention_apply_history_views_and_galleries_answer_as_before(
     assert client.get(f"/maps/{name}/views/{new}/frame.png").status_code == 200
 
     again = client.post(f"/maps/{name}/retention/apply").json()
-    assert again["frames_dropped"] == 0 and again["bytes_dropped"] == 0 and again["crops_kept"] == 0
+    assert again["frames_dropped"] == 0 and again["bytes_dropped"] == 0 and again["kept_bytes"] == 0
     status = client.get(f"/maps/{name}/retention").json()
     assert status["frames_dropped"] == len(first_frames) and status["frames_due"] == 0
     assert status["frames_kept"] == len(all_frames) - len(first_frames)
@@ -200,10 +201,10 @@ def test_retention_map_matches_later_session_as_unretained_copy(client: TestClie
     assert results[kept]["matched"] and results[kept] == results[retained]
 
 
-def test_retention_training_reads_crops_same_as_frames_and_job_switches(
+def test_retention_training_reads_reduced_frames_as_whole_ones_and_job_switches(
     client: TestClient, uploads: list[bytes]
 ) -> None:
-    """Training's inputs from kept crops equal those from whole frames; the map's model re-embeds them alike; a
+    """Training's inputs from reduced frames equal those from whole ones; the map's model re-embeds them alike; a
     training job on a map without frames finishes and switches the map."""
     name = _map(client, uploads, 1)
     resources = client.app.state.resources  # type: ignore[attr-defined]
@@ -216,16 +217,16 @@ def test_retention_training_reads_crops_same_as_frames_and_job_switches(
     assert client.post(f"/maps/{name}/retention/apply").json()["frames_dropped"] > 0
     with resources.sessions.begin() as db:
         after = {v: queries.get_view_pixels(db, map_id=info.id, view_id=v) for v in view_ids}
-    assert all(p.frame_image is None and p.crop is not None for p in after.values())
+    assert all(p.frame_reduced and not before[v].frame_reduced for v, p in after.items())
     for view_id in view_ids:
         for size in (64, 160):
-            square = crop_view(*view_input(after[view_id]), size)
-            assert np.array_equal(square, crop_view(*view_input(before[view_id]), size))
+            square = crop_view(*_input(after[view_id]), size)
+            assert np.array_equal(square, crop_view(*_input(before[view_id]), size))
 
     embedder = resources.embedder.embedder(info.embedding_model)
-    from_frames = embedder.embed_views([view_input(before[v]) for v in view_ids])
-    from_crops = embedder.embed_views([view_input(after[v]) for v in view_ids])
-    np.testing.assert_allclose(from_crops, from_frames, rtol=0, atol=1e-5)
+    from_frames = embedder.embed_views([_input(before[v]) for v in view_ids])
+    from_reduced = embedder.embed_views([_input(after[v]) for v in view_ids])
+    np.testing.assert_allclose(from_reduced, from_frames, rtol=0, atol=1e-5)
 
     started = client.post(f"/maps/{name}/training", json={"epochs": 1, "input_size": 64, "embedding_dim": 16})
     assert started.status_code == 202, started.text
@@ -234,23 +235,34 @@ def test_retention_training_reads_crops_same_as_frames_and_job_switches(
     assert client.get(f"/maps/{name}").json()["embedding_model"]["dim"] == 16
 
 
+def _input(pixels: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(rgb, mask)`` of a stored view as training reads it (``service/training.py``)."""
+    return decode_image(pixels.image), view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
+
+
 @pytest.mark.parametrize("shape", [(48, 64), (40, 40)])
-def test_view_input_crop_gives_same_square_as_whole_frame(shape: tuple[int, int]) -> None:
-    """For masks inside the frame and touching its borders, the crop and the frame give crop_view the same square."""
+def test_reduced_frame_gives_each_view_same_square_and_png_as_whole_frame(shape: tuple[int, int]) -> None:
+    """Overlapping masks inside the frame and on its borders: the reduced frame gives each view what the whole gave."""
     rng = np.random.default_rng(17)
     height, width = shape
     rgb = rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8)
-    image = encode_png(rgb)
+    views = []
     for box in ((5, 7, 20, 30), (0, 0, 12, height), (width - 9, height - 11, width, height), (0, 3, width, 9)):
         mask = np.zeros((height, width), dtype=bool)
         x0, y0, x1, y1 = box
         mask[y0:y1, x0:x1] = rng.random((y1 - y0, x1 - x0)) < 0.7
         mask[y0, x0] = mask[y1 - 1, x1 - 1] = True  # the box stays the mask's own
-        packed_box, packed = encode_mask(mask)
-        whole = ViewPixels(0, width, height, packed_box, packed, frame_image=image, crop=None)
-        kept = ViewPixels(0, width, height, packed_box, packed, frame_image=None, crop=view_png(whole))
+        views.append((mask, *encode_mask(mask)))
+    reduced = decode_image(reduced_frame(encode_png(rgb), [(box, packed) for _, box, packed in views]))
+    covered = np.logical_or.reduce([mask for mask, _, _ in views])
+    assert reduced.shape == rgb.shape and not reduced[~covered].any() and np.array_equal(reduced[covered], rgb[covered])
+    for mask, box, packed in views:
         for size in (16, 33, 224):
-            assert np.array_equal(crop_view(*view_input(kept), size), crop_view(*view_input(whole), size))
+            assert np.array_equal(crop_view(reduced, mask, size), crop_view(rgb, mask, size))
+        whole = dict(view_id=0, width=width, height=height, mask_box=box, mask=packed, frame_reduced=False)
+        assert view_png(ViewPixels(**whole, image=encode_png(rgb))) == view_png(
+            ViewPixels(**{**whole, "frame_reduced": True}, image=encode_png(reduced))
+        )
 
 
 def test_apply_retention_small_batches_log_progress_and_drop_once(
@@ -267,11 +279,11 @@ def test_apply_retention_small_batches_log_progress_and_drop_once(
         ).all()
     with caplog.at_level(logging.INFO, logger="service.retention"):
         first = apply_retention(resources.sessions, map_id=map_id, batch_frames=1)
-    assert first.frames_dropped == len(due) and first.crops_kept > 0
-    progress = [r for r in caplog.records if "frames dropped" in r.getMessage()]
-    assert len(progress) == len(due) and f"{len(due)} of {len(due)} frames dropped" in progress[-1].getMessage()
+    assert first.frames_dropped == len(due) and first.kept_bytes > 0
+    progress = [r for r in caplog.records if "frames reduced" in r.getMessage()]
+    assert len(progress) == len(due) and f"{len(due)} of {len(due)} frames reduced" in progress[-1].getMessage()
     second = apply_retention(resources.sessions, map_id=map_id, batch_frames=1)
-    assert (second.frames_dropped, second.bytes_dropped, second.crops_kept) == (0, 0, 0)
+    assert (second.frames_dropped, second.bytes_dropped, second.kept_bytes) == (0, 0, 0)
 
 
 def _key(database_url: str, role: Role) -> str:
@@ -351,11 +363,11 @@ def test_cli_retention_set_show_apply_and_unknown_map(
         maps.ensure_map(db, name=name, visual_threshold=0.4)
     state = ["retention", "--state-dir", str(tmp_path)]
     assert cli.main([*state, "set", "--map", name, "--keep-sessions", "4"]) == 0
-    assert f"map {name!r}: keeps the frames of the last 4 of 0 sessions" in capsys.readouterr().out
+    assert f"map {name!r}: keeps the whole frames of the last 4 of 0 sessions" in capsys.readouterr().out
     assert cli.main([*state, "show", "--map", name]) == 0
     assert "0 frames due" in capsys.readouterr().out
     assert cli.main([*state, "apply", "--map", name]) == 0
-    assert "0 frames dropped" in capsys.readouterr().out
+    assert "0 frames reduced" in capsys.readouterr().out
     assert cli.main([*state, "set", "--map", name, "--keep-all"]) == 0
     assert "keeps every frame" in capsys.readouterr().out
     assert cli.main([*state, "show", "--map", "no-such-map"]) == 2
