@@ -131,6 +131,10 @@ class Map(Base):
     # Count of applied sessions; the next applied change set gets sequence = this + 1.
     applied_sessions: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
+    # Retention: the last this many applied sessions keep their whole frames (None: every session does).
+    retention_sessions: Mapped[int | None] = mapped_column(
+        Integer, CheckConstraint("retention_sessions >= 0", name="retention_sessions_non_negative")
+    )
 
 
 class Robot(Base):
@@ -185,6 +189,9 @@ class Frame(Base):
     height: Mapped[int] = mapped_column(Integer)
     media_type: Mapped[str] = mapped_column(String(50))
     image: Mapped[bytes] = mapped_column(LargeBinary)
+    # Set when retention reduced ``image`` to the pixels under its views' masks (a PNG, black elsewhere): all
+    # that views, galleries, embedding and training read of a frame. The whole frame is gone from then on.
+    image_reduced_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
     # world_T_camera, row-major 4x4.
     camera_pose: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
 

@@ -44,6 +44,8 @@ class MapInfo:
     created_at: datetime
     #: Default maximum travel distance of its sessions (metres); None: no gate.
     max_travel_distance: float | None = None
+    #: Retention: keep the frame images of its last this many applied sessions; None: keep every frame.
+    retention_sessions: int | None = None
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,19 @@ class FrameRecord:
     image: bytes
     captured_at: datetime | None = None
     camera_pose: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class ViewPixels:
+    """One stored view's frame (encoded) and mask; ``frame_reduced`` once retention kept only its masked pixels."""
+
+    view_id: int
+    width: int
+    height: int
+    mask_box: tuple[int, int, int, int]
+    mask: bytes
+    image: bytes
+    frame_reduced: bool
 
 
 @dataclass(frozen=True)

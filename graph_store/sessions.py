@@ -498,7 +498,7 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
 
 
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
-    """One stored frame of a session (raises NotFoundError)."""
+    """One stored frame of a session (raises NotFoundError); once retention reduced it, only its masked pixels."""
     row = session.scalars(
         select(Frame).where(Frame.session_id == session_id, Frame.external_id == external_id)
     ).one_or_none()

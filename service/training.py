@@ -138,8 +138,9 @@ class TrainingJobs:
         views: list[tuple[np.ndarray, np.ndarray]] = []
         for object_id in object_ids:
             for view_id in queries.list_object_views(db, object_id=object_id, limit=limit - len(views)):
-                image, width, height, box, packed = queries.get_view_pixels(db, map_id=map_id, view_id=view_id)
-                views.append((decode_image(image), view_mask(box, packed, width, height)))
+                pixels = queries.get_view_pixels(db, map_id=map_id, view_id=view_id)
+                mask = view_mask(pixels.mask_box, pixels.mask, pixels.width, pixels.height)
+                views.append((decode_image(pixels.image), mask))
             if len(views) == limit:
                 break
         return views

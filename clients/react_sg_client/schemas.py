@@ -110,6 +110,38 @@ class MapRead(BaseModel):
     created_at: datetime
 
 
+class RetentionUpdate(Strict):
+    """A map's retention policy: how many of its latest applied sessions keep their whole frames."""
+
+    keep_sessions: int | None = Field(
+        ge=0,
+        le=2**31 - 1,
+        description="the last this many applied sessions keep their whole frames; older ones keep only the pixels "
+        "under their views' masks; null: keep every frame whole",
+    )
+
+
+class RetentionRead(BaseModel):
+    """A map's retention policy and what its frames hold now."""
+
+    keep_sessions: int | None
+    applied_sessions: int
+    frames_kept: int = Field(description="frames kept whole")
+    frames_dropped: int = Field(description="frames reduced to the pixels under their views' masks")
+    frame_bytes: int = Field(description="bytes of the whole frames")
+    kept_bytes: int = Field(description="bytes of the reduced frames")
+    frames_due: int = Field(description="whole frames the policy reduces on its next application")
+
+
+class RetentionRunRead(BaseModel):
+    """What one application of a map's retention policy dropped."""
+
+    keep_sessions: int | None
+    frames_dropped: int = Field(description="frames reduced to the pixels under their views' masks")
+    bytes_dropped: int = Field(description="bytes freed: the whole frames less the reduced ones")
+    kept_bytes: int = Field(description="bytes of the reduced frames that replaced them")
+
+
 class SessionRead(BaseModel):
     """A mapping session."""
 
