@@ -29,6 +29,11 @@ from matcher.types import FloatArray
 
 #: Nodes need this many views to contribute to σ (two halves of at least two views each).
 MIN_SPLIT_VIEWS = 4
+#: Whitening runs only when the session's nodes have at least this many views (the median over its nodes), so
+#: that σ compares halves of three views or more: with fewer, the scatter and σ are measured on too few views
+#: to hold between sessions (a 160 × 120 session of at most four views per object turned every unmoved object
+#: into Absent + New at 1.25 σ). The benchmark scenes have 15 views per node at the median.
+MIN_MEDIAN_VIEWS = 6
 #: Deviation rows used to fit the covariance at most (every k-th row beyond it): bounds the SVD's cost.
 MAX_FIT_ROWS = 4096
 #: Principal directions of the within-node scatter that are whitened; the rest are scaled like the floor.
@@ -67,10 +72,11 @@ def fit_whitening(views: Sequence[FloatArray | None], regulariser: float) -> Whi
     The covariance is the pooled scatter of views around their node's mean; ``regulariser`` adds that many
     times its mean eigenvalue (over all d directions) to every eigenvalue, so directions no node varied in are
     scaled like the average one instead of blowing up. Returns None when fewer than two nodes have two views,
-    or no node has :data:`MIN_SPLIT_VIEWS` (then σ is unknown and the caller falls back to raw distances).
+    or those nodes have fewer than :data:`MIN_MEDIAN_VIEWS` views at the median (then σ cannot be trusted and
+    the caller falls back to raw distances and the map's γ).
     """
     stacks = [np.asarray(v, dtype=np.float64) for v in views if v is not None and v.shape[0] >= 2]
-    if len(stacks) < 2 or not any(s.shape[0] >= MIN_SPLIT_VIEWS for s in stacks):
+    if len(stacks) < 2 or np.median([s.shape[0] for s in stacks]) < MIN_MEDIAN_VIEWS:
         return None
     deviations = np.vstack([s - s.mean(axis=0) for s in stacks])
     if deviations.shape[0] > MAX_FIT_ROWS:

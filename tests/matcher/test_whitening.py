@@ -24,7 +24,7 @@ from matcher import (
     build_map_state,
     match_session,
 )
-from matcher.whitening import fit_whitening
+from matcher.whitening import MIN_MEDIAN_VIEWS, fit_whitening
 
 DIM = 64
 TYPE_DIM = 20
@@ -102,6 +102,14 @@ def test_fit_whitening_too_few_views_is_none() -> None:
     rng = np.random.default_rng(4)
     assert fit_whitening([rng.normal(size=(3, DIM)), rng.normal(size=(3, DIM)), None], 3.0) is None
     assert fit_whitening([rng.normal(size=(6, DIM))], 3.0) is None
+
+
+def test_fit_whitening_few_views_per_node_is_none() -> None:
+    """Nodes of fewer than MIN_MEDIAN_VIEWS views at the median give no whitening (σ would not hold)."""
+    rng = np.random.default_rng(5)
+    few = [rng.normal(size=(MIN_MEDIAN_VIEWS - 1, DIM)) for _ in range(5)]
+    assert fit_whitening(few, 3.0) is None
+    assert fit_whitening([*few[:2], *(rng.normal(size=(MIN_MEDIAN_VIEWS, DIM)) for _ in range(3))], 3.0) is not None
 
 
 def test_match_session_whitened_variant_appearing_later_is_new() -> None:
