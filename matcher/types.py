@@ -178,9 +178,11 @@ class MatchParameters:
     farther. ``planar`` measures Euclidean travel in the xy plane only (useful when z is noisy).
 
     ``method`` picks the algorithm. ``"paper"`` is the paper's method exactly and ignores the two cues below.
-    ``"react-sg"`` (the default) adds those that are switched on (by default none: none of them helped on the
-    held-out identity benchmark yet, and a size gate risks splitting one object whose boxes a robot saw from
-    different sides; docs/evaluation.md):
+    ``"react-sg"`` (the default) adds those that are switched on. Here every cue is off by default, so that
+    the library's plain call is REACT; the service turns on whitening and the large objects' cost
+    (``service.settings.MatchingSettings``, chosen on the identity benchmark's tuning scenes), while the size
+    cue and novelty stay off (they did not help, and a size gate risks splitting one object whose boxes a
+    robot saw from different sides; docs/evaluation.md):
 
     - ``unmatched_cost`` (metres, None: off): what leaving an object Absent costs, and likewise an observation
       New, in the travel assignment (dummy rows and columns). A pair is kept only when its travel distance is
@@ -214,8 +216,7 @@ class MatchParameters:
     max_travel_distance: float | None = None
     planar: bool = False
     method: MatchMethod = MatchMethod.REACT_SG
-    # Off by default (docs/evaluation.md, "Identity cues"): what helped on the tuning scenes is selectable but
-    # was not checked on the replicas at the defaults, and the Absent/New cost alone trades errors.
+    # Off here; the service's settings choose which are on (docs/evaluation.md, "The default").
     unmatched_cost: float | None = None
     unmatched_cost_by_class: tuple[tuple[str, float], ...] = ()
     unmatched_cost_large: float | None = None
