@@ -108,7 +108,7 @@ class Ends:
             return
         raise WireError(
             f"received {len(state.frames)} of {end.frame_count} frames and snapshot {state.snapshot_handled} of "
-            f"{end.snapshot_sequence}, and nothing more came within {self._context.settings.end_wait_s:.0f} s: "
+            f"{end.snapshot_sequence}, and nothing more came within {self._context.settings.end_wait_s:g} s: "
             f"resend them, then end again",
             ErrorCode.INCOMPLETE,
         )

@@ -309,3 +309,25 @@ def test_lanes_take_turns_and_never_hand_out_one_lane_twice() -> None:
     assert lanes.take() == ("a", 3, 1)  # closing hands out what was queued, then nothing
     lanes.done("a", 1)
     assert lanes.take() is None
+
+
+def test_end_frames_missing_incomplete_names_wait_as_set(
+    ingestor: Ingestor, engine: Engine, tiny_rendered: list[RenderedSession]
+) -> None:
+    """An end that counts a frame never sent is refused ``incomplete`` after end_wait_s, naming that wait as set."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3)
+    data = on_map(tiny_rendered[0].session, unique_map("missing-frame"))
+    with (
+        StreamWorker(ingestor, worker_sessions(engine), settings, auth=False) as worker,
+        robot_on(_config(worker), data) as robot,
+    ):
+        robot.open()
+        robot.frames()
+        robot.snapshot(1)
+        end = wire.SessionEnd(frame_count=len(data.frames) + 1, snapshot_sequence=1)
+        replies = robot.session.get(robot.key("end"), payload=wire.encode(end), timeout=120.0)
+        reply = wait_for(replies.try_recv, timeout_s=120.0, what="the end's reply")
+    assert reply.err is not None, reply
+    refusal = wire.decode_session_reply(reply.err.payload.to_bytes())
+    assert isinstance(refusal, wire.ErrorReply) and refusal.code == wire.ErrorCode.INCOMPLETE, refusal
+    assert f"of {len(data.frames) + 1} frames" in refusal.detail and "within 0.3 s" in refusal.detail
