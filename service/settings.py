@@ -118,6 +118,22 @@ class MatchingSettings(BaseModel):
         default=1.25, gt=0, description="γ in units of the session's own spread σ when whitening runs"
     )
 
+    @field_validator(
+        "size_tolerance",
+        "unmatched_cost",
+        "novelty_ratio",
+        "unmatched_cost_large",
+        "whitening",
+        "calibrated_threshold",
+        mode="before",
+    )
+    @classmethod
+    def _off(cls, value: object) -> object:
+        """``off`` (or ``none``, or empty) switches a cue off: an environment variable cannot say None."""
+        if isinstance(value, str) and value.strip().lower() in ("", "off", "none", "null"):
+            return None
+        return value
+
     @field_validator("unmatched_cost_by_class")
     @classmethod
     def _positive_costs(cls, value: dict[str, float]) -> dict[str, float]:

@@ -42,6 +42,15 @@ def test_settings_matching_viewpoint_cues_from_environment(monkeypatch: pytest.M
     assert (recorded["whitening"], recorded["calibrated_threshold"]) == (3.0, 1.25)
 
 
+def test_settings_matching_cues_switched_off_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """REACT_MATCHING__WHITENING=off and REACT_MATCHING__UNMATCHED_COST_LARGE=none switch the default cues off."""
+    monkeypatch.setenv("REACT_MATCHING__WHITENING", "off")
+    monkeypatch.setenv("REACT_MATCHING__UNMATCHED_COST_LARGE", "none")
+    params = Settings().matching.parameters()
+    assert (params.whitening, params.unmatched_cost_large) == (None, None)
+    assert params.unmatched_cost_for("chair", 0.9) is None
+
+
 def test_settings_matching_bad_class_cost_names_field() -> None:
     """A per-class cost that is not positive is refused naming the class."""
     with pytest.raises(ValueError, match=r"unmatched_cost_by_class\['chair'\] must be a class name with metres > 0"):
