@@ -39,7 +39,7 @@ from graph_store.records import (
     SessionInfo,
     ViewRecord,
 )
-from graph_store.vectors import as_vector
+from graph_store.vectors import as_vector, binary, from_binary
 
 
 def _session_info(row: MappingSession, robot: str) -> SessionInfo:
@@ -482,7 +482,7 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
     observations without such views are left out.
     """
     rows = session.execute(
-        select(Observation.symbol, View.embedding)
+        select(Observation.symbol, binary(View.embedding))
         .join(View, View.observation_id == Observation.id)
         .where(
             Observation.session_id == session_id,
@@ -493,7 +493,7 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
     )
     stacks: dict[str, list[np.ndarray[Any, Any]]] = {}
     for symbol, embedding in rows:
-        stacks.setdefault(symbol, []).append(as_vector(embedding))
+        stacks.setdefault(symbol, []).append(from_binary(embedding))
     return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
 
 

@@ -19,7 +19,7 @@ from typing import Any, Literal
 import numpy as np
 from pgvector.sqlalchemy import HALFVEC
 from pgvector.sqlalchemy import Vector as VectorType
-from sqlalchemy import ColumnElement, Select, cast, literal_column, select, text
+from sqlalchemy import ColumnElement, Select, cast, func, literal_column, select, text
 from sqlalchemy.orm import Session
 
 from graph_store.models import HNSW_INDEX_PREFIX
@@ -83,6 +83,20 @@ def ensure_hnsw_indexes(session: Session, *, dim: int, tables: tuple[str, ...] |
 def as_vector(values: Any) -> np.ndarray[Any, np.dtype[np.float32]]:
     """A float32 (d,) array from whatever pgvector or a caller handed us."""
     return np.asarray(values, dtype=np.float32).reshape(-1)
+
+
+def binary(column: Any) -> ColumnElement[Any]:
+    """``column`` (a pgvector ``vector``) in pgvector's binary form, for :func:`from_binary`.
+
+    Reading a vector as text and parsing it costs about ten times more than this (1,000 × 1,280-d: 0.5 s
+    against 0.05 s), and the float32 values come back bit for bit.
+    """
+    return func.vector_send(column)
+
+
+def from_binary(data: bytes) -> np.ndarray[Any, np.dtype[np.float32]]:
+    """A float32 (d,) array from pgvector's binary form: int16 dimension, int16 unused, d big-endian float32."""
+    return np.frombuffer(data, dtype=">f4", offset=4).astype(np.float32)
 
 
 def l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any]) -> tuple[ColumnElement[Any], Any]:

@@ -59,9 +59,7 @@ def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Sess
     model_id = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4).id
     extra = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in "12"]
     sessions.add_frames(db, session_id=session_id, frames=extra)
-    views = tuple(
-        ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012"
-    )
+    views = tuple(ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012")
     layer = [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
     sessions.replace_observations(db, session_id=session_id, observations=layer)
     pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
@@ -73,3 +71,22 @@ def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Sess
     (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
     stored = sorted(float(v.embedding[0]) for v in observation.views if v.embedding is not None)
     assert stored == [0.0, 1.0, 2.0]
+
+
+def test_list_view_embeddings_binary_read_is_bit_exact(db: Session) -> None:
+    """View vectors read in pgvector's binary form come back as the float32 values stored, in view order."""
+    session_id = _open(db)
+    model_id = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4).id
+    extra = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in "12"]
+    sessions.add_frames(db, session_id=session_id, frames=extra)
+    views = tuple(ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012")
+    layer = [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
+    sessions.replace_observations(db, session_id=session_id, observations=layer)
+    pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
+    rng = np.random.default_rng(3)
+    vectors = {v.view_id: (rng.normal(size=4) * 10.0 ** rng.integers(-6, 3, 4)).astype(np.float32) for v in pending}
+    sessions.set_view_embeddings(db, model_id=model_id, embeddings=vectors)
+    sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.ones(4, np.float32)})
+    read = sessions.list_view_embeddings(db, session_id=session_id)
+    assert list(read) == ["O(1)"] and read["O(1)"].dtype == np.float32
+    assert np.array_equal(read["O(1)"], np.stack([vectors[k] for k in sorted(vectors)]))
