@@ -20,6 +20,9 @@ can be mapped back exactly (:meth:`Whitening.invert`).
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -66,7 +69,37 @@ class Whitening:
         return x
 
 
+#: Fits kept by their inputs' digest: an open session is matched again on every snapshot, mostly with the views
+#: it had (the fit of 1,000 views of 1,280 dimensions takes about half a second; the digest, milliseconds).
+_FITS: OrderedDict[bytes, Whitening | None] = OrderedDict()
+_FITS_KEPT = 8
+_FITS_LOCK = threading.Lock()
+
+
 def fit_whitening(views: Sequence[FloatArray | None], regulariser: float) -> Whitening | None:
+    """:func:`fit_views`, remembered for the last few distinct inputs (the fit is deterministic)."""
+    digest = hashlib.blake2b(repr(float(regulariser)).encode(), digest_size=20)
+    for v in views:
+        if v is None:
+            digest.update(b"-")
+            continue
+        block = np.ascontiguousarray(v, dtype=np.float64)
+        digest.update(repr(block.shape).encode())
+        digest.update(block.data)
+    key = digest.digest()
+    with _FITS_LOCK:
+        if key in _FITS:
+            _FITS.move_to_end(key)
+            return _FITS[key]
+    fitted = fit_views(views, regulariser)
+    with _FITS_LOCK:
+        _FITS[key] = fitted
+        while len(_FITS) > _FITS_KEPT:
+            _FITS.popitem(last=False)
+    return fitted
+
+
+def fit_views(views: Sequence[FloatArray | None], regulariser: float) -> Whitening | None:
     """The whitening of one session's views; ``views[i]`` is node i's (v_i, d) view embeddings or None.
 
     The covariance is the pooled scatter of views around their node's mean; ``regulariser`` adds that many

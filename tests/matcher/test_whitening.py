@@ -24,7 +24,7 @@ from matcher import (
     build_map_state,
     match_session,
 )
-from matcher.whitening import MIN_MEDIAN_VIEWS, fit_whitening
+from matcher.whitening import MIN_MEDIAN_VIEWS, fit_views, fit_whitening
 
 DIM = 64
 TYPE_DIM = 20
@@ -206,3 +206,15 @@ def test_match_session_paper_mode_ignores_whitening() -> None:
     with_cue = dataclasses.replace(PAPER, whitening=3.0, calibrated_threshold=1.25)
     a, b = match_session(first, MapState(), with_cue), match_session(first, MapState(), PAPER)
     assert digest(a, PINNED_FIELDS) == digest(b, PINNED_FIELDS) and a.visual_scale is None
+
+
+def test_fit_whitening_same_views_remembered_changed_views_fitted_again() -> None:
+    """A session matched again with the views it had reuses the fit; one changed view gives a new fit."""
+    rng = np.random.default_rng(6)
+    views = _views(rng)
+    first = fit_whitening(views, 3.0)
+    assert first is not None and fit_whitening([v.copy() for v in views], 3.0) is first
+    changed = [views[0] + 0.01, *views[1:]]
+    again, fresh = fit_whitening(changed, 3.0), fit_views(changed, 3.0)
+    assert again is not None and fresh is not None and again is not first
+    assert again.scale == fresh.scale and np.array_equal(again.basis, fresh.basis)
