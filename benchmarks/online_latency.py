@@ -39,6 +39,7 @@ from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view
 from matcher import MatchParameters, match_session
 from service.convert import frame_record, matcher_observations, observation_records
 from service.ingest import Ingestor
+from service.settings import Settings
 from service.views import ViewEmbedder
 
 GOAL_MS = 150.0
@@ -56,7 +57,13 @@ def main(args: argparse.Namespace) -> None:
             with db.begin() as s:
                 model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="online-bench", dim=args.dim)
                 maps.ensure_map(s, name=MAP_NAME, visual_threshold=0.45, embedding_model_id=model.id)
-            ingestor = Ingestor(db, ViewEmbedder("efficientnet-lite0"), default_visual_threshold=0.45)
+            # The service's matching settings, as `react-sg serve` passes them (whitening reads the session's views).
+            ingestor = Ingestor(
+                db,
+                ViewEmbedder("efficientnet-lite0"),
+                default_visual_threshold=0.45,
+                matching=Settings().matching.parameters(),
+            )
 
             frames = smooth_frames(args.frames, rng)
             first = box_session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
