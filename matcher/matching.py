@@ -97,11 +97,16 @@ def _match_whitened(
     def white(vector: FloatArray | None) -> FloatArray | None:
         return None if vector is None else whitening.apply(np.asarray(vector, dtype=np.float64)[None, :])[0]
 
+    # Views are read again only by view novelty; without it, whitening them (most of this function's time in
+    # an online session of 1,000 views) would change nothing.
+    keep_views = params.novelty_ratio_in_use() is not None
     white_obs = [
         replace(
             o,
             embedding=white(o.embedding),
-            view_embeddings=None if o.view_embeddings is None else whitening.apply(np.asarray(o.view_embeddings)),
+            view_embeddings=(
+                whitening.apply(np.asarray(o.view_embeddings)) if keep_views and o.view_embeddings is not None else None
+            ),
         )
         for o in observations
     ]
