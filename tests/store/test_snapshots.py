@@ -53,8 +53,8 @@ def test_replace_observations_changed_view_clears_node_embedding(db: Session) ->
     assert sessions.list_observations(db, session_id=session_id, symbols=["O(2)"]) == []
 
 
-def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Session) -> None:
-    """Every pending view gets its vector and the model in one batch; an id no longer stored is skipped."""
+def _three_views(db: Session) -> tuple[uuid.UUID, int]:
+    """An open session whose one observation O(1) has three views, none embedded; and the model's id."""
     session_id = _open(db)
     model_id = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4).id
     extra = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in "12"]
@@ -62,6 +62,12 @@ def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Sess
     views = tuple(ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012")
     layer = [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
     sessions.replace_observations(db, session_id=session_id, observations=layer)
+    return session_id, model_id
+
+
+def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Session) -> None:
+    """Every pending view gets its vector and the model in one batch; an id no longer stored is skipped."""
+    session_id, model_id = _three_views(db)
     pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
     assert len(pending) == 3
     vectors = {v.view_id: np.full(4, float(k), dtype=np.float32) for k, v in enumerate(pending)}
@@ -75,13 +81,7 @@ def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Sess
 
 def test_list_view_embeddings_binary_read_is_bit_exact(db: Session) -> None:
     """View vectors read in pgvector's binary form come back as the float32 values stored, in view order."""
-    session_id = _open(db)
-    model_id = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=4).id
-    extra = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in "12"]
-    sessions.add_frames(db, session_id=session_id, frames=extra)
-    views = tuple(ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=None) for f in "012")
-    layer = [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
-    sessions.replace_observations(db, session_id=session_id, observations=layer)
+    session_id, model_id = _three_views(db)
     pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
     rng = np.random.default_rng(3)
     vectors = {v.view_id: (rng.normal(size=4) * 10.0 ** rng.integers(-6, 3, 4)).astype(np.float32) for v in pending}
