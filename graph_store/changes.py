@@ -312,6 +312,7 @@ class _Application:
             map_id=self.map_id,
             sequence=self.sequence,
             visual_threshold=change_set.visual_threshold,
+            visual_scale=change_set.visual_scale,
             embedding_model_id=embedding_model_id,
             matched_count=len(change_set.matched),
             absent_count=len(change_set.absent),

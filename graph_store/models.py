@@ -371,6 +371,8 @@ class ChangeSetRow(Base):
     map_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("map.id", ondelete="CASCADE"), index=True)
     sequence: Mapped[int] = mapped_column(Integer)
     visual_threshold: Mapped[float] = mapped_column(Float)
+    # σ of viewpoint whitening when it ran (then γ and every V are in units of σ); None: raw distances.
+    visual_scale: Mapped[float | None] = mapped_column(Float)
     embedding_model_id: Mapped[int | None] = mapped_column(ForeignKey("embedding_model.id"))
     matched_count: Mapped[int] = mapped_column(Integer)
     absent_count: Mapped[int] = mapped_column(Integer)

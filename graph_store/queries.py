@@ -366,6 +366,7 @@ def _change_set_info(row: ChangeSetRow) -> ChangeSetInfo:
         map_id=row.map_id,
         sequence=row.sequence,
         visual_threshold=row.visual_threshold,
+        visual_scale=row.visual_scale,
         embedding_model_id=row.embedding_model_id,
         matched_count=row.matched_count,
         absent_count=row.absent_count,

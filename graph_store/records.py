@@ -268,6 +268,7 @@ class ChangeSetInfo:
     map_id: uuid.UUID
     sequence: int
     visual_threshold: float
+    visual_scale: float | None
     embedding_model_id: int | None
     matched_count: int
     absent_count: int

@@ -25,6 +25,7 @@ def _project(
     *,
     sequence: int | None,
     visual_threshold: float,
+    visual_scale: float | None,
     total_travel_distance: float,
     decisions: Sequence[DecisionInfo],
 ) -> ChangeSetRead:
@@ -67,6 +68,7 @@ def _project(
         provisional=sequence is None,
         sequence=sequence,
         visual_threshold=visual_threshold,
+        visual_scale=visual_scale,
         matched=matched,
         absent=absent,
         new=new,
@@ -82,6 +84,7 @@ def stored_change_set(db: Session, session_id: uuid.UUID) -> ChangeSetRead:
         session_id,
         sequence=summary.sequence,
         visual_threshold=summary.visual_threshold,
+        visual_scale=summary.visual_scale,
         total_travel_distance=summary.total_travel_distance,
         decisions=queries.list_decisions(db, session_id=session_id),
     )
@@ -116,6 +119,7 @@ def computed_change_set(
         session_id,
         sequence=None if applied is None else applied.sequence,
         visual_threshold=change_set.visual_threshold,
+        visual_scale=change_set.visual_scale,
         total_travel_distance=change_set.total_travel_distance,
         decisions=decisions,
     )

@@ -198,6 +198,10 @@ class ChangeSetRead(BaseModel):
     provisional: bool
     sequence: int | None
     visual_threshold: float
+    visual_scale: float | None = Field(
+        default=None,
+        description="σ when viewpoint whitening ran: then visual_threshold and every visual_distance are in units of σ",
+    )
     matched: list[MatchedRead]
     absent: list[uuid.UUID]
     new: list[NewRead]

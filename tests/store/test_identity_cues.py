@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -70,3 +71,27 @@ def test_apply_change_set_react_sg_cues_stored_and_read_back(db: Session) -> Non
     assert new.observation_symbol == "O(7)" and new.nearest_travel_distance == pytest.approx(5.0)
     assert new.unmatched_cost == absent.unmatched_cost == matched.unmatched_cost == 1.5
     assert matched.size_difference == pytest.approx(0.0) and "Absent" in new.reason
+
+
+def test_apply_change_set_whitened_keeps_visual_scale_raw_keeps_none(db: Session) -> None:
+    """A change set matched with viewpoint whitening keeps its σ (γ and every V are in its units); one matched
+    on raw distances reads back None."""
+    model = maps.ensure_embedding_model(db, name="test-model", version="sigma", dim=4)
+    lab = maps.add_map(db, name="sigma", visual_threshold=0.5, embedding_model_id=model.id)
+    records = [_record("O(1)", 0.0), _record("O(2)", 1.0), _record("O(3)", 2.0)]
+    rng = np.random.default_rng(7)
+    base = [np.array([1.0, 0, 0, 0]), np.array([0, 1.0, 0, 0]), np.array([0, 0, 1.0, 0])]
+    whitened = [
+        replace(o, view_embeddings=centre + 0.05 * rng.standard_normal((8, 4)))
+        for o, centre in zip(_observations(records), base, strict=True)
+    ]
+    params = MatchParameters(whitening=3.0, calibrated_threshold=1.25)
+    first = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1").id
+    sessions.replace_observations(db, session_id=first, observations=records)
+    change_set = match_session(whitened, changes.get_map_state(db, map_id=lab.id), params)
+    assert change_set.visual_scale is not None and change_set.visual_scale > 0
+    changes.apply_change_set(db, session_id=first, change_set=change_set)
+    assert queries.get_change_set(db, session_id=first).visual_scale == pytest.approx(change_set.visual_scale)
+
+    raw = _apply(db, lab.id, "s2", [_record("O(1)", 0.1), _record("O(2)", 1.1), _record("O(3)", 2.1)])
+    assert queries.get_change_set(db, session_id=raw).visual_scale is None
