@@ -13,7 +13,9 @@ The steps, for each semantic class:
    ``max_travel_distance`` gate allows.
 4. Class only: observations without an embedding, and objects whose cluster has none, cannot be compared by
    looks; they are assigned among the remaining observations and objects of their class by travel distance.
-5. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
+5. react-sg, when ``in_place_radius`` is set: an observation left over that stands where a free object of its
+   class stood, looking like it within ``in_place_factor`` γ, is that object (seen from other sides, not moved).
+6. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
    its shared attributes), else a new cluster. Objects left over are absent, or unobserved when a covered
    region is given and they lie outside it.
 
@@ -141,6 +143,7 @@ def _match_prepared(
     run.match_clusters(groups)
     run.assign_within_clusters(groups)
     run.assign_by_class()
+    run.assign_in_place()
     return run.change_set(groups, covered_region)
 
 
@@ -171,6 +174,8 @@ class _Run:
     novelty: FloatArray = field(init=False)
     # Session clusters that had a map cluster within γ which only the size cue turned down.
     size_blocked: set[int] = field(default_factory=set)
+    # Observations matched by the in-place step (they stand where their object stood) -> their V to it.
+    in_place: dict[int, float] = field(default_factory=dict)
     # Class -> its Absent/New cost (None: off), worked out once per class.
     class_costs: dict[str, float | None] = field(default_factory=dict)
 
@@ -310,6 +315,51 @@ class _Run:
                 continue
             self._assign(rows, cols, label, class_only=True, allowed=(row_plain, col_plain))
 
+    def assign_in_place(self) -> None:
+        """react-sg: an observation left over that stands where a free object of its class stood is that object,
+        when the two look alike within ``in_place_factor`` times γ.
+
+        Cluster matching compares the medians of views from all sides; an object that did not move but was seen
+        from other sides (a table, a bin against a wall) can land just beyond γ and split into Absent + New,
+        while travel says it never left. Pairs are within ``in_place_radius`` metres and assigned by least total
+        travel, like step 3.
+        """
+        radius = self.params.in_place_radius_in_use()
+        if radius is None:
+            return
+        limit = self.params.in_place_factor * self.params.visual_threshold
+        for label, indices in self.obs.by_class.items():
+            rows = np.asarray(
+                [k for k in indices if self.matched_object[k] < 0 and self.obs.embedding_row[k] >= 0], dtype=np.intp
+            )
+            cols = np.asarray(
+                [
+                    i
+                    for i in self.map.objects_by_class.get(label, [])
+                    if not self.taken[i]
+                    and self.map.objects[i].state == ObjectState.PRESENT
+                    and self.map.objects[i].embedding is not None
+                ],
+                dtype=np.intp,
+            )
+            if rows.size == 0 or cols.size == 0:
+                continue
+            distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
+            ok = self._gate(distances) & (distances <= radius)
+            if not ok.any():
+                continue
+            looks = pairwise_distances(
+                self.obs.embeddings[self.obs.embedding_row[rows]],
+                np.stack([np.asarray(self.map.objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
+            )
+            ok &= looks <= limit
+            r, c = assign_pairs(distances, ok)
+            k, i = rows[r], cols[c]
+            self.matched_object[k] = i
+            self.travel_distance[k] = distances[r, c]
+            self.taken[i] = True
+            self.in_place.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
+
     def _assign(
         self,
         rows: IntArray,
@@ -441,7 +491,7 @@ class _Run:
         return self.merged_into.get(c, c)
 
     def change_set(self, groups: Sequence[IndexCluster], covered_region: CoveredRegion | None) -> ChangeSet:
-        """Step 5: leftovers, cluster updates and the audited decisions."""
+        """Step 6: leftovers, cluster updates and the audited decisions."""
         gamma = self.params.visual_threshold
         observations = self.obs.observations
         objects = self.map.objects
@@ -489,6 +539,8 @@ class _Run:
                     "joins-cost": f"joins map cluster {subject}: its nearest object is farther than an Absent "
                     "and a New together cost",
                     "joins-size": f"joins map cluster {subject}: its nearest object differs in size",
+                    "in-place": f"stands where an object of map cluster {subject} stood and looks like it within "
+                    f"{self.params.in_place_factor:g} γ",
                     "variant": f"its views stand out from its session cluster's (a variant of class {subject!r})",
                 }[kind]
                 reasons[(kind, subject)] = cached
@@ -504,8 +556,12 @@ class _Run:
                 distance = travel[k]
                 visual = None if class_only[k] else v
                 object_id = objects[i].id
+                if k in self.in_place:
+                    visual = self.in_place[k]
+                    reason = reason_for("in-place", key)
+                else:
+                    reason = reason_for("class", "") if class_only[k] else reason_for("cluster", key)
                 matched.append(Match(observation.id, object_id, distance, visual))
-                reason = reason_for("class", "") if class_only[k] else reason_for("cluster", key)
                 decisions.append(
                     Decision(
                         DecisionKind.MATCHED,

@@ -210,6 +210,11 @@ class MatchParameters:
       is None) in those units. Needs the session's view embeddings; without them (or with too few views to
       measure σ) the match runs on raw embeddings and ``visual_threshold``. The change set records σ
       (``visual_scale``), and every V it reports is in units of σ.
+    - ``in_place_radius`` (metres, None: off) with ``in_place_factor``: after the steps above, an observation
+      left over that stands within the radius of a free, present object of its class and looks like it (object
+      embedding, not cluster) within ``in_place_factor`` times γ is that object. Medians of views from other
+      sides can put an object that never moved just beyond γ of its cluster (a table, a bin by the wall); travel
+      says it stayed. Pairs are assigned by least total travel, as inside clusters.
     """
 
     visual_threshold: float = 1.0
@@ -225,6 +230,8 @@ class MatchParameters:
     novelty_ratio: float | None = None
     whitening: float | None = None
     calibrated_threshold: float | None = None
+    in_place_radius: float | None = None
+    in_place_factor: float = 1.5
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -248,6 +255,8 @@ class MatchParameters:
             ("novelty_ratio", self.novelty_ratio),
             ("whitening", self.whitening),
             ("calibrated_threshold", self.calibrated_threshold),
+            ("in_place_radius", self.in_place_radius),
+            ("in_place_factor", self.in_place_factor),
         ):
             if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
                 raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")
@@ -288,6 +297,10 @@ class MatchParameters:
     def whitening_in_use(self) -> float | None:
         """The whitening regulariser react-sg applies; None when the cue is off or in paper mode."""
         return None if self.paper or self.whitening is None else float(self.whitening)
+
+    def in_place_radius_in_use(self) -> float | None:
+        """The radius of react-sg's in-place rematch; None when the cue is off or in paper mode."""
+        return None if self.paper or self.in_place_radius is None else float(self.in_place_radius)
 
     def novelty_ratio_in_use(self) -> float | None:
         """The novelty ratio react-sg applies; None when the cue is off or in paper mode."""

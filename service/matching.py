@@ -85,6 +85,8 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "novelty_ratio": params.novelty_ratio,
         "whitening": params.whitening,
         "calibrated_threshold": params.calibrated_threshold,
+        "in_place_radius": params.in_place_radius,
+        "in_place_factor": params.in_place_factor,
     }
 
 

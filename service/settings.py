@@ -97,7 +97,9 @@ class MatchingSettings(BaseModel):
 
     The defaults are react-sg's as chosen on the identity benchmark's tuning scenes: viewpoint whitening with γ
     calibrated at 1.25 σ of the session's own view spread, and an Absent/New cost of 0.5 m for the classes of
-    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel).
+    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel), and the
+    in-place rematch (an object left over within 0.3 m of a free object of its class that looks like it within
+    1.5 γ is that object: it was seen from other sides, not replaced).
     The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
     a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
     """
@@ -117,6 +119,13 @@ class MatchingSettings(BaseModel):
     calibrated_threshold: float | None = Field(
         default=1.25, gt=0, description="γ in units of the session's own spread σ when whitening runs"
     )
+    in_place_radius: float | None = Field(
+        default=0.3,
+        gt=0,
+        description="metres: a leftover observation this near a free object of its class, looking alike within "
+        "in_place_factor × γ, is that object; None: off",
+    )
+    in_place_factor: float = Field(default=1.5, gt=0, description="how far beyond γ an object in place may look")
 
     @field_validator(
         "size_tolerance",
@@ -125,6 +134,7 @@ class MatchingSettings(BaseModel):
         "unmatched_cost_large",
         "whitening",
         "calibrated_threshold",
+        "in_place_radius",
         mode="before",
     )
     @classmethod
@@ -156,6 +166,8 @@ class MatchingSettings(BaseModel):
             novelty_ratio=self.novelty_ratio,
             whitening=self.whitening,
             calibrated_threshold=self.calibrated_threshold,
+            in_place_radius=self.in_place_radius,
+            in_place_factor=self.in_place_factor,
         )
 
 

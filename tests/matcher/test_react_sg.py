@@ -383,3 +383,22 @@ def test_match_session_absent_only_object_of_its_kind_returns_far_matched() -> N
     present = apply_to_map_state(MapState(), first, match_session(first, MapState(), params), new_object_id=_own_id)
     jumped = match_session(third, present, params)
     assert jumped.absent == ("lamp",) and "back" in [n.observation_id for n in jumped.new]
+
+
+def test_match_session_unmoved_object_looking_beyond_gamma_matched_in_place() -> None:
+    """A table that did not move but looks V = 0.6 from its map self (γ 0.5: seen from other sides) keeps its
+    identity in place; 1 m away, or at V beyond 1.5 γ, it is Absent + New; paper mode never rematches."""
+    params = MatchParameters(visual_threshold=0.5, in_place_radius=0.3, in_place_factor=1.5)
+    map_state = build_map_state([obs("t", "table", [0, 0, 0], [1.0, 0.0]), obs("c", "chair", [3, 0, 0], [0, 1.0])])
+    chair = obs("c'", "chair", [3, 0.05, 0], [0, 1.0])
+    seen_again = [obs("t'", "table", [0.1, 0, 0], [1.0, 0.6]), chair]
+    cs = match_session(seen_again, map_state, params)
+    assert {m.observation_id: m.object_id for m in cs.matched} == {"t'": "t", "c'": "c"}
+    (decision,) = [d for d in cs.decisions if d.observation_id == "t'"]
+    assert decision.visual_distance == pytest.approx(0.6) and "stands where" in (decision.reason or "")
+    (update,) = [u for u in cs.clusters if "t'" in u.observation_ids]
+    assert update.map_cluster_id == map_state.objects[1].cluster_id  # it joins the table's own cluster
+    for moved in (obs("t'", "table", [1.0, 0, 0], [1.0, 0.6]), obs("t'", "table", [0.1, 0, 0], [1.0, 0.8])):
+        other = match_session([moved, chair], map_state, params)
+        assert other.absent == ("t",) and [n.observation_id for n in other.new] == ["t'"]
+    assert match_session(seen_again, map_state, dataclasses.replace(params, method=PAPER)).absent == ("t",)
