@@ -190,6 +190,7 @@ def seed(db: sessionmaker[Session], *, objects: int, session_count: int, dim: in
                         "y": position[k, 1],
                         "z": position[k, 2],
                         "observation_id": next_obs_id,
+                        "observation_symbol": symbol,
                     }
                 )
                 edges.append({"session_id": sid, "source": symbol, "target": f"P({place_of[k]})"})

@@ -129,8 +129,9 @@ def extend_history(db: sessionmaker[Session], map_id: uuid.UUID, count: int) -> 
         )
         s.execute(
             text(
-                "INSERT INTO position_history (object_id, session_id, sequence, state, x, y, z, observation_id) "
-                "SELECT ob.object_id, ss.id, ss.sequence, 'present', ob.x, ob.y, ob.z, ob.id FROM observation ob "
+                "INSERT INTO position_history (object_id, session_id, sequence, state, x, y, z, observation_id, "
+                "observation_symbol) SELECT ob.object_id, ss.id, ss.sequence, 'present', ob.x, ob.y, ob.z, ob.id, "
+                "ob.symbol FROM observation ob "
                 "JOIN session ss ON ss.id = ob.session_id WHERE ss.map_id = :m AND ss.sequence > :first"
             ),
             {"m": map_id, "first": first},

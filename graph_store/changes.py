@@ -197,6 +197,7 @@ class _Application:
                 "y": obj.y,
                 "z": obj.z,
                 "observation_id": obs.id if obs else None,
+                "observation_symbol": obs.symbol if obs else None,
             }
         )
 

@@ -313,14 +313,15 @@ class PositionHistory(Base):
     """Where an object stood (and in which state) after each applied session of its map."""
 
     __tablename__ = "position_history"
-    # An object's entries in session order, with what "as of" reads: the latest entry up to a session is one
-    # index-only probe, however many sessions the map has seen.
+    # An object's entries in session order, covering what "as of" and the history read: the latest entry up to a
+    # session is one index-only probe, and an object's whole history one index-only range scan, however many
+    # sessions the map has seen.
     __table_args__ = (
         Index(
             "ix_position_history_object_id_sequence",
             "object_id",
             "sequence",
-            postgresql_include=["state", "x", "y", "z", "session_id"],
+            postgresql_include=["state", "x", "y", "z", "session_id", "observation_symbol", "recorded_at"],
         ),
     )
 
@@ -334,6 +335,9 @@ class PositionHistory(Base):
     y: Mapped[float] = mapped_column(Float)
     z: Mapped[float] = mapped_column(Float)
     observation_id: Mapped[int | None] = mapped_column(ForeignKey("observation.id", ondelete="SET NULL"))
+    # The observation's symbol, kept on the entry so that reading a history needs no probe per entry into the
+    # observation table (an observation of an applied session never changes its symbol).
+    observation_symbol: Mapped[str | None] = mapped_column(String(100))
     recorded_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())
 
 

@@ -247,19 +247,17 @@ def list_object_rooms(
 
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
     """Every applied session's verdict on one object, oldest first."""
-    # Only whether it exists: loading the row would parse its embedding too.
-    if session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
-        raise NotFoundError(f"object {object_id} does not exist")
-    # Columns, not ORM rows (an object's history after a year is a thousand entries), and the symbol looked up
-    # per entry: a join let the planner hash the whole observation table, every session's, for one object.
-    h = PositionHistory
-    symbol = select(Observation.symbol).where(Observation.id == h.observation_id).scalar_subquery()
-    rows = session.execute(
-        select(h.session_id, h.sequence, h.state, h.x, h.y, h.z, h.recorded_at, symbol.label("symbol"))
+    # One index-only range scan of ix_position_history_object_id_sequence, which covers every column read here
+    # (the symbol is kept on the entry: a probe per entry into the observation table cost most of the time after
+    # a thousand sessions). Core rows fetched at once, not ORM rows nor one fetch per row: a year's history is a
+    # thousand entries, and fetching them one by one cost more than the query.
+    h = PositionHistory.__table__.c
+    rows = session.connection().execute(
+        select(h.session_id, h.sequence, h.state, h.x, h.y, h.z, h.recorded_at, h.observation_symbol)
         .where(h.object_id == object_id)
         .order_by(h.sequence)
-    )
-    return [
+    ).all()
+    history = [
         HistoryEntry(
             session_id=session_id,
             sequence=sequence,
@@ -270,6 +268,10 @@ def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[Histor
         )
         for session_id, sequence, state, x, y, z, recorded_at, observation_symbol in rows
     ]
+    # Only an empty answer asks whether the object exists (every applied object has an entry): one statement.
+    if not history and session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    return history
 
 
 def list_attributes(

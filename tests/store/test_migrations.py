@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 from alembic import command
 from sqlalchemy import create_engine, inspect, text
+from sqlalchemy.orm import Session
 
-from graph_store import database
+from graph_store import changes, database, maps, queries, sessions
+from graph_store.records import ObservationRecord
+from matcher import ChangeSet, ClusterUpdate, NewObject
 
 
 def test_migrations_upgrade_check_downgrade_upgrade_round_trip(create_database: Callable[[str], str]) -> None:
@@ -67,5 +71,36 @@ def test_migration_0007_float32_view_indexes_become_half_and_back(create_databas
         }
         command.downgrade(config, "0006")
         assert hnsw() == {"ix_hnsw_view_embedding_4", "ix_hnsw_observation_embedding_4", "ix_hnsw_object_embedding_4"}
+    finally:
+        engine.dispose()
+
+
+def test_migration_0010_history_symbols_filled_from_observations(create_database: Callable[[str], str]) -> None:
+    """Entries written before 0010 (no symbol column) read their observation's symbol after the upgrade."""
+    url = create_database("react_migrations_history")
+    config = database.alembic_config(url)
+    command.upgrade(config, "head")
+    engine = database.make_engine(url, pool_size=1)
+    try:
+        with Session(engine) as db, db.begin():
+            model = maps.ensure_embedding_model(db, name="m", version="1", dim=2)
+            lab = maps.add_map(db, name="lab", visual_threshold=0.5, embedding_model_id=model.id)
+            info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
+            chair = ObservationRecord(symbol="O(4)", semantic_label="chair", position=(1.0, 2.0, 0.0))
+            sessions.replace_observations(db, session_id=info.id, observations=[chair])
+            cluster = ClusterUpdate("new:0", None, "chair", ("O(4)",), np.array([1.0, 0.0]), 1, None)
+            new = (NewObject("O(4)", "new:0"),)
+            change_set = ChangeSet(
+                matched=(), absent=(), new=new, unobserved=(), clusters=(cluster,), visual_threshold=0.5
+            )
+            object_id = changes.apply_change_set(db, session_id=info.id, change_set=change_set).object_ids["O(4)"]
+        command.downgrade(config, "0008")
+        with engine.connect() as connection:
+            columns = {c["name"] for c in inspect(connection).get_columns("position_history")}
+            assert "observation_symbol" not in columns
+        command.upgrade(config, "head")
+        with Session(engine) as db:
+            (entry,) = queries.get_object_history(db, object_id=object_id)
+        assert (entry.sequence, entry.observation_symbol, entry.position) == (1, "O(4)", (1.0, 2.0, 0.0))
     finally:
         engine.dispose()

@@ -191,6 +191,14 @@ def test_apply_change_set_new_objects_creates_objects_clusters_history(db: Sessi
     assert queries.get_change_set(db, session_id=session_id).new_count == 3
 
 
+def test_get_object_history_unknown_object_raises_not_found(db: Session) -> None:
+    """The history of an object that does not exist is refused naming its id, not answered empty."""
+    _first_session(db, _map(db).id)
+    missing = uuid.uuid4()
+    with pytest.raises(NotFoundError, match=str(missing)):
+        queries.get_object_history(db, object_id=missing)
+
+
 def test_apply_change_set_second_session_moves_matches_and_marks_absent(db: Session) -> None:
     """Session 2: a moved chair keeps its identity, the other chair is absent, a new table joins a cluster."""
     lab = _map(db)
