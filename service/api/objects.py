@@ -118,18 +118,20 @@ async def where_is_object(map_name: str, object_id: uuid.UUID, request: Request)
 def get_object_history(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[HistoryEntryRead]:
     """Every applied session's verdict on the object, oldest first."""
     _object_of_map(db, map_info, object_id)
+    # One validation of the whole envelope: a model built per entry cost half again as much for a year's
+    # thousand entries.
     data = [
-        HistoryEntryRead(
-            session_id=h.session_id,
-            sequence=h.sequence,
-            state=h.state.value,
-            position=h.position,
-            observation=h.observation_symbol,
-            recorded_at=h.recorded_at,
-        )
+        {
+            "session_id": h.session_id,
+            "sequence": h.sequence,
+            "state": h.state.value,
+            "position": h.position,
+            "observation": h.observation_symbol,
+            "recorded_at": h.recorded_at,
+        }
         for h in queries.get_object_history(db, object_id=object_id)
     ]
-    return ListRead(data=data, count=len(data))
+    return ListRead[HistoryEntryRead].model_validate({"data": data, "count": len(data)})
 
 
 def _attribute_read(a: AttributeInfo, provenance: Provenance) -> AttributeRead:
