@@ -497,6 +497,32 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
     return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
 
 
+def list_view_vectors(
+    session: Session, *, session_id: uuid.UUID, symbols: Collection[str]
+) -> dict[str, np.ndarray[Any, Any]]:
+    """The embedded views' vectors (v, d) float32 of the observations named in ``symbols``, by symbol, in view
+    order, whichever model embedded them; observations without an embedded view are left out.
+
+    What a node median is taken of, read in binary with nothing else of the view (masks and frames stay unread).
+    """
+    if not symbols:
+        return {}
+    rows = session.execute(
+        select(Observation.symbol, binary(View.embedding))
+        .join(View, View.observation_id == Observation.id)
+        .where(
+            Observation.session_id == session_id,
+            Observation.symbol.in_(list(symbols)),
+            View.embedding.is_not(None),
+        )
+        .order_by(Observation.symbol, View.id)
+    )
+    stacks: dict[str, list[np.ndarray[Any, Any]]] = {}
+    for symbol, embedding in rows:
+        stacks.setdefault(symbol, []).append(from_binary(embedding))
+    return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
+
+
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
     """One stored frame of a session (raises NotFoundError); once retention reduced it, only its masked pixels."""
     row = session.scalars(
@@ -601,13 +627,19 @@ def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embed
     row = _get_row(session, session_id)
     _require_open(row)
     dim = _map_dim(session, row.map_id)
+    rows = []
     for symbol, vector in embeddings.items():
         array = _checked_vector(vector, dim, f"observation {symbol} embedding")
         assert array is not None
+        rows.append({"observation_symbol": symbol, "vector": array, "dim": int(array.shape[0])})
+    if rows:
+        # One executemany, as for the views, instead of a round trip per observation.
+        table = cast(Table, Observation.__table__)
         session.execute(
-            update(Observation)
-            .where(Observation.session_id == session_id, Observation.symbol == symbol)
-            .values(embedding=array, embedding_dim=int(array.shape[0]))
+            update(table)
+            .where(table.c.session_id == session_id, table.c.symbol == bindparam("observation_symbol"))
+            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=bindparam("dim")),
+            rows,
         )
 
 

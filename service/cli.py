@@ -124,6 +124,8 @@ def _ingest_one(ingestor: Ingestor, data: SessionData, parameters: dict[str, Any
     """Store, embed and apply one session, its bar naming the stage and counting the views as they are embedded."""
     from tqdm import tqdm
 
+    from service.convert import frame_pixels
+
     with tqdm(total=data.view_count, desc=f"{data.session_id}: storing", unit="view") as bar:
         session_id = ingestor.store(data, parameters=parameters)
         bar.set_description(f"{data.session_id}: embedding views")
@@ -132,7 +134,7 @@ def _ingest_one(ingestor: Ingestor, data: SessionData, parameters: dict[str, Any
             bar.total = total
             bar.update(done - bar.n)
 
-        ingestor.embed(session_id, progress=progress)
+        ingestor.embed(session_id, progress=progress, frames=frame_pixels(data))
         bar.set_description(f"{data.session_id}: matching and applying")
         outcome = ingestor.finish(session_id)  # nothing is left to embed: it matches and applies
         bar.set_description(f"{data.session_id}: {'applied' if outcome.applied_now else 'applied before'}")

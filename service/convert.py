@@ -36,6 +36,11 @@ def frame_id(frame_number: int) -> str:
     return str(frame_number)
 
 
+def frame_pixels(data: SessionData) -> dict[str, NDArray[np.uint8]]:
+    """The pixels of a session's frames by the store's external id, for embedding what was just stored."""
+    return {frame_id(f.id): f.rgb for f in data.frames}
+
+
 def frame_record(frame: Frame) -> FrameRecord:
     """A clients frame as the store keeps it (PNG-encoded, pose row-major)."""
     height, width = frame.rgb.shape[:2]

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import maps, sessions
@@ -37,7 +39,7 @@ from react_sg_client.schemas import ChangeSetRead
 from react_sg_client.session import SessionData
 from react_sg_client.wire import MapEvents
 from service.change_sets import computed_change_set, stored_change_set
-from service.convert import frame_record, graph_records, observation_records, region_json
+from service.convert import frame_pixels, frame_record, graph_records, observation_records, region_json
 from service.events import MapEventHub, map_events
 from service.matching import SessionResult, apply_session, compute_change_set
 from service.views import ViewEmbedder
@@ -245,11 +247,13 @@ class Ingestor:
         *,
         map_id: uuid.UUID | None = None,
         progress: Callable[[int, int], None] | None = None,
+        frames: Mapping[str, NDArray[np.uint8]] | None = None,
     ) -> int | None:
         """Embed the session's pending views with its map's model; returns that model's id (None: no model).
 
         ``map_id``: the session's map, when the caller knows it. ``progress(done, total)`` follows the views as
-        they are embedded (the CLI's progress bar).
+        they are embedded (the CLI's progress bar). ``frames``: pixels of stored frames the caller still holds,
+        by external id (:meth:`ViewEmbedder.embed_session`).
         """
         with self._db.begin() as db:
             if map_id is None:
@@ -257,7 +261,9 @@ class Ingestor:
             model = maps.get_map(db, map_id=map_id).embedding_model
             if model is None:
                 return None
-            count = self._embedder.embed_session(db, session_id=session_id, model=model, progress=progress)
+            count = self._embedder.embed_session(
+                db, session_id=session_id, model=model, progress=progress, frames=frames
+            )
             if count:  # finishing a session embedded before (its progress shown) has nothing left to say
                 logger.info("session %s: embedded %d views", session_id, count)
             return model.id
@@ -268,12 +274,12 @@ class Ingestor:
             info = sessions.get_session(db, session_id=session_id)
         return self._finish(info)
 
-    def _finish(self, info: SessionInfo) -> IngestOutcome:
+    def _finish(self, info: SessionInfo, frames: Mapping[str, NDArray[np.uint8]] | None = None) -> IngestOutcome:
         session_id = info.id
         if info.status is SessionStatus.APPLIED:
             return self._applied_before(session_id)
         try:
-            model_id = self.embed(session_id, map_id=info.map_id)
+            model_id = self.embed(session_id, map_id=info.map_id, frames=frames)
         except ConflictError:
             # Another caller finishing the same session (a resend racing the first upload) applied it while this
             # one embedded: the session is done, and this caller answers its change set as well.
@@ -310,5 +316,8 @@ class Ingestor:
         return IngestOutcome(session_id=session_id, applied_now=False, change_set=change_set)
 
     def ingest(self, data: SessionData, *, parameters: Mapping[str, Any] | None = None) -> IngestOutcome:
-        """Store, embed, match and apply a whole session (``parameters``: see :meth:`store`)."""
-        return self._finish(self._store(data, parameters))
+        """Store, embed, match and apply a whole session (``parameters``: see :meth:`store`).
+
+        The views are embedded from the frames in ``data``, as stored, not from the store read back and decoded.
+        """
+        return self._finish(self._store(data, parameters), frames=frame_pixels(data))

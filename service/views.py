@@ -10,11 +10,11 @@ from __future__ import annotations
 import logging
 import threading
 import uuid
-from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
 from graph_store import maps, sessions
@@ -89,11 +89,14 @@ class ViewEmbedder:
         session_id: uuid.UUID,
         model: ModelInfo,
         progress: Callable[[int, int], None] | None = None,
+        frames: Mapping[str, NDArray[np.uint8]] | None = None,
     ) -> int:
         """Embed every view of the session not yet embedded by ``model``, then its node embeddings.
 
         Returns how many views were embedded. Views are read frame by frame so each frame decodes once.
-        ``progress(done, total)`` is called as the views are embedded, after each batch.
+        ``progress(done, total)`` is called as the views are embedded, after each batch. ``frames``: the pixels
+        (H, W, 3) of the session's frames by external id, when the caller still holds what it just stored (a
+        whole upload); those frames are not read back and decoded (PNG is lossless: the pixels are the same).
         """
         pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model.id)
         if progress is not None:
@@ -101,12 +104,17 @@ class ViewEmbedder:
         if pending:
             embedder = self.embedder(model)
             crops = []
-            frames: dict[str, tuple[np.ndarray, int, int]] = {}
+            decoded: dict[str, tuple[np.ndarray, int, int]] = {}
+            held = frames or {}
             for view in pending:
-                if view.frame_external_id not in frames:
-                    record = sessions.get_frame(db, session_id=session_id, external_id=view.frame_external_id)
-                    frames[view.frame_external_id] = (decode_image(record.image), record.width, record.height)
-                rgb, width, height = frames[view.frame_external_id]
+                if view.frame_external_id not in decoded:
+                    pixels = held.get(view.frame_external_id)
+                    if pixels is not None:
+                        decoded[view.frame_external_id] = (pixels, pixels.shape[1], pixels.shape[0])
+                    else:
+                        record = sessions.get_frame(db, session_id=session_id, external_id=view.frame_external_id)
+                        decoded[view.frame_external_id] = (decode_image(record.image), record.width, record.height)
+                rgb, width, height = decoded[view.frame_external_id]
                 crops.append((rgb, view_mask(view.mask_box, view.mask, width, height)))
             # Batch by batch, so the model sees the same batches as in one call (a bar moves every 16 views).
             step = len(crops) if progress is None else self._batch_size
@@ -131,15 +139,12 @@ class ViewEmbedder:
         stale = refreshed | set(sessions.list_unembedded_symbols(db, session_id=session_id))
         if not stale:
             return
-        by_symbol: dict[str, list[np.ndarray]] = defaultdict(list)
-        for observation in sessions.list_observations(db, session_id=session_id, with_views=True, symbols=stale):
-            for view in observation.views:
-                if view.embedding is not None:
-                    by_symbol[observation.symbol].append(view.embedding)
+        # Only the views' vectors, in binary: reading whole views (masks, vectors as text) cost more than the median.
+        by_symbol = sessions.list_view_vectors(db, session_id=session_id, symbols=stale)
         sessions.set_observation_embeddings(
             db,
             session_id=session_id,
-            embeddings={s: median_embedding(np.stack(v)).astype(np.float32) for s, v in by_symbol.items()},
+            embeddings={s: median_embedding(v).astype(np.float32) for s, v in by_symbol.items()},
         )
 
 
