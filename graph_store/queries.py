@@ -5,9 +5,10 @@ from __future__ import annotations
 import uuid
 from collections.abc import Iterable
 from datetime import datetime
-from typing import Any, Unpack
+from typing import Any, Unpack, cast
 
 import numpy as np
+import psycopg
 from sqlalchemy import (
     ColumnClause,
     ColumnElement,
@@ -245,23 +246,29 @@ def list_object_rooms(
     }
 
 
+# An object's history: one index-only range scan of ix_position_history_object_id_sequence, which covers every
+# column read here (the symbol is kept on the entry: a probe per entry into the observation table cost most of
+# the time after a thousand sessions).
+_HISTORY_SQL = (
+    "SELECT session_id, sequence, state::text, x, y, z, recorded_at, observation_symbol FROM position_history "
+    "WHERE object_id = %s ORDER BY sequence"
+)
+_STATES = {state.value: state for state in ObjectStateDb}
+
+
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
     """Every applied session's verdict on one object, oldest first."""
-    # One index-only range scan of ix_position_history_object_id_sequence, which covers every column read here
-    # (the symbol is kept on the entry: a probe per entry into the observation table cost most of the time after
-    # a thousand sessions). Core rows fetched at once, not ORM rows nor one fetch per row: a year's history is a
-    # thousand entries, and fetching them one by one cost more than the query.
-    h = PositionHistory.__table__.c
-    rows = session.connection().execute(
-        select(h.session_id, h.sequence, h.state, h.x, h.y, h.z, h.recorded_at, h.observation_symbol)
-        .where(h.object_id == object_id)
-        .order_by(h.sequence)
-    ).all()
+    # Fetched at once in PostgreSQL's binary format from the driver, on the session's connection and transaction:
+    # a year's history is a thousand entries, and parsing them as text into SQLAlchemy rows, one by one, cost
+    # more than the query (a third of the time, against rows fetched at once as text; benchmarks/storage.py).
+    driver = cast(psycopg.Connection[Any], session.connection().connection.driver_connection)
+    with driver.cursor(binary=True) as cursor:
+        rows = cursor.execute(_HISTORY_SQL, (object_id,)).fetchall()
     history = [
         HistoryEntry(
             session_id=session_id,
             sequence=sequence,
-            state=state,
+            state=_STATES[state],
             position=(x, y, z),
             observation_symbol=observation_symbol,
             recorded_at=recorded_at,
