@@ -5,9 +5,10 @@ from __future__ import annotations
 import uuid
 from collections.abc import Iterable
 from datetime import datetime
-from typing import Any, Unpack
+from typing import Any, Unpack, cast
 
 import numpy as np
+import psycopg
 from sqlalchemy import (
     ColumnClause,
     ColumnElement,
@@ -245,31 +246,39 @@ def list_object_rooms(
     }
 
 
+# An object's history: one index-only range scan of ix_position_history_object_id_sequence, which covers every
+# column read here (the symbol is kept on the entry: a probe per entry into the observation table cost most of
+# the time after a thousand sessions).
+_HISTORY_SQL = (
+    "SELECT session_id, sequence, state::text, x, y, z, recorded_at, observation_symbol FROM position_history "
+    "WHERE object_id = %s ORDER BY sequence"
+)
+_STATES = {state.value: state for state in ObjectStateDb}
+
+
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
     """Every applied session's verdict on one object, oldest first."""
-    # Only whether it exists: loading the row would parse its embedding too.
-    if session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
-        raise NotFoundError(f"object {object_id} does not exist")
-    # Columns, not ORM rows (an object's history after a year is a thousand entries), and the symbol looked up
-    # per entry: a join let the planner hash the whole observation table, every session's, for one object.
-    h = PositionHistory
-    symbol = select(Observation.symbol).where(Observation.id == h.observation_id).scalar_subquery()
-    rows = session.execute(
-        select(h.session_id, h.sequence, h.state, h.x, h.y, h.z, h.recorded_at, symbol.label("symbol"))
-        .where(h.object_id == object_id)
-        .order_by(h.sequence)
-    )
-    return [
+    # Fetched at once in PostgreSQL's binary format from the driver, on the session's connection and transaction:
+    # a year's history is a thousand entries, and parsing them as text into SQLAlchemy rows, one by one, cost
+    # more than the query (a third of the time, against rows fetched at once as text; benchmarks/storage.py).
+    driver = cast(psycopg.Connection[Any], session.connection().connection.driver_connection)
+    with driver.cursor(binary=True) as cursor:
+        rows = cursor.execute(_HISTORY_SQL, (object_id,)).fetchall()
+    history = [
         HistoryEntry(
             session_id=session_id,
             sequence=sequence,
-            state=state,
+            state=_STATES[state],
             position=(x, y, z),
             observation_symbol=observation_symbol,
             recorded_at=recorded_at,
         )
         for session_id, sequence, state, x, y, z, recorded_at, observation_symbol in rows
     ]
+    # Only an empty answer asks whether the object exists (every applied object has an entry): one statement.
+    if not history and session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    return history
 
 
 def list_attributes(
