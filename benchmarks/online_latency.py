@@ -10,7 +10,11 @@ Views carry synthetic embeddings stored under a registered model (objects of one
 scatter around their object), so no network runs and the cycle does exactly what it does with cached
 embeddings; frames are real 320x240 PNGs and masks real bit-packed boxes. Each cycle moves a few objects, as a
 growing snapshot does. The baseline, measured in the same run, is the matcher alone (``match_session``) on the
-same observations and map state, already in memory.
+same observations, view embeddings and map state, already in memory, with the parameters the service matches
+the session with (its matching settings and the map's γ, so viewpoint whitening included, its fit remembered
+between calls as it is between snapshots). Issue 17's goal is the cycle at most 5x that baseline; DESIGN.md's
+is 150 ms. Both the cycle and the baseline run with one BLAS thread, as the service sets for its whole process
+(service/resources.py); the matcher is also timed with NumPy's default threads and with every cue off.
 
 The machine is shared and has 2 cores; expect noise.
 
@@ -30,7 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from threadpoolctl import ThreadpoolController
+from threadpoolctl import ThreadpoolController, threadpool_limits  # type: ignore[import-untyped]
 
 from graph_store import changes, database, maps, sessions
 from graph_store.embedded import EmbeddedPostgres
@@ -39,10 +43,13 @@ from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view
 from matcher import MatchParameters, match_session
 from service.convert import frame_record, matcher_observations, observation_records
 from service.ingest import Ingestor
+from service.matching import parameters_for
 from service.settings import Settings
 from service.views import ViewEmbedder
 
 GOAL_MS = 150.0
+#: Issue 17: snapshot -> provisional at most this many times the matcher alone, on the same run.
+GOAL_RATIO = 5.0
 
 
 def main(args: argparse.Namespace) -> None:
@@ -58,12 +65,12 @@ def main(args: argparse.Namespace) -> None:
                 model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="online-bench", dim=args.dim)
                 maps.ensure_map(s, name=MAP_NAME, visual_threshold=0.45, embedding_model_id=model.id)
             # The service's matching settings, as `react-sg serve` passes them (whitening reads the session's views).
+            matching = Settings().matching.parameters()
             ingestor = Ingestor(
-                db,
-                ViewEmbedder("efficientnet-lite0"),
-                default_visual_threshold=0.45,
-                matching=Settings().matching.parameters(),
+                db, ViewEmbedder("efficientnet-lite0"), default_visual_threshold=0.45, matching=matching
             )
+            # As the service does for its whole process (service/resources.py).
+            threadpool_limits(limits=1, user_api="blas")
 
             frames = smooth_frames(args.frames, rng)
             first = box_session("pass-0", args.objects, args.views, frames, rng, shift=0.0)
@@ -106,19 +113,35 @@ def main(args: argparse.Namespace) -> None:
                     total.append(t2 - t0)
 
             with db.begin() as s:
-                graph = sessions.get_session_graph(s, session_id=info.id)
+                graph = sessions.get_session_graph(s, session_id=info.id, with_views=False)
+                views = sessions.list_view_embeddings(s, session_id=info.id)
                 state = changes.get_map_state(s, map_id=info.map_id)
-            observations_m = matcher_observations(graph.observations)
-            params = MatchParameters(visual_threshold=0.45)
-            # The matcher alone, with the BLAS threads the service runs it with and with NumPy's default,
-            # interleaved so that both see the same machine.
+                params = parameters_for(s, info.id, matching)
+            observations_m = matcher_observations(graph.observations, views)
+            cues_off = MatchParameters(visual_threshold=params.visual_threshold)
+            alone = match_session(observations_m, state, params)
+            if (alone.matched, alone.absent, alone.new, alone.visual_scale) != (
+                change_set.matched,
+                change_set.absent,
+                change_set.new,
+                change_set.visual_scale,
+            ):
+                raise SystemExit("the matcher alone does not give the service's provisional change set")
+            # The matcher alone: the baseline with the BLAS threads the service runs it with, then NumPy's
+            # default, then every cue off; interleaved so that all see the same machine.
             controller = ThreadpoolController()
-            matcher_alone, matcher_default_blas = [], []
+            matcher_alone: list[float] = []
+            matcher_default_blas: list[float] = []
+            matcher_cues_off: list[float] = []
             for _ in range(args.cycles):
-                for limit, out in ((1, matcher_alone), (None, matcher_default_blas)):
+                for limit, p, out in (
+                    (1, params, matcher_alone),
+                    (None, params, matcher_default_blas),
+                    (1, cues_off, matcher_cues_off),
+                ):
                     with controller.limit(limits=limit, user_api="blas") if limit else contextlib.nullcontext():
                         t0 = time.perf_counter()
-                        match_session(observations_m, state, params)
+                        match_session(observations_m, state, p)
                         out.append(time.perf_counter() - t0)
             engine.dispose()
     finally:
@@ -138,20 +161,27 @@ def main(args: argparse.Namespace) -> None:
         f"provisional change set:             median {ms(provisional, 50):7.1f} ms  p95 {ms(provisional, 95):7.1f} ms"
     )
     print(f"snapshot -> provisional, total:     median {ms(total, 50):7.1f} ms  p95 {ms(total, 95):7.1f} ms")
+    whitened = "whitening on" if change_set.visual_scale is not None else "whitening did not run"
     print(
-        f"baseline, matcher alone, 1 BLAS thread: median {ms(matcher_alone, 50):7.1f} ms  "
-        f"p95 {ms(matcher_alone, 95):7.1f} ms"
+        f"baseline, matcher alone, service settings ({whitened}), 1 BLAS thread: "
+        f"median {ms(matcher_alone, 50):7.1f} ms  p95 {ms(matcher_alone, 95):7.1f} ms"
     )
     print(
-        f"matcher alone, default BLAS threads: median {ms(matcher_default_blas, 50):7.1f} ms  "
+        f"matcher alone, service settings, default BLAS threads: median {ms(matcher_default_blas, 50):7.1f} ms  "
         f"p95 {ms(matcher_default_blas, 95):7.1f} ms"
     )
+    print(
+        f"matcher alone, every cue off, 1 BLAS thread:           median {ms(matcher_cues_off, 50):7.1f} ms  "
+        f"p95 {ms(matcher_cues_off, 95):7.1f} ms"
+    )
+    ratio = statistics.median(total) / statistics.median(matcher_alone)
     verdict = "meets" if ms(total, 95) <= GOAL_MS else "MISSES"
+    ratio_verdict = "meets" if ratio <= GOAL_RATIO else "MISSES"
     print(
         f"summary: online snapshot -> provisional, {args.objects} objects x {args.views} views cached: "
         f"median {ms(total, 50):.0f} ms, p95 {ms(total, 95):.0f} ms (p95 {verdict} <= {GOAL_MS:.0f} ms); "
-        f"{statistics.median(total) / statistics.median(matcher_alone):.0f}x the matcher alone "
-        f"({ms(matcher_alone, 50):.1f} ms)"
+        f"median {ratio:.1f}x the matcher alone with the service's settings ({ms(matcher_alone, 50):.1f} ms; "
+        f"{ratio_verdict} <= {GOAL_RATIO:.0f}x)"
     )
 
 
