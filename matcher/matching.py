@@ -94,33 +94,35 @@ def _match_whitened(
 ) -> ChangeSet:
     """REACT on whitened, σ-scaled embeddings with γ in units of σ; cluster embeddings come back unwhitened."""
 
-    def white(vector: FloatArray | None) -> FloatArray | None:
-        return None if vector is None else whitening.apply(np.asarray(vector, dtype=np.float64)[None, :])[0]
-
+    # Every node, object and cluster embedding in one product (Whitening.apply_each), split back in this order.
+    n, m = len(observations), len(map_state.objects)
+    white = whitening.apply_each(
+        [o.embedding for o in observations]
+        + [o.embedding for o in map_state.objects]
+        + [c.embedding for c in map_state.clusters]
+    )
     # Views are read again only by view novelty; without it, whitening them (most of this function's time in
     # an online session of 1,000 views) would change nothing.
     keep_views = params.novelty_ratio_in_use() is not None
     white_obs = [
         replace(
             o,
-            embedding=white(o.embedding),
+            embedding=white[i],
             view_embeddings=(
                 whitening.apply(np.asarray(o.view_embeddings)) if keep_views and o.view_embeddings is not None else None
             ),
         )
-        for o in observations
+        for i, o in enumerate(observations)
     ]
     white_map = MapState(
-        objects=tuple(replace(o, embedding=white(o.embedding)) for o in map_state.objects),
-        clusters=tuple(replace(c, embedding=white(c.embedding)) for c in map_state.clusters),
+        objects=tuple(replace(o, embedding=white[n + i]) for i, o in enumerate(map_state.objects)),
+        clusters=tuple(replace(c, embedding=white[n + m + i]) for i, c in enumerate(map_state.clusters)),
     )
     gamma = params.calibrated_threshold if params.calibrated_threshold is not None else params.visual_threshold
     inner = replace(params, visual_threshold=gamma, whitening=None)
     result = _match_prepared(prepare_observations(white_obs), white_map, inner, covered_region, travel)
-    clusters = tuple(
-        replace(u, embedding=None if u.embedding is None else whitening.invert(u.embedding[None, :])[0])
-        for u in result.clusters
-    )
+    unwhite = whitening.invert_each([u.embedding for u in result.clusters])
+    clusters = tuple(replace(u, embedding=e) for u, e in zip(result.clusters, unwhite, strict=True))
     return replace(result, clusters=clusters, visual_scale=whitening.scale)
 
 

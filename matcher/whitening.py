@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +68,28 @@ class Whitening:
         x: FloatArray = z / self.outside + ((z @ self.basis.T) * along) @ self.basis
         return x
 
+    def apply_each(self, vectors: Sequence[FloatArray | None]) -> list[FloatArray | None]:
+        """:meth:`apply` of each (d,) vector, None staying None, in one matrix product for all of them."""
+        return _each(self.apply, vectors)
+
+    def invert_each(self, vectors: Sequence[FloatArray | None]) -> list[FloatArray | None]:
+        """:meth:`invert` of each (d,) vector, None staying None, in one matrix product for all of them."""
+        return _each(self.invert, vectors)
+
+
+def _each(
+    transform: Callable[[FloatArray], FloatArray], vectors: Sequence[FloatArray | None]
+) -> list[FloatArray | None]:
+    """``transform`` of the (d,) vectors stacked, handed back one by one: a map and a session have hundreds of
+    embeddings, and one product for all costs far less than a small product and its temporaries for each."""
+    present = [i for i, v in enumerate(vectors) if v is not None]
+    out: list[FloatArray | None] = [None] * len(vectors)
+    if present:
+        rows = transform(np.stack([np.asarray(vectors[i], dtype=np.float64) for i in present]))
+        for i, row in zip(present, rows, strict=True):
+            out[i] = row
+    return out
+
 
 #: Fits kept by their inputs' digest: an open session is matched again on every snapshot, mostly with the views
 #: it had (the fit of 1,000 views of 1,280 dimensions takes about half a second; the digest, milliseconds).
@@ -78,7 +100,8 @@ _FITS_LOCK = threading.Lock()
 
 def fit_whitening(views: Sequence[FloatArray | None], regulariser: float) -> Whitening | None:
     """:func:`fit_views`, remembered for the last few distinct inputs (the fit is deterministic)."""
-    digest = hashlib.blake2b(repr(float(regulariser)).encode(), digest_size=20)
+    # SHA-256, not BLAKE2: on CPUs with SHA instructions (OpenSSL uses them) it hashes these megabytes faster.
+    digest = hashlib.sha256(repr(float(regulariser)).encode())
     for v in views:
         if v is None:
             digest.update(b"-")

@@ -218,3 +218,77 @@ def test_fit_whitening_same_views_remembered_changed_views_fitted_again() -> Non
     again, fresh = fit_whitening(changed, 3.0), fit_views(changed, 3.0)
     assert again is not None and fresh is not None and again is not first
     assert again.scale == fresh.scale and np.array_equal(again.basis, fresh.basis)
+
+
+def test_whitening_apply_each_equals_apply_per_vector() -> None:
+    """One product for a list of vectors gives each vector's own apply and invert, None kept in its place."""
+    rng = np.random.default_rng(10)
+    whitening = fit_whitening(_views(rng), 3.0)
+    assert whitening is not None
+    vectors: list[np.ndarray | None] = [rng.normal(size=DIM), None, rng.normal(size=DIM), rng.normal(size=DIM), None]
+    for batched, one in ((whitening.apply_each, whitening.apply), (whitening.invert_each, whitening.invert)):
+        out = batched(vectors)
+        assert [v is None for v in out] == [v is None for v in vectors]
+        for v, w in zip(vectors, out, strict=True):
+            if v is not None:
+                assert w is not None
+                np.testing.assert_allclose(w, one(v[None, :])[0], rtol=1e-12, atol=1e-12)
+    assert whitening.apply_each([]) == [] and whitening.apply_each([None]) == [None]
+
+
+def _generated_sessions(rng: np.random.Generator) -> tuple[list[Observation], list[Observation]]:
+    """Two sessions of 24 chairs and 8 tables of three looks: the second sees other sides, moves a third of the
+    objects, drops four and adds four (two of them variants)."""
+    first, second = [], []
+    for k in range(32):
+        label, kind = ("chair", TYPE_DIM + k % 2) if k < 24 else ("table", 40)
+        part = 0.3 if k % 7 == 0 else 0.0
+        x = float(rng.uniform(0, 30))
+        first.append(_viewed(f"a{k}", x, CHAIR_SIDES[k % 5], rng, part=part, label=label, kind=kind))
+        if k % 8 != 3:
+            moved = x + (float(rng.uniform(0.5, 2.0)) if k % 3 == 0 else 0.05)
+            second.append(_viewed(f"b{k}", moved, LATER_SIDES[k % 5], rng, part=part, label=label, kind=kind))
+    for k in range(4):
+        second.append(_viewed(f"n{k}", float(rng.uniform(0, 30)), (k % 4, (k + 2) % 4), rng, part=0.3 * (k % 2)))
+    return first, second
+
+
+def test_match_session_whitened_batched_decisions_equal_per_vector_ones() -> None:
+    """The change set whitened in one product equals the one from whitening each embedding on its own (the old
+    path), on a generated scene: the same decisions, V equal to rounding."""
+    rng = np.random.default_rng(11)
+    first, second = _generated_sessions(rng)
+    map_state = build_map_state(first, WHITENED)
+    batched = match_session(second, map_state, WHITENED)
+
+    # The matcher fits on the observations in id order: the same order gives the very same fit.
+    whitening = fit_whitening([o.view_embeddings for o in sorted(second, key=lambda o: o.id)], 3.0)
+    assert whitening is not None and batched.visual_scale == whitening.scale
+
+    def white(vector: np.ndarray | None) -> np.ndarray | None:
+        return None if vector is None else whitening.apply(np.asarray(vector)[None, :])[0]
+
+    per_vector = match_session(
+        [dataclasses.replace(o, embedding=white(o.embedding), view_embeddings=None) for o in second],
+        MapState(
+            objects=tuple(dataclasses.replace(o, embedding=white(o.embedding)) for o in map_state.objects),
+            clusters=tuple(dataclasses.replace(c, embedding=white(c.embedding)) for c in map_state.clusters),
+        ),
+        dataclasses.replace(WHITENED, visual_threshold=1.25, whitening=None),
+    )
+    assert batched.matched and batched.new and batched.absent  # the scene exercises every outcome
+    assert [(m.observation_id, m.object_id) for m in batched.matched] == [
+        (m.observation_id, m.object_id) for m in per_vector.matched
+    ]
+    assert batched.new == per_vector.new and batched.absent == per_vector.absent
+    assert [(d.kind, d.observation_id, d.object_id) for d in batched.decisions] == [
+        (d.kind, d.observation_id, d.object_id) for d in per_vector.decisions
+    ]
+    for a, b in zip(batched.decisions, per_vector.decisions, strict=True):
+        assert (a.visual_distance is None) == (b.visual_distance is None)
+        if a.visual_distance is not None and b.visual_distance is not None:
+            assert a.visual_distance == pytest.approx(b.visual_distance, rel=1e-9, abs=1e-12)
+    for u, w in zip(batched.clusters, per_vector.clusters, strict=True):
+        assert u.observation_ids == w.observation_ids and (u.embedding is None) == (w.embedding is None)
+        if u.embedding is not None and w.embedding is not None:
+            np.testing.assert_allclose(u.embedding, whitening.invert(w.embedding[None, :])[0], rtol=1e-9, atol=1e-12)
