@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import func, insert, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import (
@@ -33,21 +33,30 @@ from graph_store.models import (
 )
 from graph_store.records import AppliedChangeSet, AttributeWrite
 from graph_store.sessions import _require_open
-from graph_store.vectors import as_vector, ensure_hnsw_indexes
+from graph_store.vectors import as_vector, binary, ensure_hnsw_indexes, from_binary
 from matcher import ChangeSet, MapCluster, MapObject, MapState, Match, NewObject, ObjectState
 
 
-def _vector_or_none(values: Any) -> np.ndarray[Any, np.dtype[np.float64]] | None:
-    return None if values is None else as_vector(values).astype(np.float64)
+def _binary_vector_or_none(data: bytes | None) -> np.ndarray[Any, np.dtype[np.float64]] | None:
+    return None if data is None else from_binary(data).astype(np.float64)
 
 
 def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
     """Every object of the map (absent and unobserved ones too) and its live clusters, as matcher values."""
     if session.get(Map, map_id) is None:
         raise NotFoundError(f"map {map_id} does not exist")
-    objects = session.scalars(select(MapObjectRow).where(MapObjectRow.map_id == map_id).order_by(MapObjectRow.id)).all()
-    clusters = session.scalars(
-        select(Cluster).where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None)).order_by(Cluster.id)
+    # Embeddings in pgvector's binary form: parsing their text was most of this read (online, on every snapshot).
+    objects = session.execute(
+        select(MapObjectRow, binary(MapObjectRow.embedding))
+        .where(MapObjectRow.map_id == map_id)
+        .options(defer(MapObjectRow.embedding))
+        .order_by(MapObjectRow.id)
+    ).all()
+    clusters = session.execute(
+        select(Cluster, binary(Cluster.embedding))
+        .where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None))
+        .options(defer(Cluster.embedding))
+        .order_by(Cluster.id)
     ).all()
     return MapState(
         objects=tuple(
@@ -57,22 +66,22 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
                 semantic_label=o.semantic_label,
                 position=np.array([o.x, o.y, o.z], dtype=np.float64),
                 state=ObjectState(o.state.value),
-                embedding=_vector_or_none(o.embedding),
+                embedding=_binary_vector_or_none(embedding),
                 # Objects of image-less sessions (plain Spark-DSG graphs) have no views; the matcher weighs
                 # every sighting at least once, as service.convert.matcher_observations does.
                 view_count=max(o.view_count, 1),
                 extent=None if o.extent is None else np.asarray(o.extent, dtype=np.float64),
             )
-            for o in objects
+            for o, embedding in objects
         ),
         clusters=tuple(
             MapCluster(
                 id=str(c.id),
                 semantic_label=c.semantic_label,
-                embedding=_vector_or_none(c.embedding),
+                embedding=_binary_vector_or_none(embedding),
                 view_count=max(c.view_count, 1),
             )
-            for c in clusters
+            for c, embedding in clusters
         ),
     )
 

@@ -260,8 +260,9 @@ def replace_observations(
         .options(defer(View.embedding))
     ):
         stored_views.setdefault(view.observation_id, {})[view.frame_id] = view
+    kept = set(symbols)
     for symbol, stale in existing.items():
-        if symbol not in set(symbols):
+        if symbol not in kept:
             session.delete(stale)
     ids: dict[str, int] = {}
     for record in observations:
@@ -307,6 +308,12 @@ def _replace_views(
     changed = False
     wanted: set[int] = set()
     for view in views:
+        frame_id = frame_ids.get(view.frame_external_id)
+        old = stored.get(frame_id) if frame_id is not None else None
+        if old is not None and view.embedding is None and old.mask == view.mask and old.mask_box == list(view.mask_box):
+            # Unchanged and nothing to store: most views of every online snapshot, so no row is built for them.
+            wanted.add(old.frame_id)
+            continue
         row = _view_row(observation_id, view, frame_ids, dim, what)
         wanted.add(row.frame_id)
         old = stored.get(row.frame_id)
@@ -396,10 +403,18 @@ def list_observations(
 ) -> list[ObservationRecord]:
     """The object layer of a session (only the observations named in ``symbols`` when given), by symbol."""
     _get_row(session, session_id)
-    chosen = select(Observation).where(Observation.session_id == session_id).order_by(Observation.symbol)
+    # The node embedding in pgvector's binary form: parsing its text was most of this read on every snapshot.
+    chosen = (
+        select(Observation, binary(Observation.embedding))
+        .where(Observation.session_id == session_id)
+        .options(defer(Observation.embedding))
+        .order_by(Observation.symbol)
+    )
     if symbols is not None:
         chosen = chosen.where(Observation.symbol.in_(list(symbols)))
-    rows = session.scalars(chosen).all()
+    loaded = session.execute(chosen).all()
+    rows = [r for r, _ in loaded]
+    embeddings = {r.id: None if e is None else from_binary(e) for r, e in loaded}
     views: dict[int, list[ViewRecord]] = {}
     if with_views and rows:
         query = (
@@ -425,7 +440,7 @@ def list_observations(
             position=(r.x, r.y, r.z),
             bbox_min=_position_or_none(r.bbox_min),
             bbox_max=_position_or_none(r.bbox_max),
-            embedding=None if r.embedding is None else as_vector(r.embedding),
+            embedding=embeddings[r.id],
             view_count=r.view_count,
             attributes=dict(r.attributes),
             views=tuple(views.get(r.id, ())),
