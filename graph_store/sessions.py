@@ -512,6 +512,30 @@ def list_view_embeddings(session: Session, *, session_id: uuid.UUID) -> dict[str
     return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
 
 
+# What list_view_embeddings returns, as a count and a digest of its rows' (id, xmin), without reading a vector.
+# ``xmin`` is the transaction that wrote a row's current version: writing a view's embedding again (a model
+# switch, a resent view) gives its row another, so a rewrite in place shows as well as a view added or removed.
+_VIEW_EMBEDDINGS_STATE_SQL = text(
+    """
+    SELECT count(*), md5(coalesce(string_agg(view.id::text || ':' || view.xmin::text, ',' ORDER BY view.id), ''))
+    FROM view JOIN observation ON observation.id = view.observation_id
+    WHERE observation.session_id = :session_id AND view.embedding IS NOT NULL
+      AND view.embedding_dim = observation.embedding_dim
+    """
+)
+
+
+def get_view_embeddings_state(session: Session, *, session_id: uuid.UUID) -> tuple[int, str]:
+    """A fingerprint of :func:`list_view_embeddings`: equal while no view it returns was added, removed or written.
+
+    Reading a session's thousand view vectors was most of an online snapshot's reads; this reads none, so a
+    caller that keeps them can tell in one query whether they are still what is stored. Rows written in one
+    transaction share its ``xmin``: a caller compares fingerprints read in different transactions.
+    """
+    count, digest = session.execute(_VIEW_EMBEDDINGS_STATE_SQL, {"session_id": session_id}).one()
+    return (int(count), str(digest))
+
+
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
     """One stored frame of a session (raises NotFoundError); once retention reduced it, only its masked pixels."""
     row = session.scalars(

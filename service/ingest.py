@@ -39,7 +39,7 @@ from react_sg_client.wire import MapEvents
 from service.change_sets import computed_change_set, stored_change_set
 from service.convert import frame_record, graph_records, observation_records, region_json
 from service.events import MapEventHub, map_events
-from service.matching import SessionResult, apply_session, compute_change_set
+from service.matching import SessionResult, ViewEmbeddingsCache, apply_session, compute_change_set
 from service.views import ViewEmbedder
 
 logger = logging.getLogger(__name__)
@@ -83,6 +83,8 @@ class Ingestor:
         self._provisional: OrderedDict[uuid.UUID, tuple[tuple[Any, ...], ChangeSet]] = OrderedDict()
         self._provisional_locks: dict[uuid.UUID, threading.Lock] = {}
         self._provisional_guard = threading.Lock()
+        # The view embeddings of sessions matched while open (read again only when the store's have changed).
+        self._views = ViewEmbeddingsCache()
         self._min_move_distance = min_move_distance
         #: Every applied session's map events, whichever transport brought the session.
         self.events = MapEventHub()
@@ -222,7 +224,9 @@ class Ingestor:
             with self._db.begin() as db:
                 # The state read before the match: a write landing in between makes the entry stale, never wrong.
                 state = sessions.get_match_state(db, session_id=session_id)
-                change_set = compute_change_set(db, session_id=session_id, defaults=self._matching)
+                change_set = compute_change_set(
+                    db, session_id=session_id, defaults=self._matching, views_cache=self._views
+                )
             logger.debug("session %s: provisional change set computed", session_id)
             with self._provisional_guard:
                 self._provisional[session_id] = (state, change_set)
@@ -285,6 +289,7 @@ class Ingestor:
             result = apply_session(
                 db, session_id=session_id, model_id=model_id, defaults=self._matching, map_id=info.map_id
             )
+        self._views.forget(session_id)
         if result is None:
             return self._applied_before(session_id)
         logger.info(

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 import uuid
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from sqlalchemy.orm import Session
 
 from graph_store import changes, maps, sessions
@@ -38,6 +41,10 @@ class SessionResult:
         """The session's id."""
         return self.session.id
 
+
+#: Open sessions whose view embeddings :class:`ViewEmbeddingsCache` keeps (a 1,000-view session of 1,280
+#: dimensions holds 5 MB; robots stream a few sessions at a time).
+VIEW_CACHE_SESSIONS = 8
 
 #: Session parameters a robot may override (react_sg_client.wire.SessionParameters); everything else is the default.
 SESSION_PARAMETERS = (
@@ -97,13 +104,59 @@ class _Match:
     graph: SessionGraph
 
 
-def _match(db: Session, info: SessionInfo, params: MatchParameters) -> _Match:
+class ViewEmbeddingsCache:
+    """The view embeddings of the last few sessions matched while open, kept while the store says they are unchanged.
+
+    An open session is matched again on every snapshot, mostly with the views it had: one query of their
+    fingerprint (:func:`graph_store.sessions.get_view_embeddings_state`) replaces reading every vector again.
+    Entries are read-only arrays, so no caller can change what the next one is given.
+    """
+
+    def __init__(self, size: int = VIEW_CACHE_SESSIONS) -> None:
+        self._size = size
+        self._entries: OrderedDict[uuid.UUID, tuple[tuple[int, str], dict[str, NDArray[Any]]]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, db: Session, session_id: uuid.UUID) -> dict[str, NDArray[Any]]:
+        """:func:`graph_store.sessions.list_view_embeddings` of the session, as stored now."""
+        state = sessions.get_view_embeddings_state(db, session_id=session_id)
+        with self._lock:
+            entry = self._entries.get(session_id)
+            if entry is not None and entry[0] == state:
+                self._entries.move_to_end(session_id)
+                return entry[1]
+        views = sessions.list_view_embeddings(db, session_id=session_id)
+        for stack in views.values():
+            stack.flags.writeable = False
+        # The fingerprint read before the vectors: a write landing in between makes the entry stale, never wrong.
+        with self._lock:
+            self._entries[session_id] = (state, views)
+            self._entries.move_to_end(session_id)
+            while len(self._entries) > self._size:
+                self._entries.popitem(last=False)
+        return views
+
+    def forget(self, session_id: uuid.UUID) -> None:
+        """Drop the session's entry (it was applied: it will not be matched open again)."""
+        with self._lock:
+            self._entries.pop(session_id, None)
+
+
+def _match(
+    db: Session, info: SessionInfo, params: MatchParameters, views_cache: ViewEmbeddingsCache | None = None
+) -> _Match:
     """Match the session, as stored now, against the map as it stands now (nothing is written)."""
     # The matcher needs node embeddings only; loading every view's vector here cost more than the match.
     graph = sessions.get_session_graph(db, session_id=info.id, with_views=False)
     # View embeddings only when a cue will read them (their vectors alone, no masks or frames).
     wants_views = params.novelty_ratio_in_use() is not None or params.whitening_in_use() is not None
-    views = sessions.list_view_embeddings(db, session_id=info.id) if wants_views else None
+    views = None
+    if wants_views:
+        views = (
+            sessions.list_view_embeddings(db, session_id=info.id)
+            if views_cache is None
+            else views_cache.get(db, info.id)
+        )
     before = changes.get_map_state(db, map_id=info.map_id)
     change_set = match_session(
         matcher_observations(graph.observations, views),
@@ -115,11 +168,20 @@ def _match(db: Session, info: SessionInfo, params: MatchParameters) -> _Match:
     return _Match(change_set=change_set, before=before, graph=graph)
 
 
-def compute_change_set(db: Session, *, session_id: uuid.UUID, defaults: MatchParameters | None = None) -> ChangeSet:
-    """Match the session, as stored now, against the map as it stands now (nothing is written)."""
+def compute_change_set(
+    db: Session,
+    *,
+    session_id: uuid.UUID,
+    defaults: MatchParameters | None = None,
+    views_cache: ViewEmbeddingsCache | None = None,
+) -> ChangeSet:
+    """Match the session, as stored now, against the map as it stands now (nothing is written).
+
+    ``views_cache`` keeps the session's view embeddings between calls (an open session's snapshots).
+    """
     info = sessions.get_session(db, session_id=session_id)
     params = session_parameters(maps.get_map(db, map_id=info.map_id), info, defaults)
-    return _match(db, info, params).change_set
+    return _match(db, info, params, views_cache).change_set
 
 
 def _measured_attributes(observations: Sequence[ObservationRecord]) -> list[AttributeWrite]:

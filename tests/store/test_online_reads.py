@@ -1,0 +1,99 @@
+"""What an online snapshot reads on every cycle: the view embeddings' fingerprint, and vectors in binary form."""
+
+from __future__ import annotations
+
+import dataclasses
+import uuid
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from graph_store import maps, sessions
+from graph_store.records import FrameRecord, ObservationRecord, ViewRecord
+
+DIM = 4
+
+
+def _session(db: Session, frames: str = "012") -> tuple[uuid.UUID, int]:
+    """An open session on a fresh map of a 4-d model, with frames named by the characters of ``frames``."""
+    model = maps.ensure_embedding_model(db, name="test-model", version="v4", dim=DIM)
+    lab = maps.ensure_map(db, name=f"online-{uuid.uuid4().hex[:6]}", visual_threshold=0.5, embedding_model_id=model.id)
+    info = sessions.ensure_session(db, map_id=lab.id, robot="spot", external_id="s1")
+    records = [FrameRecord(external_id=f, width=8, height=1, media_type="image/png", image=b"png") for f in frames]
+    sessions.add_frames(db, session_id=info.id, frames=records)
+    return info.id, model.id
+
+
+def _layer(frames: str) -> list[ObservationRecord]:
+    views = tuple(ViewRecord(frame_external_id=f, mask_box=(0, 0, 8, 1), mask=b"\xff") for f in frames)
+    return [ObservationRecord(symbol="O(1)", semantic_label="chair", position=(1.0, 0.0, 0.0), views=views)]
+
+
+def _embed(db: Session, session_id: uuid.UUID, model_id: int, offset: float) -> dict[int, np.ndarray]:
+    """Give every view of the session a vector (``offset`` + its rank), in a transaction of its own."""
+    with db.begin_nested():
+        # Every view: no model has id 0, so none counts as embedded by it.
+        ids = sorted(v.view_id for v in sessions.list_views_to_embed(db, session_id=session_id, model_id=0))
+        vectors = {i: np.full(DIM, offset + k, dtype=np.float32) for k, i in enumerate(ids)}
+        sessions.set_view_embeddings(db, model_id=model_id, embeddings=vectors)
+        sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.ones(DIM, np.float32)})
+    return vectors
+
+
+def test_get_view_embeddings_state_resent_layer_unchanged_rewrite_changed(db: Session) -> None:
+    """The fingerprint stays while a snapshot resends the same views, and moves when a view is embedded again."""
+    session_id, model_id = _session(db)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("012"))
+    empty = sessions.get_view_embeddings_state(db, session_id=session_id)
+    assert empty[0] == 0
+    _embed(db, session_id, model_id, 0.0)
+    embedded = sessions.get_view_embeddings_state(db, session_id=session_id)
+    assert embedded[0] == 3 and embedded != empty
+
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("012"))
+    assert sessions.get_view_embeddings_state(db, session_id=session_id) == embedded
+
+    _embed(db, session_id, model_id, 10.0)  # the same views, the same count and ids, other vectors
+    rewritten = sessions.get_view_embeddings_state(db, session_id=session_id)
+    assert rewritten[0] == 3 and rewritten != embedded
+
+
+def test_get_view_embeddings_state_view_dropped_or_replaced_changes(db: Session) -> None:
+    """A snapshot that drops a view, or replaces one with a new mask, changes the fingerprint."""
+    session_id, model_id = _session(db)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("012"))
+    _embed(db, session_id, model_id, 0.0)
+    before = sessions.get_view_embeddings_state(db, session_id=session_id)
+
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("01"))
+    # Its views changed, so the node lost its embedding; the embedding step gives it back.
+    assert sessions.get_view_embeddings_state(db, session_id=session_id)[0] == 0
+    with db.begin_nested():
+        sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.ones(DIM, np.float32)})
+    dropped = sessions.get_view_embeddings_state(db, session_id=session_id)
+    assert dropped[0] == 2 and dropped != before
+
+    (kept,) = _layer("0")
+    other_mask = ViewRecord(frame_external_id="1", mask_box=(0, 0, 8, 1), mask=b"\x0f")
+    layer = [dataclasses.replace(kept, views=(*kept.views, other_mask))]
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=layer)
+    _embed(db, session_id, model_id, 0.0)
+    replaced = sessions.get_view_embeddings_state(db, session_id=session_id)
+    assert replaced[0] == 2 and replaced not in (before, dropped)
+
+
+def test_list_observations_node_embedding_binary_read_is_bit_exact(db: Session) -> None:
+    """Node embeddings read in pgvector's binary form are the float32 values stored."""
+    session_id, _ = _session(db)
+    sessions.replace_observations(db, session_id=session_id, observations=_layer("0"))
+    rng = np.random.default_rng(4)
+    vector = (rng.normal(size=DIM) * 10.0 ** rng.integers(-6, 3, DIM)).astype(np.float32)
+    sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": vector})
+    (observation,) = sessions.list_observations(db, session_id=session_id)
+    assert observation.embedding is not None and observation.embedding.dtype == np.float32
+    assert np.array_equal(observation.embedding, vector)
