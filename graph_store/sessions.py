@@ -252,14 +252,15 @@ def replace_observations(
             select(Observation).where(Observation.session_id == session_id).options(defer(Observation.embedding))
         )
     }
-    stored_views: dict[int, dict[int, View]] = {}
-    for view in session.scalars(
-        select(View)
+    # Plain rows, not ORM objects: building 1,000 of them on every snapshot, to find them all unchanged, was most
+    # of storing it.
+    stored_views: dict[int, dict[int, _StoredView]] = {}
+    for view_id, observation_id, frame_id, mask_box, mask in session.execute(
+        select(View.id, View.observation_id, View.frame_id, View.mask_box, View.mask)
         .join(Observation, Observation.id == View.observation_id)
         .where(Observation.session_id == session_id)
-        .options(defer(View.embedding))
     ):
-        stored_views.setdefault(view.observation_id, {})[view.frame_id] = view
+        stored_views.setdefault(observation_id, {})[frame_id] = _StoredView(view_id, list(mask_box), bytes(mask))
     kept = set(symbols)
     for symbol, stale in existing.items():
         if symbol not in kept:
@@ -291,10 +292,19 @@ def replace_observations(
     return ids
 
 
+@dataclass(frozen=True)
+class _StoredView:
+    """What a resent view is compared with: its stored row's id, mask box and mask."""
+
+    id: int
+    mask_box: list[int]
+    mask: bytes
+
+
 def _replace_views(
     session: Session,
     observation_id: int,
-    stored: Mapping[int, View],
+    stored: Mapping[int, _StoredView],
     views: Sequence[ViewRecord],
     frame_ids: Mapping[str, int],
     dim: int | None,
@@ -309,28 +319,38 @@ def _replace_views(
     wanted: set[int] = set()
     for view in views:
         frame_id = frame_ids.get(view.frame_external_id)
-        old = stored.get(frame_id) if frame_id is not None else None
-        if old is not None and view.embedding is None and old.mask == view.mask and old.mask_box == list(view.mask_box):
+        old = None if frame_id is None else stored.get(frame_id)
+        if (
+            frame_id is not None
+            and old is not None
+            and view.embedding is None
+            and old.mask == view.mask
+            and old.mask_box == list(view.mask_box)
+        ):
             # Unchanged and nothing to store: most views of every online snapshot, so no row is built for them.
-            wanted.add(old.frame_id)
+            wanted.add(frame_id)
             continue
         row = _view_row(observation_id, view, frame_ids, dim, what)
         wanted.add(row.frame_id)
         old = stored.get(row.frame_id)
-        if old is not None and old.mask == row.mask and list(old.mask_box) == list(row.mask_box):
+        if old is not None and old.mask == row.mask and old.mask_box == list(row.mask_box):
             if row.embedding is not None:
-                old.embedding, old.embedding_dim = row.embedding, row.embedding_dim
+                session.execute(
+                    update(View)
+                    .where(View.id == old.id)
+                    .values(embedding=row.embedding, embedding_dim=row.embedding_dim)
+                )
                 changed = True
             continue
         changed = True
         if old is not None:
-            session.delete(old)
-            session.flush()
+            # Gone before its replacement is inserted: (observation, frame) is unique.
+            session.execute(delete(View).where(View.id == old.id))
         session.add(row)
-    for frame_id, old in stored.items():
-        if frame_id not in wanted:
-            session.delete(old)
-            changed = True
+    gone = [old.id for frame_id, old in stored.items() if frame_id not in wanted]
+    if gone:
+        session.execute(delete(View).where(View.id.in_(gone)))
+        changed = True
     return changed
 
 

@@ -97,3 +97,21 @@ def test_list_observations_node_embedding_binary_read_is_bit_exact(db: Session) 
     (observation,) = sessions.list_observations(db, session_id=session_id)
     assert observation.embedding is not None and observation.embedding.dtype == np.float32
     assert np.array_equal(observation.embedding, vector)
+
+
+def test_replace_observations_resent_view_with_vector_rewritten_in_place(db: Session) -> None:
+    """A resent view with the same mask and a vector of its own keeps its row and takes the new vector."""
+    session_id, model_id = _session(db)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("01"))
+    ids = sorted(_embed(db, session_id, model_id, 0.0))
+    vector = np.array([0.5, -1.5, 2.0, 4.0], dtype=np.float32)
+    (kept,) = _layer("01")
+    resent = dataclasses.replace(kept, views=(dataclasses.replace(kept.views[0], embedding=vector), kept.views[1]))
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=[resent])
+    assert sorted(v.view_id for v in sessions.list_views_to_embed(db, session_id=session_id, model_id=0)) == ids
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
+    first, second = (v.embedding for v in observation.views)
+    assert first is not None and np.array_equal(first, vector)
+    assert second is not None and np.array_equal(second, np.full(DIM, 1.0, dtype=np.float32))
