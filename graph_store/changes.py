@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import func, insert, select, update
-from sqlalchemy.orm import Session, defer
+from sqlalchemy.orm import Session
 
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import (
@@ -45,43 +45,53 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
     """Every object of the map (absent and unobserved ones too) and its live clusters, as matcher values."""
     if session.get(Map, map_id) is None:
         raise NotFoundError(f"map {map_id} does not exist")
-    # Embeddings in pgvector's binary form: parsing their text was most of this read (online, on every snapshot).
+    # Plain rows with the embeddings in pgvector's binary form: parsing their text, and building an ORM object per
+    # row, were most of this read, which an online session makes on every snapshot.
     objects = session.execute(
-        select(MapObjectRow, binary(MapObjectRow.embedding))
+        select(
+            MapObjectRow.id,
+            MapObjectRow.cluster_id,
+            MapObjectRow.semantic_label,
+            MapObjectRow.x,
+            MapObjectRow.y,
+            MapObjectRow.z,
+            MapObjectRow.state,
+            binary(MapObjectRow.embedding),
+            MapObjectRow.view_count,
+            MapObjectRow.extent,
+        )
         .where(MapObjectRow.map_id == map_id)
-        .options(defer(MapObjectRow.embedding))
         .order_by(MapObjectRow.id)
     ).all()
     clusters = session.execute(
-        select(Cluster, binary(Cluster.embedding))
+        select(Cluster.id, Cluster.semantic_label, binary(Cluster.embedding), Cluster.view_count)
         .where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None))
-        .options(defer(Cluster.embedding))
         .order_by(Cluster.id)
     ).all()
     return MapState(
         objects=tuple(
             MapObject(
-                id=str(o.id),
-                cluster_id=str(o.cluster_id),
-                semantic_label=o.semantic_label,
-                position=np.array([o.x, o.y, o.z], dtype=np.float64),
-                state=ObjectState(o.state.value),
+                id=str(object_id),
+                cluster_id=str(cluster_id),
+                semantic_label=label,
+                position=np.array([x, y, z], dtype=np.float64),
+                state=ObjectState(state.value),
                 embedding=_binary_vector_or_none(embedding),
                 # Objects of image-less sessions (plain Spark-DSG graphs) have no views; the matcher weighs
                 # every sighting at least once, as service.convert.matcher_observations does.
-                view_count=max(o.view_count, 1),
-                extent=None if o.extent is None else np.asarray(o.extent, dtype=np.float64),
+                view_count=max(view_count, 1),
+                extent=None if extent is None else np.asarray(extent, dtype=np.float64),
             )
-            for o, embedding in objects
+            for object_id, cluster_id, label, x, y, z, state, embedding, view_count, extent in objects
         ),
         clusters=tuple(
             MapCluster(
-                id=str(c.id),
-                semantic_label=c.semantic_label,
+                id=str(cluster_id),
+                semantic_label=label,
                 embedding=_binary_vector_or_none(embedding),
-                view_count=max(c.view_count, 1),
+                view_count=max(view_count, 1),
             )
-            for c, embedding in clusters
+            for cluster_id, label, embedding, view_count in clusters
         ),
     )
 
