@@ -33,46 +33,65 @@ from graph_store.models import (
 )
 from graph_store.records import AppliedChangeSet, AttributeWrite
 from graph_store.sessions import _require_open
-from graph_store.vectors import as_vector, ensure_hnsw_indexes
+from graph_store.vectors import as_vector, binary, ensure_hnsw_indexes, from_binary
 from matcher import ChangeSet, MapCluster, MapObject, MapState, Match, NewObject, ObjectState
 
 
-def _vector_or_none(values: Any) -> np.ndarray[Any, np.dtype[np.float64]] | None:
-    return None if values is None else as_vector(values).astype(np.float64)
+def _binary_vector_or_none(data: bytes | None) -> np.ndarray[Any, np.dtype[np.float64]] | None:
+    return None if data is None else from_binary(data).astype(np.float64)
 
 
 def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
     """Every object of the map (absent and unobserved ones too) and its live clusters, as matcher values."""
     if session.get(Map, map_id) is None:
         raise NotFoundError(f"map {map_id} does not exist")
-    objects = session.scalars(select(MapObjectRow).where(MapObjectRow.map_id == map_id).order_by(MapObjectRow.id)).all()
-    clusters = session.scalars(
-        select(Cluster).where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None)).order_by(Cluster.id)
+    # Plain rows with the embeddings in pgvector's binary form: parsing their text, and building an ORM object per
+    # row, were most of this read, which an online session makes on every snapshot.
+    objects = session.execute(
+        select(
+            MapObjectRow.id,
+            MapObjectRow.cluster_id,
+            MapObjectRow.semantic_label,
+            MapObjectRow.x,
+            MapObjectRow.y,
+            MapObjectRow.z,
+            MapObjectRow.state,
+            binary(MapObjectRow.embedding),
+            MapObjectRow.view_count,
+            MapObjectRow.extent,
+        )
+        .where(MapObjectRow.map_id == map_id)
+        .order_by(MapObjectRow.id)
+    ).all()
+    clusters = session.execute(
+        select(Cluster.id, Cluster.semantic_label, binary(Cluster.embedding), Cluster.view_count)
+        .where(Cluster.map_id == map_id, Cluster.merged_into_id.is_(None))
+        .order_by(Cluster.id)
     ).all()
     return MapState(
         objects=tuple(
             MapObject(
-                id=str(o.id),
-                cluster_id=str(o.cluster_id),
-                semantic_label=o.semantic_label,
-                position=np.array([o.x, o.y, o.z], dtype=np.float64),
-                state=ObjectState(o.state.value),
-                embedding=_vector_or_none(o.embedding),
+                id=str(object_id),
+                cluster_id=str(cluster_id),
+                semantic_label=label,
+                position=np.array([x, y, z], dtype=np.float64),
+                state=ObjectState(state.value),
+                embedding=_binary_vector_or_none(embedding),
                 # Objects of image-less sessions (plain Spark-DSG graphs) have no views; the matcher weighs
                 # every sighting at least once, as service.convert.matcher_observations does.
-                view_count=max(o.view_count, 1),
-                extent=None if o.extent is None else np.asarray(o.extent, dtype=np.float64),
+                view_count=max(view_count, 1),
+                extent=None if extent is None else np.asarray(extent, dtype=np.float64),
             )
-            for o in objects
+            for object_id, cluster_id, label, x, y, z, state, embedding, view_count, extent in objects
         ),
         clusters=tuple(
             MapCluster(
-                id=str(c.id),
-                semantic_label=c.semantic_label,
-                embedding=_vector_or_none(c.embedding),
-                view_count=max(c.view_count, 1),
+                id=str(cluster_id),
+                semantic_label=label,
+                embedding=_binary_vector_or_none(embedding),
+                view_count=max(view_count, 1),
             )
-            for c in clusters
+            for cluster_id, label, embedding, view_count in clusters
         ),
     )
 

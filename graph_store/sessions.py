@@ -252,16 +252,18 @@ def replace_observations(
             select(Observation).where(Observation.session_id == session_id).options(defer(Observation.embedding))
         )
     }
-    stored_views: dict[int, dict[int, View]] = {}
-    for view in session.scalars(
-        select(View)
+    # Plain rows, not ORM objects: building 1,000 of them on every snapshot, to find them all unchanged, was most
+    # of storing it.
+    stored_views: dict[int, dict[int, _StoredView]] = {}
+    for view_id, observation_id, frame_id, mask_box, mask in session.execute(
+        select(View.id, View.observation_id, View.frame_id, View.mask_box, View.mask)
         .join(Observation, Observation.id == View.observation_id)
         .where(Observation.session_id == session_id)
-        .options(defer(View.embedding))
     ):
-        stored_views.setdefault(view.observation_id, {})[view.frame_id] = view
+        stored_views.setdefault(observation_id, {})[frame_id] = _StoredView(view_id, list(mask_box), bytes(mask))
+    kept = set(symbols)
     for symbol, stale in existing.items():
-        if symbol not in set(symbols):
+        if symbol not in kept:
             session.delete(stale)
     ids: dict[str, int] = {}
     for record in observations:
@@ -290,10 +292,19 @@ def replace_observations(
     return ids
 
 
+@dataclass(frozen=True)
+class _StoredView:
+    """What a resent view is compared with: its stored row's id, mask box and mask."""
+
+    id: int
+    mask_box: list[int]
+    mask: bytes
+
+
 def _replace_views(
     session: Session,
     observation_id: int,
-    stored: Mapping[int, View],
+    stored: Mapping[int, _StoredView],
     views: Sequence[ViewRecord],
     frame_ids: Mapping[str, int],
     dim: int | None,
@@ -307,23 +318,39 @@ def _replace_views(
     changed = False
     wanted: set[int] = set()
     for view in views:
+        frame_id = frame_ids.get(view.frame_external_id)
+        old = None if frame_id is None else stored.get(frame_id)
+        if (
+            frame_id is not None
+            and old is not None
+            and view.embedding is None
+            and old.mask == view.mask
+            and old.mask_box == list(view.mask_box)
+        ):
+            # Unchanged and nothing to store: most views of every online snapshot, so no row is built for them.
+            wanted.add(frame_id)
+            continue
         row = _view_row(observation_id, view, frame_ids, dim, what)
         wanted.add(row.frame_id)
         old = stored.get(row.frame_id)
-        if old is not None and old.mask == row.mask and list(old.mask_box) == list(row.mask_box):
+        if old is not None and old.mask == row.mask and old.mask_box == list(row.mask_box):
             if row.embedding is not None:
-                old.embedding, old.embedding_dim = row.embedding, row.embedding_dim
+                session.execute(
+                    update(View)
+                    .where(View.id == old.id)
+                    .values(embedding=row.embedding, embedding_dim=row.embedding_dim)
+                )
                 changed = True
             continue
         changed = True
         if old is not None:
-            session.delete(old)
-            session.flush()
+            # Gone before its replacement is inserted: (observation, frame) is unique.
+            session.execute(delete(View).where(View.id == old.id))
         session.add(row)
-    for frame_id, old in stored.items():
-        if frame_id not in wanted:
-            session.delete(old)
-            changed = True
+    gone = [old.id for frame_id, old in stored.items() if frame_id not in wanted]
+    if gone:
+        session.execute(delete(View).where(View.id.in_(gone)))
+        changed = True
     return changed
 
 
@@ -396,10 +423,18 @@ def list_observations(
 ) -> list[ObservationRecord]:
     """The object layer of a session (only the observations named in ``symbols`` when given), by symbol."""
     _get_row(session, session_id)
-    chosen = select(Observation).where(Observation.session_id == session_id).order_by(Observation.symbol)
+    # The node embedding in pgvector's binary form: parsing its text was most of this read on every snapshot.
+    chosen = (
+        select(Observation, binary(Observation.embedding))
+        .where(Observation.session_id == session_id)
+        .options(defer(Observation.embedding))
+        .order_by(Observation.symbol)
+    )
     if symbols is not None:
         chosen = chosen.where(Observation.symbol.in_(list(symbols)))
-    rows = session.scalars(chosen).all()
+    loaded = session.execute(chosen).all()
+    rows = [r for r, _ in loaded]
+    embeddings = {r.id: None if e is None else from_binary(e) for r, e in loaded}
     views: dict[int, list[ViewRecord]] = {}
     if with_views and rows:
         query = (
@@ -425,7 +460,7 @@ def list_observations(
             position=(r.x, r.y, r.z),
             bbox_min=_position_or_none(r.bbox_min),
             bbox_max=_position_or_none(r.bbox_max),
-            embedding=None if r.embedding is None else as_vector(r.embedding),
+            embedding=embeddings[r.id],
             view_count=r.view_count,
             attributes=dict(r.attributes),
             views=tuple(views.get(r.id, ())),
@@ -521,6 +556,30 @@ def list_view_vectors(
     for symbol, embedding in rows:
         stacks.setdefault(symbol, []).append(from_binary(embedding))
     return {symbol: np.vstack(vectors) for symbol, vectors in stacks.items()}
+
+
+# What list_view_embeddings returns, as a count and a digest of its rows' (id, xmin), without reading a vector.
+# ``xmin`` is the transaction that wrote a row's current version: writing a view's embedding again (a model
+# switch, a resent view) gives its row another, so a rewrite in place shows as well as a view added or removed.
+_VIEW_EMBEDDINGS_STATE_SQL = text(
+    """
+    SELECT count(*), md5(coalesce(string_agg(view.id::text || ':' || view.xmin::text, ',' ORDER BY view.id), ''))
+    FROM view JOIN observation ON observation.id = view.observation_id
+    WHERE observation.session_id = :session_id AND view.embedding IS NOT NULL
+      AND view.embedding_dim = observation.embedding_dim
+    """
+)
+
+
+def get_view_embeddings_state(session: Session, *, session_id: uuid.UUID) -> tuple[int, str]:
+    """A fingerprint of :func:`list_view_embeddings`: equal while no view it returns was added, removed or written.
+
+    Reading a session's thousand view vectors was most of an online snapshot's reads; this reads none, so a
+    caller that keeps them can tell in one query whether they are still what is stored. Rows written in one
+    transaction share its ``xmin``: a caller compares fingerprints read in different transactions.
+    """
+    count, digest = session.execute(_VIEW_EMBEDDINGS_STATE_SQL, {"session_id": session_id}).one()
+    return (int(count), str(digest))
 
 
 def get_frame(session: Session, *, session_id: uuid.UUID, external_id: str) -> FrameRecord:
