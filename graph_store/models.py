@@ -1,7 +1,9 @@
 """SQLAlchemy 2 models: the persistent scene graph (the README's Storage section lists the tables).
 
 Vectors live in dimensionless ``vector`` columns next to an ``*_dim`` column, because the embedding dimension is
-a property of the model a map uses and maps with different dimensions share these tables. HNSW indexes are
+a property of the model a map uses and maps with different dimensions share these tables. View embeddings, a
+row per view and most of a map's vectors, are stored at half precision (dimensionless ``halfvec``): half the
+bytes, and what a view search ranks by (``graph_store.vectors``). HNSW indexes are
 partial expression indexes, one per dimension (``graph_store.vectors`` creates them when a dimension first
 appears); their names start with ``ix_hnsw_`` so that migrations leave them alone.
 """
@@ -13,7 +15,7 @@ import uuid
 from datetime import datetime
 from typing import Any
 
-from pgvector.sqlalchemy import Vector
+from pgvector.sqlalchemy import HALFVEC, Vector
 from sqlalchemy import (
     BigInteger,
     Boolean,
@@ -231,7 +233,9 @@ class View(Base):
     # Mask cropped to its box (x0, y0, x1, y1 in frame pixels, exclusive end), bit-packed row-major.
     mask_box: Mapped[list[int]] = mapped_column(ARRAY(Integer))
     mask: Mapped[bytes] = mapped_column(LargeBinary)
-    embedding: Mapped[Any | None] = mapped_column(Vector())
+    # Half precision (values within ±65,504, refused beyond by graph_store.sessions): node medians are taken of
+    # these rounded values, the same in every path that writes them (graph_store.vectors.as_stored_view).
+    embedding: Mapped[Any | None] = mapped_column(HALFVEC())
     embedding_dim: Mapped[int | None] = mapped_column(Integer)
     embedding_model_id: Mapped[int | None] = mapped_column(ForeignKey("embedding_model.id"))
 

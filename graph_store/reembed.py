@@ -31,7 +31,7 @@ from graph_store.models import (
     View,
 )
 from graph_store.sessions import set_view_embeddings
-from graph_store.vectors import as_vector
+from graph_store.vectors import as_stored_view
 from matcher import median_embedding, weighted_mean_embedding
 
 
@@ -91,7 +91,8 @@ def switch_map_model(
         .join(MappingSession, MappingSession.id == Observation.session_id)
         .where(MappingSession.map_id == map_id)
     ):
-        per_observation[observation_id].append(as_vector(view_embeddings[view_id]))
+        # As stored (half precision), so that the median equals the one a later re-run takes of the stored views.
+        per_observation[observation_id].append(as_stored_view(view_embeddings[view_id]))
     medians = {o: median_embedding(np.stack(v)).astype(np.float32) for o, v in per_observation.items()}
     for observation_id, vector in medians.items():
         session.execute(

@@ -39,7 +39,7 @@ from graph_store.records import (
     SessionInfo,
     ViewRecord,
 )
-from graph_store.vectors import as_vector, binary, from_binary
+from graph_store.vectors import HALF_MAX, as_vector, binary, from_binary
 
 
 def _session_info(row: MappingSession, robot: str) -> SessionInfo:
@@ -211,7 +211,11 @@ def _map_dim(session: Session, map_id: uuid.UUID) -> int | None:
     return session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one()
 
 
-def _checked_vector(vector: Any, dim: int | None, what: str) -> np.ndarray[Any, np.dtype[np.float32]] | None:
+def _checked_vector(
+    vector: Any, dim: int | None, what: str, *, half: bool = False
+) -> np.ndarray[Any, np.dtype[np.float32]] | None:
+    """``vector`` as float32 (d,), refused unless finite, of the map's dimension and (``half``: a view embedding,
+    stored at half precision) within ±``HALF_MAX``."""
     if vector is None:
         return None
     array = as_vector(vector)
@@ -219,6 +223,13 @@ def _checked_vector(vector: Any, dim: int | None, what: str) -> np.ndarray[Any, 
         raise InvalidDataError(f"{what} has dimension {array.shape[0]}, but the map's model has {dim}")
     if not np.all(np.isfinite(array)):
         raise InvalidDataError(f"{what} contains NaN or infinite values")
+    if half and array.size:
+        worst = int(np.argmax(np.abs(array)))
+        if abs(float(array[worst])) > HALF_MAX:
+            raise InvalidDataError(
+                f"{what} has value {float(array[worst]):g} at index {worst}: view embeddings are stored at half "
+                f"precision, within ±{HALF_MAX:g}"
+            )
     return array
 
 
@@ -331,7 +342,7 @@ def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int
     frame_id = frame_ids.get(view.frame_external_id)
     if frame_id is None:
         raise InvalidDataError(f"{what} has a view on frame {view.frame_external_id!r}, which was never sent")
-    embedding = _checked_vector(view.embedding, dim, f"{what} view embedding")
+    embedding = _checked_vector(view.embedding, dim, f"{what} view embedding", half=True)
     return View(
         observation_id=observation_id,
         frame_id=frame_id,
@@ -579,7 +590,7 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
     if dim is None:
         raise NotFoundError(f"embedding model {model_id} does not exist")
     rows = [
-        {"view_id": view_id, "vector": _checked_vector(vector, dim, f"view {view_id} embedding")}
+        {"view_id": view_id, "vector": _checked_vector(vector, dim, f"view {view_id} embedding", half=True)}
         for view_id, vector in embeddings.items()
     ]
     if rows:

@@ -7,9 +7,11 @@ index a fixed dimension, so each (table, column, dimension) gets a partial expre
 
 The tables that hold a row per view or per observation, the bulk of a map's vectors, index a half-precision
 copy instead (``col::halfvec(d)``, ``halfvec_l2_ops``): an HNSW element holds its vector, and at 1,280 float32
-dimensions one element filled most of an 8 KB index page. The columns themselves stay float32, so everything
-that reads vectors (node medians, the matcher's cues) reads what it always read; a search through a half index
-ranks its candidates again by the float32 distance (:func:`nearest_by_half_index`).
+dimensions one element filled most of an 8 KB index page. View embeddings are moreover *stored* at half
+precision (the column is ``halfvec``, migration 0009): a float32 copy beside the index's half one was most of a
+session's bytes. Node embeddings (observations) stay float32: they are medians of the stored (rounded) views,
+and what the matcher compares. A search through a half index ranks its candidates again by the distance of the
+float32 query to the stored vectors (:func:`nearest_by_half_index`).
 """
 
 from __future__ import annotations
@@ -80,23 +82,41 @@ def ensure_hnsw_indexes(session: Session, *, dim: int, tables: tuple[str, ...] |
     return created
 
 
+# The largest finite half-precision value: a ``halfvec`` cannot hold more (nor infinity).
+HALF_MAX = 65504.0
+
+
 def as_vector(values: Any) -> np.ndarray[Any, np.dtype[np.float32]]:
     """A float32 (d,) array from whatever pgvector or a caller handed us."""
     return np.asarray(values, dtype=np.float32).reshape(-1)
 
 
+def as_stored_view(values: Any) -> np.ndarray[Any, np.dtype[np.float32]]:
+    """``values`` as a view embedding reads back from the store: rounded to half precision, as float32 (d,).
+
+    Whoever derives vectors from view embeddings it holds in memory (node medians on a model switch) rounds them
+    first, so that its result equals the one derived from the stored views. Values must be within ``HALF_MAX``.
+    """
+    return as_vector(values).astype(np.float16).astype(np.float32)
+
+
 def binary(column: Any) -> ColumnElement[Any]:
-    """``column`` (a pgvector ``vector``) in pgvector's binary form, for :func:`from_binary`.
+    """``column`` (a pgvector ``vector`` or ``halfvec``) in pgvector's binary form, for :func:`from_binary`.
 
     Reading a vector as text and parsing it costs about ten times more than this (1,000 × 1,280-d: 0.5 s
-    against 0.05 s), and the float32 values come back bit for bit.
+    against 0.05 s), and the values come back bit for bit.
     """
+    if isinstance(getattr(column, "type", None), HALFVEC):
+        return func.halfvec_send(column)
     return func.vector_send(column)
 
 
 def from_binary(data: bytes) -> np.ndarray[Any, np.dtype[np.float32]]:
-    """A float32 (d,) array from pgvector's binary form: int16 dimension, int16 unused, d big-endian float32."""
-    return np.frombuffer(data, dtype=">f4", offset=4).astype(np.float32)
+    """A float32 (d,) array from pgvector's binary form: int16 dimension, int16 unused, then d big-endian float32
+    (``vector``) or float16 (``halfvec``) values; the length tells which."""
+    dim = int.from_bytes(data[:2], "big")
+    half = len(data) - 4 == 2 * dim
+    return np.frombuffer(data, dtype=">f2" if half else ">f4", offset=4).astype(np.float32)
 
 
 def l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any]) -> tuple[ColumnElement[Any], Any]:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable
 
+import numpy as np
+import pytest
 from alembic import command
 from sqlalchemy import create_engine, inspect, text
+from sqlalchemy.orm import Session
 
-from graph_store import database
+from graph_store import database, maps
 
 
 def test_migrations_upgrade_check_downgrade_upgrade_round_trip(create_database: Callable[[str], str]) -> None:
@@ -69,3 +73,86 @@ def test_migration_0007_float32_view_indexes_become_half_and_back(create_databas
         assert hnsw() == {"ix_hnsw_view_embedding_4", "ix_hnsw_observation_embedding_4", "ix_hnsw_object_embedding_4"}
     finally:
         engine.dispose()
+
+
+def _seed_view(url: str, values: str, *, drop_index: bool = False) -> None:
+    """One map, session, frame, observation and a 4-d view embedding (``values``, pgvector text) in raw SQL."""
+    engine = create_engine(database.driver_url(url))
+    try:
+        with Session(engine) as s, s.begin():
+            model = maps.ensure_embedding_model(s, name="m", version="1", dim=4)
+            robot = maps.ensure_robot(s, name="r")
+            map_id = maps.ensure_map(s, name="flat", visual_threshold=0.45, embedding_model_id=model.id).id
+            if drop_index:
+                s.execute(text("DROP INDEX ix_hnsw_view_embedding_half_4"))
+            session_id = uuid.uuid4()
+            s.execute(
+                text(
+                    "INSERT INTO session (id, map_id, robot_id, external_id, status, started_at, sequence, parameters) "
+                    "VALUES (:id, :map, :robot, 'pass-0', 'applied', now(), 1, '{}')"
+                ),
+                {"id": session_id, "map": map_id, "robot": robot},
+            )
+            s.execute(
+                text(
+                    "INSERT INTO frame (session_id, external_id, width, height, media_type, image) "
+                    "VALUES (:id, 'f0', 8, 1, 'image/png', '\\x00')"
+                ),
+                {"id": session_id},
+            )
+            s.execute(
+                text(
+                    "INSERT INTO observation (session_id, symbol, semantic_label, x, y, z, view_count, attributes) "
+                    "VALUES (:id, 'O(1)', 'chair', 0, 0, 0, 1, '{}')"
+                ),
+                {"id": session_id},
+            )
+            s.execute(
+                text(
+                    "INSERT INTO view (observation_id, frame_id, mask_box, mask, embedding, embedding_dim) "
+                    "SELECT o.id, f.id, '{0,0,8,1}', '\\xff', CAST(:v AS vector), 4 FROM observation o, frame f"
+                ),
+                {"v": values},
+            )
+    finally:
+        engine.dispose()
+
+
+def test_migration_0009_view_embeddings_become_half_rounded_and_back(create_database: Callable[[str], str]) -> None:
+    """Past 0009 a stored float32 view vector reads back rounded to half precision, still indexed; down, float32."""
+    url = create_database("react_migrations_0009")
+    config = database.alembic_config(url)
+    command.upgrade(config, "0008")
+    _seed_view(url, "[0.1,-2.5,1000.3,65504]")
+    command.upgrade(config, "head")
+    engine = create_engine(database.driver_url(url))
+    try:
+        with engine.connect() as connection:
+            column = "SELECT format_type(atttypid, atttypmod) FROM pg_attribute WHERE attrelid = 'view'::regclass "
+            column += "AND attname = 'embedding'"
+            assert connection.execute(text(column)).scalar_one() == "halfvec"
+            stored = connection.execute(text("SELECT embedding::real[] FROM view")).scalar_one()
+            expected = np.array([0.1, -2.5, 1000.3, 65504.0], dtype=np.float32).astype(np.float16).astype(np.float32)
+            assert np.array_equal(np.array(stored, dtype=np.float32), expected)
+            indexes = connection.execute(text("SELECT indexname FROM pg_indexes WHERE tablename = 'view'"))
+            assert "ix_hnsw_view_embedding_half_4" in set(indexes.scalars())
+        command.downgrade(config, "0008")
+        with engine.connect() as connection:
+            assert connection.execute(text(column)).scalar_one() == "vector"
+            stored = connection.execute(text("SELECT embedding::real[] FROM view")).scalar_one()
+            assert np.array_equal(np.array(stored, dtype=np.float32), expected)
+            indexes = connection.execute(text("SELECT indexname FROM pg_indexes WHERE tablename = 'view'"))
+            assert "ix_hnsw_view_embedding_half_4" in set(indexes.scalars())
+    finally:
+        engine.dispose()
+
+
+def test_migration_0009_value_beyond_half_range_refused_naming_view(create_database: Callable[[str], str]) -> None:
+    """A stored view value beyond ±65,504 stops the upgrade with a message naming the view and value."""
+    url = create_database("react_migrations_0009_wide")
+    config = database.alembic_config(url)
+    command.upgrade(config, "0008")
+    # The half index of 0007 refuses such a value at insert: a store from before 0007 could hold one.
+    _seed_view(url, "[0,0,-70000,1]", drop_index=True)
+    with pytest.raises(RuntimeError, match=r"view \d+ has an embedding value -70000, beyond half precision's ±65504"):
+        command.upgrade(config, "head")

@@ -449,16 +449,16 @@ def _views_at(db: Session, lab: MapInfo, points: list[tuple[float, ...]], name: 
     return {frame: view_id for view_id, frame in rows}
 
 
-def test_nearest_views_tiny_fixture_returns_known_order_float32_distances(db: Session) -> None:
-    """Views at 0.3337, 1, 2 and 5 from the query come back nearest first with float32 distances; other maps' never."""
+def test_nearest_views_tiny_fixture_returns_known_order_stored_distances(db: Session) -> None:
+    """Views at 0.3337, 1, 2 and 5 from the query come back nearest first, at their stored (half) distances."""
     lab = _map(db)
     other = _map(db, "other")
     ids = _views_at(db, lab, [(5, 0, 0, 0), (0, 1, 0, 0), (0.3337, 0, 0, 0), (0, 0, 2, 0)], "s1")
     _views_at(db, other, [(0, 0, 0, 0)], "s1")
     hits = queries.nearest_views(db, map_id=lab.id, vector=_vector(0, 0, 0, 0), k=3)
     assert [h.id for h in hits] == [ids["f2"], ids["f1"], ids["f3"]]
-    # Half precision would put the first at 0.3337 +- 1.2e-4: the distances are the float32 column's.
-    assert [h.distance for h in hits] == pytest.approx([float(np.float32(0.3337)), 1.0, 2.0], abs=1e-6)
+    # View vectors are stored at half precision: 0.3337 is kept as 0.33374, and that is the distance found.
+    assert [h.distance for h in hits] == pytest.approx([float(np.float16(0.3337)), 1.0, 2.0], abs=1e-6)
     # It turns sorts off for its own statement only.
     assert db.execute(text("SELECT current_setting('enable_sort')")).scalar_one() == "on"
 

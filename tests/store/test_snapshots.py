@@ -5,9 +5,11 @@ from __future__ import annotations
 import uuid
 
 import numpy as np
+import pytest
 from sqlalchemy.orm import Session
 
-from graph_store import maps, sessions
+from graph_store import maps, sessions, vectors
+from graph_store.errors import InvalidDataError
 from graph_store.records import FrameRecord, ObservationRecord, ViewRecord
 
 
@@ -80,13 +82,37 @@ def test_set_view_embeddings_many_views_stored_and_missing_view_skipped(db: Sess
 
 
 def test_list_view_embeddings_binary_read_is_bit_exact(db: Session) -> None:
-    """View vectors read in pgvector's binary form come back as the float32 values stored, in view order."""
+    """View vectors read in pgvector's binary form come back as the half-precision values stored, in view order."""
     session_id, model_id = _three_views(db)
     pending = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)
     rng = np.random.default_rng(3)
-    vectors = {v.view_id: (rng.normal(size=4) * 10.0 ** rng.integers(-6, 3, 4)).astype(np.float32) for v in pending}
-    sessions.set_view_embeddings(db, model_id=model_id, embeddings=vectors)
+    views = {v.view_id: (rng.normal(size=4) * 10.0 ** rng.integers(-6, 3, 4)).astype(np.float32) for v in pending}
+    sessions.set_view_embeddings(db, model_id=model_id, embeddings=views)
     sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.ones(4, np.float32)})
     read = sessions.list_view_embeddings(db, session_id=session_id)
     assert list(read) == ["O(1)"] and read["O(1)"].dtype == np.float32
-    assert np.array_equal(read["O(1)"], np.stack([vectors[k] for k in sorted(vectors)]))
+    assert np.array_equal(read["O(1)"], np.stack([vectors.as_stored_view(views[k]) for k in sorted(views)]))
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
+    assert np.array_equal(np.stack([v.embedding for v in observation.views]), read["O(1)"])
+
+
+def test_set_view_embeddings_beyond_half_range_refused_naming_view_and_value(db: Session) -> None:
+    """A view value beyond ±65,504 (half precision's largest) is refused naming the view, index and value."""
+    session_id, model_id = _three_views(db)
+    first = sessions.list_views_to_embed(db, session_id=session_id, model_id=model_id)[0].view_id
+    wide = np.array([0.5, -70000.0, 1.0, 65504.0], dtype=np.float32)
+    with pytest.raises(InvalidDataError, match=rf"view {first} embedding has value -70000 at index 1: .*±65504"):
+        sessions.set_view_embeddings(db, model_id=model_id, embeddings={first: wide})
+    edge = np.array([65504.0, -65504.0, 0.0, 1.0], dtype=np.float32)
+    sessions.set_view_embeddings(db, model_id=model_id, embeddings={first: edge})
+    (observation,) = sessions.list_observations(db, session_id=session_id, with_views=True)
+    assert any(v.embedding is not None and np.array_equal(v.embedding, edge) for v in observation.views)
+
+
+def test_replace_observations_view_beyond_half_range_refused_naming_observation(db: Session) -> None:
+    """A resent layer whose view embedding holds 1e5 is refused naming the observation before any insert."""
+    session_id, _ = _three_views(db)
+    views = (ViewRecord(frame_external_id="0", mask_box=(0, 0, 8, 1), mask=b"\xff", embedding=np.full(4, 1e5)),)
+    layer = [ObservationRecord(symbol="O(2)", semantic_label="chair", position=(2.0, 0.0, 0.0), views=views)]
+    with pytest.raises(InvalidDataError, match=r"observation O\(2\) view embedding has value 100000 at index 0"):
+        sessions.replace_observations(db, session_id=session_id, observations=layer)
