@@ -64,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-sweep", action="store_true", help="skip the γ grid")
     parser.add_argument("--json", type=Path, default=None, help="also write the summary as JSON here")
     parser.add_argument("--wrong", type=int, default=20, help="wrong pairs to list per method (default 20)")
+    parser.add_argument(
+        "--view-precision",
+        choices=("float32", "half"),
+        default="float32",
+        help="half: round view embeddings through float16 first, as the store keeps them (default float32)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
@@ -95,13 +101,15 @@ def main(argv: list[str] | None = None) -> int:
         num_threads=args.threads or service.torch_threads,
         sweep=not args.no_sweep,
         on_scene=ready,
+        half_views=args.view_precision == "half",
     )
     print()
     print(format_report(reports, set_name=args.set_name, scene_count=len(outcomes), wrong_limit=args.wrong), end="")
     embedded = sum(o.views_embedded for o in outcomes)
     print(
         f"\nmodel {outcomes[0].model_id if outcomes else '-'}; {len(outcomes)} scenes, {embedded} views embedded now "
-        f"(the rest from cache); wall time {time.perf_counter() - started:.1f} s with {args.jobs} job(s); "
+        f"(the rest from cache), view embeddings {args.view_precision}; "
+        f"wall time {time.perf_counter() - started:.1f} s with {args.jobs} job(s); "
         + ", ".join(f"{r.name} matching {r.seconds:.1f} s" for r in reports)
     )
     if args.json is not None:

@@ -355,8 +355,12 @@ def prepare_scene(
     sim_out: Path,
     cache_dir: Path,
     settings: RobotSettings | None = None,
+    half_views: bool = False,
 ) -> PreparedScene:
-    """Render (cached), embed every view (cached) and load the benchmark scene of ``seed``."""
+    """Render (cached), embed every view (cached) and load the benchmark scene of ``seed``.
+
+    ``half_views`` rounds every view embedding through float16 first, as the store keeps them (migration 0009).
+    """
     settings = settings or RobotSettings()
     spec = scene_spec(seed)
     scene = simulate_scene(spec, sim_out, settings)
@@ -364,6 +368,8 @@ def prepare_scene(
     views, count, seconds = embed_views_cached(
         scene, data, embedder, render_key=cache_key(spec, settings), cache_dir=cache_dir
     )
+    if half_views:
+        views = [{k: v.astype(np.float16).astype(np.float32) for k, v in session.items()} for session in views]
     truth = SceneTruth(
         scene=spec.name,
         identities=tuple(dict(s) for s in scene.ground_truth.sessions),
@@ -719,12 +725,12 @@ def _init_worker(model: str, num_threads: int | None) -> None:
     _worker_embedder = load_embedder(model, num_threads=num_threads)
 
 
-def _scene_job(job: tuple[Scene, Path, Path, tuple[str, ...], bool]) -> SceneOutcome:
+def _scene_job(job: tuple[Scene, Path, Path, tuple[str, ...], bool, bool]) -> SceneOutcome:
     """Prepare one scene and run every named method on it (and over the γ grid when ``sweep``)."""
-    seed, sim_out, cache_dir, names, sweep = job
+    seed, sim_out, cache_dir, names, sweep, half_views = job
     if _worker_embedder is None:
         raise RuntimeError("scene job started without its embedding model")
-    scene = prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir)
+    scene = prepare_scene(seed, _worker_embedder, sim_out=sim_out, cache_dir=cache_dir, half_views=half_views)
     outcome: dict[str, tuple[tuple[SessionResult, ...], tuple[float, ...] | None, float]] = {}
     for name in names:
         method = METHODS[name]()  # methods are looked up by name: closures do not cross process boundaries
@@ -755,16 +761,18 @@ def benchmark(
     num_threads: int | None = None,
     sweep: bool = True,
     on_scene: Callable[[int, SceneOutcome], None] | None = None,
+    half_views: bool = False,
 ) -> tuple[list[MethodReport], list[SceneOutcome]]:
     """The methods of :data:`METHODS` named ``names`` on the scenes of ``seeds``, in ``jobs`` worker processes.
 
     Each worker renders (cached), embeds (cached) and loads a scene, then runs every method on it, so only
     scores cross process boundaries. ``on_scene(k, outcome)`` is called as scenes finish, in seed order.
+    ``half_views``: view embeddings rounded through float16, as the store keeps them (:func:`prepare_scene`).
     """
     unknown = [n for n in names if n not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
-    work = [(seed, sim_out, cache_dir, tuple(names), sweep) for seed in seeds]
+    work = [(seed, sim_out, cache_dir, tuple(names), sweep, half_views) for seed in seeds]
     outcomes: list[SceneOutcome] = []
     if jobs <= 1:
         _init_worker(model, num_threads)
