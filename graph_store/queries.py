@@ -325,15 +325,22 @@ def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int 
 def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
     """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first.
 
-    Through the view table's half-precision HNSW index (``graph_store.vectors``), the distances float32.
+    Through the view table's half-precision HNSW index (``graph_store.vectors``); the distances are the float32
+    query's to the stored (half-precision) vectors.
     """
     query = _query_vector(vector)
     _use_filtered_hnsw(session)
     # The planner prices sorting every view of the map below the iterative index scan, and at thousands of views
     # a map it picks the sort, which detoasts and compares each one: several times slower than the index. Sorts
     # are off for this statement only (the re-rank of the candidates still sorts; nothing else can do it).
-    sort_was = session.execute(text("SELECT current_setting('enable_sort')")).scalar_one()
-    session.execute(text("SELECT set_config('enable_sort', 'off', true)"))
+    # Custom plans too: psycopg prepares a statement run five times, and the generic plan Postgres then settles
+    # on (no query vector, no map to estimate with) took 2x the custom one's time (benchmarks/vector_search.py).
+    sort_was, plans_were = session.execute(
+        text(
+            "SELECT current_setting('enable_sort'), current_setting('plan_cache_mode'), "
+            "set_config('enable_sort', 'off', true), set_config('plan_cache_mode', 'force_custom_plan', true)"
+        )
+    ).one()[:2]
     allowed = (
         select(View.id)
         .join(Observation, Observation.id == View.observation_id)
@@ -341,7 +348,10 @@ def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 
         .where(MappingSession.map_id == map_id)
     )
     rows = session.execute(nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, query, k)).all()
-    session.execute(text("SELECT set_config('enable_sort', :was, true)"), {"was": sort_was})
+    session.execute(
+        text("SELECT set_config('enable_sort', :sort, true), set_config('plan_cache_mode', :plans, true)"),
+        {"sort": sort_was, "plans": plans_were},
+    )
     return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
 
 

@@ -141,8 +141,8 @@ def nearest_by_half_index(
     """``(key, float32 distance)`` of the ``k`` nearest rows of ``candidates`` (a select of the rows allowed, from
     a table with a half index on ``column``), nearest first, ties by ``key``.
 
-    The half index orders ``RERANK_FACTOR * k`` candidates; their float32 distances order the answer, so the
-    distances returned are exact.
+    The half index orders ``RERANK_FACTOR * k`` candidates (by the half-rounded query's distance); the float32
+    query's distances to them order the answer, so the distances returned are exact for the stored vectors.
     """
     half, same_dim = half_l2_distance_to(column, dim_column, query)
     exact, _ = l2_distance_to(column, dim_column, query)

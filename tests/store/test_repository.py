@@ -459,8 +459,9 @@ def test_nearest_views_tiny_fixture_returns_known_order_stored_distances(db: Ses
     assert [h.id for h in hits] == [ids["f2"], ids["f1"], ids["f3"]]
     # View vectors are stored at half precision: 0.3337 is kept as 0.33374, and that is the distance found.
     assert [h.distance for h in hits] == pytest.approx([float(np.float16(0.3337)), 1.0, 2.0], abs=1e-6)
-    # It turns sorts off for its own statement only.
+    # It turns sorts off and custom plans on for its own statement only.
     assert db.execute(text("SELECT current_setting('enable_sort')")).scalar_one() == "on"
+    assert db.execute(text("SELECT current_setting('plan_cache_mode')")).scalar_one() == "auto"
 
 
 def test_nearest_views_query_uses_half_precision_hnsw_index(db: Session) -> None:
