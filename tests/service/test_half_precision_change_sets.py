@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 
 import numpy as np
+import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, sessions
@@ -111,11 +112,17 @@ def _canonical(change_set: ChangeSet, origin: Mapping[str, str]) -> dict[str, ob
     }
 
 
+def _distances(change_set: ChangeSet) -> dict[str, float]:
+    """V of every matched observation, by symbol."""
+    return {m.observation_id: float(m.visual_distance or 0.0) for m in change_set.matched}
+
+
 def _in_memory(
     datas: list[SessionData], views: list[dict[str, np.ndarray]], params: MatchParameters, rounding: Callable
-) -> list[dict[str, object]]:
-    """The sessions chained through the matcher alone, from the view embeddings as ``rounding`` leaves them."""
-    state, out = MapState(), []
+) -> tuple[list[dict[str, object]], list[dict[str, float]]]:
+    """The sessions chained through the matcher alone, from the view embeddings as ``rounding`` leaves them:
+    decisions and pairs, and the matched V, per session."""
+    state, out, distances = MapState(), [], []
     for k, (data, session_views) in enumerate(zip(datas, views, strict=True)):
         stacks = {s: rounding(v) for s, v in session_views.items()}
         records = [
@@ -125,8 +132,9 @@ def _in_memory(
         observations = matcher_observations(records, stacks)
         change_set = match_session(observations, state, params)
         out.append(_canonical(change_set, {o.id: o.id for o in state.objects}))
+        distances.append(_distances(change_set))
         state = apply_to_map_state(state, observations, change_set, new_object_id=lambda o, k=k: f"{k}:{o.id}")
-    return out
+    return out, distances
 
 
 def test_half_precision_views_generated_scene_change_sets_equal_float32(
@@ -146,7 +154,7 @@ def test_half_precision_views_generated_scene_change_sets_equal_float32(
             maps.ensure_map(s, name="half-precision", visual_threshold=GAMMA, embedding_model_id=model.id)
         # Every view is embedded here, so the embedder's model is never loaded.
         ingestor = Ingestor(db, ViewEmbedder("efficientnet-lite0"), default_visual_threshold=GAMMA, matching=params)
-        datas, views, stored = [], [], []
+        datas, views, stored, stored_v = [], [], [], []
         origin: dict[str, str] = {}
         rounded_medians_differ = False
         for k in range(len(PRESENT)):
@@ -167,6 +175,7 @@ def test_half_precision_views_generated_scene_change_sets_equal_float32(
             outcome = ingestor.finish(session_id)
             assert outcome.result is not None
             stored.append(_canonical(outcome.result.change_set, origin))
+            stored_v.append(_distances(outcome.result.change_set))
             for symbol, object_id in outcome.result.applied.object_ids.items():  # every observation's object
                 origin.setdefault(str(object_id), f"{k}:{symbol}")
             with db.begin() as s:
@@ -186,8 +195,16 @@ def test_half_precision_views_generated_scene_change_sets_equal_float32(
         return v.astype(np.float16).astype(np.float32)
 
     assert rounded_medians_differ, "the store kept float32 views: the comparison below would prove nothing"
-    assert stored == _in_memory(datas, views, params, half)
-    assert stored == _in_memory(datas, views, params, unrounded)
+    rounded, rounded_v = _in_memory(datas, views, params, half)
+    exact, exact_v = _in_memory(datas, views, params, unrounded)
+    assert stored == rounded and stored == exact
+    # The store computes what the matcher computes from rounded views, to float32's digits (the map's vectors are
+    # stored as float32, the in-memory map keeps float64); float32 views differ by about half precision's step.
+    for k in range(len(PRESENT)):
+        assert stored_v[k].keys() == rounded_v[k].keys() == exact_v[k].keys()
+        for symbol, v in stored_v[k].items():
+            assert v == pytest.approx(rounded_v[k][symbol], rel=1e-6)
+            assert v == pytest.approx(exact_v[k][symbol], rel=1e-2)
     # The scene exercises every decision: identical copies, a removal among them, returns and a newcomer.
     def first(name: str, k: int = 0) -> str:
         return f"{k}:{SYMBOL[name]}"
