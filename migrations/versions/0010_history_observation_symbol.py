@@ -5,7 +5,7 @@ observation table was a thousand index probes into pages of as many sessions; wi
 every column the answer reads in the index, the history is one index-only range scan, in session order.
 
 Revision ID: 0010
-Revises: 0008 (halfvec's 0009 is being written beside this one; whoever merges both chains 0010 after it)
+Revises: 0009
 Create Date: 2026-12-17 20:30:00.000000
 """
 
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0010"
-down_revision: str | None = "0008"
+down_revision: str | None = "0009"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
