@@ -67,8 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--view-precision",
         choices=("float32", "half"),
-        default="float32",
-        help="half: round view embeddings through float16 first, as the store keeps them (default float32)",
+        default="half",
+        help="half (default): view embeddings rounded through float16, as the store keeps them (migration 0009); "
+        "float32: as the model gave them",
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
