@@ -1,10 +1,11 @@
 """Ends: a robot's ``.../end`` query applies its session and is answered with the final change set.
 
 The end waits until the session's announced frames and snapshots are stored (for as long as messages of the
-session still wait for the gate, are queued or are being stored, then ``end_wait_s`` more), applies it in one
-transaction (:meth:`service.ingest.Ingestor.finish`, which also hands the map's events to whoever follows them),
-publishes the change set on the session's change-set key and then replies with it. A repeated end gets the
-stored change set; an end that fails leaves the session open, and the robot may end again.
+session still wait for the gate, are queued or are being stored, then ``end_wait_s`` more; with auth on, only
+messages whose token passed the session's writer check count, see :mod:`service.stream.sessions`), applies it
+in one transaction (:meth:`service.ingest.Ingestor.finish`, which also hands the map's events to whoever follows
+them), publishes the change set on the session's change-set key and then replies with it. A repeated end gets
+the stored change set; an end that fails leaves the session open, and the robot may end again.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import zenoh
 from react_sg_client.schemas import ChangeSetRead
 from react_sg_client.wire import ChangeSetReply, ErrorCode, SessionEnd, SessionKey, WireError, decode, encode
 from service.stream.context import StreamContext
-from service.stream.sessions import SessionState
+from service.stream.sessions import SessionState, sender_of, session_name
 
 
 class Ends:
@@ -35,6 +36,9 @@ class Ends:
                 payload = b"{}" if query.payload is None else query.payload.to_bytes()
                 end = decode(SessionEnd, payload)
                 context.check_writer(where, end.token)
+                if context.auth is not None:
+                    # The end's own token: its robot's messages still waiting for the gate hold the end too.
+                    context.board.vouch(session_name(where), sender_of(end.token))
                 reply = self._end(where, end)
             except Exception:
                 # A transient failure (database, model) must not lose the session: it stays open.

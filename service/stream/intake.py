@@ -6,7 +6,9 @@
   robot's lane (:mod:`service.stream.lanes`, bounded by count and bytes; a full lane refuses with
   ``overloaded``). What waits for the gate is bounded too (``channel_capacity`` samples, ``gate_bytes``).
   A put counts toward its session's end barrier from the moment it arrives, while it still waits for the gate,
-  until it is stored, refused or dropped (:meth:`service.stream.sessions.SessionBoard.arrived`).
+  until it is stored, refused or dropped (:meth:`service.stream.sessions.SessionBoard.arrived`); with auth on,
+  only once its token (read on arrival from the attachment, or an open's small body) has passed the writer check
+  of that session, so a stranger's puts with made-up tokens never hold a robot's end.
 - The *intake* threads (``intake_threads``) drain the lanes, each robot's messages in arrival order: open
   sessions, store frames and object-layer snapshots as they arrive (so a restart loses nothing; an open session
   in the database keeps accepting messages after one), then mark the session for a provisional run. One robot's
@@ -21,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from graph_store.errors import StoreError
 from graph_store.records import EdgeRecord, FrameRecord, ObservationRecord, SceneNodeRecord, ViewRecord
@@ -42,7 +45,7 @@ from react_sg_client.wire import (
 )
 from service.stream.context import StreamContext
 from service.stream.lanes import Lanes
-from service.stream.sessions import SessionName, session_name
+from service.stream.sessions import Sender, SessionName, sender_of, session_name
 
 logger = logging.getLogger(__name__)
 
@@ -60,6 +63,16 @@ class Admitted:
     where: SessionKey
     size: int
     handle: Callable[[], None]
+    #: Who sent it, as the board counted it on arrival.
+    sender: Sender = None
+
+
+class _Token(BaseModel):
+    """Only the ``token`` of a message (what :func:`_arrival_sender` reads; the gate checks the whole message)."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    token: str | None = None
 
 
 def snapshot_records(
@@ -109,6 +122,22 @@ def _keyless(part: str) -> tuple[ErrorCode, str] | None:
     return None
 
 
+def _arrival_sender(part: str, sample: zenoh.Sample) -> Sender:
+    """The sender a put claims to be, read in zenoh's callback: only from what is small (the attachment of a frame
+    or snapshot, the body of an open), None when that is missing, too large or unreadable (the gate refuses it).
+
+    Nothing here is trusted: the board counts the put for its end only once the gate has vouched for its sender.
+    No exception leaves this function (its traceback would keep the sample alive, see ``_keyless``).
+    """
+    data = sample.payload if part == "open" else sample.attachment
+    if data is None or len(data) > MAX_MESSAGE_BYTES:
+        return None
+    try:
+        return sender_of(_Token.model_validate_json(data.to_bytes()).token)
+    except ValidationError:
+        return None
+
+
 def _sample_size(sample: zenoh.Sample) -> int:
     return len(sample.payload) + (0 if sample.attachment is None else len(sample.attachment))
 
@@ -121,7 +150,7 @@ class Intake:
         self._gate = self._new_gate()
         self._lanes = self._new_lanes()
 
-    def _new_gate(self) -> Lanes[None, tuple[SessionName | None, zenoh.Sample]]:
+    def _new_gate(self) -> Lanes[None, tuple[SessionName | None, Sender, zenoh.Sample]]:
         settings = self._context.settings
         return Lanes(
             max_messages=settings.channel_capacity, max_bytes=settings.gate_bytes, total_bytes=settings.gate_bytes
@@ -174,12 +203,15 @@ class Intake:
                 context.refuse(key, where, *keyless, publish=False)
                 return
         name = None if where is None else session_name(where)
+        sender: Sender = None
         if name is not None:
-            context.board.arrived(name)
-        full = self._gate.offer(None, (name, sample), _sample_size(sample))
+            if where is not None and context.auth is not None:
+                sender = _arrival_sender(where.part, sample)
+            context.board.arrived(name, sender)
+        full = self._gate.offer(None, (name, sender, sample), _sample_size(sample))
         if full is not None:
             if name is not None:
-                context.board.settle(name)
+                context.board.settle(name, sender)
             # Only logged and counted: a callback must not publish. A robot whose message this was learns it from
             # its end (incomplete), and resends.
             context.stats.count("refused", ErrorCode.OVERLOADED)
@@ -188,18 +220,18 @@ class Intake:
     def gate_loop(self) -> None:
         """The gate thread: admit or refuse every put, in arrival order, until the gate closes."""
         while (taken := self._gate.take()) is not None:
-            _, (name, sample), size = taken
+            _, (name, sender, sample), size = taken
             queued = False
             try:
-                queued = self._admit(sample)
+                queued = self._admit(sample, sender)
             except Exception:
                 self._context.internal("at the gate")  # the last line that keeps the gate alive
             finally:
                 self._gate.done(None, size)
                 if name is not None and not queued:
-                    self._context.board.settle(name)
+                    self._context.board.settle(name, sender)
 
-    def _admit(self, sample: zenoh.Sample) -> bool:
+    def _admit(self, sample: zenoh.Sample, sender: Sender) -> bool:
         """Check a put's key, sender and size without decoding its body, then queue it on its robot's lane.
 
         True: queued (the intake thread that handles it settles it on the board); False: refused or dropped.
@@ -210,7 +242,7 @@ class Intake:
         try:
             where = context.keys.parse_session(key)
             context.stats.count("received", where.part)
-            admitted = self._screen(where, sample)
+            admitted = self._screen(where, sample, sender)
         except WireError as exc:
             # With auth on, what the gate refuses has no known sender (its token is missing, wrong, or in a body
             # that does not parse): it is only logged and counted. Published without blocking: the gate must not
@@ -225,8 +257,11 @@ class Intake:
         context.refuse(key, where, ErrorCode.OVERLOADED, detail, congestion=zenoh.CongestionControl.DROP)
         return False
 
-    def _screen(self, where: SessionKey, sample: zenoh.Sample) -> Admitted:
-        """What the intake will do with an admitted put; raises WireError for a refusal (nothing decoded)."""
+    def _screen(self, where: SessionKey, sample: zenoh.Sample, sender: Sender) -> Admitted:
+        """What the intake will do with an admitted put; raises WireError for a refusal (nothing decoded).
+
+        ``sender``: as counted on arrival; the put carries it on to the lane that settles it.
+        """
         key = str(sample.key_expr)
         if where.part == "end":
             raise WireError("end of session is a query (get) answered with the change set, not a put")
@@ -243,18 +278,32 @@ class Intake:
                 raise WireError(f"{what}: payload of {len(sample.payload)} bytes exceeds the limit of {limit}")
             message = decode(SessionOpen, sample.payload.to_bytes(), limit=limit)
             self._check_open(where, message)
-            return Admitted(key, where, size, lambda: self._handle_open(where, message))
+            return Admitted(key, where, size, lambda: self._handle_open(where, message), sender)
         if where.part == "frames":
-            return self._screen_frame(key, where, sample, attachment, size)
+            return self._screen_frame(key, where, sample, attachment, size, sender)
         if self._context.auth is not None:
-            self._context.check_writer(where, decode_credentials(attachment, what).token)
+            self._check_writer(where, decode_credentials(attachment, what).token)
         if len(sample.payload) > limit:
             raise WireError(f"{what}: payload of {len(sample.payload)} bytes exceeds the limit of {limit}")
         payload = sample.payload
-        return Admitted(key, where, size, lambda: self._handle_snapshot(where, decode_snapshot(payload.to_bytes())))
+        return Admitted(
+            key, where, size, lambda: self._handle_snapshot(where, decode_snapshot(payload.to_bytes())), sender
+        )
+
+    def _check_writer(self, where: SessionKey, token: str | None) -> None:
+        """The writer check of the gate; a token that passes is vouched for on the session's end barrier."""
+        self._context.check_writer(where, token)
+        if self._context.auth is not None:
+            self._context.board.vouch(session_name(where), sender_of(token))
 
     def _screen_frame(
-        self, key: str, where: SessionKey, sample: zenoh.Sample, attachment: bytes | None, size: int
+        self,
+        key: str,
+        where: SessionKey,
+        sample: zenoh.Sample,
+        attachment: bytes | None,
+        size: int,
+        sender: Sender,
     ) -> Admitted:
         try:
             header = decode_frame_header(attachment)
@@ -263,16 +312,16 @@ class Intake:
                 raise  # an unreadable header has no token: a stranger's garbage must not touch the barrier
             # Without auth the bad frame is the robot's own: it counts toward its end barrier.
             bad_header = exc
-            return Admitted(key, where, 0, lambda: self._refused_frame(where, bad_header))
-        self._context.check_writer(where, header.token)
+            return Admitted(key, where, 0, lambda: self._refused_frame(where, bad_header), sender)
+        self._check_writer(where, header.token)
         if len(sample.payload) > MAX_IMAGE_BYTES:
             # The robot's own frame (its token passed): it counts toward its end barrier, its bytes are not kept.
             too_big = WireError(
                 f"FrameMessage.image: {len(sample.payload)} bytes exceeds the limit of {MAX_IMAGE_BYTES}"
             )
-            return Admitted(key, where, 0, lambda: self._refused_frame(where, too_big))
+            return Admitted(key, where, 0, lambda: self._refused_frame(where, too_big), sender)
         payload = sample.payload
-        return Admitted(key, where, size, lambda: self._handle_frame(where, header, payload))
+        return Admitted(key, where, size, lambda: self._handle_frame(where, header, payload), sender)
 
     def _check_open(self, where: SessionKey, message: SessionOpen) -> None:
         for field_name, in_key in (("map", where.map), ("robot", where.robot), ("session", where.session)):
@@ -280,7 +329,7 @@ class Intake:
                 raise WireError(
                     f"SessionOpen.{field_name}: {getattr(message, field_name)!r} differs from the key's {in_key!r}"
                 )
-        self._context.check_writer(where, message.token)
+        self._check_writer(where, message.token)
 
     # ----------------------------------------------------------------------------------------- the lanes
 
@@ -295,7 +344,7 @@ class Intake:
                 context.refuse_exception(admitted.key, admitted.where, f"storing {admitted.key}")
             finally:
                 self._lanes.done(lane, size)
-                context.board.settle(session_name(admitted.where))
+                context.board.settle(session_name(admitted.where), admitted.sender)
 
     def _handle_open(self, where: SessionKey, message: SessionOpen) -> None:
         state = self._context.board.state(where, open_message=message)

@@ -2,14 +2,21 @@
 
 The intake, the provisional runs and the ends share it. Each open session has a :class:`SessionState` (its id,
 the frames stored so far, the latest snapshot stored and handled, the refusals kept as warnings). The board
-counts every message of a session from its arrival (before the gate) until it is handled (``pending``), keeps
-the sessions whose stored object layer wants a provisional run (``dirty``, latest snapshot only), and wakes
-whoever waits on progress (an end waiting for what its robot announced, the provisional thread waiting for work).
+counts every message of a session from its arrival (before the gate) until it is handled (``pending``), by its
+sender, keeps the sessions whose stored object layer wants a provisional run (``dirty``, latest snapshot only), and
+wakes whoever waits on progress (an end waiting for what its robot announced, the provisional thread waiting for
+work).
+
+With auth on, an end waits only for the messages of its session's *vouched* senders: tokens that passed the
+writer check of that session (at the gate, or the end's own). Anyone on the zenoh network can put on a robot's
+keys with a token made up; those puts are refused at the gate, and while they wait for it they must not hold the
+robot's end (nor, since ends are answered one at a time, every other robot's).
 """
 
 from __future__ import annotations
 
 import collections
+import hashlib
 import threading
 import time
 import uuid
@@ -30,11 +37,18 @@ from service.ingest import Ingestor
 
 _MAX_WARNINGS = 20
 SessionName = tuple[str, str, str]
+#: Who sent a message: the SHA-256 of its token (the board keeps no secrets), or None (no token, or unread).
+Sender = str | None
 
 
 def session_name(where: SessionKey) -> SessionName:
     """map × robot × session: what names a streamed session (a session id is only its robot's own name)."""
     return (where.map, where.robot, where.session)
+
+
+def sender_of(token: str | None) -> Sender:
+    """The board's name for the sender of ``token``."""
+    return None if token is None else hashlib.sha256(token.encode()).hexdigest()
 
 
 @dataclass
@@ -55,10 +69,14 @@ class SessionState:
 class SessionBoard:
     """The sessions of this process, their progress, and the condition every job waits on."""
 
-    def __init__(self, ingestor: Ingestor, db: sessionmaker[Session], *, end_wait_s: float) -> None:
+    def __init__(
+        self, ingestor: Ingestor, db: sessionmaker[Session], *, end_wait_s: float, vouched_only: bool = False
+    ) -> None:
+        """``vouched_only`` (auth on): an end waits only for messages of senders vouched for its session."""
         self._ingestor = ingestor
         self._db = db
         self._end_wait_s = end_wait_s
+        self._vouched_only = vouched_only
         self._states: dict[SessionName, SessionState] = {}
         self._states_lock = threading.Lock()
         #: Woken when a session's progress moves (end barrier) or a provisional run is wanted.
@@ -67,8 +85,11 @@ class SessionBoard:
         self.dirty: dict[uuid.UUID, tuple[SessionKey, int]] = {}
         # Arrived messages per session not yet handled (waiting for the gate, queued in a lane or being stored),
         # under ``progress``: an end waits while its session has some, however long the gate or storing takes
-        # (the first open of a map waits for the embedding model, say).
-        self._pending: collections.Counter[SessionName] = collections.Counter()
+        # (the first open of a map waits for the embedding model, say). Counted by sender: see ``vouch``.
+        self._pending: collections.Counter[tuple[SessionName, Sender]] = collections.Counter()
+        # The senders whose token passed the writer check of each session (under ``progress``). Only a session's
+        # writers add to this, so it grows with the sessions real robots stream, never with a stranger's puts.
+        self._vouched: dict[SessionName, set[Sender]] = {}
         self.stopping = threading.Event()
 
     def known(self, where: SessionKey) -> SessionState | None:
@@ -140,18 +161,36 @@ class SessionBoard:
             parameters=message.parameters.model_dump(exclude_none=True),
         )
 
-    def arrived(self, name: SessionName) -> None:
-        """One more message of the session is on its way: waiting for the gate, queued in a lane, or being stored."""
-        with self.progress:
-            self._pending[name] += 1
+    def arrived(self, name: SessionName, sender: Sender = None) -> None:
+        """One more message of the session is on its way: waiting for the gate, queued in a lane, or being stored.
 
-    def settle(self, name: SessionName) -> None:
-        """One arrived message of the session is handled, refused or dropped."""
+        ``sender``: as read on arrival, before any check (see :func:`sender_of`); it counts once vouched for.
+        """
         with self.progress:
-            self._pending[name] -= 1
-            if self._pending[name] <= 0:
-                del self._pending[name]
+            self._pending[(name, sender)] += 1
+
+    def settle(self, name: SessionName, sender: Sender = None) -> None:
+        """One arrived message of the session is handled, refused or dropped (``sender`` as it arrived)."""
+        with self.progress:
+            entry = (name, sender)
+            self._pending[entry] -= 1
+            if self._pending[entry] <= 0:
+                del self._pending[entry]
             self.progress.notify_all()
+
+    def vouch(self, name: SessionName, sender: Sender) -> None:
+        """``sender`` passed the writer check of the session: its messages, queued or to come, hold its end."""
+        with self.progress:
+            vouched = self._vouched.setdefault(name, set())
+            if sender not in vouched:
+                vouched.add(sender)
+                self.progress.notify_all()
+
+    def _waiting(self, name: SessionName) -> bool:
+        """Whether messages the session's end waits for are pending (call under ``progress``)."""
+        if not self._vouched_only:
+            return any(entry[0] == name for entry in self._pending)
+        return any((name, sender) in self._pending for sender in self._vouched.get(name, ()))
 
     def notify(self) -> None:
         """Wake every waiter: something moved."""
@@ -161,10 +200,11 @@ class SessionBoard:
     def wait_idle(self, where: SessionKey, ready: Callable[[], bool], *, locked: bool) -> bool:
         """Wait until ``ready()``; False once the session has been idle for ``end_wait_s``.
 
-        Idle: none of the session's messages waits for the gate, is queued in a lane or is being stored. While
-        some do, the wait goes on however long they take (a map's first open waits for the embedding model, a
-        busy database is slow): they are what the end waits for. ``locked``: ``ready`` reads only memory and may
-        run under the lock (else it may query the database, and runs outside it, once per wake-up).
+        Idle: none of the session's messages waits for the gate, is queued in a lane or is being stored (with
+        auth on, none of a vouched sender's). While some do, the wait goes on however long they take (a map's
+        first open waits for the embedding model, a busy database is slow): they are what the end waits for.
+        ``locked``: ``ready`` reads only memory and may run under the lock (else it may query the database, and
+        runs outside it, once per wake-up).
         """
         name = session_name(where)
         idle_since = time.monotonic()
@@ -175,7 +215,7 @@ class SessionBoard:
                 if locked and ready():
                     return True
                 now = time.monotonic()
-                if self._pending[name] > 0:
+                if self._waiting(name):
                     idle_since = now
                 left = self._end_wait_s - (now - idle_since)
                 if left <= 0 or self.stopping.is_set():

@@ -60,7 +60,7 @@ class StreamWorker:
             db=db,
             settings=settings,
             keys=Keys(settings.prefix),
-            board=SessionBoard(ingestor, db, end_wait_s=settings.end_wait_s),
+            board=SessionBoard(ingestor, db, end_wait_s=settings.end_wait_s, vouched_only=auth),
             auth=StreamAuth(db, ttl_s=settings.token_cache_s) if auth else None,
         )
         self._intake = Intake(self._context)

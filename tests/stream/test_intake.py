@@ -6,6 +6,7 @@ Every test waits on events (a counter of the worker, a backend waiting on a lock
 from __future__ import annotations
 
 import threading
+import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -22,7 +23,17 @@ from service.ingest import Ingestor
 from service.settings import ZenohSettings
 from service.stream import StreamWorker
 from service.stream.lanes import Lanes
-from tests.stream.conftest import BLOCK, KEYS, PARAMETERS, free_port, on_map, robot_on, unique_map, wait_for
+from tests.stream.conftest import (
+    BLOCK,
+    KEYS,
+    PARAMETERS,
+    Robot,
+    free_port,
+    on_map,
+    robot_on,
+    unique_map,
+    wait_for,
+)
 
 #: A backend of this process's database blocked on a lock, by the start of its statement.
 WAITING_SQL = """
@@ -223,6 +234,78 @@ def test_end_while_snapshot_waits_for_gate_waits_not_incomplete(
     final = wire.decode_session_reply(reply.ok.payload.to_bytes())
     assert isinstance(final, wire.ChangeSetReply) and final.final and final.applied_now
     assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
+
+
+#: How many of the flood's puts wait for the gate at once (its capacity in these tests: 256).
+_FLOOD_WINDOW = 64
+
+
+def _invented_token() -> str:
+    """A token of the shape keys mint, new each time: each one costs the gate a lookup of the api_key table."""
+    return f"rsg_{uuid.uuid4().hex[:8]}_{uuid.uuid4().hex}"
+
+
+def _end_reply(robot: Robot, frame_count: int, snapshot_sequence: int) -> wire.ChangeSetReply | wire.ErrorReply:
+    """The reply to an end, within a deadline far past the worker's end_wait_s."""
+    end = wire.SessionEnd(frame_count=frame_count, snapshot_sequence=snapshot_sequence, token=robot.token)
+    replies = robot.session.get(robot.key("end"), payload=wire.encode(end), timeout=120.0)
+    reply = wait_for(replies.try_recv, timeout_s=60.0, what="the end's reply while the flood runs")
+    sample = reply.ok if reply.ok is not None else reply.err
+    assert sample is not None
+    return wire.decode_session_reply(sample.payload.to_bytes())
+
+
+def test_end_during_invented_token_flood_answers_within_its_wait(
+    ingestor: Ingestor, engine: Engine, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """Puts with made-up tokens flooding a robot's key do not hold its end: incomplete, then applied, mid-flood."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3, token_cache_s=600.0)
+    data = on_map(tiny_rendered[0].session, unique_map("invented"))
+    token = mint(Role.ROBOT, robot=data.robot)
+    done, sent = threading.Event(), [0]
+
+    def flood(session: zenoh.Session, key: str, refused: Callable[[], int]) -> None:
+        # Always some puts waiting for the gate, never so many that it is full: the robot's own puts still get
+        # in (a full gate drops them, and only the robot's resend recovers; not what this test is about).
+        while not done.is_set():
+            if sent[0] - refused() >= _FLOOD_WINDOW:
+                done.wait(0.001)
+                continue
+            credentials = wire.encode(wire.Credentials(token=_invented_token()))
+            session.put(key, b"{}", attachment=credentials, congestion_control=BLOCK)
+            sent[0] += 1
+
+    with (
+        StreamWorker(ingestor, worker_sessions(engine), settings, auth=True) as worker,
+        robot_on(_config(worker), data, token=token) as robot,
+        zenoh.open(_config(worker)) as attacker,
+    ):
+        robot.open()
+        robot.frames()
+        wait_for(lambda: worker.stats.snapshot()["frames_stored"] == len(data.frames) or None, what="frames stored")
+        before = _refused(worker, wire.ErrorCode.UNAUTHORIZED)
+
+        def refused() -> int:
+            return _refused(worker, wire.ErrorCode.UNAUTHORIZED) - before
+
+        flooding = threading.Thread(target=flood, args=(attacker, robot.key("objects"), refused))
+        flooding.start()
+        try:
+            wait_for(lambda: _refused(worker, wire.ErrorCode.UNAUTHORIZED) > before or None, what="the flood")
+            # The snapshot it announces was never sent: the end must answer incomplete once the robot's own
+            # messages are idle, while the stranger's puts keep arriving on the same key.
+            missing = _end_reply(robot, len(data.frames), 1)
+            at_reply = sent[0]
+            robot.snapshot(1)
+            applied = _end_reply(robot, len(data.frames), 1)
+            wait_for(lambda: sent[0] > at_reply or None, what="the flood still running after the replies")
+        finally:
+            done.set()
+            flooding.join(timeout=60)
+    assert isinstance(missing, wire.ErrorReply) and missing.code is wire.ErrorCode.INCOMPLETE, missing
+    assert isinstance(applied, wire.ChangeSetReply) and applied.applied_now, applied
+    assert {n.observation for n in applied.change_set.new} == {o.symbol for o in data.objects}
+    assert not flooding.is_alive()
 
 
 def test_intake_keyless_put_while_gate_busy_refused_on_arrival_robot_snapshot_admitted(
