@@ -19,6 +19,7 @@ from starlette.exceptions import HTTPException
 
 from graph_store.errors import ConflictError, GoneError, InvalidDataError, NotFoundError, StoreError
 from matcher.errors import MatcherError
+from react_sg_client.wire import shown_input
 
 logger = logging.getLogger(__name__)
 
@@ -66,8 +67,14 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
         {"field": ".".join(str(p) for p in e.get("loc", ())), "message": e.get("msg", ""), "input": _safe(e)}
         for e in exc.errors()
     ]
-    first = errors[0] if errors else {"field": "?", "message": "invalid"}
-    return problem(422, f"{first['field']}: {first['message']}", errors=errors)
+    details = exc.errors()
+    if not details:
+        return problem(422, "?: invalid", errors=errors)
+    first = details[0]
+    detail = f"{errors[0]['field']}: {errors[0]['message']}"
+    if first.get("type") != "missing":  # a missing field's input is the object around it: nothing to quote
+        detail += f" (got {shown_input(first.get('input'))})"
+    return problem(422, detail, errors=errors)
 
 
 def _safe(error: Any) -> Any:

@@ -484,6 +484,16 @@ SessionReply = Annotated[ChangeSetReply | ErrorReply, Field(discriminator="kind"
 _SESSION_REPLY: TypeAdapter[ChangeSetReply | ErrorReply] = TypeAdapter(SessionReply)
 
 
+#: The most characters of an offending value an error message quotes.
+SHOWN_INPUT_CHARS = 80
+
+
+def shown_input(value: object) -> str:
+    """An offending value as error messages quote it: its repr, cut to SHOWN_INPUT_CHARS with ``...``."""
+    shown = repr(value)
+    return shown if len(shown) <= SHOWN_INPUT_CHARS else shown[: SHOWN_INPUT_CHARS - 3] + "..."
+
+
 def _describe(exc: ValidationError, what: str) -> WireError:
     """A WireError naming every offending field (dotted path) and value."""
     parts = []
@@ -492,8 +502,7 @@ def _describe(exc: ValidationError, what: str) -> WireError:
         location = ".".join(str(p) for p in error["loc"])
         if location == "schema_version":
             code = ErrorCode.UNSUPPORTED_VERSION
-        shown = repr(error.get("input"))
-        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        shown = shown_input(error.get("input"))
         message = str(error["msg"]).removeprefix("Value error, ")
         parts.append(f"{what}.{location}: {message} (got {shown})" if location else f"{what}: {message}")
     more = exc.error_count() - len(parts)

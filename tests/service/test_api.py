@@ -146,6 +146,21 @@ def test_create_map_twice_conflicts_and_unknown_map_is_404(client: TestClient) -
     assert bad.status_code == 422 and "colour" in bad.json()["detail"]
 
 
+def test_validation_error_detail_names_field_and_value_truncated(client: TestClient) -> None:
+    """A 422's detail names the offending field and quotes its value, cut short when long; a missing one, none."""
+    wrong = client.post("/maps", json={"name": "x", "visual_threshold": "far"})
+    assert wrong.status_code == 422
+    assert wrong.json()["detail"].startswith("body.visual_threshold: "), wrong.json()["detail"]
+    assert wrong.json()["detail"].endswith(" (got 'far')"), wrong.json()["detail"]
+    long_name = "n" * 5_000
+    too_long = client.post("/maps", json={"name": long_name})
+    detail = too_long.json()["detail"]
+    assert too_long.status_code == 422 and detail.startswith("body.name: ") and detail.endswith("...)"), detail
+    assert f"(got '{'n' * 20}" in detail and len(detail) < 300, detail
+    missing = client.post("/maps", json={"visual_threshold": 0.5})
+    assert missing.status_code == 422 and missing.json()["detail"] == "body.name: Field required"
+
+
 def test_metrics_count_requests_by_route_template(client: TestClient) -> None:
     """/metrics exposes request counts labelled by route template, not by concrete object id."""
     client.get("/maps/does-not-exist")

@@ -204,5 +204,6 @@ def test_parity_find_refusals_equal(parity: Parity) -> None:
     with pytest.raises(PlannerError) as bad_zenoh:
         parity.zenoh.find(parity.map_name, state="everywhere")  # type: ignore[arg-type]
     assert bad_http.value.status == 422 and "state" in str(bad_http.value.detail)
+    assert "'everywhere'" in str(bad_http.value.detail)  # the value too, as zenoh's message quotes it
     assert [e["input"] for e in bad_http.value.problem["errors"]] == ["everywhere"]
     assert bad_zenoh.value.code is ErrorCode.INVALID_MESSAGE and "everywhere" in str(bad_zenoh.value.detail)
