@@ -241,6 +241,12 @@ class Monitor:
                     total += child.memory_info().rss
         return total
 
+    def wait_for_probes(self, deadline_s: float = 120.0) -> None:
+        """Wait until /health has been probed once (the prober is up), or the deadline."""
+        deadline = time.monotonic() + deadline_s
+        while not self.health and time.monotonic() < deadline:
+            time.sleep(0.05)
+
     def settle(self, deadline_s: float = 60.0) -> None:
         """Wait until the last 25 /health probes all took under the goal: the previous attack is over."""
         deadline = time.monotonic() + deadline_s
@@ -744,6 +750,8 @@ def run(names: list[str], keep: bool, *, prober: str = "process", service_env: d
         service.start(log)
         ctx = seed(service)
         with Monitor(service, prober) as monitor:
+            # A prober process takes seconds to start on a loaded machine: the idle window begins at its first probe.
+            monitor.wait_for_probes()
             time.sleep(3.0)
             now = time.monotonic()
             idle_p99 = monitor.health_p99_ms(now - 3.0, now)
