@@ -76,6 +76,12 @@ class ZenohSettings(BaseModel):
     token_cache_s: float = Field(
         default=5.0, ge=0, description="seconds a token's key is cached (auth on): how long a revoked key still works"
     )
+    receive_nice: int = Field(
+        default=0,
+        ge=0,
+        le=19,
+        description="nice levels zenoh's receive threads run below the service (Linux); 0 leaves them",
+    )
 
     def config(self) -> zenoh.Config:
         """The zenoh config of the service (the clients' one builder, fed with these settings)."""

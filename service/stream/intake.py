@@ -46,6 +46,7 @@ from react_sg_client.wire import (
 from service.stream.context import StreamContext
 from service.stream.lanes import Lanes
 from service.stream.sessions import Sender, SessionName, sender_of, session_name
+from service.stream.threads import lower_receive_priority
 
 logger = logging.getLogger(__name__)
 
@@ -218,8 +219,16 @@ class Intake:
             logger.warning("dropped %s before the gate: %s", key, full)
 
     def gate_loop(self) -> None:
-        """The gate thread: admit or refuse every put, in arrival order, until the gate closes."""
+        """The gate thread: admit or refuse every put, in arrival order, until the gate closes.
+
+        With its first put it lowers the priority of zenoh's receive threads (they exist once a peer has sent
+        something; :mod:`service.stream.threads`).
+        """
+        lowered = False
         while (taken := self._gate.take()) is not None:
+            if not lowered:
+                lowered = True
+                lower_receive_priority(self._context.settings.receive_nice)
             _, (name, sender, sample), size = taken
             queued = False
             try:
