@@ -5,8 +5,8 @@ link). A peer may send large messages that are refused only once they have arriv
 legitimate size, cost those threads seconds of CPU, which on two busy cores competes with the HTTP event loop
 (``benchmarks/abuse.py``, the ``zenoh-30x100MB-*`` rows). With a higher nice value the scheduler would give the
 event loop the CPU first while both want it. ``REACT_ZENOH__RECEIVE_NICE`` (default 0: off) sets it, so that it
-can be measured: on the shared development machine at load 13-15 it made no difference the benchmark could
-see (README, the abuse table), so it is not on by default.
+can be measured: on the shared development machine, at load 13-15 and at load 1-3, it made no difference the
+benchmark could see (README, the abuse table), so it is not on by default.
 """
 
 from __future__ import annotations
