@@ -81,12 +81,17 @@ def _each(
     transform: Callable[[FloatArray], FloatArray], vectors: Sequence[FloatArray | None]
 ) -> list[FloatArray | None]:
     """``transform`` of the (d,) vectors stacked, handed back one by one: a map and a session have hundreds of
-    embeddings, and one product for all costs far less than a small product and its temporaries for each."""
-    present = [i for i, v in enumerate(vectors) if v is not None]
+    embeddings, and one product for all costs far less than a small product and its temporaries for each.
+
+    The rows are stacked in an order of their own values, not the caller's: a BLAS product may round a row
+    differently depending on where in the stack it sits, and the caller's order follows ids (two copies of one
+    map, whose objects have other ids, would otherwise get V differing in the last bits)."""
+    stacked = {i: np.asarray(v, dtype=np.float64) for i, v in enumerate(vectors) if v is not None}
     out: list[FloatArray | None] = [None] * len(vectors)
-    if present:
-        rows = transform(np.stack([np.asarray(vectors[i], dtype=np.float64) for i in present]))
-        for i, row in zip(present, rows, strict=True):
+    if stacked:
+        order = sorted(stacked, key=lambda i: stacked[i].tobytes())
+        rows = transform(np.stack([stacked[i] for i in order]))
+        for i, row in zip(order, rows, strict=True):
             out[i] = row
     return out
 

@@ -236,6 +236,22 @@ def test_whitening_apply_each_equals_apply_per_vector() -> None:
     assert whitening.apply_each([]) == [] and whitening.apply_each([None]) == [None]
 
 
+def test_whitening_apply_each_bitwise_the_same_whatever_the_order() -> None:
+    """The same vectors in another order whiten to the very same bits: a map copied under other ids (other sort
+    order) must get the same V, not one that differs in the last digits."""
+    rng = np.random.default_rng(11)
+    whitening = fit_whitening(_views(rng), 3.0)
+    assert whitening is not None
+    vectors = [rng.normal(size=DIM) for _ in range(37)]
+    reference = whitening.apply_each(vectors)
+    for _ in range(5):
+        order = rng.permutation(len(vectors))
+        shuffled = whitening.apply_each([vectors[k] for k in order])
+        for k, row in zip(order.tolist(), shuffled, strict=True):
+            assert row is not None and reference[k] is not None
+            assert row.tobytes() == reference[k].tobytes()
+
+
 def _generated_sessions(rng: np.random.Generator) -> tuple[list[Observation], list[Observation]]:
     """Two sessions of 24 chairs and 8 tables of three looks: the second sees other sides, moves a third of the
     objects, drops four and adds four (two of them variants)."""
