@@ -231,7 +231,7 @@ class MatchParameters:
     whitening: float | None = None
     calibrated_threshold: float | None = None
     in_place_radius: float | None = None
-    in_place_factor: float = 1.5
+    in_place_factor: float = 1.2
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core

@@ -105,7 +105,7 @@ class MatchingSettings(BaseModel):
     calibrated at 1.25 σ of the session's own view spread, and an Absent/New cost of 0.5 m for the classes of
     large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel), and the
     in-place rematch (an object left over within 0.3 m of a free object of its class that looks like it within
-    1.5 γ is that object: it was seen from other sides, not replaced).
+    1.2 γ is that object: it was seen from other sides, not replaced).
     The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
     a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
     """
@@ -131,7 +131,7 @@ class MatchingSettings(BaseModel):
         description="metres: a leftover observation this near a free object of its class, looking alike within "
         "in_place_factor × γ, is that object; None: off",
     )
-    in_place_factor: float = Field(default=1.5, gt=0, description="how far beyond γ an object in place may look")
+    in_place_factor: float = Field(default=1.2, gt=0, description="how far beyond γ an object in place may look")
 
     @field_validator(
         "size_tolerance",

@@ -18,12 +18,12 @@ def test_settings_matching_defaults_are_react_sg_with_the_tuned_cues() -> None:
     assert params.method is MatchMethod.REACT_SG
     assert (params.whitening, params.calibrated_threshold) == (3.0, 1.25)
     assert (params.unmatched_cost_large, params.large_extent) == (0.5, 0.5)
-    assert (params.in_place_radius, params.in_place_factor) == (0.3, 1.5)
+    assert (params.in_place_radius, params.in_place_factor) == (0.3, 1.2)
     assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (None, None, None)
     assert params.unmatched_cost_for("chair", 0.9) == 0.5 and params.unmatched_cost_for("mug", 0.18) is None
     recorded = recorded_parameters(params)
     assert (recorded["unmatched_cost_large"], recorded["large_extent"]) == (0.5, 0.5)
-    assert (recorded["in_place_radius"], recorded["in_place_factor"]) == (0.3, 1.5)
+    assert (recorded["in_place_radius"], recorded["in_place_factor"]) == (0.3, 1.2)
 
 
 def test_settings_matching_from_environment_selects_paper(monkeypatch: pytest.MonkeyPatch) -> None:
