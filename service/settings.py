@@ -103,9 +103,9 @@ class MatchingSettings(BaseModel):
 
     The defaults are react-sg's as chosen on the identity benchmark's tuning scenes: viewpoint whitening with γ
     calibrated at 1.25 σ of the session's own view spread, and an Absent/New cost of 0.5 m for the classes of
-    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel), and the
-    in-place rematch (an object left over within 0.3 m of a free object of its class that looks like it within
-    1.2 γ is that object: it was seen from other sides, not replaced).
+    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel). The
+    in-place rematch (``in_place_radius``) is selectable and off: it helps the tuning scenes, but it takes an
+    object replaced by another of its class where it stood (the Flat replica's bed) for the old one.
     The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
     a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
     """
@@ -126,7 +126,7 @@ class MatchingSettings(BaseModel):
         default=1.25, gt=0, description="γ in units of the session's own spread σ when whitening runs"
     )
     in_place_radius: float | None = Field(
-        default=0.3,
+        default=None,
         gt=0,
         description="metres: a leftover observation this near a free object of its class, looking alike within "
         "in_place_factor × γ, is that object; None: off",
