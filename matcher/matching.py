@@ -324,12 +324,16 @@ class _Run:
         Cluster matching compares the medians of views from all sides; an object that did not move but was seen
         from other sides (a table, a bin against a wall) can land just beyond γ and split into Absent + New,
         while travel says it never left. Pairs are within ``in_place_radius`` metres and assigned by least total
-        travel, like step 3.
+        travel, like step 3. With ``in_place_size_tolerance`` both boxes must be known and agree: a replacement
+        of another size standing where the old one stood is not the old one.
         """
         radius = self.params.in_place_radius_in_use()
         if radius is None:
             return
         limit = self.params.in_place_factor * self.params.visual_threshold
+        tolerance = self.params.in_place_size_tolerance
+        if tolerance is not None and (self.obs.extents is None or self.map.extents is None):
+            return
         for label, indices in self.obs.by_class.items():
             rows = np.asarray(
                 [k for k in indices if self.matched_object[k] < 0 and self.obs.embedding_row[k] >= 0], dtype=np.intp
@@ -355,6 +359,10 @@ class _Run:
                 np.stack([np.asarray(self.map.objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
             )
             ok &= looks <= limit
+            if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
+                session_boxes, map_boxes = self.obs.extents[rows], self.map.extents[cols]
+                known = np.isfinite(session_boxes).all(axis=1)[:, None] & np.isfinite(map_boxes).all(axis=1)[None, :]
+                ok &= known & (size_differences(session_boxes, map_boxes) <= tolerance)
             r, c = assign_pairs(distances, ok)
             k, i = rows[r], cols[c]
             self.matched_object[k] = i

@@ -214,7 +214,10 @@ class MatchParameters:
       left over that stands within the radius of a free, present object of its class and looks like it (object
       embedding, not cluster) within ``in_place_factor`` times γ is that object. Medians of views from other
       sides can put an object that never moved just beyond γ of its cluster (a table, a bin by the wall); travel
-      says it stayed. Pairs are assigned by least total travel, as inside clusters.
+      says it stayed. Pairs are assigned by least total travel, as inside clusters. With
+      ``in_place_size_tolerance`` (relative) both boxes must be known and agree within it (as for
+      ``size_tolerance``): an object replaced where it stood by another of its class but of another size (a
+      bed for a lower one) is not the old one.
     """
 
     visual_threshold: float = 1.0
@@ -232,6 +235,7 @@ class MatchParameters:
     calibrated_threshold: float | None = None
     in_place_radius: float | None = None
     in_place_factor: float = 1.2
+    in_place_size_tolerance: float | None = 0.2
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -257,6 +261,7 @@ class MatchParameters:
             ("calibrated_threshold", self.calibrated_threshold),
             ("in_place_radius", self.in_place_radius),
             ("in_place_factor", self.in_place_factor),
+            ("in_place_size_tolerance", self.in_place_size_tolerance),
         ):
             if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
                 raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")

@@ -94,6 +94,7 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "calibrated_threshold": params.calibrated_threshold,
         "in_place_radius": params.in_place_radius,
         "in_place_factor": params.in_place_factor,
+        "in_place_size_tolerance": params.in_place_size_tolerance,
     }
 
 

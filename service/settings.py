@@ -103,9 +103,10 @@ class MatchingSettings(BaseModel):
 
     The defaults are react-sg's as chosen on the identity benchmark's tuning scenes: viewpoint whitening with γ
     calibrated at 1.25 σ of the session's own view spread, and an Absent/New cost of 0.5 m for the classes of
-    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel). The
-    in-place rematch (``in_place_radius``) is selectable and off: it helps the tuning scenes, but it takes an
-    object replaced by another of its class where it stood (the Flat replica's bed) for the old one.
+    large objects (largest box side ≥ 0.5 m: furniture jitters where it stands, cups and books travel), and the
+    in-place rematch: a leftover observation within 0.3 m of a free object of its class, looking like it within
+    1.2 γ and with a box of the same size (within 20 %), is that object (an unmoved table seen from other sides;
+    the size check keeps the Flat replica's bed, replaced by a lower one where it stood, New).
     The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
     a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
     """
@@ -126,12 +127,15 @@ class MatchingSettings(BaseModel):
         default=1.25, gt=0, description="γ in units of the session's own spread σ when whitening runs"
     )
     in_place_radius: float | None = Field(
-        default=None,
+        default=0.3,
         gt=0,
         description="metres: a leftover observation this near a free object of its class, looking alike within "
         "in_place_factor × γ, is that object; None: off",
     )
     in_place_factor: float = Field(default=1.2, gt=0, description="how far beyond γ an object in place may look")
+    in_place_size_tolerance: float | None = Field(
+        default=0.2, gt=0, le=10, description="relative: in-place boxes must agree within it; None: no size check"
+    )
 
     @field_validator(
         "size_tolerance",
@@ -141,6 +145,7 @@ class MatchingSettings(BaseModel):
         "whitening",
         "calibrated_threshold",
         "in_place_radius",
+        "in_place_size_tolerance",
         mode="before",
     )
     @classmethod
@@ -174,6 +179,7 @@ class MatchingSettings(BaseModel):
             calibrated_threshold=self.calibrated_threshold,
             in_place_radius=self.in_place_radius,
             in_place_factor=self.in_place_factor,
+            in_place_size_tolerance=self.in_place_size_tolerance,
         )
 
 

@@ -389,9 +389,12 @@ def test_match_session_unmoved_object_looking_beyond_gamma_matched_in_place() ->
     """A table that did not move but looks V = 0.6 from its map self (γ 0.5: seen from other sides) keeps its
     identity in place; 1 m away, or at V beyond 1.5 γ, it is Absent + New; paper mode never rematches."""
     params = MatchParameters(visual_threshold=0.5, in_place_radius=0.3, in_place_factor=1.5)
-    map_state = build_map_state([obs("t", "table", [0, 0, 0], [1.0, 0.0]), obs("c", "chair", [3, 0, 0], [0, 1.0])])
-    chair = obs("c'", "chair", [3, 0.05, 0], [0, 1.0])
-    seen_again = [obs("t'", "table", [0.1, 0, 0], [1.0, 0.6]), chair]
+    table = np.array([1.2, 0.7, 0.75])
+    map_state = build_map_state(
+        [_boxed(obs("t", "table", [0, 0, 0], [1.0, 0.0]), table), _boxed(obs("c", "chair", [3, 0, 0], [0, 1.0]))]
+    )
+    chair = _boxed(obs("c'", "chair", [3, 0.05, 0], [0, 1.0]))
+    seen_again = [_boxed(obs("t'", "table", [0.1, 0, 0], [1.0, 0.6]), table), chair]
     cs = match_session(seen_again, map_state, params)
     assert {m.observation_id: m.object_id for m in cs.matched} == {"t'": "t", "c'": "c"}
     (decision,) = [d for d in cs.decisions if d.observation_id == "t'"]
@@ -399,6 +402,24 @@ def test_match_session_unmoved_object_looking_beyond_gamma_matched_in_place() ->
     (update,) = [u for u in cs.clusters if "t'" in u.observation_ids]
     assert update.map_cluster_id == map_state.objects[1].cluster_id  # it joins the table's own cluster
     for moved in (obs("t'", "table", [1.0, 0, 0], [1.0, 0.6]), obs("t'", "table", [0.1, 0, 0], [1.0, 0.8])):
-        other = match_session([moved, chair], map_state, params)
+        other = match_session([_boxed(moved, table), chair], map_state, params)
         assert other.absent == ("t",) and [n.observation_id for n in other.new] == ["t'"]
     assert match_session(seen_again, map_state, dataclasses.replace(params, method=PAPER)).absent == ("t",)
+
+
+def test_match_session_replaced_in_place_by_another_size_not_matched_in_place() -> None:
+    """A bed replaced where it stood by a lower bed (0.95 m → 0.7 m high) that looks alike within the in-place
+    factor is Absent + New; with the size check off, or boxes of the same size, it is taken for the old one;
+    without boxes the in-place rematch does not run."""
+    params = MatchParameters(visual_threshold=0.5, in_place_radius=0.3, in_place_factor=1.5)
+    high, low = np.array([2.05, 1.45, 0.95]), np.array([2.05, 1.5, 0.7])
+    map_state = build_map_state([_boxed(obs("b", "bed", [0, 0, 0], [1.0, 0.0]), high)])
+    replaced = obs("b'", "bed", [0.05, 0, 0], [1.0, 0.6])
+    cs = match_session([_boxed(replaced, low)], map_state, params)
+    assert cs.absent == ("b",) and [n.observation_id for n in cs.new] == ["b'"]
+    for same, p in (
+        (_boxed(replaced, low), dataclasses.replace(params, in_place_size_tolerance=None)),
+        (_boxed(replaced, high), params),
+    ):
+        assert [(m.observation_id, m.object_id) for m in match_session([same], map_state, p).matched] == [("b'", "b")]
+    assert match_session([replaced], map_state, params).absent == ("b",)
