@@ -361,8 +361,10 @@ class _Run:
             ok &= looks <= limit
             if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
                 session_boxes, map_boxes = self.obs.extents[rows], self.map.extents[cols]
-                known = np.isfinite(session_boxes).all(axis=1)[:, None] & np.isfinite(map_boxes).all(axis=1)[None, :]
-                ok &= known & (size_differences(session_boxes, map_boxes) <= tolerance)
+                session_known = np.asarray(np.isfinite(session_boxes).all(axis=1), dtype=bool)
+                map_known = np.asarray(np.isfinite(map_boxes).all(axis=1), dtype=bool)
+                ok &= session_known[:, None] & map_known[None, :]
+                ok &= size_differences(session_boxes, map_boxes) <= tolerance
             r, c = assign_pairs(distances, ok)
             k, i = rows[r], cols[c]
             self.matched_object[k] = i
