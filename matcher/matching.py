@@ -25,7 +25,7 @@ never changes the change set.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -301,16 +301,23 @@ class _Run:
             cols = np.asarray(sorted(cols_list), dtype=np.intp)
             self._assign(rows, cols, groups[g].semantic_label, class_only=False)
 
-    def assign_by_class(self) -> None:
-        """Step 4: what cannot be compared by looks is assigned by class and travel distance alone."""
+    def leftovers(
+        self, *, row_ok: Callable[[int], bool] = lambda k: True, col_ok: Callable[[int], bool] = lambda i: True
+    ) -> Iterator[tuple[str, IntArray, IntArray]]:
+        """Per class: its observations not yet matched and its objects not yet taken (each further filtered), where
+        both are left; the later steps assign among these."""
         for label, indices in self.obs.by_class.items():
             objects = self.map.objects_by_class.get(label, [])
             if not objects:
                 continue
-            rows = np.asarray([k for k in indices if self.matched_object[k] < 0], dtype=np.intp)
-            cols = np.asarray([i for i in objects if not self.taken[i]], dtype=np.intp)
-            if rows.size == 0 or cols.size == 0:
-                continue
+            rows = np.asarray([k for k in indices if self.matched_object[k] < 0 and row_ok(k)], dtype=np.intp)
+            cols = np.asarray([i for i in objects if not self.taken[i] and col_ok(i)], dtype=np.intp)
+            if rows.size and cols.size:
+                yield label, rows, cols
+
+    def assign_by_class(self) -> None:
+        """Step 4: what cannot be compared by looks is assigned by class and travel distance alone."""
+        for label, rows, cols in self.leftovers():
             row_plain = self.obs.embedding_row[rows] < 0
             col_plain = self.map.cluster_row[self.map.object_cluster[cols]] < 0
             if not row_plain.any() and not col_plain.any():
@@ -334,22 +341,11 @@ class _Run:
         tolerance = self.params.in_place_size_tolerance
         if tolerance is not None and (self.obs.extents is None or self.map.extents is None):
             return
-        for label, indices in self.obs.by_class.items():
-            rows = np.asarray(
-                [k for k in indices if self.matched_object[k] < 0 and self.obs.embedding_row[k] >= 0], dtype=np.intp
-            )
-            cols = np.asarray(
-                [
-                    i
-                    for i in self.map.objects_by_class.get(label, [])
-                    if not self.taken[i]
-                    and self.map.objects[i].state == ObjectState.PRESENT
-                    and self.map.objects[i].embedding is not None
-                ],
-                dtype=np.intp,
-            )
-            if rows.size == 0 or cols.size == 0:
-                continue
+        objects = self.map.objects
+        for _label, rows, cols in self.leftovers(
+            row_ok=lambda k: bool(self.obs.embedding_row[k] >= 0),
+            col_ok=lambda i: objects[i].state == ObjectState.PRESENT and objects[i].embedding is not None,
+        ):
             distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
             ok = self._gate(distances) & (distances <= radius)
             if not ok.any():
