@@ -775,21 +775,32 @@ def _identity(spec: GeneratorSpec, name: str | None) -> tuple[SceneSpec, Identit
     other = chair_type(other_design, other_colour)
     target = int(np.clip(spec.objects, 12, 30))
 
-    s1 = _Layout()
     chair_tables = [f"desk_{c}" for c in DESK_COLOURS] + ["table_1", "table_2"]
     n_tables = int(np.clip(round(target / 8), 2, 4))
-    tables: list[str] = []
-    for k in range(n_tables):
-        kind = "table_3" if k == n_tables - 1 and n_tables > 2 else chair_tables[int(rng.integers(len(chair_tables)))]
-        reach = object_type(kind).footprint_radius + (0.75 if kind != "table_3" else 0.1)
-        spot = _spot(s1, room, rng, reach, margin=IDENTITY_MARGIN - 0.4)
-        if spot is None:
-            continue
-        yaw = float(rng.choice([0.0, math.pi / 2])) + float(rng.uniform(-0.1, 0.1))
-        tables.append(s1.add(kind, spot[0], spot[1], yaw))
-        # Chairs stand round the table: reserve the ring by a stand-in radius as later spots are drawn.
+    # A drawn room that holds fewer than 2 tables grows by 1 m a side and is furnished again (seed 1047 drew
+    # 8.5 × 6.7 m); rooms that hold them draw exactly what they always drew.
+    for _attempt in range(3):
+        s1 = _Layout()
+        tables: list[str] = []
+        for k in range(n_tables):
+            last = k == n_tables - 1 and n_tables > 2
+            kind = "table_3" if last else chair_tables[int(rng.integers(len(chair_tables)))]
+            reach = object_type(kind).footprint_radius + (0.75 if kind != "table_3" else 0.1)
+            spot = _spot(s1, room, rng, reach, margin=IDENTITY_MARGIN - 0.4)
+            if spot is None:
+                continue
+            yaw = float(rng.choice([0.0, math.pi / 2])) + float(rng.uniform(-0.1, 0.1))
+            tables.append(s1.add(kind, spot[0], spot[1], yaw))
+            # Chairs stand round the table: reserve the ring by a stand-in radius as later spots are drawn.
+        if len(tables) >= 2:
+            break
+        if spec.width is not None or spec.depth is not None:
+            break  # a room the caller sized is not resized
+        room = replace(room, width=room.width + 1.0, depth=room.depth + 1.0)
     if len(tables) < 2:
-        raise SceneSpecError(f"identity scene seed {spec.seed}: room {width}×{depth} m holds fewer than 2 tables")
+        raise SceneSpecError(
+            f"identity scene seed {spec.seed}: room {room.width}×{room.depth} m holds fewer than 2 tables"
+        )
     n_small = int(np.clip(round(target * 0.2), 3, 6))
     n_main = int(np.clip(round(target * 0.4), 5, 12))
     seats = [(t, seat) for t in tables if s1.items[t].type_name in _SEATS for seat in _SEATS[s1.items[t].type_name]]

@@ -21,6 +21,7 @@ from lab.sim.scenes import (
     scene_from_name,
 )
 from matcher import CoveredRegion
+from react_sg_client.errors import SceneSpecError
 
 #: A small identity scene (12 objects in session 1), and one whose session 3 maps part of the room only.
 SMALL = GeneratorSpec(objects=12, sessions=3, seed=1, family="identity")
@@ -114,6 +115,17 @@ def test_identity_family_varies_assets_rooms_and_walks() -> None:
     assert len({s.room.floor_rgba for s in specs}) > 1
     assert len({s.walk(2) for s in specs}) == len(specs)
     assert {p.partial_session for p in plans} == {None, 2}
+
+
+def test_identity_scene_room_too_small_for_two_tables_grows() -> None:
+    """Seed 1047 of the held-out set draws an 8.5 × 6.7 m room that holds one table: the room grows by 1 m a
+    side and is furnished with at least two; a room the caller sized (4 × 4 m) is refused naming the seed."""
+    spec = identity_scene(GeneratorSpec(objects=20, sessions=3, seed=1047, family="identity"))
+    assert (spec.room.width, spec.room.depth) == (9.5, 7.7)
+    tables = {p.instance for p in spec.sessions[0] if object_type(p.type_name).semantic_label == "table"}
+    assert len(tables) >= 2
+    with pytest.raises(SceneSpecError, match=r"seed 1047: room 4\.0×4\.0 m holds fewer than 2 tables"):
+        identity_scene(GeneratorSpec(objects=20, sessions=3, seed=1047, family="identity", width=4.0, depth=4.0))
 
 
 def test_identity_scene_from_spec_string() -> None:
