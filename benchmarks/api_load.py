@@ -52,7 +52,6 @@ from sqlalchemy import insert, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
-from graph_store.embedded import EmbeddedPostgres
 from graph_store.models import (
     HNSW_INDEX_PREFIX,
     ChangeSetRow,
@@ -499,9 +498,9 @@ def main(args: argparse.Namespace) -> None:
     root = Path(tempfile.mkdtemp(prefix="react-api-load-"))
     process: subprocess.Popen[bytes] | None = None
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             seeded = seed(db, objects=args.objects, session_count=args.sessions, dim=args.dim, rng=rng)
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
@@ -520,7 +519,7 @@ def main(args: argparse.Namespace) -> None:
             engine.dispose()
 
             port = _free_port()
-            process = start_service(server.url, root / "state", port)
+            process = start_service(url, root / "state", port)
             base = f"http://127.0.0.1:{port}"
             with httpx.Client(base_url=base, timeout=10) as client:
                 sample_paths = [f"/maps/{MAP_NAME}/objects/{oid}" for oid in sample]
@@ -631,4 +630,10 @@ if __name__ == "__main__":
     parser.add_argument("--baseline", type=int, default=500, help="sequential calls for the baselines")
     parser.add_argument("--dim", type=int, default=1280, help="object embedding dimension")
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

@@ -37,7 +37,6 @@ import numpy as np
 from threadpoolctl import ThreadpoolController, threadpool_limits  # type: ignore[import-untyped]
 
 from graph_store import changes, database, maps, sessions
-from graph_store.embedded import EmbeddedPostgres
 from graph_store.records import ObservationRecord
 from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view_embeddings
 from matcher import MatchParameters, match_session
@@ -56,9 +55,9 @@ def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-online-"))
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             # A model row of this process's name: the embedder is never asked to run, since no view is pending.
             with db.begin() as s:
@@ -193,4 +192,10 @@ if __name__ == "__main__":
     parser.add_argument("--cycles", type=int, default=40, help="timed snapshot -> provisional cycles")
     parser.add_argument("--dim", type=int, default=1280)
     parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

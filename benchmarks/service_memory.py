@@ -31,7 +31,6 @@ from api_load import MAP_NAME, _free_port, open_loop, seed, start_service
 from sqlalchemy import text
 
 from graph_store import database
-from graph_store.embedded import EmbeddedPostgres
 
 GOAL_MIB = 1.5 * 1024
 MODEL = "efficientnet-lite0"
@@ -76,9 +75,9 @@ def main(args: argparse.Namespace) -> None:
     process: subprocess.Popen[bytes] | None = None
     samples: list[float] = []
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             seeded = seed(db, objects=args.objects, session_count=args.sessions, dim=args.dim, rng=rng)
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
@@ -88,7 +87,7 @@ def main(args: argparse.Namespace) -> None:
             baseline = model_only_rss()
 
             port = _free_port() if args.port == 0 else args.port
-            process = start_service(server.url, root / "state", port)
+            process = start_service(url, root / "state", port)
             pid = process.pid
             idle = settle(pid)
             stop = threading.Event()
@@ -138,4 +137,10 @@ if __name__ == "__main__":
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--port", type=int, default=0, help="service port (0: a free one)")
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Engine, create_engine, text
+from sqlalchemy import Engine, create_engine, make_url, text
 from sqlalchemy.ext.asyncio import AsyncEngine, AsyncSession, async_sessionmaker, create_async_engine
 from sqlalchemy.orm import Session, sessionmaker
+
+from graph_store.embedded import EmbeddedPostgres
 
 logger = logging.getLogger(__name__)
 
@@ -92,3 +97,31 @@ def server_versions(engine: Engine) -> dict[str, str]:
             text("SELECT extversion FROM pg_extension WHERE extname = 'vector'")
         ).scalar_one_or_none()
     return {"postgres": str(postgres), "pgvector": str(vector) if vector is not None else "missing"}
+
+
+@contextlib.contextmanager
+def scratch_database(server_url: str | None, directory: Path) -> Iterator[str]:
+    """The URL of a new, empty database that is gone afterwards: for benchmarks and checks, never for a map.
+
+    With ``server_url`` (any Postgres with pgvector, as a role that may create databases) it is a database of
+    its own on that server, ``react_scratch_<random>``, dropped on exit; without, an embedded server under
+    ``directory``, stopped and deleted on exit. Nothing else on the server is read or written.
+    """
+    if server_url is None:
+        with EmbeddedPostgres(directory, delete_on_stop=True) as server:
+            yield server.url
+        return
+    name = f"react_scratch_{uuid.uuid4().hex[:12]}"
+    admin = create_engine(driver_url(server_url), isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as connection:
+            connection.execute(text(f'CREATE DATABASE "{name}"'))
+        logger.info("scratch database %s created", name)
+        try:
+            yield make_url(driver_url(server_url)).set(database=name).render_as_string(hide_password=False)
+        finally:
+            with admin.connect() as connection:
+                connection.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+            logger.info("scratch database %s dropped", name)
+    finally:
+        admin.dispose()
