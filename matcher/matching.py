@@ -548,7 +548,12 @@ class _Run:
                     "and a New together cost",
                     "joins-size": f"joins map cluster {subject}: its nearest object differs in size",
                     "in-place": f"stands where an object of map cluster {subject} stood and looks like it within "
-                    f"{self.params.in_place_factor:g} γ",
+                    f"{self.params.in_place_factor:g} γ"
+                    + (
+                        ""
+                        if self.params.in_place_size_tolerance is None
+                        else f", its box within {self.params.in_place_size_tolerance:.0%} of that object's"
+                    ),
                     "variant": f"its views stand out from its session cluster's (a variant of class {subject!r})",
                 }[kind]
                 reasons[(kind, subject)] = cached

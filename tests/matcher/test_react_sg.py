@@ -399,6 +399,7 @@ def test_match_session_unmoved_object_looking_beyond_gamma_matched_in_place() ->
     assert {m.observation_id: m.object_id for m in cs.matched} == {"t'": "t", "c'": "c"}
     (decision,) = [d for d in cs.decisions if d.observation_id == "t'"]
     assert decision.visual_distance == pytest.approx(0.6) and "stands where" in (decision.reason or "")
+    assert "its box within 20% of that object's" in (decision.reason or "")
     (update,) = [u for u in cs.clusters if "t'" in u.observation_ids]
     assert update.map_cluster_id == map_state.objects[1].cluster_id  # it joins the table's own cluster
     for moved in (obs("t'", "table", [1.0, 0, 0], [1.0, 0.6]), obs("t'", "table", [0.1, 0, 0], [1.0, 0.8])):
