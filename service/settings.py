@@ -61,6 +61,12 @@ class ZenohSettings(BaseModel):
         ge=1,
         description="bytes of puts waiting for the intake's gate (key, token and size checks); more are dropped",
     )
+    gate_vouched_messages: int = Field(
+        default=256, ge=1, description="puts of senders vouched for their session waiting for the gate, apart"
+    )
+    gate_vouched_bytes: int = Field(
+        default=256 * 1024 * 1024, ge=1, description="bytes of vouched senders' puts waiting for the gate, apart"
+    )
     intake_threads: int = Field(default=2, ge=1, le=64, description="threads storing admitted messages, robot by robot")
     robot_queue_messages: int = Field(
         default=1024, ge=1, description="admitted messages of one robot waiting to be stored; more are refused"

@@ -4,7 +4,9 @@
   is cheap: the key, the sender's token (from the open message, a frame's header or a snapshot's attachment:
   never from a body of megabytes) and the sizes. A refused put costs no decoding; an admitted one goes to its
   robot's lane (:mod:`service.stream.lanes`, bounded by count and bytes; a full lane refuses with
-  ``overloaded``). What waits for the gate is bounded too (``channel_capacity`` samples, ``gate_bytes``).
+  ``overloaded``). What waits for the gate is bounded too (:mod:`service.stream.gate`: ``channel_capacity``
+  samples and ``gate_bytes`` for everyone, and as much again, ``gate_vouched_*``, only for senders that passed
+  the writer check of their session, so a flood with made-up tokens cannot take the robots' room).
   A put counts toward its session's end barrier from the moment it arrives, while it still waits for the gate,
   until it is stored, refused or dropped (:meth:`service.stream.sessions.SessionBoard.arrived`); with auth on,
   only once its token (read on arrival from the attachment, or an open's small body) has passed the writer check
@@ -44,6 +46,7 @@ from react_sg_client.wire import (
     frame_with_image,
 )
 from service.stream.context import StreamContext
+from service.stream.gate import GateQueue
 from service.stream.lanes import Lanes
 from service.stream.sessions import Sender, SessionName, sender_of, session_name
 from service.stream.threads import lower_receive_priority
@@ -66,6 +69,10 @@ class Admitted:
     handle: Callable[[], None]
     #: Who sent it, as the board counted it on arrival.
     sender: Sender = None
+
+
+#: A put waiting for the gate: its session (None: its key names none), its sender as read on arrival, itself.
+_Waiting = tuple[SessionName | None, Sender, zenoh.Sample]
 
 
 class _Token(BaseModel):
@@ -151,10 +158,13 @@ class Intake:
         self._gate = self._new_gate()
         self._lanes = self._new_lanes()
 
-    def _new_gate(self) -> Lanes[None, tuple[SessionName | None, Sender, zenoh.Sample]]:
+    def _new_gate(self) -> GateQueue[tuple[SessionName | None, Sender], _Waiting]:
         settings = self._context.settings
-        return Lanes(
-            max_messages=settings.channel_capacity, max_bytes=settings.gate_bytes, total_bytes=settings.gate_bytes
+        return GateQueue(
+            max_messages=settings.channel_capacity,
+            max_bytes=settings.gate_bytes,
+            vouched_messages=settings.gate_vouched_messages,
+            vouched_bytes=settings.gate_vouched_bytes,
         )
 
     def _new_lanes(self) -> Lanes[tuple[str, str], Admitted]:
@@ -205,11 +215,13 @@ class Intake:
                 return
         name = None if where is None else session_name(where)
         sender: Sender = None
+        vouched = False
         if name is not None:
             if where is not None and context.auth is not None:
                 sender = _arrival_sender(where.part, sample)
+                vouched = sender is not None and context.board.vouched(name, sender)
             context.board.arrived(name, sender)
-        full = self._gate.offer(None, (name, sender, sample), _sample_size(sample))
+        full = self._gate.offer((name, sender), (name, sender, sample), _sample_size(sample), vouched=vouched)
         if full is not None:
             if name is not None:
                 context.board.settle(name, sender)
@@ -229,14 +241,14 @@ class Intake:
             if not lowered:
                 lowered = True
                 lower_receive_priority(self._context.settings.receive_nice)
-            _, (name, sender, sample), size = taken
+            (name, sender, sample), size, from_vouched = taken
             queued = False
             try:
                 queued = self._admit(sample, sender)
             except Exception:
                 self._context.internal("at the gate")  # the last line that keeps the gate alive
             finally:
-                self._gate.done(None, size)
+                self._gate.done(size, from_vouched=from_vouched)
                 if name is not None and not queued:
                     self._context.board.settle(name, sender)
 
@@ -300,8 +312,16 @@ class Intake:
         )
 
     def _check_writer(self, where: SessionKey, token: str | None) -> None:
-        """The writer check of the gate; a token that passes is vouched for on the session's end barrier."""
-        self._context.check_writer(where, token)
+        """The writer check of the gate; a token that passes is vouched for on the session's end barrier.
+
+        One that fails is no longer vouched for (its key was revoked or has expired since it passed, say): its puts
+        stop holding the session's end, and wait for the gate in the general room again.
+        """
+        try:
+            self._context.check_writer(where, token)
+        except WireError:
+            self._context.board.unvouch(session_name(where), sender_of(token))
+            raise
         if self._context.auth is not None:
             self._context.board.vouch(session_name(where), sender_of(token))
 
