@@ -4,8 +4,9 @@ The end waits until the session's announced frames and snapshots are stored (for
 session still wait for the gate, are queued or are being stored, then ``end_wait_s`` more; with auth on, only
 messages whose token passed the session's writer check count, see :mod:`service.stream.sessions`), applies it
 in one transaction (:meth:`service.ingest.Ingestor.finish`, which also hands the map's events to whoever follows
-them), publishes the change set on the session's change-set key and then replies with it. A repeated end gets
-the stored change set; an end that fails leaves the session open, and the robot may end again.
+them), publishes the change set on the session's change-set key and then replies with it. Once it is applied
+the board forgets the session (it keeps only open ones): a repeated end gets the stored change set, read from
+the store. An end that fails leaves the session open, and the robot may end again.
 """
 
 from __future__ import annotations
@@ -35,11 +36,16 @@ class Ends:
                 context.stats.count("received", "end")
                 payload = b"{}" if query.payload is None else query.payload.to_bytes()
                 end = decode(SessionEnd, payload)
-                context.check_writer(where, end.token)
-                if context.auth is not None:
-                    # The end's own token: its robot's messages still waiting for the gate hold the end too.
-                    context.board.vouch(session_name(where), sender_of(end.token))
-                reply = self._end(where, end)
+                with context.board.ending(where):
+                    try:
+                        context.check_writer(where, end.token)
+                    except WireError:
+                        context.board.unvouch(session_name(where), sender_of(end.token))
+                        raise
+                    if context.auth is not None:
+                        # The end's own token: its robot's messages still waiting for the gate hold the end too.
+                        context.board.vouch(session_name(where), sender_of(end.token))
+                    reply = self._end(where, end)
             except Exception:
                 # A transient failure (database, model) must not lose the session: it stays open.
                 query.reply_err(encode(context.refuse_exception(key, where, f"applying the session of {key}")))
@@ -52,9 +58,10 @@ class Ends:
         context = self._context
         state = self._arrived_state(where)
         if state is None:
-            known = context.board.known(where)
-            assert known is not None  # state() returned None: it knows the session, applied
-            outcome = context.ingestor.finish(known.id)
+            # Applied (by this process earlier, or another replica): answered from the store.
+            session_id = context.board.find_id(where)
+            assert session_id is not None  # state() returned None: the session exists, applied
+            outcome = context.ingestor.finish(session_id)
             return self._reply(where, outcome.change_set, applied_now=outcome.applied_now)
         self._await_progress(state, end, where)
         with state.lock:
@@ -63,6 +70,7 @@ class Ends:
             with context.board.progress:
                 context.board.dirty.pop(state.id, None)
                 state.frames.clear()  # only the end barrier needed them
+        context.board.forget(where)  # applied: the store answers from now on
         if outcome.applied_now:
             context.stats.add("sessions_applied")
         warnings = list(state.warnings) if outcome.applied_now else []

@@ -10,17 +10,23 @@ work).
 With auth on, an end waits only for the messages of its session's *vouched* senders: tokens that passed the
 writer check of that session (at the gate, or the end's own). Anyone on the zenoh network can put on a robot's
 keys with a token made up; those puts are refused at the gate, and while they wait for it they must not hold the
-robot's end (nor, since ends are answered one at a time, every other robot's).
+robot's end (nor, since ends are answered one at a time, every other robot's). A sender stops being vouched for
+a session once the gate refuses one of its puts there as unauthorized or forbidden (its key revoked, expired or
+changed): a leaked key that is revoked no longer holds the end.
+
+The board forgets a session once it is applied (its state, its vouched senders): a process that streams for
+months keeps only the sessions that are open. A message or end for an applied session is answered from the store.
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import hashlib
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,6 +96,12 @@ class SessionBoard:
         # The senders whose token passed the writer check of each session (under ``progress``). Only a session's
         # writers add to this, so it grows with the sessions real robots stream, never with a stranger's puts.
         self._vouched: dict[SessionName, set[Sender]] = {}
+        # Arrived messages per session (every sender), and ends being answered per session (under ``progress``):
+        # a session's vouched senders are forgotten once it has neither and is not open here.
+        self._pending_sessions: collections.Counter[SessionName] = collections.Counter()
+        self._ending: collections.Counter[SessionName] = collections.Counter()
+        # How many sessions were forgotten: a state read from the database while one was is read again.
+        self._forgotten = 0
         self.stopping = threading.Event()
 
     def known(self, where: SessionKey) -> SessionState | None:
@@ -103,42 +115,79 @@ class SessionBoard:
         Raises WireError ``unknown_session`` when the session was never opened.
         """
         name = session_name(where)
-        with self._states_lock:
-            found = self._states.get(name)
-        if found is not None:
-            return None if found.closed else found
-        info: SessionInfo | None
-        if open_message is not None:
-            info = self._open(open_message)
-        else:
-            with self._db.begin() as db:
-                map_info = maps.find_map_by_name(db, name=where.map)
-                info = (
-                    None
-                    if map_info is None
-                    else sessions.find_session(db, map_id=map_info.id, robot=where.robot, external_id=where.session)
-                )
+        while True:
+            with self._states_lock:
+                found = self._states.get(name)
+                forgotten = self._forgotten
+            if found is not None:
+                return None if found.closed else found
+            info = self._open(open_message) if open_message is not None else self._stored(where)
             if info is None:
                 raise WireError(
                     f"session {where.session!r} of robot {where.robot!r} on map {where.map!r} was never opened: "
                     f"put a SessionOpen on .../open first",
                     ErrorCode.UNKNOWN_SESSION,
                 )
-        state = SessionState(
-            id=info.id,
-            map_id=info.map_id,
-            closed=info.status is SessionStatus.APPLIED,
-            snapshot_stored=info.snapshot_sequence,
-            snapshot_handled=info.snapshot_sequence,
-        )
-        if not state.closed:
+            if info.status is SessionStatus.APPLIED:
+                return None  # not kept: an applied session is answered from the store
+            state = SessionState(
+                id=info.id,
+                map_id=info.map_id,
+                snapshot_stored=info.snapshot_sequence,
+                snapshot_handled=info.snapshot_sequence,
+            )
             # Frames and the snapshot stored before this process started (a restart) count toward the end
             # barrier, so the robot need not resend them.
             with self._db.begin() as db:
                 state.frames = sessions.list_frame_ids(db, session_id=info.id)
+            with self._states_lock:
+                if self._forgotten != forgotten:
+                    continue  # a session was applied and forgotten meanwhile: this one may be it, read it again
+                state = self._states.setdefault(name, state)
+            return None if state.closed else state
+
+    def _stored(self, where: SessionKey) -> SessionInfo | None:
+        with self._db.begin() as db:
+            map_info = maps.find_map_by_name(db, name=where.map)
+            if map_info is None:
+                return None
+            return sessions.find_session(db, map_id=map_info.id, robot=where.robot, external_id=where.session)
+
+    def find_id(self, where: SessionKey) -> uuid.UUID | None:
+        """The session's id, from memory or the store; None: never opened."""
         with self._states_lock:
-            state = self._states.setdefault(name, state)
-        return None if state.closed else state
+            found = self._states.get(session_name(where))
+        if found is not None:
+            return found.id
+        info = self._stored(where)
+        return None if info is None else info.id
+
+    def forget(self, where: SessionKey) -> None:
+        """The session is applied: drop what this process kept of it (an end again is answered from the store)."""
+        name = session_name(where)
+        with self._states_lock:
+            self._states.pop(name, None)
+            self._forgotten += 1
+        with self.progress:
+            self._forget_vouched(name)
+
+    def tracked(self) -> set[SessionName]:
+        """The sessions the board keeps something of: a state, vouched senders, messages or ends in progress."""
+        with self._states_lock:
+            names = set(self._states)
+        with self.progress:
+            return names | set(self._vouched) | set(self._pending_sessions) | set(self._ending)
+
+    def _forget_vouched(self, name: SessionName) -> None:
+        """Drop the session's vouched senders unless something still needs them (call under ``progress``)."""
+        if self._pending_sessions[name] or self._ending[name]:
+            return
+        self._pending_sessions.pop(name, None)
+        self._ending.pop(name, None)
+        with self._states_lock:
+            open_here = name in self._states
+        if not open_here:
+            self._vouched.pop(name, None)
 
     def _open(self, message: SessionOpen) -> SessionInfo:
         region = None
@@ -168,6 +217,7 @@ class SessionBoard:
         """
         with self.progress:
             self._pending[(name, sender)] += 1
+            self._pending_sessions[name] += 1
 
     def settle(self, name: SessionName, sender: Sender = None) -> None:
         """One arrived message of the session is handled, refused or dropped (``sender`` as it arrived)."""
@@ -176,6 +226,10 @@ class SessionBoard:
             self._pending[entry] -= 1
             if self._pending[entry] <= 0:
                 del self._pending[entry]
+            self._pending_sessions[name] -= 1
+            if self._pending_sessions[name] <= 0:
+                # A late put of an applied session (or a stranger's) may have vouched for it again.
+                self._forget_vouched(name)
             self.progress.notify_all()
 
     def vouch(self, name: SessionName, sender: Sender) -> None:
@@ -186,10 +240,36 @@ class SessionBoard:
                 vouched.add(sender)
                 self.progress.notify_all()
 
+    def vouched(self, name: SessionName, sender: Sender) -> bool:
+        """Whether ``sender`` has passed the writer check of the session (and not failed one since)."""
+        with self.progress:
+            return sender in self._vouched.get(name, ())
+
+    def unvouch(self, name: SessionName, sender: Sender) -> None:
+        """``sender`` failed the writer check of the session (revoked, expired): its messages no longer hold it."""
+        with self.progress:
+            vouched = self._vouched.get(name)
+            if vouched is not None and sender in vouched:
+                vouched.discard(sender)
+                self.progress.notify_all()
+
+    @contextlib.contextmanager
+    def ending(self, where: SessionKey) -> Iterator[None]:
+        """While an end of the session is answered (its vouched senders are kept meanwhile)."""
+        name = session_name(where)
+        with self.progress:
+            self._ending[name] += 1
+        try:
+            yield
+        finally:
+            with self.progress:
+                self._ending[name] -= 1
+                self._forget_vouched(name)
+
     def _waiting(self, name: SessionName) -> bool:
         """Whether messages the session's end waits for are pending (call under ``progress``)."""
         if not self._vouched_only:
-            return any(entry[0] == name for entry in self._pending)
+            return self._pending_sessions[name] > 0
         return any((name, sender) in self._pending for sender in self._vouched.get(name, ()))
 
     def notify(self) -> None:

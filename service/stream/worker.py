@@ -78,6 +78,11 @@ class StreamWorker:
         return self._context.settings
 
     @property
+    def board(self) -> SessionBoard:
+        """The sessions the worker tracks (open ones; an applied session is forgotten)."""
+        return self._context.board
+
+    @property
     def stats(self) -> StreamStats:
         """What the worker has seen since it started."""
         return self._context.stats
