@@ -14,7 +14,7 @@ import zenoh
 from sqlalchemy import Connection, Engine, text
 from sqlalchemy.orm import Session, sessionmaker
 
-from graph_store import database, maps, sessions
+from graph_store import database, keys, maps, sessions
 from graph_store.models import Role
 from lab.sim.robot import RenderedSession
 from react_sg_client import wire
@@ -414,3 +414,116 @@ def test_end_frames_missing_incomplete_names_wait_as_set(
     refusal = wire.decode_session_reply(reply.err.payload.to_bytes())
     assert isinstance(refusal, wire.ErrorReply) and refusal.code == wire.ErrorCode.INCOMPLETE, refusal
     assert f"of {len(data.frames) + 1} frames" in refusal.detail and "within 0.3 s" in refusal.detail
+
+
+def _put_invented(session: zenoh.Session, key: str, count: int) -> None:
+    """``count`` puts on ``key`` whose attachment claims a token nobody minted (a new one each)."""
+    for _ in range(count):
+        credentials = wire.encode(wire.Credentials(token=_invented_token()))
+        session.put(key, b"{}", attachment=credentials, congestion_control=BLOCK)
+
+
+def test_intake_gate_full_of_invented_tokens_vouched_robot_puts_kept_session_applied(
+    ingestor: Ingestor, engine: Engine, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """A flood of made-up tokens fills the gate; the robot's vouched puts have room of their own: all applied."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3, token_cache_s=600.0)
+    data = on_map(tiny_rendered[0].session, unique_map("reserved"))
+    token = mint(Role.ROBOT, robot=data.robot)
+    db = worker_sessions(engine)
+    with (
+        StreamWorker(ingestor, db, settings, auth=True) as worker,
+        robot_on(_config(worker), data, token=token) as robot,
+        zenoh.open(_config(worker)) as attacker,
+    ):
+        robot.open()  # its token passes the writer check (and is cached): the robot is vouched for the session
+        wait_for(lambda: _session_id(db, data.map_name, data.robot, data.session_id), what="the session opened")
+        before = _refused(worker, wire.ErrorCode.OVERLOADED)
+        with _locked(engine, "LOCK TABLE api_key IN ACCESS EXCLUSIVE MODE"):
+            # The gate looks the first made-up token up and waits on the lock; the others fill its room until
+            # zenoh's callback drops them.
+            wait_for(
+                lambda: (
+                    _refused(worker, wire.ErrorCode.OVERLOADED) > before
+                    or _put_invented(attacker, robot.key("objects"), 16)
+                ),
+                what="the gate full",
+            )
+            robot.frames()
+            robot.snapshot(1)
+            end = wire.SessionEnd(frame_count=len(data.frames), snapshot_sequence=1, token=token)
+            replies = robot.session.get(robot.key("end"), payload=wire.encode(end), timeout=120.0)
+            # zenoh delivers one peer's messages in order: once the end is received, so are the puts before it.
+            wait_for(lambda: worker.stats.snapshot()["received"].get("end") or None, what="the end received")
+        reply = wait_for(replies.try_recv, timeout_s=120.0, what="the end's reply")
+        stored = worker.stats.snapshot()["frames_stored"]
+    sample = reply.ok if reply.ok is not None else reply.err
+    assert sample is not None
+    final = wire.decode_session_reply(sample.payload.to_bytes())
+    assert isinstance(final, wire.ChangeSetReply) and final.applied_now, final
+    assert {n.observation for n in final.change_set.new} == {o.symbol for o in data.objects}
+    assert stored == len(data.frames)
+
+
+def test_end_sender_revoked_mid_session_flood_no_longer_holds_end(
+    ingestor: Ingestor, engine: Engine, mint: Callable[..., str], tiny_rendered: list[RenderedSession]
+) -> None:
+    """A vouched key revoked mid-session stops holding the end: its refused puts no longer count, incomplete answers."""
+    settings = ZenohSettings(listen=[f"tcp/127.0.0.1:{free_port()}"], end_wait_s=0.3, token_cache_s=0.3)
+    data = on_map(tiny_rendered[0].session, unique_map("revoked"))
+    leaked = mint(Role.ROBOT, robot=data.robot)
+    db = worker_sessions(engine)
+    done, sent = threading.Event(), [0]
+
+    with (
+        StreamWorker(ingestor, db, settings, auth=True) as worker,
+        robot_on(_config(worker), data, token=leaked) as robot,
+        zenoh.open(_config(worker)) as attacker,
+    ):
+        robot.open()  # vouched with the key that then leaks
+        wait_for(lambda: _session_id(db, data.map_name, data.robot, data.session_id), what="the session opened")
+        with db.begin() as session:
+            keys.revoke_api_key(session, prefix=leaked.split("_")[1])
+        robot.token = mint(Role.ROBOT, robot=data.robot)  # the robot goes on with its new key
+        before = _refused(worker, wire.ErrorCode.UNAUTHORIZED)
+        settled_before = sum(worker.stats.snapshot()["refused"].values())
+
+        def refused() -> int:
+            return _refused(worker, wire.ErrorCode.UNAUTHORIZED) - before
+
+        def settled() -> int:
+            # Until its cached key expires the leaked key's puts pass the gate and fail to decode instead.
+            return int(sum(worker.stats.snapshot()["refused"].values())) - settled_before
+
+        def flood() -> None:
+            # Whoever holds the leaked key keeps some of its puts waiting at all times.
+            credentials = wire.encode(wire.Credentials(token=leaked))
+            while not done.is_set():
+                # Puts that passed while the key was still cached are refused on the robot's change-set key: drain
+                # it, or its full channel would hold up the robot's session, and the end's reply with it.
+                while robot.changes.try_recv() is not None:
+                    pass
+                if sent[0] - settled() >= _FLOOD_WINDOW:
+                    done.wait(0.001)
+                    continue
+                attacker.put(robot.key("objects"), b"{}", attachment=credentials, congestion_control=BLOCK)
+                sent[0] += 1
+
+        flooding = threading.Thread(target=flood)
+        flooding.start()
+        try:
+            wait_for(lambda: refused() > 0 or None, what="the leaked key refused")
+            robot.frames()
+            # The snapshot it announces is not sent yet: the end must answer incomplete once the robot's own puts
+            # are idle, though the leaked key's puts keep waiting for the gate on the same key.
+            missing = _end_reply(robot, len(data.frames), 1)
+            at_reply = sent[0]
+            robot.snapshot(1)
+            applied = _end_reply(robot, len(data.frames), 1)
+            wait_for(lambda: sent[0] > at_reply or None, what="the flood still running after the replies")
+        finally:
+            done.set()
+            flooding.join(timeout=60)
+    assert isinstance(missing, wire.ErrorReply) and missing.code is wire.ErrorCode.INCOMPLETE, missing
+    assert isinstance(applied, wire.ChangeSetReply) and applied.applied_now, applied
+    assert {n.observation for n in applied.change_set.new} == {o.symbol for o in data.objects}
