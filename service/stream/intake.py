@@ -136,6 +136,12 @@ def _arrival_sender(part: str, sample: zenoh.Sample) -> Sender:
 
     Nothing here is trusted: the board counts the put for its end only once the gate has vouched for its sender.
     No exception leaves this function (its traceback would keep the sample alive, see ``_keyless``).
+
+    An open's token is in its body (at most MAX_MESSAGE_BYTES), so that body is parsed here, in zenoh's callback,
+    and not on the gate's thread: the put must carry its sender from its arrival, both to hold its end while it
+    waits for the gate and to keep its place ahead of the same sender's later puts, which may go to the gate's
+    vouched room (:mod:`service.stream.gate`). Moving the parse off the callback would need the open's token in a
+    small attachment, as frames and snapshots carry theirs: a change of the wire format and of every client.
     """
     data = sample.payload if part == "open" else sample.attachment
     if data is None or len(data) > MAX_MESSAGE_BYTES:
