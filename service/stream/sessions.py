@@ -94,7 +94,8 @@ class SessionBoard:
         # (the first open of a map waits for the embedding model, say). Counted by sender: see ``vouch``.
         self._pending: collections.Counter[tuple[SessionName, Sender]] = collections.Counter()
         # The senders whose token passed the writer check of each session (under ``progress``). Only a session's
-        # writers add to this, so it grows with the sessions real robots stream, never with a stranger's puts.
+        # writers add to this, so it holds the open sessions of real robots (an applied one is dropped), never a
+        # stranger's.
         self._vouched: dict[SessionName, set[Sender]] = {}
         # Arrived messages per session (every sender), and ends being answered per session (under ``progress``):
         # a session's vouched senders are forgotten once it has neither and is not open here.
