@@ -6,14 +6,14 @@ import uuid
 from collections.abc import Mapping
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.dialects.postgresql import insert
 from sqlalchemy.orm import Session
 
 from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
 from graph_store.models import EmbeddingModel, Map, Robot
 from graph_store.records import MapInfo, ModelInfo
-from graph_store.vectors import ensure_hnsw_indexes
+from graph_store.vectors import drop_view_indexes, ensure_hnsw_indexes
 
 
 def _model_info(row: EmbeddingModel) -> ModelInfo:
@@ -169,6 +169,18 @@ def find_map_by_name(session: Session, *, name: str) -> MapInfo | None:
 def list_maps(session: Session) -> list[MapInfo]:
     """Every map, by name."""
     return [_map_info(session, row) for row in session.scalars(select(Map).order_by(Map.name))]
+
+
+def delete_map(session: Session, *, map_id: uuid.UUID) -> None:
+    """Delete the map with everything that belongs to it: sessions, frames, views, objects, history, keys
+    scoped to it, and its view indexes (raises NotFoundError).
+
+    Dropping the indexes locks the view table against every reader until the transaction ends: commit soon.
+    """
+    lock_map(session, map_id=map_id)
+    drop_view_indexes(session, map_id=map_id)
+    session.execute(delete(Map).where(Map.id == map_id))
+    session.expire_all()
 
 
 def lock_map(session: Session, *, map_id: uuid.UUID) -> None:

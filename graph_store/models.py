@@ -230,6 +230,9 @@ class View(Base):
     id: Mapped[int] = mapped_column(BigInteger, primary_key=True)
     observation_id: Mapped[int] = mapped_column(ForeignKey("observation.id", ondelete="CASCADE"))
     frame_id: Mapped[int] = mapped_column(ForeignKey("frame.id", ondelete="CASCADE"), index=True)
+    # The map of the observation's session, kept on the row so that each map's views can have an index of their
+    # own (a partial index can only name the row's columns: graph_store.vectors.ensure_view_index).
+    map_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("map.id", ondelete="CASCADE"), index=True)
     # Mask cropped to its box (x0, y0, x1, y1 in frame pixels, exclusive end), bit-packed row-major.
     mask_box: Mapped[list[int]] = mapped_column(ARRAY(Integer))
     mask: Mapped[bytes] = mapped_column(LargeBinary)

@@ -57,7 +57,7 @@ from graph_store.records import (
     ViewPixels,
     WhereInfo,
 )
-from graph_store.vectors import as_vector, l2_distance_to, nearest_by_half_index
+from graph_store.vectors import as_vector, l2_distance_to, nearest_in_view_index
 from react_sg_client.session import LAYER_PLACES, LAYER_ROOMS
 
 
@@ -332,36 +332,16 @@ def nearest_objects(session: Session, *, map_id: uuid.UUID, vector: Any, k: int 
 
 
 def nearest_views(session: Session, *, map_id: uuid.UUID, vector: Any, k: int = 10) -> list[Neighbour]:
-    """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first.
+    """The ``k`` stored views of a map's sessions nearest (L2) to ``vector``, nearest first; never a view of
+    another map.
 
-    Through the view table's half-precision HNSW index (``graph_store.vectors``); the distances are the float32
-    query's to the stored (half-precision) vectors.
+    Through the map's own HNSW index (``graph_store.vectors.nearest_in_view_index``); the distances are the
+    float32 query's to the stored (half-precision) vectors.
     """
     query = _query_vector(vector)
     _use_filtered_hnsw(session)
-    # The planner prices sorting every view of the map below the iterative index scan, and at thousands of views
-    # a map it picks the sort, which detoasts and compares each one: several times slower than the index. Sorts
-    # are off for this statement only (the re-rank of the candidates still sorts; nothing else can do it).
-    # Custom plans too: psycopg prepares a statement run five times, and the generic plan Postgres then settles
-    # on (no query vector, no map to estimate with) took 2x the custom one's time (benchmarks/vector_search.py).
-    sort_was, plans_were = session.execute(
-        text(
-            "SELECT current_setting('enable_sort'), current_setting('plan_cache_mode'), "
-            "set_config('enable_sort', 'off', true), set_config('plan_cache_mode', 'force_custom_plan', true)"
-        )
-    ).one()[:2]
-    allowed = (
-        select(View.id)
-        .join(Observation, Observation.id == View.observation_id)
-        .join(MappingSession, MappingSession.id == Observation.session_id)
-        .where(MappingSession.map_id == map_id)
-    )
-    rows = session.execute(nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, query, k)).all()
-    session.execute(
-        text("SELECT set_config('enable_sort', :sort, true), set_config('plan_cache_mode', :plans, true)"),
-        {"sort": sort_was, "plans": plans_were},
-    )
-    return [Neighbour(id=view_id, distance=float(d)) for view_id, d in rows]
+    rows = nearest_in_view_index(session, map_id=map_id, query=query, k=k)
+    return [Neighbour(id=view_id, distance=distance) for view_id, distance in rows]
 
 
 def nearest_by_attribute(session: Session, *, map_id: uuid.UUID, key: str, vector: Any, k: int = 10) -> list[Neighbour]:

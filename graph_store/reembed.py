@@ -31,7 +31,7 @@ from graph_store.models import (
     View,
 )
 from graph_store.sessions import set_view_embeddings
-from graph_store.vectors import as_stored_view
+from graph_store.vectors import as_stored_view, drop_view_indexes
 from matcher import median_embedding, weighted_mean_embedding
 
 
@@ -141,3 +141,7 @@ def switch_map_model(
     map_row.embedding_model_id = model_id
     map_row.visual_threshold = visual_threshold
     session.flush()
+    # The map's views all have the new model's dimension now: the indexes of other dimensions index nothing.
+    # Last, because dropping an index locks the view table against readers until the transaction ends.
+    new_dim = session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one()
+    drop_view_indexes(session, map_id=map_id, keep_dim=new_dim)

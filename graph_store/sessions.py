@@ -39,7 +39,7 @@ from graph_store.records import (
     SessionInfo,
     ViewRecord,
 )
-from graph_store.vectors import HALF_MAX, as_vector, binary, from_binary
+from graph_store.vectors import HALF_MAX, as_vector, binary, ensure_view_index, from_binary
 
 
 def _session_info(row: MappingSession, robot: str) -> SessionInfo:
@@ -251,6 +251,9 @@ def replace_observations(
     row = _get_row(session, session_id)
     _require_open(row)
     dim = _map_dim(session, row.map_id)
+    if dim is not None:
+        # Before any view is written here: creating the index locks out others' view writes, not its own.
+        ensure_view_index(session, map_id=row.map_id, dim=dim)
     symbols = [o.symbol for o in observations]
     if len(set(symbols)) != len(symbols):
         raise InvalidDataError("observation symbols must be unique within a session")
@@ -293,7 +296,7 @@ def replace_observations(
         if obs.id is None:
             session.flush()
         views_changed = _replace_views(
-            session, obs.id, stored_views.get(obs.id, {}), record.views, frame_ids, dim, what
+            session, obs.id, row.map_id, stored_views.get(obs.id, {}), record.views, frame_ids, dim, what
         )
         if embedding is not None or views_changed:
             obs.embedding = embedding
@@ -315,6 +318,7 @@ class _StoredView:
 def _replace_views(
     session: Session,
     observation_id: int,
+    map_id: uuid.UUID,
     stored: Mapping[int, _StoredView],
     views: Sequence[ViewRecord],
     frame_ids: Mapping[str, int],
@@ -341,7 +345,7 @@ def _replace_views(
             # Unchanged and nothing to store: most views of every online snapshot, so no row is built for them.
             wanted.add(frame_id)
             continue
-        row = _view_row(observation_id, view, frame_ids, dim, what)
+        row = _view_row(observation_id, map_id, view, frame_ids, dim, what)
         wanted.add(row.frame_id)
         old = stored.get(row.frame_id)
         if old is not None and old.mask == row.mask and old.mask_box == list(row.mask_box):
@@ -365,7 +369,9 @@ def _replace_views(
     return changed
 
 
-def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int], dim: int | None, what: str) -> View:
+def _view_row(
+    observation_id: int, map_id: uuid.UUID, view: ViewRecord, frame_ids: Mapping[str, int], dim: int | None, what: str
+) -> View:
     frame_id = frame_ids.get(view.frame_external_id)
     if frame_id is None:
         raise InvalidDataError(f"{what} has a view on frame {view.frame_external_id!r}, which was never sent")
@@ -373,6 +379,7 @@ def _view_row(observation_id: int, view: ViewRecord, frame_ids: Mapping[str, int
     return View(
         observation_id=observation_id,
         frame_id=frame_id,
+        map_id=map_id,
         mask_box=list(view.mask_box),
         mask=view.mask,
         embedding=embedding,
@@ -679,6 +686,11 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
         for view_id, vector in embeddings.items()
     ]
     if rows:
+        # The maps of these views get their index first (a map without a model stores views without vectors).
+        for map_id in session.scalars(
+            select(View.map_id).where(View.id.in_([r["view_id"] for r in rows])).distinct()
+        ).all():
+            ensure_view_index(session, map_id=map_id, dim=dim)
         # One executemany instead of a statement per view: a session has hundreds to thousands of views, and
         # each statement was a round trip of its own. Core, not the ORM's bulk update, so that a view deleted
         # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch.

@@ -5,32 +5,41 @@ index a fixed dimension, so each (table, column, dimension) gets a partial expre
 ``USING hnsw ((col::vector(d)) vector_l2_ops) WHERE col_dim = d``; queries must use the same cast and predicate
 (with the dimension as a literal, so the planner can prove the predicate) to be answered from the index.
 
-The tables that hold a row per view or per observation, the bulk of a map's vectors, index a half-precision
-copy instead (``col::halfvec(d)``, ``halfvec_l2_ops``): an HNSW element holds its vector, and at 1,280 float32
-dimensions one element filled most of an 8 KB index page. View embeddings are moreover *stored* at half
-precision (the column is ``halfvec``, migration 0009): a float32 copy beside the index's half one was most of a
-session's bytes. Node embeddings (observations) stay float32: they are medians of the stored (rounded) views,
-and what the matcher compares. A search through a half index ranks its candidates again by the distance of the
-float32 query to the stored vectors (:func:`nearest_by_half_index`).
+Observations index a half-precision copy (``col::halfvec(d)``, ``halfvec_l2_ops``): an HNSW element holds its
+vector, and at 1,280 float32 dimensions one element filled most of an 8 KB index page. Node embeddings stay
+float32: they are medians of the stored (rounded) views, and what the matcher compares.
+
+Views, a row per view and most of a map's vectors, are *stored* at half precision (the column is ``halfvec``,
+migration 0009) and indexed per map and dimension (migration 0012, :func:`ensure_view_index`): a partial index
+``WHERE embedding_dim = d AND map_id = '...'``, so that a search reads only the asked map's graph, however many
+maps share the table. At 1,024 dimensions and more the index holds the vector's binary quantisation
+(``binary_quantize(col)::bit(d)``, hamming: 160 bytes at 1,280 dimensions, against 2.5 KB of half vector, whose
+elements fit two to a page), below that the half vector. A search takes ``VIEW_CANDIDATES_PER_RESULT`` candidates
+per result from the index and orders them by the float32 query's exact distance to the stored vectors
+(:func:`nearest_in_view_index`). README, Scale, has the measurements behind both choices.
 """
 
 from __future__ import annotations
 
+import logging
+import uuid
 from typing import Any, Literal
 
 import numpy as np
 from pgvector.sqlalchemy import HALFVEC
 from pgvector.sqlalchemy import Vector as VectorType
-from sqlalchemy import ColumnElement, Select, cast, func, literal_column, select, text
+from sqlalchemy import ColumnElement, cast, func, literal_column, text
 from sqlalchemy.orm import Session
 
 from graph_store.models import HNSW_INDEX_PREFIX
 
+logger = logging.getLogger(__name__)
+
 Precision = Literal["vector", "halfvec"]
 
-# (table, vector column, dimension column, what the HNSW index holds) of every indexed vector.
+# (table, vector column, dimension column, what the HNSW index holds) of every vector indexed per dimension.
+# Views are indexed per map and dimension instead (:func:`ensure_view_index`).
 INDEXED_VECTORS: tuple[tuple[str, str, str, Precision], ...] = (
-    ("view", "embedding", "embedding_dim", "halfvec"),
     ("observation", "embedding", "embedding_dim", "halfvec"),
     ("object", "embedding", "embedding_dim", "vector"),
     ("cluster", "embedding", "embedding_dim", "vector"),
@@ -40,11 +49,20 @@ INDEXED_VECTORS: tuple[tuple[str, str, str, Precision], ...] = (
 # pgvector's HNSW limits: 2,000 dimensions for vector, 4,000 for halfvec.
 MAX_INDEXED_DIM: dict[Precision, int] = {"vector": 2000, "halfvec": 4000}
 
-# Candidates a half-precision index search fetches per result asked, before the float32 ranking picks the best.
-# Measured on benchmarks/vector_search.py's views (20,000, 5 maps, default ef_search 40), recall@10 against exact
-# search was 0.90 with 4 and 0.97 with 10, where the float32 index asked for 10 alone gave 0.78: the graph's
-# search, not half precision, loses the neighbours, and more candidates find them.
-RERANK_FACTOR = 10
+# Per-map view indexes (graph_store/models.py's HNSW prefix, then "view_", the map's uuid in hex, the dimension).
+VIEW_INDEX_PREFIX = f"{HNSW_INDEX_PREFIX}view_"
+
+# Candidates a view index search hands over per result asked, before the float32 distance picks the best.
+# benchmarks/view_index_variants.py (README, Scale) measured the choice: on the real views of the 20 tuning
+# scenes, recall@10 0.92 with 4, 0.97 with 10 and 0.99 with 20 (binary index, 1,280 dimensions).
+VIEW_CANDIDATES_PER_RESULT = 20
+
+# From this dimension on a view index holds the binary quantisation (one bit a dimension), below it the half
+# vector: a 1,024-bit code still separates views (1,280 measured), a short one would not, and a short half vector
+# is a small index entry anyway.
+VIEW_BINARY_FROM_DIM = 1024
+# pgvector's HNSW limits: 64,000 bits, 4,000 halves.
+MAX_VIEW_INDEX_DIM = 64000
 
 
 def index_name(table: str, column: str, dim: int) -> str:
@@ -135,22 +153,148 @@ def half_l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any
     return distance, predicate
 
 
-def nearest_by_half_index(
-    candidates: Select[Any], key: Any, column: Any, dim_column: Any, query: np.ndarray[Any, Any], k: int
-) -> Select[Any]:
-    """``(key, float32 distance)`` of the ``k`` nearest rows of ``candidates`` (a select of the rows allowed, from
-    a table with a half index on ``column``), nearest first, ties by ``key``.
+def view_index_name(map_id: uuid.UUID, dim: int) -> str:
+    """Name of the HNSW index of map ``map_id``'s views of dimension ``dim``: 13 + 32 + 1 + digits, under
+    PostgreSQL's 63 characters."""
+    return f"{VIEW_INDEX_PREFIX}{map_id.hex}_{int(dim)}"
 
-    The half index orders ``RERANK_FACTOR * k`` candidates (by the half-rounded query's distance); the float32
-    query's distances to them order the answer, so the distances returned are exact for the stored vectors.
+
+def _view_indexable(dim: int) -> bool:
+    return 0 < dim <= (MAX_VIEW_INDEX_DIM if dim >= VIEW_BINARY_FROM_DIM else MAX_INDEXED_DIM["halfvec"])
+
+
+def view_index_expression(dim: int) -> str:
+    """What a view index of dimension ``dim`` holds, with its operator class (``CREATE INDEX ... (this)``)."""
+    d = int(dim)
+    if d >= VIEW_BINARY_FROM_DIM:
+        return f"(binary_quantize(embedding)::bit({d})) bit_hamming_ops"
+    return f"(embedding::halfvec({d})) halfvec_l2_ops"
+
+
+def _view_index_order(dim: int) -> str:
+    # The index's expression and operator, against the query as stored vectors are (half-rounded).
+    d = int(dim)
+    if d >= VIEW_BINARY_FROM_DIM:
+        return f"binary_quantize(embedding)::bit({d}) <~> binary_quantize(CAST(:query AS halfvec({d})))"
+    return f"embedding::halfvec({d}) <-> CAST(:query AS halfvec({d}))"
+
+
+def _view_index_predicate(map_id: uuid.UUID, dim: int) -> str:
+    # Literals, not parameters: the planner proves a partial index's predicate from the query's own WHERE.
+    return f"embedding_dim = {int(dim)} AND map_id = '{uuid.UUID(str(map_id))}'"
+
+
+def ensure_view_index(session: Session, *, map_id: uuid.UUID, dim: int) -> bool:
+    """Create the HNSW index of map ``map_id``'s views of dimension ``dim`` if it is missing; True if created.
+
+    Checks the catalogue first, so the common case (it exists) takes no lock. Creating one takes a SHARE ROW
+    EXCLUSIVE lock on the view table until the transaction ends: writes of other maps' views wait meanwhile,
+    and two transactions creating indexes take turns instead of deadlocking (two SHARE locks would each wait
+    for the other's writes). Call it before the transaction writes views, as the repository functions do.
     """
-    half, same_dim = half_l2_distance_to(column, dim_column, query)
-    exact, _ = l2_distance_to(column, dim_column, query)
-    near = (
-        candidates.add_columns(exact.label("distance"))
-        .where(same_dim)
-        .order_by(half)
-        .limit(RERANK_FACTOR * k)
-        .subquery("near")
+    if not _view_indexable(dim):
+        return False
+    name = view_index_name(map_id, dim)
+    if session.execute(text("SELECT to_regclass(:name)"), {"name": name}).scalar_one() is not None:
+        return False
+    session.execute(text('LOCK TABLE "view" IN SHARE ROW EXCLUSIVE MODE'))
+    session.execute(
+        text(
+            f'CREATE INDEX IF NOT EXISTS {name} ON "view" USING hnsw '
+            f"({view_index_expression(dim)}) WHERE {_view_index_predicate(map_id, dim)}"
+        )
     )
-    return select(near.c[key.name], near.c.distance).order_by(near.c.distance, near.c[key.name]).limit(k)
+    logger.info("created view index %s", name)
+    return True
+
+
+def list_view_indexes(session: Session, *, map_id: uuid.UUID | None = None) -> dict[str, tuple[uuid.UUID, int]]:
+    """The per-map view indexes (of one map, or of all): ``{name: (map id, dimension)}``."""
+    names = session.execute(
+        text(
+            "SELECT indexname FROM pg_indexes WHERE schemaname = current_schema() AND tablename = 'view' "
+            "AND indexname ~ :pattern"
+        ),
+        {"pattern": f"^{VIEW_INDEX_PREFIX}{map_id.hex if map_id else '[0-9a-f]{32}'}_[0-9]+$"},
+    ).scalars()
+    found = {}
+    for name in names:
+        hex_id, dim = name[len(VIEW_INDEX_PREFIX) :].split("_")
+        found[name] = (uuid.UUID(hex_id), int(dim))
+    return found
+
+
+def drop_view_indexes(session: Session, *, map_id: uuid.UUID, keep_dim: int | None = None) -> list[str]:
+    """Drop the map's view indexes (but the one of ``keep_dim``); returns the names dropped.
+
+    DROP INDEX locks the view table against every reader until the transaction ends: call it last.
+    """
+    dropped = []
+    for name, (_, dim) in sorted(list_view_indexes(session, map_id=map_id).items()):
+        if dim != keep_dim:
+            session.execute(text(f'DROP INDEX IF EXISTS "{name}"'))
+            dropped.append(name)
+    return dropped
+
+
+def nearest_in_view_index(
+    session: Session, *, map_id: uuid.UUID, query: np.ndarray[Any, Any], k: int
+) -> list[tuple[int, float]]:
+    """``(view id, float32 distance)`` of the ``k`` views of map ``map_id`` nearest to ``query`` (d,), nearest
+    first, ties by id; never a view of another map.
+
+    Through the map's own HNSW index when it exists: it hands over ``VIEW_CANDIDATES_PER_RESULT * k``
+    candidates by the half-rounded query's distance, and the float32 query's distances to the stored vectors
+    order them. Without one (a dimension beyond pgvector's limits), every view of the map is compared.
+    """
+    dim = int(query.shape[0])
+    candidates = VIEW_CANDIDATES_PER_RESULT * k
+    indexed = session.execute(
+        text("SELECT to_regclass(:name) IS NOT NULL"), {"name": view_index_name(map_id, dim)}
+    ).scalar_one()
+    if not indexed:
+        where = _view_index_predicate(map_id, dim)
+        exact = f"embedding::vector({dim}) <-> CAST(:query AS vector)"
+        statement = f'SELECT id, {exact} AS distance FROM "view" WHERE {where} ORDER BY distance, id LIMIT :k'
+        return [(int(i), float(d)) for i, d in session.execute(text(statement), {"query": _text(query), "k": k})]
+    # The planner prices sorting every view of the map (by the btree on map_id) below the index scan, and at
+    # thousands of views a map it picks the sort, which detoasts and compares each one: several times slower.
+    # Sorts are off for this statement only (the re-rank of the candidates still sorts: nothing else can).
+    # Custom plans too: psycopg prepares a statement run five times, and a generic plan cannot prove the
+    # partial index's predicate. ef_search at least the candidates asked, or the scan stops short of them.
+    was = session.execute(
+        text(
+            "SELECT current_setting('enable_sort'), current_setting('plan_cache_mode'), "
+            "coalesce(current_setting('hnsw.ef_search', true), ''), "
+            "set_config('enable_sort', 'off', true), set_config('plan_cache_mode', 'force_custom_plan', true)"
+        )
+    ).one()[:3]
+    ef_search = max(int(was[2] or 40), candidates)
+    session.execute(text("SELECT set_config('hnsw.ef_search', :ef, true)"), {"ef": str(ef_search)})
+    parameters = {"query": _text(query), "candidates": candidates, "k": k}
+    rows = session.execute(text(view_search_statement(map_id, dim)), parameters).all()
+    session.execute(
+        text(
+            "SELECT set_config('enable_sort', :sort, true), set_config('plan_cache_mode', :plans, true), "
+            "set_config('hnsw.ef_search', :ef, true)"
+        ),
+        {"sort": was[0], "plans": was[1], "ef": was[2] or "40"},
+    )
+    return [(int(i), float(d)) for i, d in rows]
+
+
+def view_search_statement(map_id: uuid.UUID, dim: int) -> str:
+    """The SQL of a search through map ``map_id``'s index of dimension ``dim``: parameters ``query`` (the
+    vector as text), ``candidates`` and ``k``; rows ``(id, distance)``, nearest first."""
+    exact = f"embedding::vector({int(dim)}) <-> CAST(:query AS vector)"
+    return (
+        f'SELECT id, distance FROM (SELECT id, {exact} AS distance FROM "view" '
+        f"WHERE {_view_index_predicate(map_id, dim)} "
+        f"ORDER BY {_view_index_order(dim)} LIMIT :candidates) AS near "
+        "ORDER BY distance, id LIMIT :k"
+    )
+
+
+def _text(query: np.ndarray[Any, Any]) -> str:
+    # repr of a float32 round-trips it exactly; pgvector parses this form for vector and halfvec alike.
+    return "[" + ",".join(repr(float(x)) for x in as_vector(query)) + "]"

@@ -65,7 +65,8 @@ def test_migration_0007_float32_view_indexes_become_half_and_back(create_databas
                         "((embedding::vector(4)) vector_l2_ops) WHERE embedding_dim = 4"
                     )
                 )
-        command.upgrade(config, "head")
+        # Not to head: from 0012 on, views are indexed per map (tests/store/test_view_index.py).
+        command.upgrade(config, "0011")
         assert hnsw() == {
             "ix_hnsw_view_embedding_half_4",
             "ix_hnsw_observation_embedding_half_4",
@@ -117,7 +118,8 @@ def _seed_view(url: str, values: str, *, drop_index: bool = False) -> None:
             robot = maps.ensure_robot(s, name="r")
             map_id = maps.ensure_map(s, name="flat", visual_threshold=0.45, embedding_model_id=model.id).id
             if drop_index:
-                s.execute(text("DROP INDEX ix_hnsw_view_embedding_half_4"))
+                # Made by the service at model registration before 0012 (graph_store.vectors makes it no more).
+                s.execute(text("DROP INDEX IF EXISTS ix_hnsw_view_embedding_half_4"))
             session_id = uuid.uuid4()
             s.execute(
                 text(
@@ -157,7 +159,8 @@ def test_migration_0009_view_embeddings_become_half_rounded_and_back(create_data
     config = database.alembic_config(url)
     command.upgrade(config, "0008")
     _seed_view(url, "[0.1,-2.5,1000.3,65504]")
-    command.upgrade(config, "head")
+    # Not to head: from 0012 on, views are indexed per map (tests/store/test_view_index.py).
+    command.upgrade(config, "0011")
     engine = create_engine(database.driver_url(url))
     try:
         with engine.connect() as connection:

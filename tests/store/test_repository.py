@@ -11,7 +11,7 @@ import pytest
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
-from graph_store import changes, maps, queries, sessions, vectors
+from graph_store import changes, maps, queries, sessions
 from graph_store.errors import ConflictError, InvalidDataError, NotFoundError
 from graph_store.models import (
     ChangeSetRow,
@@ -472,19 +472,6 @@ def test_nearest_views_tiny_fixture_returns_known_order_stored_distances(db: Ses
     assert db.execute(text("SELECT current_setting('plan_cache_mode')")).scalar_one() == "auto"
 
 
-def test_nearest_views_query_uses_half_precision_hnsw_index(db: Session) -> None:
-    """EXPLAIN shows the view table's per-dimension halfvec HNSW index answering the nearest-view query."""
-    lab = _map(db)
-    _views_at(db, lab, [(1, 0, 0, 0), (0, 1, 0, 0)], "s1")
-    db.execute(text("SET LOCAL enable_seqscan = off"))
-    db.execute(text("SET LOCAL enable_sort = off"))
-    allowed = select(View.id)
-    query = vectors.nearest_by_half_index(allowed, View.id, View.embedding, View.embedding_dim, _vector(0, 0, 0, 1), 2)
-    compiled = query.compile(db.get_bind(), compile_kwargs={"literal_binds": True})
-    plan = "\n".join(db.execute(text(f"EXPLAIN {compiled}")).scalars())
-    assert f"ix_hnsw_view_embedding_half_{DIM}" in plan
-
-
 def test_two_maps_different_dims_coexist_and_search_separately(db: Session) -> None:
     """A 4-d map and a 3-d map store and search their own vectors, each through its own index."""
     small = _map(db, "small", dim=3)
@@ -500,4 +487,4 @@ def test_two_maps_different_dims_coexist_and_search_separately(db: Session) -> N
         large_ids["O(1)"],
     ]
     indexes = set(db.execute(text("SELECT indexname FROM pg_indexes WHERE indexname LIKE 'ix_hnsw_%'")).scalars())
-    assert {"ix_hnsw_object_embedding_3", "ix_hnsw_object_embedding_4", "ix_hnsw_view_embedding_half_3"} <= indexes
+    assert {"ix_hnsw_object_embedding_3", "ix_hnsw_object_embedding_4"} <= indexes
