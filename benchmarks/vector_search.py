@@ -130,18 +130,40 @@ def query_vectors(db: sessionmaker[Session], count: int, kinds: int, rng: np.ran
 def run_queries(
     db: sessionmaker[Session], map_id: uuid.UUID, vectors: np.ndarray, *, exact: bool
 ) -> tuple[list[float], list[list[int]]]:
-    """Latency (s) and the 10 view ids of ``nearest_views`` for each vector; ``exact`` turns index scans off."""
+    """Latency (s) and the 10 view ids of ``nearest_views`` for each vector; ``exact``: of an exact search
+    instead (every view of the map compared by the float32 distance, written here, not the service's query)."""
     times, answers = [], []
+    dim = int(vectors.shape[1])
+    statement = text(
+        f'SELECT id FROM "view" WHERE map_id = :m AND embedding_dim = {dim} '
+        f"ORDER BY embedding::vector({dim}) <-> CAST(:q AS vector), id LIMIT 10"
+    )
     for vector in vectors:
+        q = "[" + ",".join(repr(float(x)) for x in vector) + "]"
         with db.begin() as s:
-            if exact:
-                s.execute(text("SET LOCAL enable_indexscan = off"))
-                s.execute(text("SET LOCAL enable_bitmapscan = off"))
             t0 = time.perf_counter()
-            found = queries.nearest_views(s, map_id=map_id, vector=vector, k=10)
+            if exact:
+                # The bitmap scan of the map's views stays on: the answer is exact either way.
+                s.execute(text("SET LOCAL enable_indexscan = off"))
+                ids = [int(i) for i in s.execute(statement, {"m": map_id, "q": q}).scalars()]
+            else:
+                ids = [neighbour.id for neighbour in queries.nearest_views(s, map_id=map_id, vector=vector, k=10)]
             times.append(time.perf_counter() - t0)
-        answers.append([neighbour.id for neighbour in found])
+        answers.append(ids)
     return times, answers
+
+
+def kinds_held(db: sessionmaker[Session], map_id: uuid.UUID, kinds: int) -> set[int]:
+    """The kinds that the map's views were drawn around (as ``seed`` assigns them to observations)."""
+    with db() as s:
+        found = s.execute(
+            text(
+                "SELECT DISTINCT (hashint8(o.id) & 2147483647) % :kinds FROM observation o "
+                'JOIN "session" x ON x.id = o.session_id WHERE x.map_id = :m'
+            ),
+            {"kinds": kinds, "m": map_id},
+        ).scalars()
+        return {int(k) for k in found}
 
 
 def main(args: argparse.Namespace) -> None:
@@ -172,6 +194,10 @@ def main(args: argparse.Namespace) -> None:
                 ef_search = str(s.execute(text("SHOW hnsw.ef_search")).scalar_one())
             vectors = query_vectors(db, args.queries, args.kinds, rng)
             target = map_ids[0]
+            # query_vectors draws the queries' kinds first from the fresh generator: the same draw tells which.
+            picks = np.random.default_rng(args.seed).integers(args.kinds, size=args.queries)
+            held = kinds_held(db, target, args.kinds)
+            known = np.array([int(k) in held for k in picks])
             run_queries(db, target, vectors[:10], exact=False)  # warm the index into the cache
             hnsw_times, hnsw_answers = run_queries(db, target, vectors, exact=False)
             exact_times, exact_answers = run_queries(db, target, vectors, exact=True)
@@ -179,9 +205,8 @@ def main(args: argparse.Namespace) -> None:
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
-    recall = float(
-        np.mean([len(set(a) & set(b)) / max(1, len(b)) for a, b in zip(hnsw_answers, exact_answers, strict=True)])
-    )
+    each = np.array([len(set(a) & set(b)) / max(1, len(b)) for a, b in zip(hnsw_answers, exact_answers, strict=True)])
+    recall = float(np.mean(each))
     ms = 1e3
     p50, p99 = np.percentile(hnsw_times, 50) * ms, np.percentile(hnsw_times, 99) * ms
     e50, e99 = np.percentile(exact_times, 50) * ms, np.percentile(exact_times, 99) * ms
@@ -194,7 +219,14 @@ def main(args: argparse.Namespace) -> None:
         f"{VIEW_CANDIDATES_PER_RESULT * 10} candidates of a query"
     )
     print(f"the map's HNSW index, one map of {args.maps}: p50 {p50:.2f} ms  p99 {p99:.2f} ms  recall@10 {recall:.3f}")
-    print(f"baseline, exact search (index scans off):     p50 {e50:.2f} ms  p99 {e99:.2f} ms")
+    held_recall = float(np.mean(each[known])) if known.any() else float("nan")
+    other_recall = float(np.mean(each[~known])) if (~known).any() else float("nan")
+    print(
+        f"  recall@10 of the {int(known.sum())} queries near a kind the map holds views of: {held_recall:.3f}; "
+        f"of the {int((~known).sum())} near a kind it holds none of (neighbours all about equally far): "
+        f"{other_recall:.3f}"
+    )
+    print(f"baseline, exact search (every view of the map): p50 {e50:.2f} ms  p99 {e99:.2f} ms")
     ok = p99 <= GOAL_P99_MS and recall >= GOAL_RECALL
     print(
         f"summary: vector search {args.n:,} x {args.dim}: p99 {p99:.1f} ms, recall@10 {recall:.3f} "

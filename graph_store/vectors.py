@@ -154,9 +154,12 @@ def half_l2_distance_to(column: Any, dim_column: Any, query: np.ndarray[Any, Any
 
 
 def view_index_name(map_id: uuid.UUID, dim: int) -> str:
-    """Name of the HNSW index of map ``map_id``'s views of dimension ``dim``: 13 + 32 + 1 + digits, under
-    PostgreSQL's 63 characters."""
-    return f"{VIEW_INDEX_PREFIX}{map_id.hex}_{int(dim)}"
+    """Name of the HNSW index of map ``map_id``'s views of dimension ``dim``: the prefix, the map's uuid in hex,
+    ``_b`` (binary codes) or ``_h`` (half vectors) and the dimension; 13 + 32 + 2 + digits, under PostgreSQL's
+    63 characters. What it holds is in the name so that an index of another kind (made under another rule)
+    is never taken for the one a search expects."""
+    kind = "b" if int(dim) >= VIEW_BINARY_FROM_DIM else "h"
+    return f"{VIEW_INDEX_PREFIX}{map_id.hex}_{kind}{int(dim)}"
 
 
 def _view_indexable(dim: int) -> bool:
@@ -215,23 +218,24 @@ def list_view_indexes(session: Session, *, map_id: uuid.UUID | None = None) -> d
             "SELECT indexname FROM pg_indexes WHERE schemaname = current_schema() AND tablename = 'view' "
             "AND indexname ~ :pattern"
         ),
-        {"pattern": f"^{VIEW_INDEX_PREFIX}{map_id.hex if map_id else '[0-9a-f]{32}'}_[0-9]+$"},
+        {"pattern": f"^{VIEW_INDEX_PREFIX}{map_id.hex if map_id else '[0-9a-f]{32}'}_[bh][0-9]+$"},
     ).scalars()
     found = {}
     for name in names:
-        hex_id, dim = name[len(VIEW_INDEX_PREFIX) :].split("_")
-        found[name] = (uuid.UUID(hex_id), int(dim))
+        hex_id, kind_dim = name[len(VIEW_INDEX_PREFIX) :].split("_")
+        found[name] = (uuid.UUID(hex_id), int(kind_dim[1:]))
     return found
 
 
 def drop_view_indexes(session: Session, *, map_id: uuid.UUID, keep_dim: int | None = None) -> list[str]:
-    """Drop the map's view indexes (but the one of ``keep_dim``); returns the names dropped.
+    """Drop the map's view indexes (but the one a search of ``keep_dim`` uses); returns the names dropped.
 
     DROP INDEX locks the view table against every reader until the transaction ends: call it last.
     """
     dropped = []
-    for name, (_, dim) in sorted(list_view_indexes(session, map_id=map_id).items()):
-        if dim != keep_dim:
+    keep = None if keep_dim is None else view_index_name(map_id, keep_dim)
+    for name in sorted(list_view_indexes(session, map_id=map_id)):
+        if name != keep:
             session.execute(text(f'DROP INDEX IF EXISTS "{name}"'))
             dropped.append(name)
     return dropped

@@ -64,19 +64,19 @@ def upgrade() -> None:
     for map_id, dim in pairs.all():
         d = int(dim)
         if d >= BINARY_FROM_DIM and d <= MAX_BIT_DIM:
-            holds = f"(binary_quantize(embedding)::bit({d})) bit_hamming_ops"
+            kind, holds = "b", f"(binary_quantize(embedding)::bit({d})) bit_hamming_ops"
         elif d < BINARY_FROM_DIM and d <= MAX_HALF_DIM:
-            holds = f"(embedding::halfvec({d})) halfvec_l2_ops"
+            kind, holds = "h", f"(embedding::halfvec({d})) halfvec_l2_ops"
         else:
             continue
         op.execute(
-            f'CREATE INDEX IF NOT EXISTS ix_hnsw_view_{map_id.hex}_{d} ON "view" USING hnsw ({holds}) '
+            f'CREATE INDEX IF NOT EXISTS ix_hnsw_view_{map_id.hex}_{kind}{d} ON "view" USING hnsw ({holds}) '
             f"WHERE embedding_dim = {d} AND map_id = '{map_id}'"
         )
 
 
 def downgrade() -> None:
-    _drop_matching("^ix_hnsw_view_[0-9a-f]{32}_[0-9]+$")
+    _drop_matching("^ix_hnsw_view_[0-9a-f]{32}_[bh][0-9]+$")
     op.drop_index("ix_view_map_id", table_name="view")
     op.drop_constraint("fk_view_map_id_map", "view", type_="foreignkey")
     op.drop_column("view", "map_id")

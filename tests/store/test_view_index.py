@@ -213,7 +213,7 @@ def test_migration_0012_upgrade_keeps_vectors_fills_map_builds_index(create_data
             )
         assert {i: e for i, (e, _) in after.items()} == before
         assert {i: m for i, (_, m) in after.items()} == owners
-        assert names == {f"ix_hnsw_view_{map_ids[0].hex}_4", f"ix_hnsw_view_{map_ids[1].hex}_{BINARY_DIM}"}
+        assert names == {f"ix_hnsw_view_{map_ids[0].hex}_h4", f"ix_hnsw_view_{map_ids[1].hex}_b{BINARY_DIM}"}
         with Session(engine) as s:
             for target, (vector, map_id) in after.items():
                 query = np.array(vector.strip("[]").split(","), dtype=np.float32)
