@@ -177,6 +177,7 @@ def main(args: argparse.Namespace) -> None:
             t0 = time.perf_counter()
             map_ids = seed(db, n=args.n, maps_count=args.maps, dim=args.dim, kinds=args.kinds, seed_value=args.seed)
             load_s = time.perf_counter() - t0
+            print(f"loaded {args.n:,} views in {load_s:.0f} s", flush=True)
             with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                 connection.execute(text("VACUUM ANALYZE"))
             t0 = time.perf_counter()
@@ -185,6 +186,7 @@ def main(args: argparse.Namespace) -> None:
                 for map_id in map_ids:
                     ensure_view_index(s, map_id=map_id, dim=args.dim)
             build_s = time.perf_counter() - t0
+            print(f"built the {args.maps} maps' view indexes in {build_s:.0f} s", flush=True)
             with db() as s:
                 index_bytes = sum(
                     int(s.execute(text("SELECT pg_relation_size(CAST(:n AS regclass))"), {"n": name}).scalar_one())

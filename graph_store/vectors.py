@@ -53,8 +53,8 @@ MAX_INDEXED_DIM: dict[Precision, int] = {"vector": 2000, "halfvec": 4000}
 VIEW_INDEX_PREFIX = f"{HNSW_INDEX_PREFIX}view_"
 
 # Candidates a view index search hands over per result asked, before the float32 distance picks the best.
-# benchmarks/view_index_variants.py (README, Scale) measured the choice: on the real views of the 20 tuning
-# scenes, recall@10 0.92 with 4, 0.97 with 10 and 0.99 with 20 (binary index, 1,280 dimensions).
+# benchmarks/view_index_variants.py --real (README, Scale) measured the choice: on the real views of the 20
+# tuning scenes, recall@10 0.94 with 4, 0.98 with 10 and 0.997 with 20 (binary index, 1,280 dimensions).
 VIEW_CANDIDATES_PER_RESULT = 20
 
 # From this dimension on a view index holds the binary quantisation (one bit a dimension), below it the half
