@@ -247,3 +247,18 @@ def test_switch_map_model_new_dimension_replaces_the_maps_view_index(db: Session
     }
     hits = queries.nearest_views(db, map_id=lab.id, vector=wide[3], k=2)
     assert hits[0].id == ids[3]
+
+
+def test_nearest_views_map_without_its_index_answers_by_exact_search(db: Session) -> None:
+    """With the map's index gone (views written by hand), the search compares every view of the map instead."""
+    rng = np.random.default_rng(14)
+    lab = _map(db, "lab")
+    other = _map(db, "other")
+    points = rng.normal(size=(40, DIM)).astype(np.float32)
+    ids = np.array(_store_views(db, lab, points, "s1"))
+    _store_views(db, other, points + 0.001, "s1")
+    vectors.drop_view_indexes(db, map_id=lab.id)
+    query = rng.normal(size=DIM).astype(np.float32)
+    hits = queries.nearest_views(db, map_id=lab.id, vector=query, k=5)
+    distances = np.linalg.norm(points.astype(np.float16).astype(np.float32) - query, axis=1)
+    assert [h.id for h in hits] == ids[np.lexsort((ids, distances))[:5]].tolist()
