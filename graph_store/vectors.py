@@ -49,7 +49,7 @@ INDEXED_VECTORS: tuple[tuple[str, str, str, Precision], ...] = (
 # pgvector's HNSW limits: 2,000 dimensions for vector, 4,000 for halfvec.
 MAX_INDEXED_DIM: dict[Precision, int] = {"vector": 2000, "halfvec": 4000}
 
-# Per-map view indexes (graph_store/models.py's HNSW prefix, then "view_", the map's uuid in hex, the dimension).
+# Per-map view indexes: graph_store/models.py's HNSW prefix, "view_", then as view_index_name says.
 VIEW_INDEX_PREFIX = f"{HNSW_INDEX_PREFIX}view_"
 
 # Candidates a view index search hands over per result asked, before the float32 distance picks the best.
@@ -58,8 +58,8 @@ VIEW_INDEX_PREFIX = f"{HNSW_INDEX_PREFIX}view_"
 VIEW_CANDIDATES_PER_RESULT = 20
 
 # From this dimension on a view index holds the binary quantisation (one bit a dimension), below it the half
-# vector: a 1,024-bit code still separates views (1,280 measured), a short one would not, and a short half vector
-# is a small index entry anyway.
+# vector: at 1,280 dimensions the codes kept recall (README, Scale); shorter codes were not measured, and a short
+# half vector is a small index entry anyway.
 VIEW_BINARY_FROM_DIM = 1024
 # pgvector's HNSW limits: 64,000 bits, 4,000 halves.
 MAX_VIEW_INDEX_DIM = 64000
