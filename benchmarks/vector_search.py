@@ -33,7 +33,6 @@ from sqlalchemy import insert, text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
-from graph_store.embedded import EmbeddedPostgres
 from graph_store.models import MappingSession, SessionStatus
 from graph_store.vectors import VIEW_CANDIDATES_PER_RESULT, ensure_view_index, view_index_name
 
@@ -170,9 +169,9 @@ def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-vector-"))
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             t0 = time.perf_counter()
             map_ids = seed(db, n=args.n, maps_count=args.maps, dim=args.dim, kinds=args.kinds, seed_value=args.seed)
@@ -246,4 +245,10 @@ if __name__ == "__main__":
     parser.add_argument("--queries", type=int, default=200)
     parser.add_argument("--maintenance-work-mem", default="1GB", help="for the index build")
     parser.add_argument("--seed", type=int, default=13)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

@@ -27,7 +27,6 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps
-from graph_store.embedded import EmbeddedPostgres
 from graph_store.models import MappingSession, SessionStatus
 from graph_store.vectors import ensure_view_index, list_view_indexes
 
@@ -107,9 +106,9 @@ def open_transactions(engine: Engine, most: int) -> tuple[int, str]:
 def main(args: argparse.Namespace) -> None:
     root = Path(tempfile.mkdtemp(prefix="react-view-maps-"))
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=args.connections + 2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=args.connections + 2)
             db = database.make_sessionmaker(engine)
             with db.begin() as s:
                 model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="maps-bench", dim=DIM)
@@ -149,4 +148,10 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--maps", type=int, default=500)
     parser.add_argument("--connections", type=int, default=40)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

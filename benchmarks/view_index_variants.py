@@ -32,7 +32,6 @@ from sqlalchemy.orm import Session, sessionmaker
 from vector_search import query_vectors, seed
 
 from graph_store import database
-from graph_store.embedded import EmbeddedPostgres
 
 K = 10
 
@@ -123,9 +122,9 @@ def main(args: argparse.Namespace) -> None:
     root = Path(tempfile.mkdtemp(prefix="react-variants-"))
     rows = []
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             map_ids = seed(db, n=args.n, maps_count=args.maps, dim=args.dim, kinds=args.kinds, seed_value=args.seed)
             if real is not None:
@@ -227,6 +226,12 @@ if __name__ == "__main__":
     parser.add_argument("--candidates", type=int, nargs="+", default=[40, 100, 200])
     parser.add_argument("--maintenance-work-mem", default="1GB")
     parser.add_argument("--seed", type=int, default=13)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     parser.add_argument(
         "--real",
         type=Path,
