@@ -42,14 +42,18 @@ def frame_pixels(data: SessionData) -> dict[str, NDArray[np.uint8]]:
 
 
 def frame_record(frame: Frame) -> FrameRecord:
-    """A clients frame as the store keeps it (PNG-encoded, pose row-major)."""
+    """A clients frame as the store keeps it (PNG, pose row-major).
+
+    The PNG the frame was read from when the reader kept it (a plain RGB PNG that decodes to these pixels:
+    :attr:`react_sg_client.session.Frame.png`), byte for byte; otherwise the pixels encoded.
+    """
     height, width = frame.rgb.shape[:2]
     return FrameRecord(
         external_id=frame_id(frame.id),
         width=int(width),
         height=int(height),
         media_type="image/png",
-        image=encode_png(frame.rgb),
+        image=frame.png if frame.png is not None else encode_png(frame.rgb),
         camera_pose=None if frame.world_T_camera is None else tuple(frame.world_T_camera.reshape(-1).tolist()),
     )
 

@@ -17,6 +17,7 @@ import numpy as np
 from PIL import Image
 
 from react_sg_client.errors import InvalidSessionError, UnsafePathError
+from react_sg_client.png import PNG_SIGNATURE, is_plain_rgb_png, max_kept_bytes
 from react_sg_client.session import CameraIntrinsics, Frame, View, decode_symbol
 from react_sg_client.storable import storable_text
 
@@ -67,7 +68,17 @@ def read_png(path: Path, mode: str, where: str, size: tuple[int, int] | None = N
         raise InvalidSessionError(f"{where}: cannot read image {path}: {exc}") from exc
 
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+def kept_png(path: Path, rgb: np.ndarray[Any, Any]) -> bytes | None:
+    """The bytes of the PNG file ``rgb`` (H, W, 3) was just decoded from, when a store may keep them as they are
+    (:func:`react_sg_client.png.is_plain_rgb_png`); None: it encodes the pixels again."""
+    height, width = rgb.shape[:2]
+    try:
+        if path.stat().st_size > max_kept_bytes(width, height):
+            return None  # not read: it would be refused
+        data = path.read_bytes()
+    except OSError:
+        return None
+    return data if is_plain_rgb_png(data, width, height) else None
 
 
 def png_size(path: Path) -> tuple[int, int] | None:
@@ -143,15 +154,17 @@ def read_map_views(root: Path, entries: object, source: str, *, strict: bool) ->
             frame_id = expect_field(entry, "map_view_id", int, where)
             path = resolve_inside(root, entry.get("file"), f"{where}.file")
             size = None if intrinsics is None else (intrinsics.width, intrinsics.height)
-            rgb = read_png(path, "RGB", f"{where}.file", size)
+            rgb = read_png(path, "RGB", f"{where}.file", size).astype(np.uint8, copy=False)
             pose = _optional(entry, "world_T_camera", list, where, strict)
             frames.append(
                 Frame(
                     id=frame_id,
-                    rgb=rgb.astype(np.uint8, copy=False),
+                    rgb=rgb,
                     world_T_camera=None if pose is None else np.asarray(pose, dtype=np.float64),
                     intrinsics=intrinsics,
                     stamp=_optional(entry, "stamp", (int, float), where, strict),
+                    # Pillow decoded this file to these pixels: a store keeps the file, not an encode of them.
+                    png=kept_png(path, rgb),
                 )
             )
         except (TypeError, ValueError, OverflowError) as exc:  # OverflowError: an int beyond float64

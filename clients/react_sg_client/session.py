@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from react_sg_client.errors import InvalidSessionError
+from react_sg_client.png import is_plain_rgb_png
 from react_sg_client.storable import finite_number, storable_json, storable_text
 
 FloatArray = NDArray[np.float64]
@@ -125,7 +126,10 @@ class Frame:
     ``rgb`` has shape (H, W, 3), dtype uint8, with H × W equal to the intrinsics' size. ``world_T_camera``
     (4, 4) is the camera pose (OpenCV camera axes). ``stamp`` is seconds since the session started. Pose,
     intrinsics and stamp may be None (unknown): matching needs none of them, and the REACT reference layout
-    does not guarantee them.
+    does not guarantee them. ``png``: the PNG file ``rgb`` was decoded from, when a reader kept it so that a
+    store can keep those bytes instead of encoding the pixels again; it must be a plain 8-bit RGB PNG of the
+    frame's size (:func:`react_sg_client.png.is_plain_rgb_png`, checked here) that decodes to ``rgb`` exactly
+    (the reader's word: checking that would cost the decode it saves).
     """
 
     id: int
@@ -133,6 +137,7 @@ class Frame:
     world_T_camera: FloatArray | None = None
     intrinsics: CameraIntrinsics | None = None
     stamp: float | None = None
+    png: bytes | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         where = f"frame {self.id!r}"
@@ -157,6 +162,11 @@ class Frame:
             object.__setattr__(self, "world_T_camera", pose)
         if self.stamp is not None and not finite_number(self.stamp):
             raise InvalidSessionError(f"{where}.stamp: expected a finite number, got {self.stamp!r}"[:300])
+        if self.png is not None and not is_plain_rgb_png(self.png, self.rgb.shape[1], self.rgb.shape[0]):
+            raise InvalidSessionError(
+                f"{where}.png: expected the bytes of a plain 8-bit RGB PNG of "
+                f"{self.rgb.shape[1]}x{self.rgb.shape[0]} pixels"
+            )
 
 
 @dataclass(frozen=True, eq=False)

@@ -847,7 +847,7 @@ def session_open(
 
 
 def frame_message(frame: Frame, *, token: str | None = None) -> FrameMessage:
-    """A session frame as it travels (PNG)."""
+    """A session frame as it travels (PNG: the file it was read from, when its reader kept it)."""
     height, width = frame.rgb.shape[:2]
     return FrameMessage(
         frame=frame_key(frame.id),
@@ -856,7 +856,7 @@ def frame_message(frame: Frame, *, token: str | None = None) -> FrameMessage:
         height=int(height),
         stamp=None if frame.stamp is None else float(frame.stamp),
         camera_pose=None if frame.world_T_camera is None else tuple(frame.world_T_camera.reshape(-1).tolist()),
-        image=encode_png(frame.rgb),
+        image=frame.png if frame.png is not None else encode_png(frame.rgb),
         token=token,
     )
 
