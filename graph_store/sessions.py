@@ -716,19 +716,23 @@ def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embed
 # Everything matching an open session reads, summed into a few numbers: the session's layers (observations,
 # views and their embeddings, places, edges), its parameters and region, and the map it is matched against
 # (applied sessions, model, γ). Any write that could change a provisional change set changes one of them.
+# Embeddings are not hashed (that would read every vector): each observation and view row adds its ``xmin``, the
+# transaction that wrote its current version, so a vector rewritten in place at the same dimension (a session
+# embedded again by a retrained model of the same size) shows as a new row version. See get_view_embeddings_state.
 _MATCH_STATE_SQL = text(
     """
     SELECT s.snapshot_sequence, s.status::text, md5(s.parameters::text), md5(coalesce(s.covered_region::text, '')),
            m.applied_sessions, m.embedding_model_id, m.visual_threshold,
-           o.n, o.h, v.n, v.ids, v.embedded, g.n, g.h, e.n, e.h
+           o.n, o.h, v.n, v.ids, v.embedded, v.h, g.n, g.h, e.n, e.h
     FROM session s
     JOIN map m ON m.id = s.map_id
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(hashtext(concat_ws('|', symbol, semantic_label, x, y, z, embedding_dim,
-               view_count, bbox_min::text, bbox_max::text))::bigint), 0) AS h
+               view_count, bbox_min::text, bbox_max::text, xmin::text))::bigint), 0) AS h
         FROM observation WHERE session_id = s.id) o
     CROSS JOIN LATERAL (
-        SELECT count(*) AS n, coalesce(sum(view.id), 0) AS ids, count(view.embedding_dim) AS embedded
+        SELECT count(*) AS n, coalesce(sum(view.id), 0) AS ids, count(view.embedding_dim) AS embedded,
+               coalesce(sum(hashtext(view.id::text || ':' || view.xmin::text)::bigint), 0) AS h
         FROM view JOIN observation ON observation.id = view.observation_id WHERE observation.session_id = s.id) v
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(hashtext(concat_ws('|', layer, symbol, x, y, z))::bigint), 0) AS h
@@ -745,7 +749,8 @@ def get_match_state(session: Session, *, session_id: uuid.UUID) -> tuple[Any, ..
     """A fingerprint of what matching the session reads (its layers and its map); equal while nothing changed.
 
     One statement of counts and sums, so a cache of provisional change sets can tell a stale entry for the
-    price of one query instead of a re-embed and a re-match.
+    price of one query instead of a re-embed and a re-match. A vector rewritten in place changes it through its
+    row's version (``xmin``), not its values: compare fingerprints read in different transactions.
     """
     row = session.execute(_MATCH_STATE_SQL, {"session_id": session_id}).one_or_none()
     if row is None:

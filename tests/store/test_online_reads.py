@@ -115,3 +115,27 @@ def test_replace_observations_resent_view_with_vector_rewritten_in_place(db: Ses
     first, second = (v.embedding for v in observation.views)
     assert first is not None and np.array_equal(first, vector)
     assert second is not None and np.array_equal(second, np.full(DIM, 1.0, dtype=np.float32))
+
+
+def test_get_match_state_embeddings_rewritten_in_place_changes(db: Session) -> None:
+    """Views or a node embedded again at the same dimension (a retrained model of the same size) change the state."""
+    session_id, model_id = _session(db)
+    retrained = maps.ensure_embedding_model(db, name="test-model", version="v4-retrained", dim=DIM)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("012"))
+    _embed(db, session_id, model_id, 0.0)
+    embedded = sessions.get_match_state(db, session_id=session_id)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("012"))
+    assert sessions.get_match_state(db, session_id=session_id) == embedded  # a resent layer writes nothing
+
+    with db.begin_nested():  # the views alone, by another model of the same dimension: same ids, counts, dims
+        ids = [v.view_id for v in sessions.list_views_to_embed(db, session_id=session_id, model_id=retrained.id)]
+        vectors = {i: np.full(DIM, 7.0 + k, dtype=np.float32) for k, i in enumerate(ids)}
+        sessions.set_view_embeddings(db, model_id=retrained.id, embeddings=vectors)
+    views_again = sessions.get_match_state(db, session_id=session_id)
+    assert views_again != embedded
+
+    with db.begin_nested():  # the node alone, its vector rewritten at the same dimension
+        sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.zeros(DIM, np.float32)})
+    assert sessions.get_match_state(db, session_id=session_id) not in (embedded, views_again)
