@@ -1,12 +1,13 @@
 """Ingest throughput: a whole session from upload to change set, in views per second, against the model alone.
 
 Sessions of one place (``--objects`` objects x ``--views`` views on ``--frames`` 320x240 frames: real PNGs,
-real box masks, as ``benchmarks/online_latency.py`` makes them, each view a real crop for the model) go
-through the steps ``react-sg ingest`` and the upload route run: store frames, masks and the graph in one
-transaction, embed every view with the default model (from the frames just stored), match against the map,
-apply the change set. The first session builds the map and warms the process; each of ``--rounds`` more is
-timed, whole and by step (store, embed, match + apply). The model is loaded once per process, before all of
-them, and its load time is reported on its own.
+real box masks, as ``benchmarks/online_latency.py`` makes them, each view a real crop for the model), each
+written as a session dump of PNG files before its clock starts (what a robot hands over), go through the steps
+``react-sg ingest`` and the upload route run: read the dump (every PNG decoded), store frames, masks and the
+graph in one transaction (the frames as the files they were read from), embed every view with the default model
+(from the frames just decoded), match against the map, apply the change set. The first session builds the map
+and warms the process; each of ``--rounds`` more is timed, whole and by step (read, store, embed, match +
+apply). The model is loaded once per process, before all of them, and its load time is reported on its own.
 
 Baseline in the same run: the end-to-end rate of ``benchmarks/embedding_speed.py`` (the same embedder
 instance's ``embed_views`` on 320x240 frame + mask pairs: preprocessing and forward pass) on each timed
@@ -35,6 +36,7 @@ from graph_store import database, maps
 from graph_store.embedded import EmbeddedPostgres
 from lab.camera_sessions import MAP_NAME, box_session, smooth_frames
 from matcher.embedding import DEFAULT_BACKBONE
+from react_sg_client.dump import read_dump, write_dump
 from react_sg_client.session import SessionData
 from service.convert import frame_pixels
 from service.ingest import Ingestor
@@ -43,17 +45,21 @@ from service.views import ViewEmbedder
 GOAL_RATIO = 0.8
 
 
-def timed_ingest(ingestor: Ingestor, data: SessionData) -> tuple[float, float, float, float]:
-    """Seconds of (whole, store, embed, match + apply) for one session, step by step as ``react-sg ingest`` runs
-    them (the views embedded from the frames just stored, as ``Ingestor.ingest`` and the upload route do)."""
+def timed_ingest(ingestor: Ingestor, dump: Path) -> tuple[float, float, float, float, float]:
+    """Seconds of (whole, read, store, embed, match + apply) for one session dump, step by step as ``react-sg
+    ingest`` runs them: the dump read (its PNGs decoded, as the upload route's reader does), then stored (the
+    frames as the PNG files they were read from), its views embedded from the frames just decoded, matched and
+    applied."""
     t0 = time.perf_counter()
-    session_id = ingestor.store(data)
+    data = read_dump(dump)
     t1 = time.perf_counter()
-    ingestor.embed(session_id, frames=frame_pixels(data))
+    session_id = ingestor.store(data)
     t2 = time.perf_counter()
-    ingestor.finish(session_id)
+    ingestor.embed(session_id, frames=frame_pixels(data))
     t3 = time.perf_counter()
-    return t3 - t0, t1 - t0, t2 - t1, t3 - t2
+    ingestor.finish(session_id)
+    t4 = time.perf_counter()
+    return t4 - t0, t1 - t0, t2 - t1, t3 - t2, t4 - t3
 
 
 def session_views(data: SessionData) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -65,8 +71,8 @@ def session_views(data: SessionData) -> list[tuple[np.ndarray, np.ndarray]]:
 def main(args: argparse.Namespace) -> None:
     rng = np.random.default_rng(args.seed)
     root = Path(tempfile.mkdtemp(prefix="react-ingest-"))
-    # Per round: (whole, store, embed, match + apply) of the ingest, and the baseline's crops/s.
-    rounds: list[tuple[tuple[float, float, float, float], float]] = []
+    # Per round: (whole, read, store, embed, match + apply) of the ingest, and the baseline's crops/s.
+    rounds: list[tuple[tuple[float, float, float, float, float], float]] = []
     try:
         with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
             database.upgrade(server.url)
@@ -89,15 +95,17 @@ def main(args: argparse.Namespace) -> None:
                     f"pass-{r + 1}", args.objects, args.views, smooth_frames(args.frames, rng), rng, shift=0.2
                 )
                 views = session_views(data)
+                # What the robot hands over: a dump of PNG files, written before the clock starts.
+                dump = write_dump(data, root / "dumps" / data.session_id)
                 # The same model instance, the same views, one right after the other, the order alternating by
                 # round: load that comes and goes on this shared machine hits both sides alike.
                 if r % 2:
                     t0 = time.perf_counter()
                     model.embed_views(views)
                     baseline = len(views) / (time.perf_counter() - t0)
-                    steps = timed_ingest(ingestor, data)
+                    steps = timed_ingest(ingestor, dump)
                 else:
-                    steps = timed_ingest(ingestor, data)
+                    steps = timed_ingest(ingestor, dump)
                     t0 = time.perf_counter()
                     model.embed_views(views)
                     baseline = len(views) / (time.perf_counter() - t0)
@@ -114,9 +122,10 @@ def main(args: argparse.Namespace) -> None:
         f"{DEFAULT_BACKBONE} loaded once in {load_s:.1f} s; torch threads {args.threads}; {args.rounds} rounds, "
         "each an ingest and a baseline pass of the same views, alternating which goes first"
     )
-    for r, ((whole, store, embed, apply), baseline) in enumerate(rounds):
+    for r, ((whole, read, store, embed, apply), baseline) in enumerate(rounds):
         print(
-            f"round {r + 1}: ingest {whole:.2f} s = store {store:.2f} s + embed {embed:.2f} s + match and apply "
+            f"round {r + 1}: ingest {whole:.2f} s = read {read:.2f} s + store {store:.2f} s + embed {embed:.2f} s "
+            f"+ match and apply "
             f"{apply:.2f} s: {n_views / whole:.1f} views/s (embedding step alone {n_views / embed:.1f}); "
             f"baseline {baseline:.1f} crops/s; {n_views / whole / baseline:.2f}x"
         )

@@ -39,6 +39,7 @@ from graph_store.records import (
     SessionInfo,
     ViewRecord,
 )
+from graph_store.vector_binds import BinaryVector, BinaryVectorType, use_binary_vectors
 from graph_store.vectors import HALF_MAX, as_vector, binary, from_binary
 
 
@@ -674,19 +675,21 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
     dim = session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one_or_none()
     if dim is None:
         raise NotFoundError(f"embedding model {model_id} does not exist")
-    rows = [
-        {"view_id": view_id, "vector": _checked_vector(vector, dim, f"view {view_id} embedding", half=True)}
-        for view_id, vector in embeddings.items()
-    ]
+    rows = []
+    for view_id, vector in embeddings.items():
+        array = _checked_vector(vector, dim, f"view {view_id} embedding", half=True)
+        rows.append({"view_id": view_id, "vector": None if array is None else BinaryVector(array, half=True)})
     if rows:
         # One executemany instead of a statement per view: a session has hundreds to thousands of views, and
         # each statement was a round trip of its own. Core, not the ORM's bulk update, so that a view deleted
-        # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch.
+        # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch. The vectors go
+        # in binary (graph_store.vector_binds): as text they cost more than the rest of the statement.
+        use_binary_vectors(session)
         table = cast(Table, View.__table__)
         session.execute(
             update(table)
             .where(table.c.id == bindparam("view_id"))
-            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=dim,
+            .values(embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=dim,
                     embedding_model_id=model_id),
             rows,
         )
@@ -701,14 +704,17 @@ def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embed
     for symbol, vector in embeddings.items():
         array = _checked_vector(vector, dim, f"observation {symbol} embedding")
         assert array is not None
-        rows.append({"observation_symbol": symbol, "vector": array, "dim": int(array.shape[0])})
+        rows.append(
+            {"observation_symbol": symbol, "vector": BinaryVector(array, half=False), "dim": int(array.shape[0])}
+        )
     if rows:
-        # One executemany, as for the views, instead of a round trip per observation.
+        # One executemany, as for the views (and in binary), instead of a round trip per observation.
+        use_binary_vectors(session)
         table = cast(Table, Observation.__table__)
         session.execute(
             update(table)
             .where(table.c.session_id == session_id, table.c.symbol == bindparam("observation_symbol"))
-            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=bindparam("dim")),
+            .values(embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=bindparam("dim")),
             rows,
         )
 

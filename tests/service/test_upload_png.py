@@ -78,9 +78,7 @@ def _upload(client: TestClient, session: SessionData, root: Path) -> Any:
 
 def _stored_frames(engine: Engine, session_id: str, ids: list[int]) -> list[bytes]:
     with database.make_sessionmaker(engine).begin() as db:
-        return [
-            sessions.get_frame(db, session_id=uuid.UUID(session_id), external_id=str(i)).image for i in ids
-        ]
+        return [sessions.get_frame(db, session_id=uuid.UUID(session_id), external_id=str(i)).image for i in ids]
 
 
 # ------------------------------------------------------------------------------------------------ the check

@@ -6,10 +6,13 @@ import dataclasses
 import uuid
 
 import numpy as np
+from pgvector.sqlalchemy import HALFVEC
+from sqlalchemy import bindparam, text
 from sqlalchemy.orm import Session
 
 from graph_store import maps, sessions
 from graph_store.records import FrameRecord, ObservationRecord, ViewRecord
+from graph_store.vectors import from_binary
 
 DIM = 4
 
@@ -139,3 +142,29 @@ def test_get_match_state_embeddings_rewritten_in_place_changes(db: Session) -> N
     with db.begin_nested():  # the node alone, its vector rewritten at the same dimension
         sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": np.zeros(DIM, np.float32)})
     assert sessions.get_match_state(db, session_id=session_id) not in (embedded, views_again)
+
+
+def test_set_view_embeddings_binary_bind_stores_what_text_stored(db: Session) -> None:
+    """Views and nodes written in binary hold bit for bit what pgvector's text binding stores for the same vectors."""
+    session_id, model_id = _session(db)
+    with db.begin_nested():
+        sessions.replace_observations(db, session_id=session_id, observations=_layer("01"))
+    first, second = sorted(v.view_id for v in sessions.list_views_to_embed(db, session_id=session_id, model_id=0))
+    # Values that round to half precision at a tie, subnormal, and near its largest: the rounding must agree.
+    vector = np.array([0.1, 1.0 + 2.0**-11, 6.0e-8, -65504.0], dtype=np.float32)
+    with db.begin_nested():
+        sessions.set_view_embeddings(db, model_id=model_id, embeddings={first: vector})
+        sessions.set_observation_embeddings(db, session_id=session_id, embeddings={"O(1)": vector})
+        db.execute(  # the text path: pgvector's SQLAlchemy types bind the vectors as text
+            text("UPDATE view SET embedding = :v WHERE id = :id").bindparams(bindparam("v", type_=HALFVEC())),
+            {"v": vector, "id": second},
+        )
+    sent = dict(
+        db.execute(
+            text("SELECT id, halfvec_send(embedding) FROM view WHERE id IN (:a, :b)"), {"a": first, "b": second}
+        ).all()
+    )
+    assert bytes(sent[first]) == bytes(sent[second])
+    assert np.array_equal(from_binary(bytes(sent[first])), vector.astype(np.float16).astype(np.float32))
+    (node,) = sessions.list_observations(db, session_id=session_id)
+    assert np.asarray(node.embedding, dtype=np.float32).tobytes() == vector.tobytes()
