@@ -24,6 +24,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects.postgresql import distinct_on
 from sqlalchemy.orm import Session, defer
+from sqlalchemy.util import await_only
 
 from graph_store.errors import InvalidDataError, NotFoundError
 from graph_store.models import (
@@ -249,22 +250,60 @@ def list_object_rooms(
 # An object's history: one index-only range scan of ix_position_history_object_id_sequence, which covers every
 # column read here (the symbol is kept on the entry: a probe per entry into the observation table cost most of
 # the time after a thousand sessions).
-_HISTORY_SQL = (
+_HISTORY_COLUMNS = (
     "SELECT session_id, sequence, state::text, x, y, z, recorded_at, observation_symbol FROM position_history "
-    "WHERE object_id = %s ORDER BY sequence"
+)
+_HISTORY_SQL = _HISTORY_COLUMNS + "WHERE object_id = %s ORDER BY sequence"
+# The same, only when the object is one of the named map's: the route's checks in the one statement (a one-time
+# InitPlan; the history stays one index-only range scan).
+_MAP_HISTORY_SQL = (
+    _HISTORY_COLUMNS + "WHERE object_id = %s AND EXISTS (SELECT 1 FROM object JOIN map ON map.id = object.map_id "
+    "WHERE object.id = %s AND map.name = %s) ORDER BY sequence"
 )
 _STATES = {state.value: state for state in ObjectStateDb}
 
 
 def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[HistoryEntry]:
     """Every applied session's verdict on one object, oldest first."""
+    history = _history(session, _HISTORY_SQL, (object_id,))
+    # Only an empty answer asks whether the object exists (every applied object has an entry): one statement.
+    if not history and session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
+        raise NotFoundError(f"object {object_id} does not exist")
+    return history
+
+
+def get_map_object_history(session: Session, *, map_name: str, object_id: uuid.UUID) -> list[HistoryEntry]:
+    """:func:`get_object_history` of an object of the map called ``map_name``, in one statement.
+
+    Raises NotFoundError naming what is missing: the map, the object, or the object in that map.
+    """
+    history = _history(session, _MAP_HISTORY_SQL, (object_id, object_id, map_name))
+    if not history:
+        of_map = select(Map.name).join(MapObjectRow, MapObjectRow.map_id == Map.id).where(MapObjectRow.id == object_id)
+        found = session.scalars(of_map).first()
+        if session.scalars(select(Map.id).where(Map.name == map_name)).first() is None:
+            raise NotFoundError(f"map {map_name!r} does not exist")
+        if found is None:
+            raise NotFoundError(f"object {object_id} does not exist")
+        if found != map_name:
+            raise NotFoundError(f"object {object_id} is not an object of map {map_name!r}")
+    return history
+
+
+def _history(session: Session, sql: str, parameters: tuple[Any, ...]) -> list[HistoryEntry]:
+    """The entries ``sql`` (one of the history statements above) selects, fetched in binary."""
     # Fetched at once in PostgreSQL's binary format from the driver, on the session's connection and transaction:
     # a year's history is a thousand entries, and parsing them as text into SQLAlchemy rows, one by one, cost
     # more than the query (a third of the time, against rows fetched at once as text; benchmarks/storage.py).
-    driver = cast(psycopg.Connection[Any], session.connection().connection.driver_connection)
-    with driver.cursor(binary=True) as cursor:
-        rows = cursor.execute(_HISTORY_SQL, (object_id,)).fetchall()
-    history = [
+    driver = session.connection().connection.driver_connection
+    if isinstance(driver, psycopg.AsyncConnection):
+        # A session of an asyncio engine, inside its run_sync (the HTTP route's read pool): the driver's coroutine
+        # awaited on the event loop that run_sync yields to.
+        rows = await_only(_fetch_async(driver, sql, parameters))
+    else:
+        with cast(psycopg.Connection[Any], driver).cursor(binary=True) as cursor:
+            rows = cursor.execute(sql, parameters).fetchall()
+    return [
         HistoryEntry(
             session_id=session_id,
             sequence=sequence,
@@ -275,10 +314,12 @@ def get_object_history(session: Session, *, object_id: uuid.UUID) -> list[Histor
         )
         for session_id, sequence, state, x, y, z, recorded_at, observation_symbol in rows
     ]
-    # Only an empty answer asks whether the object exists (every applied object has an entry): one statement.
-    if not history and session.scalars(select(MapObjectRow.id).where(MapObjectRow.id == object_id)).first() is None:
-        raise NotFoundError(f"object {object_id} does not exist")
-    return history
+
+
+async def _fetch_async(driver: psycopg.AsyncConnection[Any], sql: str, parameters: tuple[Any, ...]) -> list[Any]:
+    async with driver.cursor(binary=True) as cursor:
+        await cursor.execute(sql, parameters)
+        return await cursor.fetchall()
 
 
 def list_attributes(

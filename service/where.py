@@ -1,10 +1,11 @@
 """Where is X, and which objects match a filter: the object read model, whichever transport asks.
 
-HTTP's ``GET /maps/{map}/objects/{id}`` and zenoh's ``{prefix}/{map}/where/{id}`` answer :func:`where_is`;
+HTTP's ``GET /maps/{map}/objects/{id}`` and zenoh's ``{prefix}/{map}/where/{id}`` answer :func:`where_is`,
+``GET /maps/{map}/objects/{id}/history`` answers :func:`object_history`;
 ``GET /maps/{map}/objects`` answers :func:`list_objects`, and HTTP's ``GET /maps/{map}/where`` and zenoh's find
 query answer :func:`find_objects`, with the same :class:`ObjectFilter` (the find's items are where-is records of
 exactly the objects the list keeps).
-Each is one repository call on a session the adapter opens (HTTP "where is" on the event loop's pool).
+Each is one repository call on a session the adapter opens (HTTP "where is" and history on the event loop's pool).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from sqlalchemy.orm import Session
 from graph_store import queries
 from graph_store.models import ObjectStateDb
 from graph_store.records import ObjectInfo, ObjectQuery, WhereInfo
-from react_sg_client.schemas import ObjectRead, ObjectStateName, Region, RoomRead, WhereRead
+from react_sg_client.schemas import HistoryEntryRead, ListRead, ObjectRead, ObjectStateName, Region, RoomRead, WhereRead
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,24 @@ def where_read(where: WhereInfo) -> WhereRead:
 def where_is(db: Session, *, map_name: str, object_id: uuid.UUID) -> WhereRead:
     """Where the map's object is now (raises NotFoundError for an unknown map or object, or another map's)."""
     return where_read(queries.get_where(db, map_name=map_name, object_id=object_id))
+
+
+def object_history(db: Session, *, map_name: str, object_id: uuid.UUID) -> ListRead[HistoryEntryRead]:
+    """Every applied session's verdict on the map's object, oldest first (NotFoundError: no such map or object)."""
+    # One validation of the whole envelope: a model built per entry cost half again as much for a year's
+    # thousand entries.
+    data = [
+        {
+            "session_id": h.session_id,
+            "sequence": h.sequence,
+            "state": h.state.value,
+            "position": h.position,
+            "observation": h.observation_symbol,
+            "recorded_at": h.recorded_at,
+        }
+        for h in queries.get_map_object_history(db, map_name=map_name, object_id=object_id)
+    ]
+    return ListRead[HistoryEntryRead].model_validate({"data": data, "count": len(data)})
 
 
 def find_objects(db: Session, *, map_name: str, filters: ObjectFilter) -> list[WhereRead]:

@@ -34,7 +34,7 @@ from service.api.deps import MapDep, SessionDep, get_resources
 from service.convert import decode_image, view_mask
 from service.pixels import view_png, whole_frame
 from service.upload import check_attribute_size
-from service.where import ObjectFilter, where_is
+from service.where import ObjectFilter, object_history, where_is
 from service.where import find_objects as find_where
 from service.where import list_objects as list_map_objects
 
@@ -114,24 +114,17 @@ async def where_is_object(map_name: str, object_id: uuid.UUID, request: Request)
     return await get_resources(request).read(where_is, map_name=map_name, object_id=object_id)
 
 
-@router.get("/objects/{object_id}/history", operation_id="get_object_history")
-def get_object_history(object_id: uuid.UUID, map_info: MapDep, db: SessionDep) -> ListRead[HistoryEntryRead]:
+@router.get(
+    "/objects/{object_id}/history", operation_id="get_object_history", response_model=ListRead[HistoryEntryRead]
+)
+async def get_object_history(map_name: str, object_id: uuid.UUID, request: Request) -> Response:
     """Every applied session's verdict on the object, oldest first."""
-    _object_of_map(db, map_info, object_id)
-    # One validation of the whole envelope: a model built per entry cost half again as much for a year's
-    # thousand entries.
-    data = [
-        {
-            "session_id": h.session_id,
-            "sequence": h.sequence,
-            "state": h.state.value,
-            "position": h.position,
-            "observation": h.observation_symbol,
-            "recorded_at": h.recorded_at,
-        }
-        for h in queries.get_object_history(db, object_id=object_id)
-    ]
-    return ListRead[HistoryEntryRead].model_validate({"data": data, "count": len(data)})
+    # On the event loop through the read pool, as "where is" (no worker thread, no BEGIN and COMMIT, no ping: a
+    # read that finds its connection dropped is tried again), and the JSON written by pydantic from the model:
+    # FastAPI's own serialisation of a returned model (validated again, then json.dumps) took 26 ms of a year's
+    # thousand entries, against 2.4 ms (benchmarks/storage.py measures the route).
+    history = await get_resources(request).read(object_history, map_name=map_name, object_id=object_id)
+    return Response(history.model_dump_json(), media_type="application/json")
 
 
 def _attribute_read(a: AttributeInfo, provenance: Provenance) -> AttributeRead:
