@@ -8,7 +8,10 @@ other into one map of an embedded PostgreSQL in a temp dir, the way ``react-sg i
 
 Figures: the growth of every table (``pg_total_relation_size``: heap, TOAST and indexes) per session,
 averaged over all sessions after the first; the database size at checkpoints; p99 of one object's history
-(``get_object_history``) and of the map as of its last session (``list_objects(as_of_session=...)``).
+(``get_object_history``) and of the map as of its last session (``list_objects(as_of_session=...)``), and at the
+last session also p99 of the history *route* (``GET /maps/{map}/objects/{id}/history`` through the service's app
+in-process, with FastAPI's test client), beside the where-is route's in the same minutes: the cost of the HTTP
+path itself (the test client, the middleware, the event loop) for an answer of one object.
 Baselines in the same run: for bytes, the payload itself (PNG frames + packed masks + float32 embeddings),
 so the ratio is the store's overhead; for the queries, the same queries after the ``--early`` th session, so
 the ratio is what ``--sessions`` sessions of history cost. Goals: <= 10 MB per session, p99 <= 20 ms.
@@ -34,14 +37,17 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from fastapi.testclient import TestClient
 from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
 from graph_store.embedded import EmbeddedPostgres
 from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view_embeddings
+from service.app import create_app
 from service.convert import frame_record, observation_records
 from service.ingest import Ingestor
+from service.settings import AuthSettings, DatabaseSettings, Settings, ZenohSettings
 from service.views import ViewEmbedder
 
 GOAL_MB_PER_SESSION = 10.0
@@ -89,6 +95,44 @@ def query_p99(
             queries.list_objects(s, map_id=map_id, as_of_session=last)
 
     return p99_ms(history, 200), p99_ms(as_of, 50)
+
+
+def route_p99(
+    url: str, state_dir: Path, map_id: uuid.UUID, db: sessionmaker[Session], n: int
+) -> tuple[float, float, float, float]:
+    """p99 ms of the history route and of the where-is route of random objects, in alternating blocks of 50, then
+    the medians of both."""
+    settings = Settings(
+        database=DatabaseSettings(url=url),
+        state_dir=state_dir,
+        zenoh=ZenohSettings(enabled=False),
+        auth=AuthSettings(enabled=False),
+        preload_model=False,
+        start_upload_reader=False,
+    )
+    with db() as s:
+        ids = [o.id for o in queries.list_objects(s, map_id=map_id)]
+    picks = np.random.default_rng(5).choice(len(ids), size=2 * n + 10).tolist()
+    times: dict[str, list[float]] = {"history": [], "where": []}
+    with TestClient(create_app(settings)) as client:
+        paths = {"history": "/maps/" + MAP_NAME + "/objects/{}/history", "where": "/maps/" + MAP_NAME + "/objects/{}"}
+        for path in paths.values():
+            for k in picks[:5]:
+                assert client.get(path.format(ids[k])).status_code == 200
+        for block in range(0, n, 50):
+            for name, path in paths.items() if block % 100 == 0 else reversed(paths.items()):
+                for k in picks[2 * block : 2 * block + 50]:
+                    t0 = time.perf_counter()
+                    response = client.get(path.format(ids[k]))
+                    times[name].append(time.perf_counter() - t0)
+                    assert response.status_code == 200, response.text
+    history, where = np.array(times["history"]) * 1e3, np.array(times["where"]) * 1e3
+    return (
+        float(np.percentile(history, 99)),
+        float(np.percentile(where, 99)),
+        float(np.median(history)),
+        float(np.median(where)),
+    )
 
 
 def extend_history(db: sessionmaker[Session], map_id: uuid.UUID, count: int) -> uuid.UUID:
@@ -196,6 +240,7 @@ def main(args: argparse.Namespace) -> None:
                 with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                     connection.execute(text("VACUUM ANALYZE"))
             late = query_p99(db, map_id, last, rng)
+            routes = route_p99(server.url, root / "state", map_id, db, 200)
             engine.dispose()
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -222,6 +267,10 @@ def main(args: argparse.Namespace) -> None:
             f"history p99 {late[0]:.2f} ms, as_of p99 {late[1]:.2f} ms after {queried_at} sessions{extended}; "
             f"baseline after {args.early}: {early[0]:.2f} ms, {early[1]:.2f} ms"
         )
+    print(
+        f"history route p99 {routes[0]:.2f} ms (median {routes[2]:.2f}) after {queried_at} sessions (the app "
+        f"in-process); where-is route beside it p99 {routes[1]:.2f} ms (median {routes[3]:.2f})"
+    )
     ok_bytes = per_session / mib <= GOAL_MB_PER_SESSION
     ok_query = max(late) <= GOAL_P99_MS
     ratio = "" if early is None else f" ({late[0] / early[0]:.1f}x, {late[1] / early[1]:.1f}x session {args.early}'s)"
@@ -230,7 +279,8 @@ def main(args: argparse.Namespace) -> None:
         f"<= {GOAL_MB_PER_SESSION:.0f} MB; {per_session / payload:.2f}x the payload), "
         f"{checkpoints[-1][1] / mib:.0f} MiB after {args.sessions} sessions; history p99 {late[0]:.1f} ms, "
         f"as_of p99 {late[1]:.1f} ms at session {queried_at}{ratio} "
-        f"({'meets' if ok_query else 'MISSES'} <= {GOAL_P99_MS:.0f} ms)"
+        f"({'meets' if ok_query else 'MISSES'} <= {GOAL_P99_MS:.0f} ms); history route p99 {routes[0]:.1f} ms "
+        f"({'meets' if routes[0] <= GOAL_P99_MS else 'MISSES'}; where-is route {routes[1]:.1f} ms)"
     )
 
 
