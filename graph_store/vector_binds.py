@@ -1,10 +1,10 @@
 """Vectors sent to PostgreSQL in pgvector's binary form, for the statements that write many of them.
 
 pgvector's SQLAlchemy types bind a vector as text: 1,280 numbers formatted one by one in Python, then parsed
-again by the server, about 4 ms a vector on this project's machine, where the binary form (int16 dimension,
-int16 unused, then big-endian float32 for ``vector`` or float16 for ``halfvec``) takes NumPy one copy and the
-server its ``*_recv`` function. Writing a session's view embeddings spent more in that formatting than in the
-rest of the statement. The values stored are the same bit for bit: a ``halfvec`` gets the float16 rounding its
+again by the server, where the binary form (int16 dimension, int16 unused, then big-endian float32 for
+``vector`` or float16 for ``halfvec``) takes NumPy one copy and the server its ``*_recv`` function. Writing a
+session's view embeddings spent more in that formatting than in the rest of the statement (the README's Scale
+table has the profile). The values stored are the same bit for bit: a ``halfvec`` gets the float16 rounding its
 text input would have given (both round to nearest).
 
 The parameter goes untyped (oid 0) in binary: the server takes its type from the column it is assigned to.

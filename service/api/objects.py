@@ -121,8 +121,8 @@ async def get_object_history(map_name: str, object_id: uuid.UUID, request: Reque
     """Every applied session's verdict on the object, oldest first."""
     # On the event loop through the read pool, as "where is" (no worker thread, no BEGIN and COMMIT, no ping: a
     # read that finds its connection dropped is tried again), and the JSON written by pydantic from the model:
-    # FastAPI's own serialisation of a returned model (validated again, then json.dumps) took 26 ms of a year's
-    # thousand entries, against 2.4 ms (benchmarks/storage.py measures the route).
+    # FastAPI's own serialisation of a returned model (validated again, then json.dumps) took about ten times as
+    # long for a year's thousand entries (the README's Scale table; benchmarks/storage.py measures the route).
     history = await get_resources(request).read(object_history, map_name=map_name, object_id=object_id)
     return Response(history.model_dump_json(), media_type="application/json")
 
