@@ -39,6 +39,7 @@ from graph_store.records import (
     SessionInfo,
     ViewRecord,
 )
+from graph_store.vector_binds import BinaryVector, BinaryVectorType, use_binary_vectors
 from graph_store.vectors import HALF_MAX, as_vector, binary, ensure_view_index, from_binary
 
 
@@ -681,10 +682,10 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
     dim = session.scalars(select(EmbeddingModel.dim).where(EmbeddingModel.id == model_id)).one_or_none()
     if dim is None:
         raise NotFoundError(f"embedding model {model_id} does not exist")
-    rows = [
-        {"view_id": view_id, "vector": _checked_vector(vector, dim, f"view {view_id} embedding", half=True)}
-        for view_id, vector in embeddings.items()
-    ]
+    rows = []
+    for view_id, vector in embeddings.items():
+        array = _checked_vector(vector, dim, f"view {view_id} embedding", half=True)
+        rows.append({"view_id": view_id, "vector": None if array is None else BinaryVector(array, half=True)})
     if rows:
         # The maps of these views get their index first (a map without a model stores views without vectors).
         for map_id in session.scalars(
@@ -693,12 +694,14 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
             ensure_view_index(session, map_id=map_id, dim=dim)
         # One executemany instead of a statement per view: a session has hundreds to thousands of views, and
         # each statement was a round trip of its own. Core, not the ORM's bulk update, so that a view deleted
-        # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch.
+        # meanwhile (a re-sent object layer) is skipped as before instead of failing the batch. The vectors go
+        # in binary (graph_store.vector_binds): as text they cost more than the rest of the statement.
+        use_binary_vectors(session)
         table = cast(Table, View.__table__)
         session.execute(
             update(table)
             .where(table.c.id == bindparam("view_id"))
-            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=dim,
+            .values(embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=dim,
                     embedding_model_id=model_id),
             rows,
         )
@@ -713,14 +716,17 @@ def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embed
     for symbol, vector in embeddings.items():
         array = _checked_vector(vector, dim, f"observation {symbol} embedding")
         assert array is not None
-        rows.append({"observation_symbol": symbol, "vector": array, "dim": int(array.shape[0])})
+        rows.append(
+            {"observation_symbol": symbol, "vector": BinaryVector(array, half=False), "dim": int(array.shape[0])}
+        )
     if rows:
-        # One executemany, as for the views, instead of a round trip per observation.
+        # One executemany, as for the views (and in binary), instead of a round trip per observation.
+        use_binary_vectors(session)
         table = cast(Table, Observation.__table__)
         session.execute(
             update(table)
             .where(table.c.session_id == session_id, table.c.symbol == bindparam("observation_symbol"))
-            .values(embedding=bindparam("vector", type_=table.c.embedding.type), embedding_dim=bindparam("dim")),
+            .values(embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=bindparam("dim")),
             rows,
         )
 
@@ -728,19 +734,23 @@ def set_observation_embeddings(session: Session, *, session_id: uuid.UUID, embed
 # Everything matching an open session reads, summed into a few numbers: the session's layers (observations,
 # views and their embeddings, places, edges), its parameters and region, and the map it is matched against
 # (applied sessions, model, γ). Any write that could change a provisional change set changes one of them.
+# Embeddings are not hashed (that would read every vector): each observation and view row adds its ``xmin``, the
+# transaction that wrote its current version, so a vector rewritten in place at the same dimension (a session
+# embedded again by a retrained model of the same size) shows as a new row version. See get_view_embeddings_state.
 _MATCH_STATE_SQL = text(
     """
     SELECT s.snapshot_sequence, s.status::text, md5(s.parameters::text), md5(coalesce(s.covered_region::text, '')),
            m.applied_sessions, m.embedding_model_id, m.visual_threshold,
-           o.n, o.h, v.n, v.ids, v.embedded, g.n, g.h, e.n, e.h
+           o.n, o.h, v.n, v.ids, v.embedded, v.h, g.n, g.h, e.n, e.h
     FROM session s
     JOIN map m ON m.id = s.map_id
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(hashtext(concat_ws('|', symbol, semantic_label, x, y, z, embedding_dim,
-               view_count, bbox_min::text, bbox_max::text))::bigint), 0) AS h
+               view_count, bbox_min::text, bbox_max::text, xmin::text))::bigint), 0) AS h
         FROM observation WHERE session_id = s.id) o
     CROSS JOIN LATERAL (
-        SELECT count(*) AS n, coalesce(sum(view.id), 0) AS ids, count(view.embedding_dim) AS embedded
+        SELECT count(*) AS n, coalesce(sum(view.id), 0) AS ids, count(view.embedding_dim) AS embedded,
+               coalesce(sum(hashtext(view.id::text || ':' || view.xmin::text)::bigint), 0) AS h
         FROM view JOIN observation ON observation.id = view.observation_id WHERE observation.session_id = s.id) v
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(hashtext(concat_ws('|', layer, symbol, x, y, z))::bigint), 0) AS h
@@ -757,7 +767,8 @@ def get_match_state(session: Session, *, session_id: uuid.UUID) -> tuple[Any, ..
     """A fingerprint of what matching the session reads (its layers and its map); equal while nothing changed.
 
     One statement of counts and sums, so a cache of provisional change sets can tell a stale entry for the
-    price of one query instead of a re-embed and a re-match.
+    price of one query instead of a re-embed and a re-match. A vector rewritten in place changes it through its
+    row's version (``xmin``), not its values: compare fingerprints read in different transactions.
     """
     row = session.execute(_MATCH_STATE_SQL, {"session_id": session_id}).one_or_none()
     if row is None:
