@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 from graph_store import database, maps
-from graph_store.embedded import EmbeddedPostgres
 from lab.camera_sessions import MAP_NAME, box_session, smooth_frames
 from matcher.embedding import DEFAULT_BACKBONE
 from react_sg_client.dump import read_dump, write_dump
@@ -74,9 +73,9 @@ def main(args: argparse.Namespace) -> None:
     # Per round: (whole, read, store, embed, match + apply) of the ingest, and the baseline's crops/s.
     rounds: list[tuple[tuple[float, float, float, float, float], float]] = []
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             embedder = ViewEmbedder(DEFAULT_BACKBONE, num_threads=args.threads)
             t0 = time.perf_counter()
@@ -150,4 +149,10 @@ if __name__ == "__main__":
     parser.add_argument("--threads", type=int, default=2, help="torch threads, as embedding_speed.py's default")
     parser.add_argument("--rounds", type=int, default=3, help="timed sessions, each beside one baseline pass")
     parser.add_argument("--seed", type=int, default=17)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())

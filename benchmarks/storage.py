@@ -42,7 +42,6 @@ from sqlalchemy import text
 from sqlalchemy.orm import Session, sessionmaker
 
 from graph_store import database, maps, queries
-from graph_store.embedded import EmbeddedPostgres
 from lab.camera_sessions import MAP_NAME, box_session, smooth_frames, store_view_embeddings
 from service.app import create_app
 from service.convert import frame_record, observation_records
@@ -192,9 +191,9 @@ def main(args: argparse.Namespace) -> None:
     root = Path(tempfile.mkdtemp(prefix="react-storage-"))
     mib = 2**20
     try:
-        with EmbeddedPostgres(root / "db", delete_on_stop=True) as server:
-            database.upgrade(server.url)
-            engine = database.make_engine(server.url, pool_size=2)
+        with database.scratch_database(args.database_url, root / "db") as url:
+            database.upgrade(url)
+            engine = database.make_engine(url, pool_size=2)
             db = database.make_sessionmaker(engine)
             with db.begin() as s:
                 model = maps.ensure_embedding_model(s, name="efficientnet-lite0", version="storage-bench", dim=args.dim)
@@ -240,7 +239,7 @@ def main(args: argparse.Namespace) -> None:
                 with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
                     connection.execute(text("VACUUM ANALYZE"))
             late = query_p99(db, map_id, last, rng)
-            routes = route_p99(server.url, root / "state", map_id, db, 200)
+            routes = route_p99(url, root / "state", map_id, db, 200)
             engine.dispose()
     finally:
         shutil.rmtree(root, ignore_errors=True)
@@ -299,4 +298,10 @@ if __name__ == "__main__":
     )
     parser.add_argument("--early", type=int, default=10, help="session after which the query baseline is taken")
     parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument(
+        "--database-url",
+        default=None,
+        help="a Postgres server with pgvector to run on, as a role that may create databases: the run uses a "
+        "scratch database of its own there and drops it (default: an embedded server)",
+    )
     main(parser.parse_args())
