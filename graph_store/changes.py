@@ -59,6 +59,7 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
             binary(MapObjectRow.embedding),
             MapObjectRow.view_count,
             MapObjectRow.extent,
+            MapObjectRow.oriented_size,
         )
         .where(MapObjectRow.map_id == map_id)
         .order_by(MapObjectRow.id)
@@ -81,8 +82,9 @@ def get_map_state(session: Session, *, map_id: uuid.UUID) -> MapState:
                 # every sighting at least once, as service.convert.matcher_observations does.
                 view_count=max(view_count, 1),
                 extent=None if extent is None else np.asarray(extent, dtype=np.float64),
+                oriented_size=None if oriented is None else np.asarray(oriented, dtype=np.float64),
             )
-            for object_id, cluster_id, label, x, y, z, state, embedding, view_count, extent in objects
+            for object_id, cluster_id, label, x, y, z, state, embedding, view_count, extent, oriented in objects
         ),
         clusters=tuple(
             MapCluster(
@@ -261,7 +263,8 @@ class _Application:
             obj.x, obj.y, obj.z = obs.x, obs.y, obs.z
             obj.embedding, obj.embedding_dim = obs.embedding, obs.embedding_dim
             obj.view_count = obs.view_count
-            obj.extent = _extent(obs) or obj.extent
+            if _extent(obs) is not None:
+                obj.extent, obj.oriented_size = _extent(obs), obs.bbox_oriented_size
             obj.last_seen_session_id = self.session_id
             obj.updated_at = func.now()
             obs.object_id = obj.id
@@ -301,6 +304,7 @@ class _Application:
                 embedding_dim=obs.embedding_dim,
                 view_count=obs.view_count,
                 extent=_extent(obs),
+                oriented_size=obs.bbox_oriented_size,
                 first_session_id=self.session_id,
                 last_seen_session_id=self.session_id,
             )

@@ -213,6 +213,8 @@ class Observation(Base):
     z: Mapped[float] = mapped_column(Float)
     bbox_min: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
     bbox_max: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
+    # The box's own sides (footprint turned with the object, then height) where the mapper fit an oriented box.
+    bbox_oriented_size: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
     view_count: Mapped[int] = mapped_column(Integer, default=0)
     embedding: Mapped[Any | None] = mapped_column(Vector())
     embedding_dim: Mapped[int | None] = mapped_column(Integer)
@@ -310,6 +312,8 @@ class MapObjectRow(Base):
     view_count: Mapped[int] = mapped_column(Integer, default=0)
     # Side lengths (x, y, z) of the bounding box it was last seen with: react-sg's size cue compares them.
     extent: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
+    # That box's own sides when the mapper fit an oriented box (observation.bbox_oriented_size).
+    oriented_size: Mapped[list[float] | None] = mapped_column(ARRAY(Float))
     first_session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("session.id"))
     last_seen_session_id: Mapped[uuid.UUID] = mapped_column(ForeignKey("session.id"))
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), server_default=_now())

@@ -113,6 +113,8 @@ class ObservationRecord:
     position: Position
     bbox_min: Position | None = None
     bbox_max: Position | None = None
+    # The box's own sides (footprint rectangle turned with the object, then height) where the mapper fit one.
+    bbox_oriented_size: Position | None = None
     embedding: Vector | None = None
     view_count: int = 0
     attributes: Mapping[str, Any] = field(default_factory=dict)

@@ -240,6 +240,16 @@ def _checked_position(position: Sequence[float], what: str) -> tuple[float, floa
     return (float(position[0]), float(position[1]), float(position[2]))
 
 
+def _checked_sides(sides: Sequence[float] | None, what: str) -> list[float] | None:
+    """An oriented box's three sides (> 0) as the row keeps them; None stays None."""
+    if sides is None:
+        return None
+    checked = _checked_position(sides, what)
+    if min(checked) <= 0:
+        raise InvalidDataError(f"{what} must be > 0, got {list(checked)}")
+    return list(checked)
+
+
 def replace_observations(
     session: Session, *, session_id: uuid.UUID, observations: Sequence[ObservationRecord]
 ) -> dict[str, int]:
@@ -292,6 +302,7 @@ def replace_observations(
         obs.x, obs.y, obs.z = _checked_position(record.position, f"{what} position")
         obs.bbox_min = list(_checked_position(record.bbox_min, f"{what} bbox_min")) if record.bbox_min else None
         obs.bbox_max = list(_checked_position(record.bbox_max, f"{what} bbox_max")) if record.bbox_max else None
+        obs.bbox_oriented_size = _checked_sides(record.bbox_oriented_size, f"{what} bbox_oriented_size")
         obs.view_count = record.view_count or len(record.views)
         obs.attributes = dict(record.attributes)
         if obs.id is None:
@@ -479,6 +490,7 @@ def list_observations(
             position=(r.x, r.y, r.z),
             bbox_min=_position_or_none(r.bbox_min),
             bbox_max=_position_or_none(r.bbox_max),
+            bbox_oriented_size=_position_or_none(r.bbox_oriented_size),
             embedding=embeddings[r.id],
             view_count=r.view_count,
             attributes=dict(r.attributes),
@@ -701,8 +713,9 @@ def set_view_embeddings(session: Session, *, model_id: int, embeddings: Mapping[
         session.execute(
             update(table)
             .where(table.c.id == bindparam("view_id"))
-            .values(embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=dim,
-                    embedding_model_id=model_id),
+            .values(
+                embedding=bindparam("vector", type_=BinaryVectorType()), embedding_dim=dim, embedding_model_id=model_id
+            ),
             rows,
         )
 
@@ -746,7 +759,8 @@ _MATCH_STATE_SQL = text(
     JOIN map m ON m.id = s.map_id
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(hashtext(concat_ws('|', symbol, semantic_label, x, y, z, embedding_dim,
-               view_count, bbox_min::text, bbox_max::text, xmin::text))::bigint), 0) AS h
+               view_count, bbox_min::text, bbox_max::text, bbox_oriented_size::text,
+               xmin::text))::bigint), 0) AS h
         FROM observation WHERE session_id = s.id) o
     CROSS JOIN LATERAL (
         SELECT count(*) AS n, coalesce(sum(view.id), 0) AS ids, count(view.embedding_dim) AS embedded,

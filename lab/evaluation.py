@@ -194,7 +194,9 @@ def session_observations(data: SessionData, embeddings: Mapping[str, Float32Arra
                 position=np.asarray(obj.position, dtype=np.float64),
                 embedding=None if embedding is None else np.asarray(embedding, dtype=np.float64),
                 view_count=max(1, sum(1 for v in obj.views if v.pixel_count > 0)),
-                bbox=None if obj.bbox is None else BoundingBox(min=obj.bbox.min, max=obj.bbox.max),
+                bbox=None
+                if obj.bbox is None
+                else BoundingBox(min=obj.bbox.min, max=obj.bbox.max, oriented_size=obj.bbox.oriented_size),
             )
         )
     return observations
@@ -699,7 +701,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=DEFAULT_EVAL_OUT, help=f"output directory (default {DEFAULT_EVAL_OUT})"
     )
     _add_simulation_arguments(parser)
-
 
 
 def gamma_and_embedder(args: argparse.Namespace) -> tuple[float, Any]:

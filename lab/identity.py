@@ -333,7 +333,9 @@ def session_input(index: int, data: SessionData, views: Mapping[str, Float32Arra
                 position=np.asarray(obj.position, dtype=np.float64),
                 embedding=embedding,
                 view_count=max(1, len(usable[obj.symbol])),
-                bbox=None if obj.bbox is None else BoundingBox(min=obj.bbox.min, max=obj.bbox.max),
+                bbox=None
+                if obj.bbox is None
+                else BoundingBox(min=obj.bbox.min, max=obj.bbox.max, oriented_size=obj.bbox.oriented_size),
             )
         )
     frames = {obj.symbol: tuple(obj.views[k].frame_id for k in usable[obj.symbol]) for obj in data.objects}

@@ -73,6 +73,7 @@ def apply_to_map_state(
             embedding=obs.embedding if obs.embedding is not None else obj.embedding,
             view_count=obs.view_count,
             extent=bbox_extent(obs.bbox) if obs.bbox is not None else obj.extent,
+            oriented_size=obs.bbox.oriented_size if obs.bbox is not None else obj.oriented_size,
             state=ObjectState.PRESENT,
             cluster_id=cluster_of_obs.get(obs.id, absorbed.get(obj.cluster_id, obj.cluster_id)),
         )
@@ -96,6 +97,7 @@ def apply_to_map_state(
             embedding=obs.embedding,
             view_count=obs.view_count,
             extent=bbox_extent(obs.bbox),
+            oriented_size=None if obs.bbox is None else obs.bbox.oriented_size,
         )
     for object_id, obj in list(objects.items()):
         if obj.cluster_id in absorbed:
@@ -128,9 +130,7 @@ def build_map_state(
     from matcher.matching import match_session
 
     change_set = match_session(observations, MapState(), params)
-    return apply_to_map_state(
-        MapState(), observations, change_set, new_object_id=object_id or (lambda obs: obs.id)
-    )
+    return apply_to_map_state(MapState(), observations, change_set, new_object_id=object_id or (lambda obs: obs.id))
 
 
 def _lookup(table: dict[str, _T], key: str, what: str) -> _T:

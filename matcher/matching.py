@@ -201,7 +201,7 @@ class _Run:
             extent = None
             if self.params.unmatched_cost_large is not None:
                 sides = [
-                    e[rows].max(axis=1)
+                    e[rows, :3].max(axis=1)
                     for e, rows in (
                         (self.obs.extents, self.obs.by_class.get(label, [])),
                         (self.map.extents, self.map.objects_by_class.get(label, [])),
@@ -357,8 +357,8 @@ class _Run:
             ok &= looks <= limit
             if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
                 session_boxes, map_boxes = self.obs.extents[rows], self.map.extents[cols]
-                session_known = np.asarray(np.isfinite(session_boxes).all(axis=1), dtype=bool)
-                map_known = np.asarray(np.isfinite(map_boxes).all(axis=1), dtype=bool)
+                session_known = np.asarray(np.isfinite(session_boxes[:, :3]).all(axis=1), dtype=bool)
+                map_known = np.asarray(np.isfinite(map_boxes[:, :3]).all(axis=1), dtype=bool)
                 ok &= session_known[:, None] & map_known[None, :]
                 ok &= size_differences(session_boxes, map_boxes) <= tolerance
             r, c = assign_pairs(distances, ok)
@@ -753,7 +753,7 @@ _SPARSE_ABOVE = 1 << 20
 
 
 def _pair_size_differences(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``size_differences`` of row k of ``a`` (e, 3) with row k of ``b`` (e, 3) only; shape (e,)."""
+    """``size_differences`` of row k of ``a`` (e, 6) with row k of ``b`` (e, 6) only; shape (e,)."""
     out: FloatArray = np.empty(a.shape[0])
     step = 64  # (64, 64) blocks: the diagonal is all that is kept
     for lo in range(0, a.shape[0], step):

@@ -40,10 +40,16 @@ class DecisionKind(StrEnum):
 
 @dataclass(frozen=True)
 class BoundingBox:
-    """Axis-aligned box; ``min`` and ``max`` have shape (3,)."""
+    """Axis-aligned box; ``min`` and ``max`` have shape (3,).
+
+    ``oriented_size`` (3,), when the mapper measured one, is the object's own box: the sides of its footprint
+    rectangle turned with the object, then its height (a Hydra OBB's dimensions). Unlike the axis-aligned sides
+    it does not change as the object turns, so a mug's handle shows in it at any yaw.
+    """
 
     min: FloatArray
     max: FloatArray
+    oriented_size: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -70,7 +76,8 @@ class MapObject:
 
     ``position`` (3,) is the last known position; ``embedding`` (d,) the object's own node embedding from the
     last session that saw it (None when it was never seen with images). ``extent`` (3,) is the side lengths of
-    its bounding box when last seen (None when no session gave one); react-sg compares sizes with it.
+    its bounding box when last seen (None when no session gave one), ``oriented_size`` (3,) that box's own sides
+    when the mapper measured them (``BoundingBox.oriented_size``); react-sg compares sizes with them.
     """
 
     id: str
@@ -81,6 +88,7 @@ class MapObject:
     embedding: FloatArray | None = None
     view_count: int = 1
     extent: FloatArray | None = None
+    oriented_size: FloatArray | None = None
 
 
 def bbox_extent(box: BoundingBox | None) -> FloatArray | None:
@@ -268,9 +276,7 @@ class MatchParameters:
         for entry in self.unmatched_cost_by_class:
             label, cost = entry if isinstance(entry, tuple) and len(entry) == 2 else (None, None)
             if not isinstance(label, str) or not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0:
-                raise InvalidInputError(
-                    f"unmatched_cost_by_class entries must be (label, metres > 0), got {entry!r}"
-                )
+                raise InvalidInputError(f"unmatched_cost_by_class entries must be (label, metres > 0), got {entry!r}")
         if self.novelty_ratio is not None and self.novelty_ratio <= 1:
             # At or below 1 the median member itself would count as a variant.
             raise InvalidInputError(f"novelty_ratio must be > 1 or None, got {self.novelty_ratio!r}")

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from matcher.errors import InvalidInputError
+from matcher.geometry import EXTENT_COLUMNS, extent_row
 from matcher.types import BoundingBox, FloatArray, MapCluster, MapObject, MapState, Observation
 
 IntArray = NDArray[np.intp]
@@ -27,8 +28,9 @@ class PreparedObservations:
     ``positions`` (n, 3); ``embeddings`` (e, d) stacks the e observations that have one, class by class
     (each class a contiguous block), and ``embedding_row`` (n,) points into it (-1: no embedding).
     ``by_class`` maps each class (sorted) to its observation indices (ascending). ``dim`` is d, or None when
-    no observation has an embedding. ``extents`` (n, 3) holds each bounding box's side lengths (NaN rows
-    without a box); None when no observation has a box. ``views`` holds each observation's view embeddings
+    no observation has an embedding. ``extents`` (n, 6) holds each bounding box's side lengths, then its
+    oriented sides (``matcher.geometry``: NaN where unknown, a whole NaN row without a box); None when no
+    observation has a box. ``views`` holds each observation's view embeddings
     (k, d), None for those without; None when no observation has any.
     """
 
@@ -50,8 +52,8 @@ class PreparedMap:
 
     ``positions`` (m, 3) of the objects; ``object_cluster`` (m,) indexes ``clusters``; ``cluster_embeddings``
     (c, d) stacks the clusters that have one and ``cluster_row`` (len(clusters),) points into it (-1: none).
-    ``objects_by_class`` maps each class to its object indices (ascending). ``extents`` (m, 3) are the
-    objects' bounding-box sides (NaN rows when unknown); None when no object has one.
+    ``objects_by_class`` maps each class to its object indices (ascending). ``extents`` (m, 6) are the
+    objects' bounding-box sides and oriented sides, as for observations; None when no object has a box.
     """
 
     objects: tuple[MapObject, ...]
@@ -103,14 +105,20 @@ def _view_count(value: object, field: str, ident: str) -> int:
 
 def _check_dim(vec: FloatArray, field: str, ident: str, dim: int | None, source: str) -> int:
     if dim is not None and vec.shape[0] != dim:
-        raise InvalidInputError(
-            f"{field} (id {ident!r}) has dimension {vec.shape[0]}, expected {dim} like {source}"
-        )
+        raise InvalidInputError(f"{field} (id {ident!r}) has dimension {vec.shape[0]}, expected {dim} like {source}")
     return int(vec.shape[0])
 
 
+def _oriented(value: object, field: str, ident: str) -> FloatArray:
+    """An oriented box's sides (3,), validated: finite, > 0."""
+    sides = _vector(value, field, ident, 3)
+    if np.any(sides <= 0):
+        raise InvalidInputError(f"{field} (id {ident!r}) must be > 0, got {sides.tolist()}")
+    return sides
+
+
 def _extent_of(obs: Observation, k: int) -> FloatArray | None:
-    """The side lengths (3,) of ``obs.bbox``, validated; None without a box."""
+    """The side lengths and oriented sides (6,) of ``obs.bbox`` (``extent_row``), validated; None without a box."""
     box = obs.bbox
     if box is None:
         return None
@@ -122,8 +130,10 @@ def _extent_of(obs: Observation, k: int) -> FloatArray | None:
         raise InvalidInputError(
             f"observations[{k}].bbox (id {obs.id!r}): min {low.tolist()} exceeds max {high.tolist()}"
         )
-    extent: FloatArray = high - low
-    return extent
+    oriented = None
+    if box.oriented_size is not None:
+        oriented = _oriented(box.oriented_size, f"observations[{k}].bbox.oriented_size", obs.id)
+    return extent_row(high - low, oriented)
 
 
 def _views_of(obs: Observation, k: int) -> FloatArray | None:
@@ -216,11 +226,11 @@ def prepare_observations(observations: Sequence[Observation]) -> PreparedObserva
 
 
 def _stack_extents(extents: Sequence[FloatArray | None]) -> FloatArray | None:
-    """(n, 3) side lengths with NaN rows for unknown ones; None when none is known (the cue has nothing)."""
+    """(n, 6) extent rows with NaN rows for unknown ones; None when none is known (the cue has nothing)."""
     if all(e is None for e in extents):
         return None
-    nan = np.full(3, np.nan)
-    return np.array([nan if e is None else e for e in extents], dtype=np.float64).reshape(-1, 3)
+    nan = np.full(EXTENT_COLUMNS, np.nan)
+    return np.array([nan if e is None else e for e in extents], dtype=np.float64).reshape(-1, EXTENT_COLUMNS)
 
 
 def prepare_map(
@@ -284,7 +294,10 @@ def prepare_map(
                 raise InvalidInputError(
                     f"map_state.objects[{k}].extent (id {obj.id!r}) must be >= 0, got {extent.tolist()}"
                 )
-            object_extents.append(extent)
+            oriented = None
+            if obj.oriented_size is not None:
+                oriented = _oriented(obj.oriented_size, f"map_state.objects[{k}].oriented_size", obj.id)
+            object_extents.append(extent_row(extent, oriented))
         else:
             object_extents.append(None)
         if obj.embedding is not None:

@@ -76,6 +76,9 @@ def observation_records(data: SessionData) -> list[ObservationRecord]:
                 position=_triple(obj.position),
                 bbox_min=_triple(bbox.min) if bbox is not None else None,
                 bbox_max=_triple(bbox.max) if bbox is not None else None,
+                bbox_oriented_size=_triple(bbox.oriented_size)
+                if bbox is not None and bbox.oriented_size is not None
+                else None,
                 view_count=len(views),
                 attributes=dict(obj.attributes),
                 views=tuple(views),
@@ -131,7 +134,11 @@ def matcher_observations(
             position=np.asarray(r.position, dtype=np.float64),
             embedding=None if r.embedding is None else np.asarray(r.embedding, dtype=np.float64),
             view_count=max(r.view_count, 1),
-            bbox=BoundingBox(min=np.asarray(r.bbox_min, float), max=np.asarray(r.bbox_max, float))
+            bbox=BoundingBox(
+                min=np.asarray(r.bbox_min, float),
+                max=np.asarray(r.bbox_max, float),
+                oriented_size=None if r.bbox_oriented_size is None else np.asarray(r.bbox_oriented_size, float),
+            )
             if r.bbox_min is not None and r.bbox_max is not None
             else None,
             view_embeddings=_view_stack(views.get(r.symbol), r.embedding),

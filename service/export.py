@@ -48,7 +48,11 @@ def _session_data(graph: SessionGraph) -> tuple[SessionData, dict[str, dict[str,
             symbol=o.symbol,
             semantic_label=o.semantic_label,
             position=np.asarray(o.position),
-            bbox=BoundingBox(min=np.asarray(o.bbox_min), max=np.asarray(o.bbox_max))
+            bbox=BoundingBox(
+                min=np.asarray(o.bbox_min),
+                max=np.asarray(o.bbox_max),
+                oriented_size=None if o.bbox_oriented_size is None else np.asarray(o.bbox_oriented_size),
+            )
             if o.bbox_min is not None and o.bbox_max is not None
             else None,
             attributes=dict(o.attributes),

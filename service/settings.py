@@ -113,12 +113,15 @@ class MatchingSettings(BaseModel):
     in-place rematch: a leftover observation within 0.3 m of a free object of its class, looking like it within
     1.2 γ and with a box of the same size (within 20 %), is that object (an unmoved table seen from other sides;
     the size check keeps the Flat replica's bed, replaced by a lower one where it stood, New).
-    The size cue and view novelty are off (they did not help; a size gate could split one object whose boxes
-    a robot saw from different sides). ``method="paper"`` runs the paper's REACT exactly.
+    The size cue is on at 20 %: boxes with oriented sides (Hydra's OBB, the simulator's) are compared side by
+    side, so a cup is not the mug whose place it took (its footprint is 27 % shorter); axis-aligned boxes by
+    height and yaw-free footprint bounds (``matcher.geometry``). Raise it, or switch it off, for a mapper whose
+    boxes of one object differ by more between sessions. View novelty is off (it did not help).
+    ``method="paper"`` runs the paper's REACT exactly.
     """
 
     method: Literal["paper", "react-sg"] = "react-sg"
-    size_tolerance: float | None = Field(default=None, gt=0, le=10, description="relative; None: no size cue")
+    size_tolerance: float | None = Field(default=0.2, gt=0, le=10, description="relative; None: no size cue")
     unmatched_cost: float | None = Field(default=None, gt=0, description="metres per Absent or New; None: off")
     novelty_ratio: float | None = Field(default=None, gt=1, description="view novelty ratio; None: off")
     unmatched_cost_by_class: dict[str, float] = Field(

@@ -197,10 +197,16 @@ class View:
 
 @dataclass(frozen=True, eq=False)
 class BoundingBox:
-    """Axis-aligned box in world coordinates; ``min`` and ``max`` have shape (3,), ``min <= max``."""
+    """Axis-aligned box in world coordinates; ``min`` and ``max`` have shape (3,), ``min <= max``.
+
+    ``oriented_size`` (3,), optional, is the object's own box where the mapper fits one (Hydra's OBB): the
+    sides of its footprint rectangle turned with the object, then its height, all > 0. The axis-aligned sides
+    change as an object turns; these do not, so the matcher can compare shapes with them.
+    """
 
     min: FloatArray
     max: FloatArray
+    oriented_size: FloatArray | None = None
 
     def __post_init__(self) -> None:
         low = _float_array(self.min, (3,), "bounding_box.min")
@@ -209,6 +215,11 @@ class BoundingBox:
             raise InvalidSessionError(f"bounding_box: min {low.tolist()} exceeds max {high.tolist()}")
         object.__setattr__(self, "min", low)
         object.__setattr__(self, "max", high)
+        if self.oriented_size is not None:
+            sides = _float_array(self.oriented_size, (3,), "bounding_box.oriented_size")
+            if np.any(sides <= 0):
+                raise InvalidSessionError(f"bounding_box.oriented_size: sides must be > 0, got {sides.tolist()}")
+            object.__setattr__(self, "oriented_size", sides)
 
     @property
     def center(self) -> FloatArray:
@@ -439,8 +450,8 @@ def session_differences(a: SessionData, b: SessionData) -> list[str]:
     else:
         for oa, ob in zip(_by_symbol(a.objects), _by_symbol(b.objects), strict=True):
             out += _node_differences(f"object {oa.symbol}", oa, ob)
-            box_a = None if oa.bbox is None else (oa.bbox.min, oa.bbox.max)
-            box_b = None if ob.bbox is None else (ob.bbox.min, ob.bbox.max)
+            box_a = None if oa.bbox is None else (oa.bbox.min, oa.bbox.max, oa.bbox.oriented_size)
+            box_b = None if ob.bbox is None else (ob.bbox.min, ob.bbox.max, ob.bbox.oriented_size)
             if (box_a is None) != (box_b is None) or (
                 box_a is not None and box_b is not None and any(map(_differ_arrays, box_a, box_b))
             ):

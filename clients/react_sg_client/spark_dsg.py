@@ -9,7 +9,9 @@ Reading keeps objects (nodes with ``ObjectNodeAttributes``, on any layer), place
 4, 5) and the edges between kept nodes. What real Hydra output holds and we do not use is tolerated, with one
 warning per kind and file (not one per node): agent layers (dropped), a mesh (ignored), nodes of other layers
 (dropped), negative place-edge weights (kept, weight 0: travel distance uses positions, never weights), zero
-weights, objects without a bounding box or a semantic label (label ``unknown``). Refused, naming the node or
+weights, objects without a bounding box or a semantic label (label ``unknown``). Oriented boxes (OBB, RAABB)
+give the axis-aligned box of their corners and, when turned about the vertical only, their own sides as the
+box's ``oriented_size``. Refused, naming the node or
 edge: a missing or non-finite position, a duplicate node id, an edge to a node that is not in the graph.
 
 Integer labels become names through, in order: an explicit ``label_names`` mapping, the graph's labelspace for
@@ -17,9 +19,9 @@ that layer (spark-dsg's ``set_labelspace``, written by :func:`session_to_dsg`), 
 files this project wrote before it used spark-dsg, or the decimal string of the integer.
 
 What this project adds to a node lives in the node's spark-dsg metadata under ``react_sg`` (so spark-dsg load and
-save keep it): ``attributes`` (the node's attributes), ``bounding_box`` (the exact float64 box; spark-dsg keeps
-boxes in single precision) and, in exports, the identity keys of :data:`IDENTITY_KEYS` (``object_id``, ...),
-which the reader returns among the object's attributes.
+save keep it): ``attributes`` (the node's attributes), ``bounding_box`` (the exact float64 box and its oriented
+sides; spark-dsg keeps boxes in single precision) and, in exports, the identity keys of :data:`IDENTITY_KEYS`
+(``object_id``, ...), which the reader returns among the object's attributes.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from react_sg_client.session import (
     BoundingBox,
     CoveredRegion,
     Edge,
+    FloatArray,
     Frame,
     ObjectNode,
     SceneNode,
@@ -78,6 +81,8 @@ _ATTRIBUTES_OF_LAYER = {
 _OBJECT_TYPES = {"ObjectNodeAttributes", "KhronosObjectAttributes"}
 # Relative tolerance within which spark-dsg's single-precision box is "the same" as the exact one we stored.
 _BOX_RTOL, _BOX_ATOL = 1e-6, 1e-5
+# An oriented box whose z axis is this close to vertical (|R[2, 2]| within it of 1) is turned about z only.
+_UPRIGHT_TOLERANCE = 1e-3
 
 
 def _expect(value: object, kind: type | tuple[type, ...], where: str) -> Any:
@@ -265,11 +270,16 @@ def _box(attributes: Any, react: Mapping[str, Any], where: str) -> BoundingBox |
     box = attributes.bounding_box
     if not box.is_valid():
         return None
-    low, high = np.array(box.min, dtype=np.float64), np.array(box.max, dtype=np.float64)
+    # The world corners give the axis-aligned box of any box type (an OBB's min and max are its own frame's).
+    corners = np.asarray(box.corners(), dtype=np.float64)
+    low, high = corners.min(axis=0), corners.max(axis=0)
+    oriented = _oriented_size(box)
     exact = react.get("bounding_box")
     if isinstance(exact, dict):
         try:
-            mine = BoundingBox(np.asarray(exact.get("min")), np.asarray(exact.get("max")))
+            mine = BoundingBox(
+                np.asarray(exact.get("min")), np.asarray(exact.get("max")), exact.get("oriented_size", oriented)
+            )
         except (InvalidSessionError, TypeError, ValueError):
             mine = None
         # The same box as the library's (up to its single precision): use our exact values. Anything else means
@@ -281,9 +291,20 @@ def _box(attributes: Any, react: Mapping[str, Any], where: str) -> BoundingBox |
         ):
             return mine
     try:
-        return BoundingBox(low, high)
+        return BoundingBox(low, high, oriented)
     except InvalidSessionError as exc:
         raise InvalidSessionError(f"{where}.bounding_box: {exc}") from exc
+
+
+def _oriented_size(box: Any) -> FloatArray | None:
+    """An oriented box's own sides when it is turned about the vertical only (Hydra's OBB and RAABB), else None."""
+    if not box.has_rotation():
+        return None
+    rotation = np.asarray(box.world_R_center, dtype=np.float64)
+    if abs(abs(rotation[2, 2]) - 1.0) > _UPRIGHT_TOLERANCE:
+        return None  # tilted: its sides are not a footprint and a height
+    sides = np.asarray(box.dimensions, dtype=np.float64)
+    return sides if bool(np.all(sides > 0)) else None
 
 
 def _react_metadata(attributes: Any, where: str) -> dict[str, Any]:
@@ -503,6 +524,8 @@ def _react(attributes: Mapping[str, Any], extra: Mapping[str, Any] | None, bbox:
     entry: dict[str, Any] = {"attributes": dict(attributes), **(extra or {})}
     if bbox is not None:
         entry["bounding_box"] = {"min": bbox.min.tolist(), "max": bbox.max.tolist()}
+        if bbox.oriented_size is not None:
+            entry["bounding_box"]["oriented_size"] = bbox.oriented_size.tolist()
     return {METADATA_KEY: entry}
 
 

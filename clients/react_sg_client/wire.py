@@ -291,15 +291,18 @@ class ViewMessage(_Strict):
 
 
 class BoxMessage(_Strict):
-    """Axis-aligned world box, ``min <= max``."""
+    """Axis-aligned world box, ``min <= max``; ``oriented_size``: the object's own box sides, when measured."""
 
     min: Vec3
     max: Vec3
+    oriented_size: Vec3 | None = None
 
     @model_validator(mode="after")
     def _ordered(self) -> BoxMessage:
         if any(lo > hi for lo, hi in zip(self.min, self.max, strict=True)):
             raise ValueError(f"min {list(self.min)} exceeds max {list(self.max)}")
+        if self.oriented_size is not None and any(side <= 0 for side in self.oriented_size):
+            raise ValueError(f"oriented_size {list(self.oriented_size)} must be > 0")
         return self
 
 
@@ -880,7 +883,10 @@ def object_layer_snapshot(
         for view in views:
             box, packed = encode_mask(view.mask)
             encoded.append(ViewMessage(frame=frame_key(view.frame_id), box=box, mask=packed))
-        bbox = None if obj.bbox is None else BoxMessage(min=_vec3(obj.bbox.min), max=_vec3(obj.bbox.max))
+        bbox = None
+        if obj.bbox is not None:
+            oriented = None if obj.bbox.oriented_size is None else _vec3(obj.bbox.oriented_size)
+            bbox = BoxMessage(min=_vec3(obj.bbox.min), max=_vec3(obj.bbox.max), oriented_size=oriented)
         objects.append(
             ObjectMessage(
                 symbol=obj.symbol,

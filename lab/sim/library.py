@@ -78,6 +78,12 @@ class ObjectType:
         """Radius of the circle around the origin that holds the object's footprint, metres."""
         return float(np.linalg.norm(self.local_corners()[:, :2], axis=1).max())
 
+    def own_size(self) -> FloatArray:
+        """Sides (3,) of the object's box in its own frame: the oriented box a mapper fits, at any yaw."""
+        corners = self.local_corners()
+        size: FloatArray = corners.max(axis=0) - corners.min(axis=0)
+        return size
+
     def world_box(self, x: float, y: float, z: float, yaw: float) -> tuple[FloatArray, FloatArray]:
         """Axis-aligned world box ``(min (3,), max (3,))`` of the object placed at (x, y, z) turned by ``yaw``."""
         corners = self.local_corners() @ rotation_matrix(0.0, 0.0, yaw).T + np.array([x, y, z])

@@ -32,7 +32,7 @@ from react_sg_client.session import SessionData
 logger = logging.getLogger(__name__)
 
 #: Bump when rendering or the layout changes in a way that makes cached outputs stale.
-RENDER_VERSION = 1
+RENDER_VERSION = 2
 DEFAULT_OUT = Path("var/sim")
 
 

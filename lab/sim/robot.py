@@ -4,7 +4,8 @@ The world is rebuilt for each session in a private pybullet client (``p.DIRECT``
 renderer (``ER_TINY_RENDERER``), which is deterministic: the same spec and settings give the same pixels.
 Each object is one pybullet body for its plain parts plus one body per textured part (pybullet textures a
 whole body), and the segmentation buffer's body ids map back to objects. Object positions and boxes come
-from the simulated geometry (the Flat setting of the paper: ground-truth segmentation and poses).
+from the simulated geometry (the Flat setting of the paper: ground-truth segmentation and poses); each box
+carries the object's own sides too (``oriented_size``), as a mapper that fits oriented boxes measures them.
 
 Nodes are numbered like Hydra does, in order of first sighting (``O(0)``, ``O(1)``, ...); an object the robot
 never sees well enough (no mask of ``min_mask_pixels``) is not in the session, as on a real robot. The places
@@ -355,7 +356,7 @@ def render_session(spec: SceneSpec, index: int, settings: RobotSettings | None =
         placement = placements[obj]
         kind: ObjectType = object_type(placement.type_name)
         low, high = kind.world_box(placement.x, placement.y, placement.z, placement.yaw)
-        box = BoundingBox(low, high)
+        box = BoundingBox(low, high, oriented_size=kind.own_size())
         symbol = f"O({number})"
         views = _pick_views(candidates[obj], settings.max_views_per_object)
         objects.append(ObjectNode(symbol, kind.semantic_label, box.center, box, views))

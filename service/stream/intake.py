@@ -94,6 +94,7 @@ def snapshot_records(
             position=o.position,
             bbox_min=None if o.bbox is None else o.bbox.min,
             bbox_max=None if o.bbox is None else o.bbox.max,
+            bbox_oriented_size=None if o.bbox is None else o.bbox.oriented_size,
             view_count=len(o.views),
             attributes=dict(o.attributes),
             views=tuple(ViewRecord(frame_external_id=v.frame, mask_box=v.box, mask=v.mask) for v in o.views),

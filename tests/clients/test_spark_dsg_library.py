@@ -148,7 +148,11 @@ def _our_session() -> SessionData:
             symbol=f"O({i})",
             semantic_label=("chair", "table")[i % 2],
             position=np.array([0.1 * i + 1 / 3, 2.0 / 7, 0.3]),
-            bbox=BoundingBox(np.array([0.1 * i, 0.1, 0.0]), np.array([0.1 * i + 0.123456789, 0.5, 0.9])),
+            bbox=BoundingBox(
+                np.array([0.1 * i, 0.1, 0.0]),
+                np.array([0.1 * i + 0.123456789, 0.5, 0.9]),
+                oriented_size=np.array([0.1 + 1 / 7, 0.3, 0.9]) if i % 2 else None,
+            ),
             attributes={"caption": f"object {i}", "object_id": f"00000000-0000-0000-0000-00000000000{i}"},
         )
         for i in range(4)
@@ -173,6 +177,48 @@ def test_write_spark_dsg_then_library_load_save_keeps_everything(tmp_path: Path,
     again = read_spark_dsg(tmp_path / f"theirs{theirs}", map_name="m", session_id="s", started_at=WHEN)
     assert session_differences(session, again) == []
     assert {o.attributes["object_id"] for o in again.objects} == {o.attributes["object_id"] for o in session.objects}
+
+
+def test_read_spark_dsg_oriented_boxes_give_corners_and_own_sides(tmp_path: Path) -> None:
+    """An OBB turned about z and a RAABB read as the axis-aligned box of their corners with their own sides; a
+    tilted OBB gives its corners' box only; an AABB has no oriented sides."""
+    yaw = np.pi / 6
+    c, s = np.cos(yaw), np.sin(yaw)
+    upright = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    tilted = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    dims, centre = np.array([0.165, 0.12, 0.12]), np.array([1.0, 2.0, 0.8])
+    boxes = [
+        spark_dsg.BoundingBox(spark_dsg.BoundingBoxType.OBB, dims, centre, upright),
+        spark_dsg.BoundingBox(dims, centre, yaw),
+        spark_dsg.BoundingBox(spark_dsg.BoundingBoxType.OBB, dims, centre, tilted),
+        spark_dsg.BoundingBox(dims, centre),
+    ]
+    graph = spark_dsg.DynamicSceneGraph()
+    for index, box in enumerate(boxes):
+        attributes = spark_dsg.ObjectNodeAttributes()
+        attributes.position = centre
+        attributes.bounding_box = box
+        graph.add_node(2, _symbol("O", index), attributes)
+    graph.save(str(tmp_path / "obb.json"))
+    session = read_spark_dsg(tmp_path / "obb.json", started_at=WHEN)
+    obb, raabb, tilt, aabb = (session.object(f"O({k})").bbox for k in range(4))
+    for box, rotation in ((obb, upright), (raabb, upright), (tilt, tilted)):
+        assert box is not None
+        corners = (np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * dims / 2) @ rotation.T
+        np.testing.assert_allclose(box.min, centre + corners.min(axis=0), atol=1e-6)
+        np.testing.assert_allclose(box.max, centre + corners.max(axis=0), atol=1e-6)
+    assert obb is not None and obb.oriented_size is not None and raabb is not None and raabb.oriented_size is not None
+    np.testing.assert_allclose(obb.oriented_size, dims, atol=1e-6)
+    np.testing.assert_allclose(raabb.oriented_size, dims, atol=1e-6)
+    assert tilt is not None and tilt.oriented_size is None and aabb is not None and aabb.oriented_size is None
+
+
+def test_bounding_box_oriented_sides_must_be_positive() -> None:
+    """A box's oriented sides are three positive numbers."""
+    with pytest.raises(InvalidSessionError, match=r"oriented_size: sides must be > 0"):
+        BoundingBox(np.zeros(3), np.ones(3), oriented_size=np.array([0.2, 0.0, 0.1]))
+    with pytest.raises(InvalidSessionError, match=r"oriented_size: expected shape"):
+        BoundingBox(np.zeros(3), np.ones(3), oriented_size=np.array([0.2, 0.1]))
 
 
 def test_write_spark_dsg_unknown_extension_refused(tmp_path: Path) -> None:

@@ -207,6 +207,46 @@ def test_run_scene_default_method_twin_replaced_far_is_absent_and_new() -> None:
     assert default.instance.new.f1 == 1.0 and default.instance.absent.f1 == 1.0
 
 
+def _mugs(index: int, nodes: list[tuple[str, float, bool]]) -> SessionInput:
+    """A session of image-less mugs ``(symbol, x, handle)`` on a table row at y = 1: with a handle, the oriented
+    box is 0.165 m long, without (a cup) 0.12 m; every axis-aligned box is a 0.14 m square."""
+    objects = tuple(
+        ObjectNode(
+            symbol,
+            "mug",
+            np.array([x, 1.0, 0.8]),
+            BoundingBox(
+                np.array([x - 0.07, 0.93, 0.74]),
+                np.array([x + 0.07, 1.07, 0.86]),
+                oriented_size=np.array([0.165 if handle else 0.12, 0.12, 0.12]),
+            ),
+        )
+        for symbol, x, handle in nodes
+    )
+    return session_input(index, SessionData("m", "r", f"s{index + 1}", STARTED, objects=objects), {})
+
+
+def test_run_scene_default_method_cup_where_mug_stood_is_new() -> None:
+    """react-sg at the service's defaults (the size cue on oriented boxes) calls a cup put where a mug stood New
+    and keeps the mug that moved 2 m; the paper's method takes the cup for that mug."""
+    s1 = _mugs(0, [("O(0)", 1.0, True), ("O(1)", 4.0, True)])
+    s2 = _mugs(1, [("O(0)", 1.02, False), ("O(1)", 4.0, True), ("O(2)", 3.0, True)])
+    truth = SceneTruth(
+        "toy",
+        (
+            {"O(0)": "mug_red#01", "O(1)": "mug_red#02"},
+            {"O(0)": "cup_red#01", "O(1)": "mug_red#02", "O(2)": "mug_red#01"},
+        ),
+        (frozenset({"mug_red#01", "mug_red#02"}), frozenset({"mug_red#01", "mug_red#02", "cup_red#01"})),
+        {"mug_red#01": "mug_red", "mug_red#02": "mug_red", "cup_red#01": "cup_red"},
+    )
+    scene = PreparedScene(0, "toy", (s1, s2), truth, views_embedded=0, embed_seconds=0.0)
+    (paper,) = run_scene(scene, paper_method().match)
+    assert "across types" in {w.kind for w in paper.wrong}
+    (default,) = run_scene(scene, react_sg_method().match)
+    assert not default.wrong and default.pairs_right == 2 and default.instance.new.f1 == 1.0
+
+
 def test_seed_sets_disjoint_and_fixed() -> None:
     """Tuning and held-out seeds never overlap, and each holds at least the 20 scenes the benchmark needs."""
     assert not set(TUNING_SEEDS) & set(HELDOUT_SEEDS)

@@ -39,7 +39,7 @@ from matcher import (
     build_map_state,
     match_session,
 )
-from matcher.geometry import size_differences, size_groups
+from matcher.geometry import extent_row, size_differences, size_groups
 
 PAPER = MatchMethod.PAPER
 CHAIR = np.array([0.45, 0.45, 0.9])
@@ -424,3 +424,57 @@ def test_match_session_replaced_in_place_by_another_size_not_matched_in_place() 
     ):
         assert [(m.observation_id, m.object_id) for m in match_session([same], map_state, p).matched] == [("b'", "b")]
     assert match_session([replaced], map_state, params).absent == ("b",)
+
+
+MUG, CUP = np.array([0.165, 0.12, 0.12]), np.array([0.12, 0.12, 0.12])
+
+
+def _mug_like(o: Observation, own: np.ndarray, yaw: float) -> Observation:
+    """``o`` with the axis-aligned box of a footprint ``own`` turned by ``yaw``, and ``own`` as its oriented sides."""
+    c, s = abs(np.cos(yaw)), abs(np.sin(yaw))
+    half = np.array([own[0] * c + own[1] * s, own[0] * s + own[1] * c, own[2]]) / 2.0
+    return dataclasses.replace(o, bbox=BoundingBox(o.position - half, o.position + half, oriented_size=own))
+
+
+def test_size_differences_oriented_sides_see_a_handle_at_any_yaw() -> None:
+    """Oriented sides: a handle's 27 % shows whatever the yaw or side order; axis-aligned boxes absorb it."""
+    mug = extent_row(np.array([0.141, 0.141, 0.12]), MUG)  # turned by 45°: its axis-aligned box is square
+    cup = extent_row(np.array([0.12, 0.12, 0.12]), CUP)
+    mug_named_the_other_way = extent_row(np.array([0.12, 0.165, 0.12]), MUG[[1, 0, 2]])
+    rows = np.stack([mug, cup, mug_named_the_other_way])
+    differences = size_differences(rows, rows)
+    assert differences[0, 1] == pytest.approx(0.045 / 0.165)
+    assert differences[0, 2] == 0.0
+    # Without oriented sides on one side, the axis-aligned rule: W + H of 0.282 and 0.24 are within √2.
+    assert size_differences(rows[:1, :3], rows[1:2])[0, 0] == 0.0
+    assert size_differences(rows[:1], np.vstack([cup[:3], np.full(3, np.nan)]).reshape(1, 6))[0, 0] == 0.0
+
+
+def test_match_session_cup_where_mug_stood_is_new_moved_mug_keeps_identity() -> None:
+    """A cup (a mug without its handle) appears where one of two mugs stood, and that mug moves to another table.
+
+    With oriented sides the cup cannot be the mug (its footprint is 27 % shorter), so the cup is New and the
+    mug keeps its identity 3 m away. The paper's method, and boxes without oriented sides, take the cup for the
+    mug that stood there and leave the moved mug New.
+    """
+    look = [1.0, 0.0]
+    first = [
+        _mug_like(obs("a", "mug", [1.0, 0.0, 0.8], look), MUG, 0.3),
+        _mug_like(obs("b", "mug", [4.0, 0.0, 0.8], look), MUG, 1.2),
+    ]
+    map_state = build_map_state(first)
+    session = [
+        _mug_like(obs("cup", "mug", [1.02, 0.0, 0.8], look), CUP, 0.0),
+        _mug_like(obs("a2", "mug", [1.0, 3.0, 0.8], look), MUG, 2.0),
+        _mug_like(obs("b2", "mug", [4.0, 0.05, 0.8], look), MUG, 1.25),
+    ]
+    params = MatchParameters(size_tolerance=0.2)
+    cs = match_session(session, map_state, params)
+    assert sorted((m.observation_id, m.object_id) for m in cs.matched) == [("a2", "a"), ("b2", "b")]
+    assert [n.observation_id for n in cs.new] == ["cup"] and cs.absent == ()
+    (decision,) = [d for d in cs.decisions if d.kind == DecisionKind.NEW]
+    assert decision.size_difference == pytest.approx(0.045 / 0.165) and "size" in decision.reason
+    axis_only = [dataclasses.replace(o, bbox=BoundingBox(o.bbox.min, o.bbox.max)) for o in session if o.bbox]
+    paper = match_session(session, map_state, MatchParameters(method=PAPER))
+    for taken in (paper, match_session(axis_only, map_state, params)):
+        assert ("cup", "a") in {(m.observation_id, m.object_id) for m in taken.matched}

@@ -138,10 +138,11 @@ def test_identity_scene_from_spec_string() -> None:
 def test_cache_key_scenes_without_walks_unchanged() -> None:
     """Per-session walks leave the render keys of replicas and furnished scenes as they were (their caches)."""
     settings = RobotSettings()
-    # Digest prefixes computed with the code before walks existed (commit 54b419f).
-    assert cache_key(replica("flat", sessions=3), settings).startswith("b851a959e27af6a7")
+    # Digest prefixes of the keys before walks existed (commit 54b419f), taken again when RENDER_VERSION became 2
+    # (boxes with their oriented sides): the version is the only input that changed.
+    assert cache_key(replica("flat", sessions=3), settings).startswith("8295ce42bdbb08ab")
     assert cache_key(scene_from_name("generated:objects=25,size=9x7,seed=3", sessions=3), settings).startswith(
-        "44bc9cb520365cf5"
+        "4d2a74d867755b40"
     )
 
 
@@ -158,3 +159,12 @@ def test_render_partial_walk_maps_only_its_region() -> None:
     assert region.contains(np.array([o.position for o in session.objects])).all()
     assert rendered.outside and not set(rendered.outside) & set(rendered.identities.values())
     assert set(rendered.outside) <= {p.instance for p in spec.sessions[2]}
+
+
+def test_own_size_mug_handle_lengthens_footprint_cup_round() -> None:
+    """A mug's own box is 0.165 m long with its handle and a cup's 0.12 m; turned, only the world box changes."""
+    mug, cup = object_type("mug_red"), object_type("cup_red")
+    np.testing.assert_allclose(mug.own_size(), [0.165, 0.12, 0.12], atol=1e-9)
+    np.testing.assert_allclose(cup.own_size(), [0.12, 0.12, 0.12], atol=1e-9)
+    low, high = mug.world_box(0.0, 0.0, 0.0, math.pi / 2)
+    np.testing.assert_allclose(high - low, [0.12, 0.165, 0.12], atol=1e-9)

@@ -41,7 +41,11 @@ def _observations(records: list[ObservationRecord]) -> list[Observation]:
             position=np.asarray(r.position, dtype=np.float64),
             embedding=np.asarray(r.embedding, dtype=np.float64),
             view_count=r.view_count,
-            bbox=BoundingBox(np.asarray(r.bbox_min, dtype=np.float64), np.asarray(r.bbox_max, dtype=np.float64)),
+            bbox=BoundingBox(
+                np.asarray(r.bbox_min, dtype=np.float64),
+                np.asarray(r.bbox_max, dtype=np.float64),
+                None if r.bbox_oriented_size is None else np.asarray(r.bbox_oriented_size, dtype=np.float64),
+            ),
         )
         for r in records
     ]
@@ -50,7 +54,7 @@ def _observations(records: list[ObservationRecord]) -> list[Observation]:
 def _apply(db: Session, map_id: uuid.UUID, name: str, records: list[ObservationRecord]) -> uuid.UUID:
     session_id = sessions.ensure_session(db, map_id=map_id, robot="spot", external_id=name).id
     sessions.replace_observations(db, session_id=session_id, observations=records)
-    params = MatchParameters(unmatched_cost=1.5, size_tolerance=0.2)  # both off by default: the record is tested
+    params = MatchParameters(unmatched_cost=1.5, size_tolerance=0.2)  # the record is tested, not the defaults
     change_set = match_session(_observations(records), changes.get_map_state(db, map_id=map_id), params)
     changes.apply_change_set(db, session_id=session_id, change_set=change_set)
     return session_id
@@ -95,3 +99,35 @@ def test_apply_change_set_whitened_keeps_visual_scale_raw_keeps_none(db: Session
 
     raw = _apply(db, lab.id, "s2", [_record("O(1)", 0.1), _record("O(2)", 1.1), _record("O(3)", 2.1)])
     assert queries.get_change_set(db, session_id=raw).visual_scale is None
+
+
+def _mug(symbol: str, x: float, own: tuple[float, float, float]) -> ObservationRecord:
+    """A mug-sized record on a table at ``x`` whose oriented box has sides ``own`` (axis-aligned: a 0.15 m cube)."""
+    return replace(
+        _record(symbol, x),
+        semantic_label="mug",
+        position=(x, 0.0, 0.8),
+        bbox_min=(x - 0.075, -0.075, 0.74),
+        bbox_max=(x + 0.075, 0.075, 0.86),
+        bbox_oriented_size=own,
+    )
+
+
+def test_apply_change_set_oriented_sides_kept_cup_where_mug_stood_is_new(db: Session) -> None:
+    """Observations keep their boxes' oriented sides and objects take them; a cup where a mug stood, of the same
+    axis-aligned box but a shorter footprint, is New next to the mug that moved, on record with its size
+    difference."""
+    model = maps.ensure_embedding_model(db, name="test-model", version="oriented", dim=4)
+    lab = maps.add_map(db, name="oriented", visual_threshold=0.5, embedding_model_id=model.id)
+    mug, cup = (0.165, 0.12, 0.12), (0.12, 0.12, 0.12)
+    first = _apply(db, lab.id, "s1", [_mug("O(1)", 0.0, mug), _mug("O(2)", 2.0, mug)])
+    stored = sessions.list_observations(db, session_id=first, with_views=False)
+    assert [r.bbox_oriented_size for r in stored] == [mug, mug]
+    state = changes.get_map_state(db, map_id=lab.id)
+    assert all(o.oriented_size is not None and np.allclose(o.oriented_size, mug) for o in state.objects)
+
+    s2 = _apply(db, lab.id, "s2", [_mug("O(1)", 0.02, cup), _mug("O(2)", 2.0, mug), _mug("O(3)", 1.0, mug)])
+    decisions = {d.observation_symbol: d for d in queries.list_decisions(db, session_id=s2) if d.observation_symbol}
+    assert decisions["O(1)"].kind == DecisionKindDb.NEW
+    assert decisions["O(1)"].size_difference == pytest.approx(0.045 / 0.165)
+    assert decisions["O(3)"].kind == decisions["O(2)"].kind == DecisionKindDb.MATCHED

@@ -73,7 +73,16 @@ def test_snapshot_records_whole_session_equal_offline_records(tiny_rendered: lis
     )
     offline_nodes, offline_edges = graph_records(data)
     assert observations == observation_records(data)
+    assert observations and all(o.bbox_oriented_size is not None for o in observations)  # the sim's oriented sides
     assert (nodes, edges) == (offline_nodes, offline_edges)
+
+
+def test_snapshot_oriented_sides_not_positive_refused() -> None:
+    """A box's oriented sides must all be > 0; the error names the box."""
+    box = {"min": [0, 0, 0], "max": [1, 1, 1], "oriented_size": [0.5, 0.0, 1.0]}
+    bad = {"sequence": 1, "objects": [{"symbol": "O(1)", "semantic_label": "cup", "position": [0, 0, 0], "bbox": box}]}
+    with pytest.raises(wire.WireError, match=r"objects\.0\.bbox.*oriented_size \[0\.5, 0\.0, 1\.0\] must be > 0"):
+        wire.decode_snapshot(json.dumps(bad).encode())
 
 
 def test_snapshot_malformed_errors_name_fields_and_values() -> None:
