@@ -15,7 +15,11 @@ The steps, for each semantic class:
    looks; they are assigned among the remaining observations and objects of their class by travel distance.
 5. react-sg, when ``in_place_radius`` is set: an observation left over that stands where a free object of its
    class stood, looking like it within ``in_place_factor`` γ, is that object (seen from other sides, not moved).
-6. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
+6. react-sg, when ``rematch_factor`` is set: an observation still left over is a free object of its class that
+   looks like it within ``rematch_factor`` γ, by least travel under the class's Absent/New cost, or at any
+   travel when the object is absent and alone in its cluster (one session split identical mugs into clusters of
+   their own; a unique object came back elsewhere).
+7. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
    its shared attributes), else a new cluster. Objects left over are absent, or unobserved when a covered
    region is given and they lie outside it.
 
@@ -25,6 +29,7 @@ never changes the change set.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -146,6 +151,7 @@ def _match_prepared(
     run.assign_within_clusters(groups)
     run.assign_by_class()
     run.assign_in_place()
+    run.rematch_leftovers()
     return run.change_set(groups, covered_region)
 
 
@@ -178,6 +184,8 @@ class _Run:
     size_blocked: set[int] = field(default_factory=set)
     # Observations matched by the in-place step (they stand where their object stood) -> their V to it.
     in_place: dict[int, float] = field(default_factory=dict)
+    # Observation index -> its look distance to the object the last rematch gave it.
+    rematched: dict[int, float] = field(default_factory=dict)
     # Class -> its Absent/New cost (None: off), worked out once per class.
     class_costs: dict[str, float | None] = field(default_factory=dict)
 
@@ -368,6 +376,54 @@ class _Run:
             self.taken[i] = True
             self.in_place.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
 
+    def rematch_leftovers(self) -> None:
+        """react-sg: an observation still left over is a free object of its class whose own looks are within
+        ``rematch_factor`` times γ of its own (``MatchParameters.rematch_factor``).
+
+        First among every free object of the class (present, absent or unobserved), at least total travel under
+        the class's Absent/New cost with boxes that agree; then, at any travel, among the absent objects alone in
+        their map cluster: a unique object that left may come back anywhere, while an absent object with twins
+        far from a look-alike newcomer is rather a twin removed (a variant in a colour detail is not it).
+        """
+        factor = self.params.rematch_factor_in_use()
+        if factor is None:
+            return
+        limit = factor * self.params.visual_threshold
+        objects = self.map.objects
+        members = Counter(self._final_cluster(c) for c in self.map.object_cluster.tolist())
+
+        def lone_absent(i: int) -> bool:
+            alone = members[self._final_cluster(int(self.map.object_cluster[i]))] == 1
+            return objects[i].state == ObjectState.ABSENT and alone
+
+        def candidates(lone: bool) -> Callable[[int], bool]:
+            return lambda i: objects[i].embedding is not None and (not lone or lone_absent(i))
+
+        for lone in (False, True):
+            for label, rows, cols in self.leftovers(
+                row_ok=lambda k: bool(self.obs.embedding_row[k] >= 0), col_ok=candidates(lone)
+            ):
+                distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
+                looks = pairwise_distances(
+                    self.obs.embeddings[self.obs.embedding_row[rows]],
+                    np.stack([np.asarray(objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
+                )
+                ok = self._gate(distances) & (looks <= limit)
+                if not ok.any():
+                    continue
+                if lone:
+                    tolerance = self.params.size_tolerance_in_use()
+                    if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
+                        ok &= size_differences(self.obs.extents[rows], self.map.extents[cols]) <= tolerance
+                    r, c = assign_pairs(distances, ok)
+                else:
+                    r, c = self._assign_with_cues(rows, cols, label, distances, ok, lone_return=False)
+                k, i = rows[r], cols[c]
+                self.matched_object[k] = i
+                self.travel_distance[k] = distances[r, c]
+                self.taken[i] = True
+                self.rematched.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
+
     def _assign(
         self,
         rows: IntArray,
@@ -397,9 +453,19 @@ class _Run:
         self.taken[i] = True
 
     def _assign_with_cues(
-        self, rows: IntArray, cols: IntArray, label: str, distances: FloatArray, ok: np.ndarray
+        self,
+        rows: IntArray,
+        cols: IntArray,
+        label: str,
+        distances: FloatArray,
+        ok: np.ndarray,
+        *,
+        lone_return: bool = True,
     ) -> tuple[IntArray, IntArray]:
         """react-sg's assignment: sizes must agree, and a pair must cost less than leaving both unmatched.
+
+        ``lone_return``: one observation and one absent object, alone on both sides of a cluster pair, are
+        free of the cost (see ``MatchParameters.unmatched_cost``).
 
         With an unmatched cost u per side, the least total of matched travel plus u per Absent object and u
         per New observation equals a plain rectangular assignment on ``min(D, 2u)`` (forbidden pairs at 2u)
@@ -412,7 +478,12 @@ class _Run:
             sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
             ok = ok & (sizes <= tolerance)
         cost = self._unmatched_cost(label)
-        if rows.size == 1 and cols.size == 1 and self.map.objects[int(cols[0])].state == ObjectState.ABSENT:
+        if (
+            lone_return
+            and rows.size == 1
+            and cols.size == 1
+            and self.map.objects[int(cols[0])].state == ObjectState.ABSENT
+        ):
             # An object that had left, the only one of its kind on both sides, is back: it has no place to
             # jitter around, and no twin is there to have been removed, so it is itself wherever it returned.
             cost = None
@@ -499,7 +570,7 @@ class _Run:
         return self.merged_into.get(c, c)
 
     def change_set(self, groups: Sequence[IndexCluster], covered_region: CoveredRegion | None) -> ChangeSet:
-        """Step 6: leftovers, cluster updates and the audited decisions."""
+        """Step 7: leftovers, cluster updates and the audited decisions."""
         gamma = self.params.visual_threshold
         observations = self.obs.observations
         objects = self.map.objects
@@ -554,6 +625,8 @@ class _Run:
                         if self.params.in_place_size_tolerance is None
                         else f", its box within {self.params.in_place_size_tolerance:.0%} of that object's"
                     ),
+                    "rematch": f"left over by its cluster, looks like this object of map cluster {subject} within "
+                    f"{self.params.rematch_factor or 0:g} γ: least total travel among such pairs",
                     "variant": f"its views stand out from its session cluster's (a variant of class {subject!r})",
                 }[kind]
                 reasons[(kind, subject)] = cached
@@ -572,6 +645,9 @@ class _Run:
                 if k in self.in_place:
                     visual = self.in_place[k]
                     reason = reason_for("in-place", key)
+                elif k in self.rematched:
+                    visual = self.rematched[k]
+                    reason = reason_for("rematch", key)
                 else:
                     reason = reason_for("class", "") if class_only[k] else reason_for("cluster", key)
                 matched.append(Match(observation.id, object_id, distance, visual))

@@ -226,6 +226,12 @@ class MatchParameters:
       ``in_place_size_tolerance`` (relative) both boxes must be known and agree within it (as for
       ``size_tolerance``): an object replaced where it stood by another of its class but of another size (a
       bed for a lower one) is not the old one.
+    - ``rematch_factor`` (None: off): last, an observation still left over is a free object of its class
+      (present, absent or unobserved) whose own embedding is within ``rematch_factor`` times γ of its own, at
+      the least total travel the class's Absent/New cost allows, boxes agreeing within ``size_tolerance``. One
+      session's clustering can split identical objects into map clusters of their own (two mugs seen from
+      different sides), and cluster matching is one-to-one, so a mug that moved to another table can be left
+      without its old object, which another cluster holds; an object that left and came back is the same case.
     """
 
     visual_threshold: float = 1.0
@@ -244,6 +250,7 @@ class MatchParameters:
     in_place_radius: float | None = None
     in_place_factor: float = 1.2
     in_place_size_tolerance: float | None = 0.2
+    rematch_factor: float | None = None
 
     def __post_init__(self) -> None:
         # Parameters arrive from settings files and HTTP requests: refuse bad ones here, once, so the core
@@ -270,6 +277,7 @@ class MatchParameters:
             ("in_place_radius", self.in_place_radius),
             ("in_place_factor", self.in_place_factor),
             ("in_place_size_tolerance", self.in_place_size_tolerance),
+            ("rematch_factor", self.rematch_factor),
         ):
             if cost is not None and (not isinstance(cost, Real) or not math.isfinite(cost) or cost <= 0):
                 raise InvalidInputError(f"{name} must be a finite number > 0 or None, got {cost!r}")
@@ -312,6 +320,10 @@ class MatchParameters:
     def in_place_radius_in_use(self) -> float | None:
         """The radius of react-sg's in-place rematch; None when the cue is off or in paper mode."""
         return None if self.paper or self.in_place_radius is None else float(self.in_place_radius)
+
+    def rematch_factor_in_use(self) -> float | None:
+        """The look factor of react-sg's last rematch; None when it is off or in paper mode."""
+        return None if self.paper or self.rematch_factor is None else float(self.rematch_factor)
 
     def novelty_ratio_in_use(self) -> float | None:
         """The novelty ratio react-sg applies; None when the cue is off or in paper mode."""

@@ -95,6 +95,7 @@ def recorded_parameters(params: MatchParameters) -> dict[str, Any]:
         "in_place_radius": params.in_place_radius,
         "in_place_factor": params.in_place_factor,
         "in_place_size_tolerance": params.in_place_size_tolerance,
+        "rematch_factor": params.rematch_factor,
     }
 
 

@@ -34,6 +34,7 @@ from matcher import (
     MapState,
     MatchMethod,
     MatchParameters,
+    ObjectState,
     Observation,
     apply_to_map_state,
     build_map_state,
@@ -237,7 +238,8 @@ def test_match_session_unobserved_is_not_absent_and_comes_back() -> None:
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 10), m=st.integers(0, 10))
 def test_match_session_react_sg_with_sizes_order_independent(seed: int, n: int, m: int) -> None:
-    """With boxes of two sizes, views and the Absent/New cost, shuffling the input never changes the change set."""
+    """With boxes of two sizes, views, the Absent/New cost, the size cue and the rematch, shuffling the input never
+    changes the change set."""
     rng = np.random.default_rng(seed)
 
     def chair(ident: str) -> Observation:
@@ -253,7 +255,7 @@ def test_match_session_react_sg_with_sizes_order_independent(seed: int, n: int, 
     first = chairs("m", m)
     state = apply_to_map_state(MapState(), first, match_session(first, MapState()))
     session = chairs("o", n)
-    params = MatchParameters(unmatched_cost=1.5, novelty_ratio=1.6)
+    params = MatchParameters(unmatched_cost=1.5, novelty_ratio=1.6, size_tolerance=0.2, rematch_factor=1.5)
     expected = match_session(session, state, params)
     shuffled = MapState(
         objects=tuple(state.objects[k] for k in rng.permutation(len(state.objects))),
@@ -478,3 +480,47 @@ def test_match_session_cup_where_mug_stood_is_new_moved_mug_keeps_identity() -> 
     paper = match_session(session, map_state, MatchParameters(method=PAPER))
     for taken in (paper, match_session(axis_only, map_state, params)):
         assert ("cup", "a") in {(m.observation_id, m.object_id) for m in taken.matched}
+
+
+def test_match_session_rematch_mug_whose_old_object_another_cluster_holds() -> None:
+    """Two identical mugs that session 1 clustered apart (seen from different sides): one stays, the other moves
+    3 m. Cluster matching is one-to-one, so the session's mugs meet only the staying mug's cluster and the
+    moved one is left over; the rematch gives it its old object, which looks like it within 1.5 γ."""
+    params = MatchParameters(visual_threshold=0.5, rematch_factor=1.5)
+    first = [obs("a", "mug", [0, 0, 0.8], [1.0, 0.0]), obs("b", "mug", [5, 0, 0.8], [1.0, 0.6])]
+    map_state = build_map_state(first, params)
+    assert len(map_state.clusters) == 2
+    session = [obs("a2", "mug", [3, 0, 0.8], [1.0, 0.5]), obs("b2", "mug", [5.05, 0, 0.8], [1.0, 0.5])]
+    cs = match_session(session, map_state, params)
+    assert sorted((m.observation_id, m.object_id) for m in cs.matched) == [("a2", "a"), ("b2", "b")]
+    (decision,) = [d for d in cs.decisions if d.observation_id == "a2"]
+    assert decision.visual_distance == pytest.approx(0.5) and "left over by its cluster" in (decision.reason or "")
+    for off in (dataclasses.replace(params, rematch_factor=None), dataclasses.replace(params, method=PAPER)):
+        other = match_session(session, map_state, off)
+        assert other.absent == ("a",) and [n.observation_id for n in other.new] == ["a2"]
+
+
+def test_match_session_rematch_unique_absent_object_back_far_twin_variant_not() -> None:
+    """Under an Absent/New cost of 0.5 m: a unique lamp, absent, back 3 m away looking 1.2 γ from its old self
+    is itself again; a chair variant 3 m from an absent chair that has twins stays New (a twin removed)."""
+    params = MatchParameters(visual_threshold=0.5, unmatched_cost=0.5, rematch_factor=1.5)
+    first = [
+        obs("lamp", "lamp", [0, 0, 0], [0.0, 1.0]),
+        *(obs(f"c{k}", "chair", [k, 4, 0], [1.0, 0]) for k in range(3)),
+    ]
+    built = build_map_state(first, params)
+    gone = {"lamp", "c2"}
+    objects = tuple(dataclasses.replace(o, state=ObjectState.ABSENT) if o.id in gone else o for o in built.objects)
+    map_state = MapState(objects, built.clusters)
+    session = [
+        obs("lamp3", "lamp", [3, 0, 0], [0.0, 1.6]),
+        *(obs(f"s{k}", "chair", [k, 4.05, 0], [1.0, 0]) for k in range(2)),
+        obs("variant", "chair", [2, 7, 0], [1.0, 0.55]),
+    ]
+    cs = match_session(session, map_state, params)
+    assert ("lamp3", "lamp") in {(m.observation_id, m.object_id) for m in cs.matched}
+    assert [n.observation_id for n in cs.new] == ["variant"]
+    assert (
+        match_session(session, map_state, dataclasses.replace(params, rematch_factor=None)).new[0].observation_id
+        == "lamp3"
+    )
