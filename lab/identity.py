@@ -49,9 +49,12 @@ from matcher import (
     BoundingBox,
     ChangeSet,
     CoveredRegion,
+    MapObject,
     MapState,
+    Match,
     MatchMethod,
     MatchParameters,
+    NewObject,
     ObjectState,
     Observation,
     PlacesGraph,
@@ -419,6 +422,9 @@ class SessionResult:
     wrong: tuple[WrongPair, ...]
     travel: float
     true_travel: float
+    #: The reference-counted scores of the true change set against the same map: the counting takes a twin
+    #: removed and another added elsewhere (rightly Absent + New) for a move, so its ``F1_all`` is below 1.
+    reference_ceiling: SessionScore | None = None
 
     @property
     def f1_all(self) -> float:
@@ -487,7 +493,6 @@ def score_session(
 
     matched_right_instances = {seen[o] for o, t in matched.items() if object_identity[t] == seen[o]}
     matched_objects = set(matched.values())
-    seen_instances = set(seen.values())
     region = session.covered_region
     ids = sorted(objects)
     # One inside test for all objects: a region's polygon can have many vertices.
@@ -515,31 +520,16 @@ def score_session(
         total_travel_distance=change_set.total_travel_distance,
     )
 
-    # Type level, reference counting: the map objects in play against the session's nodes, by type.
-    in_play = {
-        object_id
-        for object_id, obj in objects.items()
-        if (obj.state != ObjectState.ABSENT and covered[object_id])
-        or object_identity[object_id] in seen_instances
-        or object_id in matched_objects
-    }
-    clusters: dict[str, tuple[list[str], list[str]]] = {}
-    for object_id in sorted(in_play):
-        clusters.setdefault(truth.types[object_identity[object_id]], ([], []))[0].append(object_id)
-    for symbol in sorted(seen):
-        clusters.setdefault(truth.types[seen[symbol]], ([], []))[1].append(symbol)
-    reference_truth = ReferenceGroundTruth(
-        clusters={k: (tuple(old), tuple(new)) for k, (old, new) in sorted(clusters.items()) if old and new},
-        old_num_nodes=len(in_play),
-        new_num_nodes=len(seen),
+    reference = _reference_score(change_set, objects, object_identity, seen, present, covered, truth.types)
+    ceiling = _reference_score(
+        _true_change_set(objects, object_identity, seen, present, covered, positions),
+        objects,
+        object_identity,
+        seen,
+        present,
+        covered,
+        truth.types,
     )
-    outside_claims = [a for a in change_set.absent if a not in in_play]
-    reference = score_reference(
-        replace(change_set, absent=tuple(a for a in change_set.absent if a in in_play)), reference_truth
-    )
-    # An absence claimed outside what the session covered, of an object still in the room, is wrong.
-    extra_fp = sum(1 for a in outside_claims if object_identity[a] in present)
-    reference = replace(reference, absent=reference.absent + SetScore(0, extra_fp, 0))
 
     true_travel = 0.0
     for symbol, instance in seen.items():
@@ -556,7 +546,84 @@ def score_session(
         wrong=tuple(wrong),
         travel=change_set.total_travel_distance,
         true_travel=true_travel,
+        reference_ceiling=ceiling,
     )
+
+
+def _reference_score(
+    change_set: ChangeSet,
+    objects: Mapping[str, MapObject],
+    object_identity: Mapping[str, str],
+    seen: Mapping[str, str],
+    present: frozenset[str],
+    covered: Mapping[str, bool],
+    types: Mapping[str, str],
+) -> SessionScore:
+    """Type level, reference counting: the map objects in play against the session's nodes, by type."""
+    seen_instances = set(seen.values())
+    matched_objects = {m.object_id for m in change_set.matched}
+    in_play = {
+        object_id
+        for object_id, obj in objects.items()
+        if (obj.state != ObjectState.ABSENT and covered[object_id])
+        or object_identity[object_id] in seen_instances
+        or object_id in matched_objects
+    }
+    clusters: dict[str, tuple[list[str], list[str]]] = {}
+    for object_id in sorted(in_play):
+        clusters.setdefault(types[object_identity[object_id]], ([], []))[0].append(object_id)
+    for symbol in sorted(seen):
+        clusters.setdefault(types[seen[symbol]], ([], []))[1].append(symbol)
+    reference_truth = ReferenceGroundTruth(
+        clusters={k: (tuple(old), tuple(new)) for k, (old, new) in sorted(clusters.items()) if old and new},
+        old_num_nodes=len(in_play),
+        new_num_nodes=len(seen),
+    )
+    outside_claims = [a for a in change_set.absent if a not in in_play]
+    reference = score_reference(
+        replace(change_set, absent=tuple(a for a in change_set.absent if a in in_play)), reference_truth
+    )
+    # An absence claimed outside what the session covered, of an object still in the room, is wrong.
+    extra_fp = sum(1 for a in outside_claims if object_identity[a] in present)
+    return replace(reference, absent=reference.absent + SetScore(0, extra_fp, 0))
+
+
+def _true_change_set(
+    objects: Mapping[str, MapObject],
+    object_identity: Mapping[str, str],
+    seen: Mapping[str, str],
+    present: frozenset[str],
+    covered: Mapping[str, bool],
+    positions: Mapping[str, NDArray[np.float64]],
+) -> ChangeSet:
+    """The change set an observer who knew every identity would give against this map: each node matched to an
+    object of its instance (the first by id when the map holds duplicates), the others New; Absent the objects
+    not already absent, inside the covered region, whose instance left the room or was found in another."""
+    object_of: dict[str, str] = {}
+    for object_id in sorted(objects):
+        object_of.setdefault(object_identity[object_id], object_id)
+    matched = tuple(
+        Match(
+            symbol,
+            object_of[instance],
+            float(np.linalg.norm(positions[symbol] - objects[object_of[instance]].position)),
+            None,
+        )
+        for symbol, instance in sorted(seen.items())
+        if instance in object_of
+    )
+    new = tuple(NewObject(symbol, "truth") for symbol, instance in sorted(seen.items()) if instance not in object_of)
+    taken = {m.object_id for m in matched}
+    seen_instances = set(seen.values())
+    absent = tuple(
+        object_id
+        for object_id, obj in sorted(objects.items())
+        if object_id not in taken
+        and obj.state != ObjectState.ABSENT
+        and covered[object_id]
+        and (object_identity[object_id] not in present or object_identity[object_id] in seen_instances)
+    )
+    return ChangeSet(matched, absent, new, (), (), 0.0)
 
 
 def _set_score(predicted: set[str], truth: set[str]) -> SetScore:
@@ -618,8 +685,8 @@ class MethodReport:
     seconds: float
 
     def pooled(self, level: str) -> SessionScore:
-        """``reference`` or ``instance`` scores summed over every scored session."""
-        scores = [getattr(r, level) for r in self.results]
+        """``reference``, ``instance`` or ``reference_ceiling`` scores summed over every scored session."""
+        scores = [score for r in self.results if (score := getattr(r, level)) is not None]
         total = SessionScore(SetScore(0, 0, 0), SetScore(0, 0, 0), SetScore(0, 0, 0), 0.0)
         for s in scores:
             total = SessionScore(
@@ -851,6 +918,13 @@ def format_report(reports: Sequence[MethodReport], *, set_name: str, scene_count
         for (goal, value, bar, met), (_, base, _, _) in zip(report.goals(), baseline.goals(), strict=True):
             ratio = "" if report is baseline else f", error {_ratio(1 - value, 1 - base)} the baseline's"
             lines.append(f"  {report.name}: {goal} {value:.3f} (goal ≥ {bar}): {'met' if met else 'missed'}{ratio}")
+    ceilings = ", ".join(f"{r.name} {r.pooled('reference_ceiling').overall.f1:.3f}" for r in reports)
+    instance_all = ", ".join(f"{r.name} {r.pooled('instance').overall.f1:.3f}" for r in reports)
+    lines += [
+        f"  F1_all (reference counting) of the true change sets, against each method's own map: {ceilings}. "
+        "The counting takes a twin removed and another added elsewhere (Absent + New) for a move.",
+        f"  F1_all at instance level (Matched, New, Absent pooled): {instance_all}",
+    ]
     for report in reports:
         wrong = report.wrong
         kinds = Counter(w.kind for w in wrong)
@@ -884,6 +958,7 @@ def describe(reports: Sequence[MethodReport]) -> dict[str, Any]:
         out[report.name] = {
             "reference_f1": [ref.matched.f1, ref.new.f1, ref.absent.f1],
             "f1_all": ref.overall.f1,
+            "f1_all_of_true_change_sets": report.pooled("reference_ceiling").overall.f1,
             "instance_f1": [inst.matched.f1, inst.new.f1, inst.absent.f1],
             "mean_pair_accuracy": report.mean_pair_accuracy,
             "wrong_pairs": report.wrong_pairs,

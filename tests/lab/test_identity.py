@@ -205,6 +205,9 @@ def test_run_scene_default_method_twin_replaced_far_is_absent_and_new() -> None:
     (default,) = run_scene(scene, react_sg_method().match)
     assert not default.wrong and default.pairs_right == 1
     assert default.instance.new.f1 == 1.0 and default.instance.absent.f1 == 1.0
+    # The reference counting takes the right Absent + New for a missed move: the true change set, which the
+    # default gave, scores below 1 there, and the paper's long move scores 1.
+    assert default.reference_ceiling == default.reference and default.f1_all < 1.0 and paper.f1_all == 1.0
 
 
 def _mugs(index: int, nodes: list[tuple[str, float, bool]]) -> SessionInput:
