@@ -380,10 +380,13 @@ class _Run:
         """react-sg: an observation still left over is a free object of its class whose own looks are within
         ``rematch_factor`` times γ of its own (``MatchParameters.rematch_factor``).
 
-        First among every free object of the class (present, absent or unobserved), at least total travel under
-        the class's Absent/New cost with boxes that agree; then, at any travel, among the absent objects alone in
-        their map cluster: a unique object that left may come back anywhere, while an absent object with twins
-        far from a look-alike newcomer is rather a twin removed (a variant in a colour detail is not it).
+        First, for classes without an Absent/New cost (small objects, which travel between tables), among every
+        free object of the class (present, absent or unobserved) by least total travel with boxes that agree;
+        then, at any travel, among the absent objects alone in their map cluster: a unique object that left may
+        come back anywhere, while an absent object with twins, far from a look-alike newcomer, is rather a twin
+        removed (a variant in a colour detail is not it). Large objects jitter where they stand, and the in-place
+        rematch handles that; a look-alike a metre from a free one that cluster matching turned down is rather a
+        replacement (the LabFront replica's armchair beside a removed chair).
         """
         factor = self.params.rematch_factor_in_use()
         if factor is None:
@@ -403,6 +406,8 @@ class _Run:
             for label, rows, cols in self.leftovers(
                 row_ok=lambda k: bool(self.obs.embedding_row[k] >= 0), col_ok=candidates(lone)
             ):
+                if not lone and self._unmatched_cost(label) is not None:
+                    continue  # large objects stay where they are: the in-place rematch is theirs
                 distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
                 looks = pairwise_distances(
                     self.obs.embeddings[self.obs.embedding_row[rows]],
