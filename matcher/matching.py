@@ -16,9 +16,9 @@ The steps, for each semantic class:
 5. react-sg, when ``in_place_radius`` is set: an observation left over that stands where a free object of its
    class stood, looking like it within ``in_place_factor`` γ, is that object (seen from other sides, not moved).
 6. react-sg, when ``rematch_factor`` is set: an observation still left over is a free object of its class that
-   looks like it within ``rematch_factor`` γ, by least travel under the class's Absent/New cost, or at any
-   travel when the object is absent and alone in its cluster (one session split identical mugs into clusters of
-   their own; a unique object came back elsewhere).
+   looks like it within ``rematch_factor`` γ, by least travel: any such object for classes without an
+   Absent/New cost, and absent objects alone in their cluster for every class (one session split identical
+   mugs into clusters of their own; a unique object came back elsewhere).
 7. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
    its shared attributes), else a new cluster. Objects left over are absent, or unobserved when a covered
    region is given and they lie outside it.
@@ -392,6 +392,7 @@ class _Run:
         if factor is None:
             return
         limit = factor * self.params.visual_threshold
+        tolerance = self.params.size_tolerance_in_use()
         objects = self.map.objects
         members = Counter(self._final_cluster(c) for c in self.map.object_cluster.tolist())
 
@@ -414,20 +415,18 @@ class _Run:
                     np.stack([np.asarray(objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
                 )
                 ok = self._gate(distances) & (looks <= limit)
-                if not ok.any():
-                    continue
-                if lone:
-                    tolerance = self.params.size_tolerance_in_use()
-                    if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
-                        ok &= size_differences(self.obs.extents[rows], self.map.extents[cols]) <= tolerance
-                    r, c = assign_pairs(distances, ok)
-                else:
-                    r, c = self._assign_with_cues(rows, cols, label, distances, ok, lone_return=False)
+                sizes = None
+                if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
+                    sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
+                    ok &= sizes <= tolerance
+                r, c = assign_pairs(distances, ok)
                 k, i = rows[r], cols[c]
                 self.matched_object[k] = i
                 self.travel_distance[k] = distances[r, c]
                 self.taken[i] = True
                 self.rematched.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
+                if sizes is not None:
+                    self.size_difference[k] = sizes[r, c]
 
     def _assign(
         self,
@@ -458,19 +457,9 @@ class _Run:
         self.taken[i] = True
 
     def _assign_with_cues(
-        self,
-        rows: IntArray,
-        cols: IntArray,
-        label: str,
-        distances: FloatArray,
-        ok: np.ndarray,
-        *,
-        lone_return: bool = True,
+        self, rows: IntArray, cols: IntArray, label: str, distances: FloatArray, ok: np.ndarray
     ) -> tuple[IntArray, IntArray]:
         """react-sg's assignment: sizes must agree, and a pair must cost less than leaving both unmatched.
-
-        ``lone_return``: one observation and one absent object, alone on both sides of a cluster pair, are
-        free of the cost (see ``MatchParameters.unmatched_cost``).
 
         With an unmatched cost u per side, the least total of matched travel plus u per Absent object and u
         per New observation equals a plain rectangular assignment on ``min(D, 2u)`` (forbidden pairs at 2u)
@@ -483,12 +472,7 @@ class _Run:
             sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
             ok = ok & (sizes <= tolerance)
         cost = self._unmatched_cost(label)
-        if (
-            lone_return
-            and rows.size == 1
-            and cols.size == 1
-            and self.map.objects[int(cols[0])].state == ObjectState.ABSENT
-        ):
+        if rows.size == 1 and cols.size == 1 and self.map.objects[int(cols[0])].state == ObjectState.ABSENT:
             # An object that had left, the only one of its kind on both sides, is back: it has no place to
             # jitter around, and no twin is there to have been removed, so it is itself wherever it returned.
             cost = None
