@@ -116,10 +116,11 @@ class MatchingSettings(BaseModel):
     The size cue is on at 20 %: boxes with oriented sides (Hydra's OBB, the simulator's) are compared side by
     side, so a cup is not the mug whose place it took (its footprint is 27 % shorter); axis-aligned boxes by
     height and yaw-free footprint bounds (``matcher.geometry``). Raise it, or switch it off, for a mapper whose
-    boxes of one object differ by more between sessions. Last, the rematch at 1.5 γ: an observation still left
-    over is a free object of its class that looks like it within 1.5 γ (by least travel under the Absent/New
-    cost, or anywhere for an absent object alone in its cluster): a mug moved to another table whose old object
-    a first session clustered apart, a unique object back elsewhere. View novelty is off (it did not help).
+    boxes of one object differ by more between sessions. Last, the rematch at 1.2 γ: an observation still left
+    over is a free object of its class that looks like it within 1.2 γ (by least travel for classes without an
+    Absent/New cost, or anywhere for an absent object alone in its cluster): a mug moved to another table whose
+    old object a first session clustered apart, a unique object back elsewhere. View novelty is off (it did not
+    help).
     ``method="paper"`` runs the paper's REACT exactly.
     """
 
@@ -149,7 +150,7 @@ class MatchingSettings(BaseModel):
         default=0.2, gt=0, le=10, description="relative: in-place boxes must agree within it; None: no size check"
     )
     rematch_factor: float | None = Field(
-        default=1.5,
+        default=1.2,
         gt=0,
         description="last, a leftover observation looking like a free object of its class within this × γ is "
         "that object, at least travel the class's Absent/New cost allows; None: off",

@@ -13,7 +13,7 @@ from service.settings import MatchingSettings, Settings
 
 def test_settings_matching_defaults_are_react_sg_with_the_tuned_cues() -> None:
     """A new service matches with react-sg: viewpoint whitening at a calibrated 1.25 σ, the large objects'
-    Absent/New cost, the size cue at 20 %, the size-checked in-place rematch and the last rematch at 1.5 γ on
+    Absent/New cost, the size cue at 20 %, the size-checked in-place rematch and the last rematch at 1.2 γ on
     (chosen on the tuning scenes), view novelty off."""
     params = Settings().matching.parameters()
     assert params.method is MatchMethod.REACT_SG
@@ -21,7 +21,7 @@ def test_settings_matching_defaults_are_react_sg_with_the_tuned_cues() -> None:
     assert (params.unmatched_cost_large, params.large_extent) == (0.5, 0.5)
     assert (params.in_place_radius, params.in_place_factor, params.in_place_size_tolerance) == (0.3, 1.2, 0.2)
     assert (params.size_tolerance, params.unmatched_cost, params.novelty_ratio) == (0.2, None, None)
-    assert params.rematch_factor == 1.5 and recorded_parameters(params)["rematch_factor"] == 1.5
+    assert params.rematch_factor == 1.2 and recorded_parameters(params)["rematch_factor"] == 1.2
     assert params.unmatched_cost_for("chair", 0.9) == 0.5 and params.unmatched_cost_for("mug", 0.18) is None
     recorded = recorded_parameters(params)
     assert (recorded["unmatched_cost_large"], recorded["large_extent"]) == (0.5, 0.5)
