@@ -17,8 +17,8 @@ The steps, for each semantic class:
    class stood, looking like it within ``in_place_factor`` γ, is that object (seen from other sides, not moved).
 6. react-sg, when ``rematch_factor`` is set: an observation still left over is a free object of its class that
    looks like it within ``rematch_factor`` γ, by least travel: any such object for classes without an
-   Absent/New cost, and absent objects alone in their cluster for every class (one session split identical
-   mugs into clusters of their own; a unique object came back elsewhere).
+   Absent/New cost, and for every class an absent object that is its nearest look-alike of the class (one
+   session split identical mugs into clusters of their own; a unique object came back elsewhere).
 7. Observations left over are new objects, joining their matched map cluster when there was one (they inherit
    its shared attributes), else a new cluster. Objects left over are absent, or unobserved when a covered
    region is given and they lie outside it.
@@ -29,7 +29,6 @@ never changes the change set.
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -382,11 +381,12 @@ class _Run:
 
         First, for classes without an Absent/New cost (small objects, which travel between tables), among every
         free object of the class (present, absent or unobserved) by least total travel with boxes that agree;
-        then, at any travel, among the absent objects alone in their map cluster: a unique object that left may
-        come back anywhere, while an absent object with twins, far from a look-alike newcomer, is rather a twin
-        removed (a variant in a colour detail is not it). Large objects jitter where they stand, and the in-place
-        rematch handles that; a look-alike a metre from a free one that cluster matching turned down is rather a
-        replacement (the LabFront replica's armchair beside a removed chair).
+        then, for every class and at any travel, an absent object that is the observation's nearest look-alike
+        among all objects of its class, taken ones included: a unique object that left may come back anywhere,
+        while a newcomer that looks as much like twins still in place as like the one removed (a variant with a
+        colour detail) is not that one. Large objects get no first pass: they jitter where they stand, which
+        the in-place rematch handles, and a look-alike a metre from a free one that cluster matching turned down
+        is rather a replacement (the LabFront replica's armchair beside a removed chair).
         """
         factor = self.params.rematch_factor_in_use()
         if factor is None:
@@ -394,27 +394,31 @@ class _Run:
         limit = factor * self.params.visual_threshold
         tolerance = self.params.size_tolerance_in_use()
         objects = self.map.objects
-        members = Counter(self._final_cluster(c) for c in self.map.object_cluster.tolist())
 
-        def lone_absent(i: int) -> bool:
-            alone = members[self._final_cluster(int(self.map.object_cluster[i]))] == 1
-            return objects[i].state == ObjectState.ABSENT and alone
+        def looks_of(rows: IntArray, cols: Sequence[int]) -> FloatArray:
+            return pairwise_distances(
+                self.obs.embeddings[self.obs.embedding_row[rows]],
+                np.stack([np.asarray(objects[i].embedding, dtype=np.float64) for i in cols]),
+            )
 
-        def candidates(lone: bool) -> Callable[[int], bool]:
-            return lambda i: objects[i].embedding is not None and (not lone or lone_absent(i))
+        def candidates(returning: bool) -> Callable[[int], bool]:
+            return lambda i: (
+                objects[i].embedding is not None and (not returning or objects[i].state == ObjectState.ABSENT)
+            )
 
-        for lone in (False, True):
+        for returning in (False, True):
             for label, rows, cols in self.leftovers(
-                row_ok=lambda k: bool(self.obs.embedding_row[k] >= 0), col_ok=candidates(lone)
+                row_ok=lambda k: bool(self.obs.embedding_row[k] >= 0), col_ok=candidates(returning)
             ):
-                if not lone and self._unmatched_cost(label) is not None:
+                if not returning and self._unmatched_cost(label) is not None:
                     continue  # large objects stay where they are: the in-place rematch is theirs
                 distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
-                looks = pairwise_distances(
-                    self.obs.embeddings[self.obs.embedding_row[rows]],
-                    np.stack([np.asarray(objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
-                )
+                looks = looks_of(rows, cols.tolist())
                 ok = self._gate(distances) & (looks <= limit)
+                if returning:
+                    every = [i for i in self.map.objects_by_class[label] if objects[i].embedding is not None]
+                    nearest = np.asarray(every)[np.argmin(looks_of(rows, every), axis=1)]
+                    ok &= nearest[:, None] == cols[None, :]
                 sizes = None
                 if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
                     sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])

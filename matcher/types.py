@@ -229,12 +229,13 @@ class MatchParameters:
     - ``rematch_factor`` (None: off): last, an observation still left over is a free object of its class whose
       own embedding is within ``rematch_factor`` times γ of its own, by least total travel with boxes agreeing
       within ``size_tolerance``: for classes without an Absent/New cost any free object (present, absent or
-      unobserved), then for every class the absent objects alone in their map cluster, at any travel. One
-      session's clustering can split identical objects into map clusters of their own (two mugs seen from
-      different sides), and cluster matching is one-to-one, so a mug that moved to another table can be left
-      without its old object, which another cluster holds; a unique object that left and came back is the same
-      case. Large classes get no first pass: their objects jitter where they stand (the in-place rematch), and a
-      look-alike a metre from a free one is rather a replacement.
+      unobserved), then for every class, at any travel, an absent object that is the observation's nearest
+      look-alike among all objects of its class (taken ones included). One session's clustering can split
+      identical objects into map clusters of their own (two mugs seen from different sides), and cluster
+      matching is one-to-one, so a mug that moved to another table can be left without its old object, which
+      another cluster holds; a unique object that left and came back is the same case. Large classes get no
+      first pass: their objects jitter where they stand (the in-place rematch), and a look-alike a metre from a
+      free one is rather a replacement.
     """
 
     visual_threshold: float = 1.0

@@ -118,9 +118,9 @@ class MatchingSettings(BaseModel):
     height and yaw-free footprint bounds (``matcher.geometry``). Raise it, or switch it off, for a mapper whose
     boxes of one object differ by more between sessions. Last, the rematch at 1.2 γ: an observation still left
     over is a free object of its class that looks like it within 1.2 γ (by least travel for classes without an
-    Absent/New cost, or anywhere for an absent object alone in its cluster): a mug moved to another table whose
-    old object a first session clustered apart, a unique object back elsewhere. View novelty is off (it did not
-    help).
+    Absent/New cost, or anywhere for an absent object that is its nearest look-alike): a mug moved to another
+    table whose old object a first session clustered apart, a unique object back elsewhere. View novelty is off
+    (it did not help).
     ``method="paper"`` runs the paper's REACT exactly.
     """
 

@@ -500,27 +500,32 @@ def test_match_session_rematch_mug_whose_old_object_another_cluster_holds() -> N
         assert other.absent == ("a",) and [n.observation_id for n in other.new] == ["a2"]
 
 
-def test_match_session_rematch_unique_absent_object_back_far_twin_variant_not() -> None:
-    """Under an Absent/New cost of 0.5 m: a unique lamp, absent, back 3 m away looking 1.2 γ from its old self
-    is itself again; a chair variant 3 m from an absent chair that has twins stays New (a twin removed)."""
+def test_match_session_rematch_absent_object_back_far_when_its_nearest_look_alike() -> None:
+    """Under an Absent/New cost of 0.5 m: an absent lamp back 3 m away, looking 1.2 γ from its old self, is itself
+    again although its cluster holds another lamp (its nearest look-alike is its old self); a chair variant 3 m
+    from an absent chair that has twins stays New, since it looks more like a twin still in place."""
     params = MatchParameters(visual_threshold=0.5, unmatched_cost=0.5, rematch_factor=1.5)
     first = [
         obs("lamp", "lamp", [0, 0, 0], [0.0, 1.0]),
-        *(obs(f"c{k}", "chair", [k, 4, 0], [1.0, 0]) for k in range(3)),
+        obs("other_lamp", "lamp", [5, 0, 0], [0.2, 1.0]),
+        *(obs(f"c{k}", "chair", [k, 4, 0], [1.0, 0.1]) for k in range(2)),
+        obs("c2", "chair", [2, 4, 0], [1.0, 0.0]),
     ]
     built = build_map_state(first, params)
+    assert len({o.cluster_id for o in built.objects if o.semantic_label == "lamp"}) == 1
     gone = {"lamp", "c2"}
     objects = tuple(dataclasses.replace(o, state=ObjectState.ABSENT) if o.id in gone else o for o in built.objects)
     map_state = MapState(objects, built.clusters)
     session = [
         obs("lamp3", "lamp", [3, 0, 0], [0.0, 1.6]),
-        *(obs(f"s{k}", "chair", [k, 4.05, 0], [1.0, 0]) for k in range(2)),
-        obs("variant", "chair", [2, 7, 0], [1.0, 0.55]),
+        obs("other3", "lamp", [5, 0.05, 0], [0.2, 1.0]),
+        *(obs(f"s{k}", "chair", [k, 4.05, 0], [1.0, 0.1]) for k in range(2)),
+        obs("variant", "chair", [2, 7, 0], [1.0, 0.6]),
     ]
     cs = match_session(session, map_state, params)
     assert ("lamp3", "lamp") in {(m.observation_id, m.object_id) for m in cs.matched}
+    (decision,) = [d for d in cs.decisions if d.observation_id == "lamp3"]
+    assert decision.travel_distance == pytest.approx(3.0) and "left over by its cluster" in (decision.reason or "")
     assert [n.observation_id for n in cs.new] == ["variant"]
-    assert (
-        match_session(session, map_state, dataclasses.replace(params, rematch_factor=None)).new[0].observation_id
-        == "lamp3"
-    )
+    off = match_session(session, map_state, dataclasses.replace(params, rematch_factor=None))
+    assert sorted(n.observation_id for n in off.new) == ["lamp3", "variant"]
