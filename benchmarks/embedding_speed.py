@@ -103,9 +103,7 @@ def main(threads: int, seconds: float, sizes: list[int], backbones: list[str]) -
             crops = embedder.crops(views[:16])
             for batch in (1, 16):
                 embedder.batch_size = batch
-                results[(name, size, batch)], medians[(name, size, batch)] = crops_per_second(
-                    embedder, crops, seconds
-                )
+                results[(name, size, batch)], medians[(name, size, batch)] = crops_per_second(embedder, crops, seconds)
     base = results.get(BASELINE)
     print(
         f"{'backbone':<20}{'px':>5}{'batch':>7}{'crops/s':>9}{'median':>8}{'ms/crop':>9}{'vs base':>9}"
@@ -127,8 +125,10 @@ def main(threads: int, seconds: float, sizes: list[int], backbones: list[str]) -
         t0 = time.perf_counter()
         embedder.crops(views)
         prep_ms = min(prep_ms, 1000 * (time.perf_counter() - t0) / len(views))
-    print(f"end to end (320x240 frame + mask -> embedding), default, batch 16: {e2e:.1f} crops/s, "
-          f"of which preprocessing {prep_ms:.2f} ms/crop")
+    print(
+        f"end to end (320x240 frame + mask -> embedding), default, batch 16: {e2e:.1f} crops/s, "
+        f"of which preprocessing {prep_ms:.2f} ms/crop"
+    )
     default = results.get((DEFAULT_BACKBONE, DEFAULT_INPUT_SIZE, 16))
     verdict = "meets" if default is not None and min(default, e2e) >= GOAL else "misses"
     shown = f"{default:.1f}" if default is not None else "n/a"

@@ -140,9 +140,7 @@ def reference_style(
     return time.perf_counter() - start
 
 
-def time_ours(
-    scene: Scene, map_state: MapState, params: MatchParameters, repeats: int
-) -> tuple[float, float, float]:
+def time_ours(scene: Scene, map_state: MapState, params: MatchParameters, repeats: int) -> tuple[float, float, float]:
     """Best and median seconds of ``match_session`` over ``repeats`` runs, and peak MiB of one run.
 
     The best run is the least disturbed by other processes on a shared machine; the median shows the noise.
@@ -164,10 +162,14 @@ def main(sizes: Sequence[int], budget: float, baseline_max: int, seed: int) -> N
     rng = np.random.default_rng(seed)
     params = MatchParameters(visual_threshold=GAMMA)
     threads = os.environ.get("OPENBLAS_NUM_THREADS")
-    print(f"matcher scale benchmark: d={DIM}, γ={GAMMA}, baseline budget {budget:.0f} s, seed {seed}, "
-          f"OPENBLAS_NUM_THREADS={threads}")
-    print(f"{'n':>6} {'best ms':>9} {'median ms':>10} {'peak MiB':>9} {'map build ms':>13} {'baseline s':>11} "
-          f"{'ratio':>9}")
+    print(
+        f"matcher scale benchmark: d={DIM}, γ={GAMMA}, baseline budget {budget:.0f} s, seed {seed}, "
+        f"OPENBLAS_NUM_THREADS={threads}"
+    )
+    print(
+        f"{'n':>6} {'best ms':>9} {'median ms':>10} {'peak MiB':>9} {'map build ms':>13} {'baseline s':>11} "
+        f"{'ratio':>9}"
+    )
     summary: list[str] = []
     for n in sizes:
         scene = make_scene(n, rng)
@@ -217,9 +219,7 @@ def make_single_class_scene(n: int, rng: np.random.Generator, dim: int = DIM) ->
     return Scene(first=first, second=tuple(second))
 
 
-def time_single_class(
-    scene: Scene, params: MatchParameters, repeats: int, *, dense: bool
-) -> tuple[float, float, int]:
+def time_single_class(scene: Scene, params: MatchParameters, repeats: int, *, dense: bool) -> tuple[float, float, int]:
     """Best seconds of ``match_session`` over ``repeats`` runs, peak MiB of one run, and matched count."""
     saved = matcher.matching._SPARSE_ABOVE
     if dense:
@@ -259,8 +259,10 @@ def single_class(n: int, dense_sizes: Sequence[int], seed: int) -> list[str]:
             sparse_s, _, _ = time_single_class(small, params, repeats=1, dense=False)
             dense_s, dense_peak, _ = time_single_class(small, params, repeats=1, dense=True)
             points.append((size, dense_s, dense_peak))
-            print(f"  single class, {gate_text}, n={size}: dense {dense_s:.2f} s, {dense_peak:.0f} MiB; "
-                  f"sparse {sparse_s:.3f} s")
+            print(
+                f"  single class, {gate_text}, n={size}: dense {dense_s:.2f} s, {dense_peak:.0f} MiB; "
+                f"sparse {sparse_s:.3f} s"
+            )
         sizes = np.log([p[0] for p in points])
         slope_t, icept_t = np.polyfit(sizes, np.log([p[1] for p in points]), 1)
         slope_m, icept_m = np.polyfit(sizes, np.log([p[2] for p in points]), 1)
@@ -274,8 +276,10 @@ def single_class(n: int, dense_sizes: Sequence[int], seed: int) -> list[str]:
             f"{dense_m:.0f} MiB (n^{slope_m:.2f}) | ratio {dense_t / ours:.0f}x | goal <= 10 s and <= 1 GB: "
             f"{'met' if ok else 'MISSED'}"
         )
-        verdicts.append(f"single class {gate_text}: {ours:.2f} s, {peak:.0f} MiB, {dense_t / ours:.0f}x "
-                        f"({'met' if ok else 'missed'})")
+        verdicts.append(
+            f"single class {gate_text}: {ours:.2f} s, {peak:.0f} MiB, {dense_t / ours:.0f}x "
+            f"({'met' if ok else 'missed'})"
+        )
     return verdicts
 
 
@@ -286,8 +290,13 @@ if __name__ == "__main__":
     parser.add_argument("--baseline-max", type=int, default=400, help="largest n the baseline is run for")
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--single-class", type=int, default=20000, help="n of the single-class pair (0: skip)")
-    parser.add_argument("--dense-sizes", type=int, nargs="+", default=[1000, 2000, 4000],
-                        help="sizes the dense baseline of the single-class pair is measured at")
+    parser.add_argument(
+        "--dense-sizes",
+        type=int,
+        nargs="+",
+        default=[1000, 2000, 4000],
+        help="sizes the dense baseline of the single-class pair is measured at",
+    )
     args = parser.parse_args()
     main(args.sizes, args.budget, args.baseline_max, args.seed)
     if args.single_class:

@@ -150,14 +150,23 @@ def assign_sparse(
         tiny = np.flatnonzero(sizes.max(axis=0) <= _TINY)
         if tiny.size:
             kr, kc = _assign_tiny(
-                [edge_groups[t] for t in tiny], r, c, w, row_local, col_local, [row_groups[t] for t in tiny],
-                [col_groups[t] for t in tiny], limit,
+                [edge_groups[t] for t in tiny],
+                r,
+                c,
+                w,
+                row_local,
+                col_local,
+                [row_groups[t] for t in tiny],
+                [col_groups[t] for t in tiny],
+                limit,
             )
             out_rows.append(kr)
             out_cols.append(kc)
         large = np.flatnonzero(sizes.max(axis=0) > _TINY).tolist()
         for pick, sub_rows, sub_cols in zip(
-            [edge_groups[t] for t in large], [row_groups[t] for t in large], [col_groups[t] for t in large],
+            [edge_groups[t] for t in large],
+            [row_groups[t] for t in large],
+            [col_groups[t] for t in large],
             strict=True,
         ):
             kr, kc = _assign_component(
@@ -328,7 +337,13 @@ def nearby_assignment(
         if free_rows.size * free_cols.size <= _DENSE_REST:
             grid_r, grid_c = (x.ravel() for x in np.indices((free_rows.size, free_cols.size)))
             kr, kc, _ = _solve_candidates(
-                sub_a, sub_b, grid_r, grid_c, radius, _within(keep, free_rows, free_cols), limit,
+                sub_a,
+                sub_b,
+                grid_r,
+                grid_c,
+                radius,
+                _within(keep, free_rows, free_cols),
+                limit,
                 (free_rows.size, free_cols.size),
             )
             out.append((free_rows[kr], free_cols[kc]))

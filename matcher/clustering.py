@@ -308,9 +308,7 @@ def cluster_prepared(
     return tuple(groups)
 
 
-def _size_split(
-    prepared: PreparedObservations, indices: list[int], size_tolerance: float | None
-) -> list[list[int]]:
+def _size_split(prepared: PreparedObservations, indices: list[int], size_tolerance: float | None) -> list[list[int]]:
     """``indices`` split by size when the cue is on and some observation has a box; else as one group."""
     if size_tolerance is None or prepared.extents is None or len(indices) < 2:
         return [indices] if indices else []

@@ -29,9 +29,7 @@ def median_embedding(view_embeddings: ArrayLike, *, field: str = "view_embedding
     return median
 
 
-def weighted_mean_embedding(
-    embeddings: ArrayLike, weights: ArrayLike, *, field: str = "embeddings"
-) -> FloatArray:
+def weighted_mean_embedding(embeddings: ArrayLike, weights: ArrayLike, *, field: str = "embeddings") -> FloatArray:
     """A cluster's embedding: the mean of its members' embeddings weighted by their view counts.
 
     ``embeddings`` has shape (n, d) with n >= 1 and ``weights`` shape (n,), all > 0; returns shape (d,).

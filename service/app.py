@@ -38,13 +38,16 @@ def create_app(settings: Settings) -> FastAPI:
             ensure_admin_key(resources.sessions, settings.state_dir)
         try:
             # Robots stream over zenoh while the HTTP API serves; the worker stops before the database closes.
-            with stream.open_worker(
-                settings.zenoh,
-                resources.ingestor,
-                resources.sessions,
-                auth=settings.auth.enabled,
-                registry=app.state.metrics.registry,
-            ) as worker, ExitStack() as feeding:
+            with (
+                stream.open_worker(
+                    settings.zenoh,
+                    resources.ingestor,
+                    resources.sessions,
+                    auth=settings.auth.enabled,
+                    registry=app.state.metrics.registry,
+                ) as worker,
+                ExitStack() as feeding,
+            ):
                 app.state.stream = worker
                 if worker is not None:
                     # The viewer's live feed hears the worker's change sets and events (service/live.py).

@@ -216,9 +216,7 @@ def read_upload_file(
     Plain arguments only, so that it runs in :class:`UploadReader`'s process.
     """
     with open(path, "rb") as archive:
-        return read_upload(
-            archive, limits, lambda per_class: check_match_cost(per_class, map_counts, max_pairs), names
-        )
+        return read_upload(archive, limits, lambda per_class: check_match_cost(per_class, map_counts, max_pairs), names)
 
 
 def _serve(connection: Connection) -> None:

@@ -117,9 +117,7 @@ def get_backbone_spec(name: str) -> BackboneSpec:
     try:
         return BACKBONES[name]
     except KeyError:
-        raise UnknownBackboneError(
-            f"backbone={name!r} is not known; choose one of {sorted(BACKBONES)}"
-        ) from None
+        raise UnknownBackboneError(f"backbone={name!r} is not known; choose one of {sorted(BACKBONES)}") from None
 
 
 def _round_filters(filters: int, width: float, divisor: int = 8) -> int:
@@ -147,8 +145,13 @@ class SameConv2d(nn.Conv2d):
         self, in_ch: int, out_ch: int, kernel: int, stride: int = 1, groups: int = 1, bias: bool = False
     ) -> None:
         super().__init__(
-            in_ch, out_ch, kernel, stride=stride, padding=kernel // 2 if stride == 1 else 0,
-            groups=groups, bias=bias,
+            in_ch,
+            out_ch,
+            kernel,
+            stride=stride,
+            padding=kernel // 2 if stride == 1 else 0,
+            groups=groups,
+            bias=bias,
         )
         self._kernel = kernel
         self._stride = stride
@@ -170,7 +173,13 @@ class MBConv(nn.Module):
     """Mobile inverted bottleneck: expand 1x1, depthwise kxk, optional squeeze-excitation, project 1x1."""
 
     def __init__(
-        self, in_ch: int, out_ch: int, kernel: int, stride: int, expand: int, se_ratio: float | None,
+        self,
+        in_ch: int,
+        out_ch: int,
+        kernel: int,
+        stride: int,
+        expand: int,
+        se_ratio: float | None,
         act: Callable[[], nn.Module],
     ) -> None:
         super().__init__()
@@ -228,8 +237,13 @@ class EfficientNet(nn.Module):
             for r in range(repeats):
                 blocks.append(
                     MBConv(
-                        in_ch if r == 0 else out_ch, out_ch, stage.kernel, stage.stride if r == 0 else 1,
-                        stage.expand, se_ratio, act,
+                        in_ch if r == 0 else out_ch,
+                        out_ch,
+                        stage.kernel,
+                        stage.stride if r == 0 else 1,
+                        stage.expand,
+                        se_ratio,
+                        act,
                     )
                 )
         self._blocks = nn.ModuleList(blocks)

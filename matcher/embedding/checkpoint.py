@@ -116,9 +116,7 @@ class Checkpoint:
             "state_dict": {k: v.detach().cpu() for k, v in self.state_dict.items()},
         }
         torch.save(payload, path)
-        path.with_name(path.name + ".json").write_text(
-            json.dumps(self.card.to_dict(), indent=2, sort_keys=True) + "\n"
-        )
+        path.with_name(path.name + ".json").write_text(json.dumps(self.card.to_dict(), indent=2, sort_keys=True) + "\n")
         return path
 
 

@@ -55,8 +55,7 @@ def load_crop_folders(root: Path | str) -> dict[str, list[View]]:
     data: dict[str, list[View]] = {}
     for folder in sorted(p for p in root.iterdir() if p.is_dir()):
         files = sorted(
-            p for p in folder.iterdir()
-            if p.suffix.lower() in _IMAGE_SUFFIXES and not p.stem.endswith(MASK_SUFFIX)
+            p for p in folder.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES and not p.stem.endswith(MASK_SUFFIX)
         )
         if files:
             data[folder.name] = [_read_view(p) for p in files]

@@ -188,9 +188,5 @@ def load_embedder(
     else:
         ckpt = load_checkpoint(path_or_name)
         if input_size is not None and input_size != ckpt.card.input_size:
-            raise ValueError(
-                f"input_size={input_size} differs from the checkpoint's input_size={ckpt.card.input_size}"
-            )
-    return Embedder(
-        ckpt, batch_size=batch_size, num_threads=num_threads, l2_normalize=l2_normalize, device=device
-    )
+            raise ValueError(f"input_size={input_size} differs from the checkpoint's input_size={ckpt.card.input_size}")
+    return Embedder(ckpt, batch_size=batch_size, num_threads=num_threads, l2_normalize=l2_normalize, device=device)

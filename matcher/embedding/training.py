@@ -93,8 +93,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         get_backbone_spec(self.backbone)
         positive = {
-            "input_size": self.input_size, "embedding_dim": self.embedding_dim, "epochs": self.epochs,
-            "identities_per_batch": self.identities_per_batch, "margin": self.margin,
+            "input_size": self.input_size,
+            "embedding_dim": self.embedding_dim,
+            "epochs": self.epochs,
+            "identities_per_batch": self.identities_per_batch,
+            "margin": self.margin,
             "learning_rate": self.learning_rate,
         }
         for name, value in positive.items():
@@ -147,9 +150,9 @@ def torch_state(seed: int, num_threads: int | None) -> Iterator[None]:
             torch.set_num_threads(previous_threads)
 
 
-def _cache(views: Mapping[str, Sequence[View]], names: Sequence[str], config: TrainConfig) -> tuple[
-    torch.Tensor, NDArray[np.int64]
-]:
+def _cache(
+    views: Mapping[str, Sequence[View]], names: Sequence[str], config: TrainConfig
+) -> tuple[torch.Tensor, NDArray[np.int64]]:
     crops: list[NDArray[np.uint8]] = []
     labels: list[int] = []
     for label, name in enumerate(names):
@@ -327,8 +330,13 @@ def log_epoch(stats: EpochStats, epochs: int) -> None:
         return
     logger.info(
         "epoch %d/%d: train loss %.4f, val loss %.4f, within %s, between %s, F1 %s",
-        stats.epoch, epochs, stats.train_loss, stats.val_loss,
-        _figure(stats.val_within), _figure(stats.val_between), _figure(stats.val_f1),
+        stats.epoch,
+        epochs,
+        stats.train_loss,
+        stats.val_loss,
+        _figure(stats.val_within),
+        _figure(stats.val_between),
+        _figure(stats.val_f1),
     )
 
 
@@ -350,9 +358,7 @@ def trained_card(config: TrainConfig, training: dict[str, Any]) -> ModelCard:
     )
 
 
-def train_model(
-    config: TrainConfig, data: IdentityViews | Path | str, *, progress: bool = True
-) -> Checkpoint:
+def train_model(config: TrainConfig, data: IdentityViews | Path | str, *, progress: bool = True) -> Checkpoint:
     """Train an embedding model on identity-grouped views; returns the best-validation checkpoint.
 
     ``data`` maps identity name -> views (RGB (H, W, 3) uint8, mask (H, W) bool), or is a folder of identity
@@ -379,7 +385,11 @@ def train_model(
         val_x, val_y = _cache(val_views, usable, config)
         logger.info(
             "training %s at %d px: %d identities, %d train / %d val views",
-            config.backbone, config.input_size, len(usable), len(train_y), len(val_y),
+            config.backbone,
+            config.input_size,
+            len(usable),
+            len(train_y),
+            len(val_y),
         )
         backbone = build_backbone(config.backbone, weights=config.backbone_weights, pretrained=config.pretrained)
         device = torch.device(config.device)
@@ -412,8 +422,10 @@ def train_model(
             for idx in batches:
                 # Augmented on the CPU with the seeded generator, whatever the device: same crops everywhere.
                 x = augment(
-                    to_input(train_x[torch.from_numpy(idx)]), gen,
-                    flip_probability=config.flip_probability, max_degrees=config.max_rotation_degrees,
+                    to_input(train_x[torch.from_numpy(idx)]),
+                    gen,
+                    flip_probability=config.flip_probability,
+                    max_degrees=config.max_rotation_degrees,
                 ).to(device)
                 yield model(normalize_input(x, mean, std)), torch.from_numpy(train_y[idx]).to(device)
 
@@ -425,8 +437,13 @@ def train_model(
             _set_train_mode(model, config)
             batches = _batches(train_y, config, rng)
             train_loss, mean_triplets = train_epoch(
-                view_batches(batches), len(batches), miner, loss_fn, optimizer,
-                desc=f"epoch {epoch}/{config.epochs}", progress=progress,
+                view_batches(batches),
+                len(batches),
+                miner,
+                loss_fn,
+                optimizer,
+                desc=f"epoch {epoch}/{config.epochs}",
+                progress=progress,
             )
             stats = validated(EpochStats(epoch, train_loss, mean_triplets, None, None, None, None, None))
             history.append(stats)

@@ -71,12 +71,8 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.Column("expires_at", sa.DateTime(timezone=True), nullable=True),
         sa.Column("revoked_at", sa.DateTime(timezone=True), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_api_key_map_id_map"), ondelete="CASCADE"
-        ),
-        sa.ForeignKeyConstraint(
-            ["robot_id"], ["robot.id"], name=op.f("fk_api_key_robot_id_robot"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_api_key_map_id_map"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(["robot_id"], ["robot.id"], name=op.f("fk_api_key_robot_id_robot"), ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_api_key")),
         sa.UniqueConstraint("prefix", name=op.f("uq_api_key_prefix")),
     )
@@ -94,14 +90,10 @@ def upgrade() -> None:
         sa.Column("parameters", postgresql.JSONB(astext_type=sa.Text()), nullable=False),
         sa.Column("error", sa.Text(), nullable=True),
         sa.Column("covered_region", postgresql.JSONB(astext_type=sa.Text()), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_session_map_id_map"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_session_map_id_map"), ondelete="CASCADE"),
         sa.ForeignKeyConstraint(["robot_id"], ["robot.id"], name=op.f("fk_session_robot_id_robot")),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_session")),
-        sa.UniqueConstraint(
-            "map_id", "robot_id", "external_id", name=op.f("uq_session_map_id_robot_id_external_id")
-        ),
+        sa.UniqueConstraint("map_id", "robot_id", "external_id", name=op.f("uq_session_map_id_robot_id_external_id")),
         sa.UniqueConstraint("map_id", "sequence", name=op.f("uq_session_map_id_sequence")),
     )
     op.create_index(op.f("ix_session_map_id"), "session", ["map_id"], unique=False)
@@ -126,9 +118,7 @@ def upgrade() -> None:
             ["embedding_model.id"],
             name=op.f("fk_change_set_embedding_model_id_embedding_model"),
         ),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_change_set_map_id_map"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_change_set_map_id_map"), ondelete="CASCADE"),
         sa.ForeignKeyConstraint(
             ["session_id"], ["session.id"], name=op.f("fk_change_set_session_id_session"), ondelete="CASCADE"
         ),
@@ -147,12 +137,8 @@ def upgrade() -> None:
         sa.Column("merged_into_id", sa.UUID(), nullable=True),
         sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.Column("updated_session_id", sa.UUID(), nullable=True),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_cluster_map_id_map"), ondelete="CASCADE"
-        ),
-        sa.ForeignKeyConstraint(
-            ["merged_into_id"], ["cluster.id"], name=op.f("fk_cluster_merged_into_id_cluster")
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_cluster_map_id_map"), ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(["merged_into_id"], ["cluster.id"], name=op.f("fk_cluster_merged_into_id_cluster")),
         sa.ForeignKeyConstraint(
             ["updated_session_id"], ["session.id"], name=op.f("fk_cluster_updated_session_id_session")
         ),
@@ -188,9 +174,7 @@ def upgrade() -> None:
             ["session_id"], ["session.id"], name=op.f("fk_scene_edge_session_id_session"), ondelete="CASCADE"
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_scene_edge")),
-        sa.UniqueConstraint(
-            "session_id", "source", "target", name=op.f("uq_scene_edge_session_id_source_target")
-        ),
+        sa.UniqueConstraint("session_id", "source", "target", name=op.f("uq_scene_edge_session_id_source_target")),
     )
     op.create_table(
         "scene_node",
@@ -227,15 +211,11 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.Column("updated_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.ForeignKeyConstraint(["cluster_id"], ["cluster.id"], name=op.f("fk_object_cluster_id_cluster")),
-        sa.ForeignKeyConstraint(
-            ["first_session_id"], ["session.id"], name=op.f("fk_object_first_session_id_session")
-        ),
+        sa.ForeignKeyConstraint(["first_session_id"], ["session.id"], name=op.f("fk_object_first_session_id_session")),
         sa.ForeignKeyConstraint(
             ["last_seen_session_id"], ["session.id"], name=op.f("fk_object_last_seen_session_id_session")
         ),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_object_map_id_map"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_object_map_id_map"), ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_object")),
     )
     op.create_index(op.f("ix_object_cluster_id"), "object", ["cluster_id"], unique=False)
@@ -251,21 +231,15 @@ def upgrade() -> None:
         sa.Column("value", postgresql.JSONB(astext_type=sa.Text()), nullable=True),
         sa.Column("vector", pgvector.sqlalchemy.vector.VECTOR(), nullable=True),
         sa.Column("vector_dim", sa.Integer(), nullable=True),
-        sa.Column(
-            "provenance", sa.Enum("measured", "transferred", "inherited", name="provenance"), nullable=False
-        ),
+        sa.Column("provenance", sa.Enum("measured", "transferred", "inherited", name="provenance"), nullable=False),
         sa.Column("source_session_id", sa.UUID(), nullable=True),
         sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
-        sa.CheckConstraint(
-            "(object_id IS NULL) <> (cluster_id IS NULL)", name=op.f("ck_attribute_one_owner")
-        ),
+        sa.CheckConstraint("(object_id IS NULL) <> (cluster_id IS NULL)", name=op.f("ck_attribute_one_owner")),
         sa.CheckConstraint("value IS NOT NULL OR vector IS NOT NULL", name=op.f("ck_attribute_has_value")),
         sa.ForeignKeyConstraint(
             ["cluster_id"], ["cluster.id"], name=op.f("fk_attribute_cluster_id_cluster"), ondelete="CASCADE"
         ),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_attribute_map_id_map"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_attribute_map_id_map"), ondelete="CASCADE"),
         sa.ForeignKeyConstraint(
             ["object_id"], ["object.id"], name=op.f("fk_attribute_object_id_object"), ondelete="CASCADE"
         ),
@@ -308,9 +282,7 @@ def upgrade() -> None:
         "decision",
         sa.Column("id", sa.BigInteger(), nullable=False),
         sa.Column("change_set_id", sa.BigInteger(), nullable=False),
-        sa.Column(
-            "kind", sa.Enum("matched", "absent", "new", "unobserved", name="decision_kind"), nullable=False
-        ),
+        sa.Column("kind", sa.Enum("matched", "absent", "new", "unobserved", name="decision_kind"), nullable=False),
         sa.Column("observation_id", sa.BigInteger(), nullable=True),
         sa.Column("object_id", sa.UUID(), nullable=True),
         sa.Column("visual_distance", sa.Float(), nullable=True),
@@ -383,9 +355,7 @@ def upgrade() -> None:
             ["embedding_model.id"],
             name=op.f("fk_view_embedding_model_id_embedding_model"),
         ),
-        sa.ForeignKeyConstraint(
-            ["frame_id"], ["frame.id"], name=op.f("fk_view_frame_id_frame"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["frame_id"], ["frame.id"], name=op.f("fk_view_frame_id_frame"), ondelete="CASCADE"),
         sa.ForeignKeyConstraint(
             ["observation_id"],
             ["observation.id"],

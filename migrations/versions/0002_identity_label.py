@@ -29,9 +29,7 @@ def upgrade() -> None:
         sa.Column("created_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.Column("updated_at", sa.DateTime(timezone=True), server_default=sa.text("now()"), nullable=False),
         sa.CheckConstraint("object_a_id < object_b_id", name=op.f("ck_identity_label_ordered_pair")),
-        sa.ForeignKeyConstraint(
-            ["map_id"], ["map.id"], name=op.f("fk_identity_label_map_id_map"), ondelete="CASCADE"
-        ),
+        sa.ForeignKeyConstraint(["map_id"], ["map.id"], name=op.f("fk_identity_label_map_id_map"), ondelete="CASCADE"),
         sa.ForeignKeyConstraint(
             ["object_a_id"], ["object.id"], name=op.f("fk_identity_label_object_a_id_object"), ondelete="CASCADE"
         ),
@@ -39,9 +37,7 @@ def upgrade() -> None:
             ["object_b_id"], ["object.id"], name=op.f("fk_identity_label_object_b_id_object"), ondelete="CASCADE"
         ),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_identity_label")),
-        sa.UniqueConstraint(
-            "object_a_id", "object_b_id", name=op.f("uq_identity_label_object_a_id_object_b_id")
-        ),
+        sa.UniqueConstraint("object_a_id", "object_b_id", name=op.f("uq_identity_label_object_a_id_object_b_id")),
     )
     op.create_index(op.f("ix_identity_label_map_id"), "identity_label", ["map_id"], unique=False)
     op.create_index(op.f("ix_identity_label_object_b_id"), "identity_label", ["object_b_id"], unique=False)

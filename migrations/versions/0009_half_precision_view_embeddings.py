@@ -47,13 +47,17 @@ def _create_view_indexes() -> None:
 
 
 def upgrade() -> None:
-    too_large = op.get_bind().execute(
-        text(
-            "SELECT v.id, x FROM view v CROSS JOIN LATERAL unnest(v.embedding::real[]) AS x "
-            "WHERE v.embedding IS NOT NULL AND abs(x) > :max LIMIT 1"
-        ),
-        {"max": HALF_MAX},
-    ).first()
+    too_large = (
+        op.get_bind()
+        .execute(
+            text(
+                "SELECT v.id, x FROM view v CROSS JOIN LATERAL unnest(v.embedding::real[]) AS x "
+                "WHERE v.embedding IS NOT NULL AND abs(x) > :max LIMIT 1"
+            ),
+            {"max": HALF_MAX},
+        )
+        .first()
+    )
     if too_large is not None:
         raise RuntimeError(
             f"view {too_large[0]} has an embedding value {too_large[1]:g}, beyond half precision's ±{HALF_MAX:g}: "

@@ -110,9 +110,10 @@ def test_async_http_planner_503_with_retry_after_retries_then_answers(unavailabl
 
 def test_http_planner_429_beyond_attempts_raises_the_last_refusal() -> None:
     """Always 429: one try and ``attempts`` retries, then PlannerError with status 429 and the asked wait."""
-    with ScriptedServer([(429, {"Retry-After": "0"})] * 10) as server, HttpPlanner(
-        server.url, retry=Retry(attempts=2)
-    ) as planner:
+    with (
+        ScriptedServer([(429, {"Retry-After": "0"})] * 10) as server,
+        HttpPlanner(server.url, retry=Retry(attempts=2)) as planner,
+    ):
         with pytest.raises(PlannerError) as refused:
             planner.where("m", OBJECT_ID)
         assert server.requests == 3
@@ -121,9 +122,10 @@ def test_http_planner_429_beyond_attempts_raises_the_last_refusal() -> None:
 
 def test_http_planner_retry_after_longer_than_max_wait_raises_at_once() -> None:
     """A 503 asking for two minutes when the planner waits at most 5 s: no retry, the refusal is raised."""
-    with ScriptedServer([(503, {"Retry-After": "120"})]) as server, HttpPlanner(
-        server.url, retry=Retry(max_wait_s=5.0)
-    ) as planner:
+    with (
+        ScriptedServer([(503, {"Retry-After": "120"})]) as server,
+        HttpPlanner(server.url, retry=Retry(max_wait_s=5.0)) as planner,
+    ):
         with pytest.raises(PlannerError) as refused:
             planner.where("m", OBJECT_ID)
         assert server.requests == 1
@@ -168,9 +170,10 @@ def test_http_planner_against_service_with_database_down_retries_as_asked_then_r
             assert kept is not None and planner.where("retry-map", kept).object.id == kept
         os.kill(service.postmaster_pid(), signal.SIGKILL)
         path = f"/maps/retry-map/objects/{kept}"
-        with HttpPlanner(service.url, retry=Retry(attempts=1, max_wait_s=10.0)) as planner, pytest.raises(
-            PlannerError
-        ) as refused:
+        with (
+            HttpPlanner(service.url, retry=Retry(attempts=1, max_wait_s=10.0)) as planner,
+            pytest.raises(PlannerError) as refused,
+        ):
             planner.where("retry-map", kept)
         assert refused.value.status == 503 and refused.value.retry_after_s is not None
         assert 0 < refused.value.retry_after_s <= 10.0

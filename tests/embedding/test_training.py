@@ -25,7 +25,12 @@ from matcher.embedding import (
 from .synthetic import shape_view
 
 TINY = TrainConfig(
-    input_size=64, embedding_dim=32, epochs=3, identities_per_batch=2, views_per_identity=4, seed=0,
+    input_size=64,
+    embedding_dim=32,
+    epochs=3,
+    identities_per_batch=2,
+    views_per_identity=4,
+    seed=0,
     num_threads=1,
 )
 

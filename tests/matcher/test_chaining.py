@@ -31,8 +31,9 @@ def _run(map_state: MapState, session: list[Observation]) -> tuple[MapState, Cha
 
 def test_chain_absent_in_second_session_returns_with_old_identity() -> None:
     """An object absent in session 2 is matched to its old identity in session 3; four sessions chain."""
-    s1 = _session([("O(1)", "chair", [0, 0, 0], CHAIR), ("O(2)", "chair", [4, 0, 0], CHAIR),
-                   ("O(3)", "table", [2, 2, 0], TABLE)])
+    s1 = _session(
+        [("O(1)", "chair", [0, 0, 0], CHAIR), ("O(2)", "chair", [4, 0, 0], CHAIR), ("O(3)", "table", [2, 2, 0], TABLE)]
+    )
     map1, cs1 = _run(MapState(), s1)
     ids = {o.semantic_label + str(int(o.position[0])): o.id for o in map1.objects}
     chair0, chair4, table = ids["chair0"], ids["chair4"], ids["table2"]
@@ -44,8 +45,13 @@ def test_chain_absent_in_second_session_returns_with_old_identity() -> None:
     assert {o.id: o.state for o in map2.objects}[chair4] == ObjectState.ABSENT
 
     # Session 3: it is back, slightly moved; node ids are per session and mean nothing across them.
-    s3 = _session([("O(5)", "chair", [3.8, 0, 0], CHAIR), ("O(6)", "chair", [0, 0.1, 0], CHAIR),
-                   ("O(9)", "table", [2.3, 2.1, 0], TABLE)])
+    s3 = _session(
+        [
+            ("O(5)", "chair", [3.8, 0, 0], CHAIR),
+            ("O(6)", "chair", [0, 0.1, 0], CHAIR),
+            ("O(9)", "table", [2.3, 2.1, 0], TABLE),
+        ]
+    )
     map3, cs3 = _run(map2, s3)
     assert {m.observation_id: m.object_id for m in cs3.matched} == {"O(5)": chair4, "O(6)": chair0, "O(9)": table}
     assert cs3.absent == () and cs3.new == ()
@@ -53,8 +59,14 @@ def test_chain_absent_in_second_session_returns_with_old_identity() -> None:
     assert back.state == ObjectState.PRESENT and np.allclose(back.position, [3.8, 0, 0])
 
     # Session 4: one more identical chair appears; it joins the chairs' cluster and the map grows by one.
-    s4 = _session([("O(1)", "chair", [0, 0, 0], CHAIR), ("O(2)", "chair", [4, 0, 0], CHAIR),
-                   ("O(3)", "chair", [8, 0, 0], CHAIR), ("O(4)", "table", [2, 2, 0], TABLE)])
+    s4 = _session(
+        [
+            ("O(1)", "chair", [0, 0, 0], CHAIR),
+            ("O(2)", "chair", [4, 0, 0], CHAIR),
+            ("O(3)", "chair", [8, 0, 0], CHAIR),
+            ("O(4)", "table", [2, 2, 0], TABLE),
+        ]
+    )
     map4, cs4 = _run(map3, s4)
     chair_cluster = {o.id: o.cluster_id for o in map1.objects}[chair0]
     assert [n.cluster_key for n in cs4.new] == [chair_cluster]

@@ -89,9 +89,7 @@ def test_score_instances_absent_and_new_sets() -> None:
     """Truly gone objects and truly new observations are scored as sets."""
     map_state = build_map_state([obs("A", "chair", [0, 0, 0], [1, 0]), obs("B", "lamp", [5, 0, 0], [0, 1])])
     cs = match_session([obs("x", "chair", [0, 0, 0], [1, 0]), obs("z", "bed", [1, 1, 0], [3, 3])], map_state)
-    score = score_instances(
-        cs, map_state, observation_truth={"x": "a", "z": "z"}, object_truth={"A": "a", "B": "b"}
-    )
+    score = score_instances(cs, map_state, observation_truth={"x": "a", "z": "z"}, object_truth={"A": "a", "B": "b"})
     assert (score.matched, score.absent, score.new) == (SetScore(1, 0, 0), SetScore(1, 0, 0), SetScore(1, 0, 0))
 
 

@@ -220,9 +220,7 @@ def test_match_session_candidate_pairs_same_change_set_totals_as_dense(
     look = [1.0, 0.0]
     old = [obs(f"m{k}", "chair", [*rng.uniform(0, 12, 2), 0], look) for k in range(m)]
     new = [obs(f"o{k}", "chair", [*rng.uniform(0, 12, 2), 0], look) for k in range(n)]
-    params = MatchParameters(
-        visual_threshold=0.5, max_travel_distance=gate, method=method, unmatched_cost=unmatched
-    )
+    params = MatchParameters(visual_threshold=0.5, max_travel_distance=gate, method=method, unmatched_cost=unmatched)
     state = build_map_state(old, params)
     dense = match_session(new, state, params)
     monkeypatch.setattr(matcher.matching, "_SPARSE_ABOVE", 0)

@@ -29,9 +29,7 @@ PROBLEM = "application/problem+json"
 @pytest.fixture
 def client(app_settings: Callable[..., Settings]) -> Iterator[TestClient]:
     """The app with auth off and small upload limits (64 KiB sent, 256 KiB unpacked) so oversized cases are cheap."""
-    settings = app_settings(
-        auth=AuthSettings(enabled=False), max_upload_bytes=64 * 1024, max_unpacked_bytes=256 * 1024
-    )
+    settings = app_settings(auth=AuthSettings(enabled=False), max_upload_bytes=64 * 1024, max_unpacked_bytes=256 * 1024)
     with TestClient(create_app(settings), raise_server_exceptions=False) as test_client:
         yield test_client
 

@@ -56,4 +56,3 @@ def test_event_hub_slow_follower_loses_oldest_and_closed_one_gets_nothing() -> N
     unsubscribe()
     hub.publish(_events("flat", 6))
     assert [e.sequence for e in seen] == [1, 2, 3, 4, 5]
-

@@ -205,6 +205,7 @@ def test_half_precision_views_generated_scene_change_sets_equal_float32(
         for symbol, v in stored_v[k].items():
             assert v == pytest.approx(rounded_v[k][symbol], rel=1e-6)
             assert v == pytest.approx(exact_v[k][symbol], rel=1e-2)
+
     # The scene exercises every decision: identical copies, a removal among them, returns and a newcomer.
     def first(name: str, k: int = 0) -> str:
         return f"{k}:{SYMBOL[name]}"
