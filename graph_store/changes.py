@@ -263,8 +263,9 @@ class _Application:
             obj.x, obj.y, obj.z = obs.x, obs.y, obs.z
             obj.embedding, obj.embedding_dim = obs.embedding, obs.embedding_dim
             obj.view_count = obs.view_count
-            if _extent(obs) is not None:
-                obj.extent, obj.oriented_size = _extent(obs), obs.bbox_oriented_size
+            extent = _extent(obs)
+            if extent is not None:
+                obj.extent, obj.oriented_size = extent, obs.bbox_oriented_size
             obj.last_seen_session_id = self.session_id
             obj.updated_at = func.now()
             obs.object_id = obj.id

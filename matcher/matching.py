@@ -357,10 +357,7 @@ class _Run:
             ok = self._gate(distances) & (distances <= radius)
             if not ok.any():
                 continue
-            looks = pairwise_distances(
-                self.obs.embeddings[self.obs.embedding_row[rows]],
-                np.stack([np.asarray(self.map.objects[i].embedding, dtype=np.float64) for i in cols.tolist()]),
-            )
+            looks = self._object_looks(rows, cols.tolist())
             ok &= looks <= limit
             if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
                 session_boxes, map_boxes = self.obs.extents[rows], self.map.extents[cols]
@@ -369,10 +366,7 @@ class _Run:
                 ok &= session_known[:, None] & map_known[None, :]
                 ok &= size_differences(session_boxes, map_boxes) <= tolerance
             r, c = assign_pairs(distances, ok)
-            k, i = rows[r], cols[c]
-            self.matched_object[k] = i
-            self.travel_distance[k] = distances[r, c]
-            self.taken[i] = True
+            k = self._take(rows[r], cols[c], distances[r, c])
             self.in_place.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
 
     def rematch_leftovers(self) -> None:
@@ -395,12 +389,6 @@ class _Run:
         tolerance = self.params.size_tolerance_in_use()
         objects = self.map.objects
 
-        def looks_of(rows: IntArray, cols: Sequence[int]) -> FloatArray:
-            return pairwise_distances(
-                self.obs.embeddings[self.obs.embedding_row[rows]],
-                np.stack([np.asarray(objects[i].embedding, dtype=np.float64) for i in cols]),
-            )
-
         def candidates(returning: bool) -> Callable[[int], bool]:
             return lambda i: (
                 objects[i].embedding is not None and (not returning or objects[i].state == ObjectState.ABSENT)
@@ -413,24 +401,35 @@ class _Run:
                 if not returning and self._unmatched_cost(label) is not None:
                     continue  # large objects stay where they are: the in-place rematch is theirs
                 distances = self.travel.pairwise(self.obs.positions[rows], self.map.positions[cols])
-                looks = looks_of(rows, cols.tolist())
+                looks = self._object_looks(rows, cols.tolist())
                 ok = self._gate(distances) & (looks <= limit)
                 if returning:
                     every = [i for i in self.map.objects_by_class[label] if objects[i].embedding is not None]
-                    nearest = np.asarray(every)[np.argmin(looks_of(rows, every), axis=1)]
+                    nearest = np.asarray(every)[np.argmin(self._object_looks(rows, every), axis=1)]
                     ok &= nearest[:, None] == cols[None, :]
                 sizes = None
                 if tolerance is not None and self.obs.extents is not None and self.map.extents is not None:
                     sizes = size_differences(self.obs.extents[rows], self.map.extents[cols])
                     ok &= sizes <= tolerance
                 r, c = assign_pairs(distances, ok)
-                k, i = rows[r], cols[c]
-                self.matched_object[k] = i
-                self.travel_distance[k] = distances[r, c]
-                self.taken[i] = True
+                k = self._take(rows[r], cols[c], distances[r, c])
                 self.rematched.update(zip(k.tolist(), looks[r, c].tolist(), strict=True))
                 if sizes is not None:
                     self.size_difference[k] = sizes[r, c]
+
+    def _object_looks(self, rows: IntArray, cols: Sequence[int]) -> FloatArray:
+        """Distances (len(rows), len(cols)) from observations ``rows`` to objects ``cols``' own embeddings."""
+        return pairwise_distances(
+            self.obs.embeddings[self.obs.embedding_row[rows]],
+            np.stack([np.asarray(self.map.objects[i].embedding, dtype=np.float64) for i in cols]),
+        )
+
+    def _take(self, k: IntArray, i: IntArray, travel: FloatArray) -> IntArray:
+        """Observations ``k`` are objects ``i``, at travel distances ``travel``; returns ``k``."""
+        self.matched_object[k] = i
+        self.travel_distance[k] = travel
+        self.taken[i] = True
+        return k
 
     def _assign(
         self,
@@ -454,11 +453,8 @@ class _Run:
             r, c = assign_pairs(distances, ok)
         else:
             r, c = self._assign_with_cues(rows, cols, label, distances, ok)
-        k, i = rows[r], cols[c]
-        self.matched_object[k] = i
-        self.travel_distance[k] = distances[r, c]
+        k = self._take(rows[r], cols[c], distances[r, c])
         self.by_class_only[k] = class_only
-        self.taken[i] = True
 
     def _assign_with_cues(
         self, rows: IntArray, cols: IntArray, label: str, distances: FloatArray, ok: np.ndarray
@@ -553,11 +549,8 @@ class _Run:
                     self.size_difference[rows[left]] = _pair_size_differences(
                         self.obs.extents[rows[left]], self.map.extents[cols[near]]
                     )
-        k, i = rows[r], cols[c]
-        self.matched_object[k] = i
-        self.travel_distance[k] = d
+        k = self._take(rows[r], cols[c], d)
         self.by_class_only[k] = class_only
-        self.taken[i] = True
 
     def _final_cluster(self, c: int) -> int:
         return self.merged_into.get(c, c)
